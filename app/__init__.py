@@ -1,0 +1,1 @@
+"""batlab application layer: the command line and (later) the FastAPI + viser dashboard."""

@@ -1,0 +1,128 @@
+"""The pure, batched step function: overcooked_ai's ``get_state_transition`` with ``old_dynamics=True``.
+
+Order of resolution, as in overcooked_ai: (1) interactions, chef 0 first and then chef 1 on the state chef 0 left;
+the pot summary used for the "useful dish pickup" rule is taken once, before any interaction; (2) movement, where
+chefs that would end on the same cell or swap cells both stay (their orientations still turn); (3) environment
+effects: the timestep advances, a pot holding 3 idle onions begins cooking and every cooking soup ticks once.
+Everything is boolean masks over the batch; the only Python loop is over the two chefs.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from core.sim.constants import (
+    COOK_TIME,
+    DELIVERY_REWARD,
+    DISH_PICKUP_REWARD,
+    IDLE_TICK,
+    ONIONS_PER_SOUP,
+    PLACEMENT_IN_POT_REW,
+    SOUP_PICKUP_REWARD,
+    Action,
+    Obj,
+)
+from core.sim.layout import Layout, Terrain
+from core.sim.state import State, layout_tensors
+
+_EMPTY, _ONION, _DISH, _SOUP = int(Obj.EMPTY), int(Obj.ONION), int(Obj.DISH), int(Obj.SOUP)
+
+
+def step(layout: Layout, state: State, actions: torch.Tensor) -> tuple[State, torch.Tensor, torch.Tensor]:
+    """Advance every game in the batch by one joint action.
+
+    Args:
+        layout: the kitchen all games are played in.
+        state: the current batch of states (not modified).
+        actions: (B, 2) integer ``Action`` of each chef.
+
+    Returns:
+        ``(next_state, sparse_reward_by_agent, shaped_reward_by_agent)``, the rewards as (B, 2) int64.
+    """
+    tables = layout_tensors(layout, state.device)
+    actions = actions.to(device=state.device, dtype=torch.long)
+    if actions.shape != (state.batch_size, 2):
+        raise ValueError(f"actions must have shape ({state.batch_size}, 2), got {tuple(actions.shape)}")
+    pos, ori = state.pos, state.ori
+    held = state.held.clone()
+    objects = state.objects.clone()
+    pot_onions = state.pot_onions.clone()
+    pot_tick = state.pot_tick.clone()
+
+    # overcooked_ai's get_pot_states() is evaluated once, before the chefs interact: count the ready, cooking and
+    # partially filled (1-2 idle onions) pots; an idle 3-onion pot does not count.
+    has_soup = pot_onions > 0
+    idle = pot_tick < 0
+    non_empty_pots = (has_soup & (~idle | (pot_onions < ONIONS_PER_SOUP))).sum(1)
+
+    # Chefs do not move while interactions resolve, so both chefs' targets can be looked up at once.
+    interact = actions == int(Action.INTERACT)
+    targets = tables.facing[pos * 4 + ori]
+    terrains = tables.terrain[targets]
+    rewards = []
+    for chef in range(2):
+        target_col = targets[:, chef : chef + 1]
+        terrain = terrains[:, chef]
+        hand = held[:, chef].clone()  # a copy: held[:, chef] is overwritten below
+        on_counter = objects.gather(1, target_col).squeeze(1)
+        onions = pot_onions.gather(1, target_col).squeeze(1)
+        tick = pot_tick.gather(1, target_col).squeeze(1)
+        empty_hand = hand == _EMPTY
+        act = interact[:, chef]
+
+        at_counter = act & (terrain == int(Terrain.COUNTER))
+        drop = at_counter & ~empty_hand & (on_counter == _EMPTY)
+        pick_up = at_counter & empty_hand & (on_counter != _EMPTY)
+        take_onion = act & empty_hand & (terrain == int(Terrain.ONION_DISPENSER))
+        take_dish = act & empty_hand & (terrain == int(Terrain.DISH_DISPENSER))
+        at_pot = act & (terrain == int(Terrain.POT))
+        take_soup = at_pot & (hand == _DISH) & (tick >= COOK_TIME)
+        add_onion = at_pot & (hand == _ONION) & (tick < 0) & (onions < ONIONS_PER_SOUP)
+        deliver = act & (terrain == int(Terrain.SERVING)) & (hand == _SOUP)
+
+        # is_dish_pickup_useful: no dish on any counter now, and fewer dishes in hands now than non-empty pots.
+        dish_useful = ~(objects == _DISH).any(1) & ((held == _DISH).sum(1) < non_empty_pots)
+
+        new_hand = torch.where(drop | add_onion | deliver, _EMPTY, hand)
+        new_hand = torch.where(pick_up, on_counter, new_hand)
+        new_hand = torch.where(take_onion, _ONION, new_hand)
+        new_hand = torch.where(take_dish, _DISH, new_hand)
+        held[:, chef] = torch.where(take_soup, _SOUP, new_hand)
+
+        new_counter = torch.where(drop, hand, torch.where(pick_up, _EMPTY, on_counter))
+        objects.scatter_(1, target_col, new_counter.unsqueeze(1))
+        new_onions = torch.where(take_soup, 0, onions + add_onion.to(onions.dtype))
+        pot_onions.scatter_(1, target_col, new_onions.unsqueeze(1))
+        pot_tick.scatter_(1, target_col, torch.where(take_soup, IDLE_TICK, tick).unsqueeze(1))
+
+        rewards.append(deliver.long() * DELIVERY_REWARD)
+        rewards.append(
+            add_onion.long() * PLACEMENT_IN_POT_REW
+            + (take_dish & dish_useful).long() * DISH_PICKUP_REWARD
+            + take_soup.long() * SOUP_PICKUP_REWARD
+        )
+    sparse = torch.stack(rewards[0::2], dim=1)
+    shaped = torch.stack(rewards[1::2], dim=1)
+
+    # Movement with overcooked_ai's collision rule.
+    moved = tables.move[pos, actions]
+    collide = (moved[:, 0] == moved[:, 1]) | ((moved[:, 0] == pos[:, 1]) & (moved[:, 1] == pos[:, 0]))
+    new_pos = torch.where(collide.unsqueeze(1), pos, moved)
+    new_ori = torch.where(actions < int(Action.STAY), actions, ori)
+
+    # Environment effects: an idle pot with 3 onions begins cooking (tick 0), then every cooking soup ticks.
+    idle = pot_tick < 0
+    begin = idle & (pot_onions == ONIONS_PER_SOUP)
+    cooking = (begin | ~idle) & (pot_tick < COOK_TIME)
+    pot_tick = torch.where(begin, 0, pot_tick) + cooking.to(pot_tick.dtype)
+
+    next_state = State(
+        pos=new_pos,
+        ori=new_ori,
+        held=held,
+        objects=objects,
+        pot_onions=pot_onions,
+        pot_tick=pot_tick,
+        timestep=state.timestep + 1,
+    )
+    return next_state, sparse, shaped

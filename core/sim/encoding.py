@@ -1,0 +1,155 @@
+"""overcooked_ai's 26-channel lossless state encoding, batched, for both chefs.
+
+``encode(layout, state, horizon)`` returns ``(B, 2, 26, H, W)`` with
+``obs[b, i, c, y, x] == OvercookedGridworld.lossless_state_encoding(state_b, horizon)[i][x, y, c]``: each chef sees
+the game from its own perspective, its own channels first.
+
+| channel | name | value |
+|---|---|---|
+| 0 | own chef location | 1 at the observing chef's cell |
+| 1 | other chef location | 1 at the other chef's cell |
+| 2-5 | own chef orientation north, south, east, west | 1 at the observing chef's cell, in its facing channel |
+| 6-9 | other chef orientation north, south, east, west | same for the other chef |
+| 10 | pot_loc | 1 on pots |
+| 11 | counter_loc | 1 on counters |
+| 12 | onion_disp_loc | 1 on onion dispensers |
+| 13 | tomato_disp_loc | always 0 (no tomatoes) |
+| 14 | dish_disp_loc | 1 on dish dispensers |
+| 15 | serve_loc | 1 on serving locations |
+| 16 | onions_in_pot | onions in an idle (not yet cooking) pot |
+| 17 | tomatoes_in_pot | always 0 |
+| 18 | onions_in_soup | onions in a cooking or ready pot, and 3 where a finished soup lies or is held |
+| 19 | tomatoes_in_soup | always 0 |
+| 20 | soup_cook_time_remaining | ``COOK_TIME - tick`` on cooking or ready pots |
+| 21 | soup_done | 1 on ready pots and where a finished soup lies or is held |
+| 22 | dishes | 1 where a dish lies or is held |
+| 23 | onions | 1 where an onion lies or is held |
+| 24 | tomatoes | always 0 |
+| 25 | urgency | 1 everywhere when ``horizon - timestep < 40`` |
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+import torch
+
+from core.sim.constants import COOK_TIME, ONIONS_PER_SOUP, URGENCY_STEPS, Obj
+from core.sim.layout import Layout, Terrain
+from core.sim.state import State, layout_tensors
+
+NUM_CHANNELS = 26
+CHANNEL_NAMES: tuple[str, ...] = (
+    "own_loc",
+    "other_loc",
+    "own_orientation_north",
+    "own_orientation_south",
+    "own_orientation_east",
+    "own_orientation_west",
+    "other_orientation_north",
+    "other_orientation_south",
+    "other_orientation_east",
+    "other_orientation_west",
+    "pot_loc",
+    "counter_loc",
+    "onion_disp_loc",
+    "tomato_disp_loc",
+    "dish_disp_loc",
+    "serve_loc",
+    "onions_in_pot",
+    "tomatoes_in_pot",
+    "onions_in_soup",
+    "tomatoes_in_soup",
+    "soup_cook_time_remaining",
+    "soup_done",
+    "dishes",
+    "onions",
+    "tomatoes",
+    "urgency",
+)
+CHANNEL = {name: index for index, name in enumerate(CHANNEL_NAMES)}
+OWN_LOC, OTHER_LOC, OWN_ORIENTATION, OTHER_ORIENTATION = 0, 1, 2, 6
+FIRST_SHARED_CHANNEL = CHANNEL["pot_loc"]
+FIRST_DYNAMIC_CHANNEL = CHANNEL["onions_in_pot"]
+# Terrain drawn in channels 10-15 (None: tomato dispensers, which batlab layouts never have).
+STATIC_TERRAIN_CHANNELS: tuple[Terrain | None, ...] = (
+    Terrain.POT,
+    Terrain.COUNTER,
+    Terrain.ONION_DISPENSER,
+    None,
+    Terrain.DISH_DISPENSER,
+    Terrain.SERVING,
+)
+assert len(CHANNEL_NAMES) == NUM_CHANNELS
+
+
+@lru_cache(maxsize=128)
+def _template(layout: Layout, device: str, dtype: torch.dtype) -> torch.Tensor:
+    """(1, 1, 26 * cells): the static terrain channels set, every other channel zero."""
+    tables = layout_tensors(layout, device)
+    cells = layout.num_cells
+    template = torch.zeros(NUM_CHANNELS, cells, dtype=dtype, device=device)
+    template[FIRST_SHARED_CHANNEL : FIRST_SHARED_CHANNEL + len(STATIC_TERRAIN_CHANNELS)] = tables.static_channels
+    return template.view(1, 1, -1)
+
+
+def encode(
+    layout: Layout,
+    state: State,
+    *,
+    horizon: int,
+    dtype: torch.dtype = torch.uint8,
+    out: torch.Tensor | None = None,
+) -> torch.Tensor:
+    """Both chefs' lossless encodings as a ``(B, 2, 26, H, W)`` tensor.
+
+    Values are small integers (at most ``COOK_TIME``), so the default ``uint8`` is exact and a quarter of the memory
+    traffic of ``float32``; networks convert on input. Pass ``out`` (a contiguous ``(B, 2, 26, H, W)`` tensor, e.g.
+    a slot of a rollout buffer) to write in place: fresh multi-megabyte buffers cost page faults on every step.
+    """
+    batch, cells = state.batch_size, layout.num_cells
+    device = state.device
+    shape = (batch, 2, NUM_CHANNELS, layout.height, layout.width)
+    if out is None:
+        out = torch.empty(shape, dtype=dtype, device=device)
+    elif tuple(out.shape) != shape or not out.is_contiguous():
+        raise ValueError(f"out must be a contiguous tensor of shape {shape}, got {tuple(out.shape)}")
+    flat = out.view(batch, 2, NUM_CHANNELS * cells)
+    flat.copy_(_template(layout, str(device), out.dtype).expand(batch, 2, -1))
+    planes = out.view(batch, 2, NUM_CHANNELS, cells)
+
+    # Channels 16-25 are the same for both chefs: write them for chef 0, then copy the block to chef 1.
+    write_dynamic_channels(state, planes[:, 0], horizon=horizon)
+    planes[:, 1, FIRST_DYNAMIC_CHANNEL:] = planes[:, 0, FIRST_DYNAMIC_CHANNEL:]
+
+    # Player channels 0-9: four ones per perspective at flat index channel * cells + cell.
+    pos, ori = state.pos, state.ori
+    swapped_pos, swapped_ori = pos.flip(1), ori.flip(1)
+    index = torch.stack(
+        (
+            OWN_LOC * cells + pos,
+            OTHER_LOC * cells + swapped_pos,
+            (OWN_ORIENTATION + ori) * cells + pos,
+            (OTHER_ORIENTATION + swapped_ori) * cells + swapped_pos,
+        ),
+        dim=2,
+    )
+    row_start = torch.arange(batch * 2, device=device).view(batch, 2, 1) * (NUM_CHANNELS * cells)
+    out.view(-1).index_fill_(0, (index + row_start).view(-1), 1)
+    return out
+
+
+def write_dynamic_channels(state: State, planes: torch.Tensor, *, horizon: int) -> None:
+    """Write channels 16-25 (onions_in_pot .. urgency) of one perspective into ``planes`` (B, 26, cells)."""
+    # Objects with the held ones placed on their chef's cell (chefs stand on floor, never on counters).
+    grid = state.objects.scatter(1, state.pos, state.held)
+    onions, tick = state.pot_onions, state.pot_tick
+    cooking_or_ready = tick >= 0  # only pots with a soup have tick >= 0
+    loose_soup = grid == int(Obj.SOUP)
+    planes[:, CHANNEL["onions_in_pot"]] = onions * ~cooking_or_ready
+    planes[:, CHANNEL["onions_in_soup"]] = onions * cooking_or_ready + loose_soup * ONIONS_PER_SOUP
+    planes[:, CHANNEL["soup_cook_time_remaining"]] = (COOK_TIME - tick) * cooking_or_ready
+    planes[:, CHANNEL["soup_done"]] = (tick >= COOK_TIME) | loose_soup
+    planes[:, CHANNEL["dishes"]] = grid == int(Obj.DISH)
+    planes[:, CHANNEL["onions"]] = grid == int(Obj.ONION)
+    planes[:, CHANNEL["urgency"]] = ((horizon - state.timestep) < URGENCY_STEPS).unsqueeze(1)
