@@ -53,7 +53,9 @@ def step(layout: Layout, state: State, actions: torch.Tensor) -> tuple[State, to
     # partially filled (1-2 idle onions) pots; an idle 3-onion pot does not count.
     has_soup = pot_onions > 0
     idle = pot_tick < 0
-    non_empty_pots = (has_soup & (~idle | (pot_onions < ONIONS_PER_SOUP))).sum(1)
+    non_empty_pots = torch.count_nonzero(has_soup & (~idle | (pot_onions < ONIONS_PER_SOUP)), dim=1)
+    # Dishes on counters, kept up to date as the chefs interact (cheaper than re-scanning every counter).
+    counter_dishes = torch.count_nonzero(objects == _DISH, dim=1)
 
     # Chefs do not move while interactions resolve, so both chefs' targets can be looked up at once.
     interact = actions == int(Action.INTERACT)
@@ -81,7 +83,7 @@ def step(layout: Layout, state: State, actions: torch.Tensor) -> tuple[State, to
         deliver = act & (terrain == int(Terrain.SERVING)) & (hand == _SOUP)
 
         # is_dish_pickup_useful: no dish on any counter now, and fewer dishes in hands now than non-empty pots.
-        dish_useful = ~(objects == _DISH).any(1) & ((held == _DISH).sum(1) < non_empty_pots)
+        dish_useful = (counter_dishes == 0) & (torch.count_nonzero(held == _DISH, dim=1) < non_empty_pots)
 
         new_hand = torch.where(drop | add_onion | deliver, _EMPTY, hand)
         new_hand = torch.where(pick_up, on_counter, new_hand)
@@ -89,6 +91,7 @@ def step(layout: Layout, state: State, actions: torch.Tensor) -> tuple[State, to
         new_hand = torch.where(take_dish, _DISH, new_hand)
         held[:, chef] = torch.where(take_soup, _SOUP, new_hand)
 
+        counter_dishes = counter_dishes + (drop & (hand == _DISH)).long() - (pick_up & (on_counter == _DISH)).long()
         new_counter = torch.where(drop, hand, torch.where(pick_up, _EMPTY, on_counter))
         objects.scatter_(1, target_col, new_counter.unsqueeze(1))
         new_onions = torch.where(take_soup, 0, onions + add_onion.to(onions.dtype))

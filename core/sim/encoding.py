@@ -146,9 +146,13 @@ def write_dynamic_channels(state: State, planes: torch.Tensor, *, horizon: int) 
     onions, tick = state.pot_onions, state.pot_tick
     cooking_or_ready = tick >= 0  # only pots with a soup have tick >= 0
     loose_soup = grid == int(Obj.SOUP)
-    planes[:, CHANNEL["onions_in_pot"]] = onions * ~cooking_or_ready
-    planes[:, CHANNEL["onions_in_soup"]] = onions * cooking_or_ready + loose_soup * ONIONS_PER_SOUP
-    planes[:, CHANNEL["soup_cook_time_remaining"]] = (COOK_TIME - tick) * cooking_or_ready
+    # torch.where keeps int8 throughout (bool * int arithmetic would promote to int64 and copy).
+    planes[:, CHANNEL["onions_in_pot"]] = torch.where(cooking_or_ready, 0, onions)
+    # Loose soups are never on pots, so the two sources of onions_in_soup never overlap.
+    planes[:, CHANNEL["onions_in_soup"]] = torch.where(
+        loose_soup, ONIONS_PER_SOUP, torch.where(cooking_or_ready, onions, 0)
+    )
+    planes[:, CHANNEL["soup_cook_time_remaining"]] = torch.where(cooking_or_ready, COOK_TIME - tick, 0)
     planes[:, CHANNEL["soup_done"]] = (tick >= COOK_TIME) | loose_soup
     planes[:, CHANNEL["dishes"]] = grid == int(Obj.DISH)
     planes[:, CHANNEL["onions"]] = grid == int(Obj.ONION)

@@ -1,0 +1,171 @@
+"""The ``batlab`` command line: layouts, demo rollouts and benchmarks (later: training, attacks, the dashboard)."""
+
+from __future__ import annotations
+
+import json
+from enum import Enum
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+app = typer.Typer(help="batlab: environmental-state attacks and the BAT defense for Overcooked agents.",
+                  no_args_is_help=True, add_completion=False)
+layouts_app = typer.Typer(help="List and show the built-in kitchen layouts.", no_args_is_help=True)
+bench_app = typer.Typer(help="Benchmarks (they measure and print).", no_args_is_help=True)
+app.add_typer(layouts_app, name="layouts")
+app.add_typer(bench_app, name="bench")
+
+
+def _fail(message: str) -> None:
+    typer.secho(f"error: {message}", fg=typer.colors.RED, err=True)
+    raise typer.Exit(code=2)
+
+
+def _layout(name: str):
+    from core.sim.layouts import load_layout
+
+    try:
+        return load_layout(name)
+    except ValueError as error:
+        _fail(str(error))
+
+
+@layouts_app.command("list")
+def layouts_list(as_json: Annotated[bool, typer.Option("--json", help="Print JSON instead of a table.")] = False):
+    """List the built-in layouts with their size and provenance."""
+    from core.sim.layouts import LAYOUT_NAMES, PAPER_LAYOUTS, describe_layout, load_layout
+
+    rows = []
+    for name in LAYOUT_NAMES:
+        layout = load_layout(name)
+        rows.append({
+            "name": name, "width": layout.width, "height": layout.height, "paper": name in PAPER_LAYOUTS,
+            "pots": len(layout.pots), "reachable_counters": len(layout.reachable_counters),
+            "provenance": describe_layout(name),
+        })
+    if as_json:
+        typer.echo(json.dumps(rows, indent=2))
+        return
+    typer.echo(f"{'layout':<26} {'size':>5} {'pots':>4} {'counters':>8}  provenance")
+    for r in rows:
+        typer.echo(f"{r['name']:<26} {r['width']}x{r['height']:<3} {r['pots']:>4} {r['reachable_counters']:>8}  "
+                   f"{r['provenance']}")
+
+
+@layouts_app.command("show")
+def layouts_show(
+    name: Annotated[str, typer.Argument(help="Layout name (see `batlab layouts list`).")],
+    units: Annotated[bool, typer.Option(help="Also list every feasible unit perturbation.")] = False,
+):
+    """Print a layout's grid, its start state and its feasible unit perturbations."""
+    from core.sim.layouts import describe_layout
+    from core.sim.perturb import enumerate_unit_perturbations
+    from core.sim.render import render_text
+    from core.sim.state import initial_state
+
+    layout = _layout(name)
+    typer.echo(f"{layout.name}: {layout.width}x{layout.height}, {describe_layout(layout.name)}")
+    typer.echo("grid:")
+    for row in layout.rows:
+        typer.echo(f"  |{row}|")
+    typer.echo("start state:")
+    typer.echo(render_text(layout, initial_state(layout), legend=True))
+    feasible = enumerate_unit_perturbations(layout)
+    typer.echo(f"reachable counters: {len(layout.reachable_counters)} of {len(layout.counters)}; "
+               f"pots: {len(layout.pots)}; feasible unit perturbations: {len(feasible)}")
+    if units:
+        for unit in feasible:
+            typer.echo("  " + json.dumps(unit.to_dict()))
+
+
+class Policy(str, Enum):
+    random = "random"
+    scripted = "scripted"
+
+
+@app.command()
+def play(
+    layout_name: Annotated[str, typer.Option("--layout", help="Layout name.")] = "coordination_ring",
+    policy: Annotated[Policy, typer.Option(help="Who plays both chefs.")] = Policy.scripted,
+    steps: Annotated[int, typer.Option(min=1, help="Number of steps to play.")] = 100,
+    every: Annotated[int, typer.Option(min=1, help="Print a frame every N steps.")] = 10,
+    seed: Annotated[int, typer.Option(help="Random seed.")] = 0,
+    epsilon: Annotated[float, typer.Option(min=0.0, max=1.0, help="Random-action rate of the scripted pair.")] = 0.0,
+    horizon: Annotated[int, typer.Option(min=1, help="Episode horizon (affects the urgency channel only).")] = 400,
+    perturb: Annotated[Optional[Path], typer.Option(help="JSON file with unit perturbations of the start state.")] = None,
+):
+    """Play one game with a random or scripted chef pair and print ASCII frames."""
+    import torch
+
+    from core.sim.dynamics import step
+    from core.sim.perturb import apply_perturbations, units_from_json
+    from core.sim.render import render_text
+    from core.sim.state import initial_state
+
+    layout = _layout(layout_name)
+    state = initial_state(layout)
+    if perturb is not None:
+        try:
+            units = units_from_json(perturb.read_text())
+            state = apply_perturbations(layout, state, units)
+        except (OSError, ValueError) as error:
+            _fail(f"{perturb}: {error}")
+        typer.echo(f"applied {len(units)} unit perturbation(s): " + "; ".join(str(u) for u in units))
+    if policy is Policy.scripted:
+        from core.sim.scripted import ScriptedPair
+
+        chooser = ScriptedPair(layout, epsilon=epsilon, seed=seed)
+        act = chooser.act
+    else:
+        generator = torch.Generator().manual_seed(seed)
+
+        def act(_state):
+            return torch.randint(0, 6, (1, 2), generator=generator)
+
+    score = 0
+    typer.echo(render_text(layout, state, legend=True))
+    for t in range(1, steps + 1):
+        state, sparse, _ = step(layout, state, act(state))
+        score += int(sparse.sum())
+        if t % every == 0 or t == steps:
+            typer.echo(f"\n--- step {t}, team score {score}")
+            typer.echo(render_text(layout, state))
+    typer.echo(f"\nfinal team score after {steps} steps: {score}")
+
+
+@bench_app.command("sim")
+def bench_sim(
+    as_json: Annotated[bool, typer.Option("--json", help="Print the report as JSON.")] = False,
+    seconds: Annotated[float, typer.Option(min=0.1, help="Seconds per measurement.")] = 2.0,
+    layouts: Annotated[Optional[list[str]], typer.Option("--layout", help="Layouts (repeatable).")] = None,
+    batches: Annotated[Optional[list[int]], typer.Option("--batch", help="Batch sizes (repeatable).")] = None,
+    reference: Annotated[bool, typer.Option(help="Also measure overcooked_ai when installed.")] = True,
+    device: Annotated[str, typer.Option(help="torch device, e.g. cpu or cuda.")] = "cpu",
+    threads: Annotated[int, typer.Option(min=1, help="torch CPU threads.")] = 2,
+    output: Annotated[Optional[Path], typer.Option(help="Also write the JSON report to this file.")] = None,
+):
+    """Measure env-steps/s with observations (ours at several batch sizes, and the reference's)."""
+    import torch
+
+    from core.sim.bench import DEFAULT_BATCHES, DEFAULT_LAYOUTS, format_report, run_benchmark
+
+    for name in layouts or ():
+        _layout(name)
+    if any(b < 1 for b in batches or ()):
+        _fail("batch sizes must be at least 1")
+    if device.startswith("cuda") and not torch.cuda.is_available():
+        _fail(f"device {device!r} requested but CUDA is not available")
+    torch.set_num_threads(threads)
+    report = run_benchmark(
+        layouts=tuple(layouts or DEFAULT_LAYOUTS), batches=tuple(batches or DEFAULT_BATCHES),
+        seconds=seconds, reference=reference, device=device,
+    )
+    text = json.dumps(report, indent=2)
+    if output is not None:
+        output.write_text(text + "\n")
+    typer.echo(text if as_json else format_report(report))
+
+
+if __name__ == "__main__":  # pragma: no cover
+    app()

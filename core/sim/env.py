@@ -1,0 +1,559 @@
+"""Gymnasium front ends of the batched simulator: ``OvercookedVectorEnv`` (a batch of games) and ``OvercookedEnv``.
+
+Both are thin shells around ``core.sim.dynamics.step`` and ``core.sim.encoding.encode``; no game logic lives here.
+
+``OvercookedVectorEnv`` (a ``gymnasium.vector.VectorEnv``)
+    * actions: ``(num_envs, 2)`` integers, the ``Action`` of chef 0 and chef 1 of every game
+      (``single_action_space`` is ``MultiDiscrete([6, 6])``, ``action_space`` its batch);
+    * observations: ``(num_envs, 2, 26, H, W)``, both chefs' lossless encodings (``encode``), ``obs_dtype``
+      (``uint8`` by default); the ``Box`` bounds are the true per-channel maxima (1, except 3 for the two onion
+      count channels and ``COOK_TIME`` for the cook-time channel);
+    * reward: the team's sparse reward (both chefs' delivery rewards summed), ``float32`` ``(num_envs,)``;
+    * ``info["sparse_reward_by_agent"]`` and ``info["shaped_reward_by_agent"]``: ``float32`` ``(num_envs, 2)``;
+    * ``terminated`` is always false; ``truncated`` is true on the step whose new state has
+      ``timestep == horizon``.
+
+    All games share one clock: every start state of a batch must have the same ``timestep`` (below the horizon),
+    so the whole batch truncates, and resets, together. The clock is kept on the host, so ``step`` never waits on
+    the device to decide truncation.
+
+    Autoreset (``metadata["autoreset_mode"] == AutoresetMode.NEXT_STEP``, like gymnasium's built-in vector envs):
+    the step that returns ``truncated`` keeps the final state (``env.state`` is the terminal state and the
+    returned observation is its encoding). The *next* ``step`` call ignores its actions (they are still
+    validated), resets every game to the start states and returns the start observations with zero rewards (and
+    zero ``*_reward_by_agent`` infos), ``terminated`` and ``truncated`` all false.
+
+    Start states: ``reset()`` without options uses the standard start state. ``reset(options={"states": [d, ...]})``
+    (overcooked_ai ``OvercookedState.to_dict()`` dicts, or ``OvercookedState`` objects, one per game) or
+    ``reset(options={"state": State})`` (a batched ``State``) use those states; they are remembered and every later
+    autoreset returns to them, until the next ``reset`` call (a plain ``reset()`` goes back to the standard start).
+    Invalid options raise ``ValueError`` naming the problem and leave the env (state, start states, RNG) unchanged.
+
+    ``array_backend="numpy"`` returns numpy arrays (zero-copy views of fresh CPU tensors where that is safe);
+    ``"torch"`` returns torch tensors on ``device`` (use it for CUDA and for training). With ``copy_obs=True`` the
+    observation is a new array every call; with ``copy_obs=False`` it is the env's own buffer (for
+    ``"numpy"`` on a non-CPU device, a persistent host buffer), which the next ``step``/``reset`` overwrites.
+
+    The simulator is deterministic: ``seed`` only seeds ``env.np_random`` (gymnasium's convention); nothing in the
+    game is random.
+
+``OvercookedEnv`` (a ``gymnasium.Env``)
+    One game in self-play: one agent picks both chefs' actions. Action ``MultiDiscrete([6, 6])``, observation
+    ``Box`` ``(2, 26, H, W)`` ``uint8`` (numpy), reward the team's sparse reward (a float), info with the two
+    ``(2,)`` reward-by-agent arrays, truncated at the horizon. ``reset(options={"state": d})`` starts from an
+    overcooked_ai state dict (or an ``OvercookedState``, or a one-game ``State``). It runs on a one-game
+    ``OvercookedVectorEnv``; stepping past the horizon without ``reset`` raises ``gymnasium.error.ResetNeeded``.
+
+Importing this module registers ``"batlab/Overcooked-v0"`` with gymnasium (``gymnasium.make`` builds an
+``OvercookedEnv``; ``gymnasium.make_vec(..., vectorization_mode="vector_entry_point")`` an ``OvercookedVectorEnv``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import fields
+from typing import Any, Mapping, Sequence
+
+import gymnasium
+import numpy as np
+import torch
+from gymnasium import spaces
+from gymnasium.error import ResetNeeded
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from core.sim.constants import COOK_TIME, IDLE_TICK, NUM_ACTIONS, NUM_CHEFS, ONIONS_PER_SOUP, Obj
+from core.sim.dynamics import step as sim_step
+from core.sim.encoding import CHANNEL, NUM_CHANNELS, encode
+from core.sim.interop import state_from_dicts, state_to_dicts
+from core.sim.layout import Layout, Terrain
+from core.sim.layouts import load_layout
+from core.sim.state import OBJ_DTYPE, Device, State, initial_state, layout_tensors
+
+ENV_ID = "batlab/Overcooked-v0"
+ARRAY_BACKENDS = ("numpy", "torch")
+RENDER_MODES = ["ansi"]
+
+# dtype each State field is stored in.
+_FIELD_DTYPES = {
+    "pos": torch.long,
+    "ori": torch.long,
+    "held": OBJ_DTYPE,
+    "objects": OBJ_DTYPE,
+    "pot_onions": OBJ_DTYPE,
+    "pot_tick": OBJ_DTYPE,
+    "timestep": torch.long,
+}
+
+
+# ---------------------------------------------------------------------------------------------------- helpers
+
+
+def _resolve_layout(layout: Layout | str) -> Layout:
+    if isinstance(layout, Layout):
+        return layout
+    if isinstance(layout, str):
+        return load_layout(layout)
+    raise ValueError(f"layout must be a Layout or a layout name, got {type(layout).__name__}")
+
+
+def _dtypes(obs_dtype: Any) -> tuple[torch.dtype, np.dtype]:
+    """The (torch, numpy) pair of an observation dtype given as either kind (or a numpy dtype string)."""
+    try:
+        if isinstance(obs_dtype, torch.dtype):
+            torch_dtype = obs_dtype
+            np_dtype = torch.empty(0, dtype=torch_dtype).numpy().dtype
+        else:
+            np_dtype = np.dtype(obs_dtype)
+            torch_dtype = torch.from_numpy(np.empty(0, dtype=np_dtype)).dtype
+    except (TypeError, RuntimeError) as exc:
+        raise ValueError(f"obs_dtype must be a numeric dtype with a numpy equivalent, got {obs_dtype!r}") from exc
+    if torch_dtype == torch.bool or torch_dtype.is_complex:
+        raise ValueError(f"obs_dtype must be an integer or float dtype, got {obs_dtype!r}")
+    return torch_dtype, np_dtype
+
+
+def observation_high(layout: Layout) -> np.ndarray:
+    """(2, 26, H, W) ``uint8`` upper bound of every observation entry (channels that are always 0 get 1)."""
+    high = np.ones((NUM_CHEFS, NUM_CHANNELS, layout.height, layout.width), dtype=np.uint8)
+    high[:, CHANNEL["onions_in_pot"]] = ONIONS_PER_SOUP
+    high[:, CHANNEL["onions_in_soup"]] = ONIONS_PER_SOUP
+    high[:, CHANNEL["soup_cook_time_remaining"]] = COOK_TIME
+    return high
+
+
+def single_observation_space(layout: Layout, dtype: np.dtype | type = np.uint8) -> spaces.Box:
+    """The ``Box`` of one game's observation, ``(2, 26, H, W)``."""
+    high = observation_high(layout).astype(dtype)
+    return spaces.Box(low=np.zeros_like(high), high=high, dtype=dtype)
+
+
+def single_action_space() -> spaces.MultiDiscrete:
+    return spaces.MultiDiscrete([NUM_ACTIONS] * NUM_CHEFS)
+
+
+def _check_state(layout: Layout, state: Any, num_envs: int, horizon: int, device: torch.device) -> State:
+    """A validated copy of ``state`` on ``device`` in the simulator's dtypes; ``ValueError`` naming the problem."""
+    if not isinstance(state, State):
+        raise ValueError(f"options['state'] must be a batched State, got {type(state).__name__}")
+    cells = layout.num_cells
+    shapes = {
+        "pos": (num_envs, NUM_CHEFS),
+        "ori": (num_envs, NUM_CHEFS),
+        "held": (num_envs, NUM_CHEFS),
+        "objects": (num_envs, cells),
+        "pot_onions": (num_envs, cells),
+        "pot_tick": (num_envs, cells),
+        "timestep": (num_envs,),
+    }
+    values: dict[str, torch.Tensor] = {}
+    for f in fields(State):
+        value = getattr(state, f.name)
+        if not isinstance(value, torch.Tensor):
+            raise ValueError(f"state.{f.name} must be a torch tensor, got {type(value).__name__}")
+        if tuple(value.shape) != shapes[f.name]:
+            raise ValueError(
+                f"state.{f.name} must have shape {shapes[f.name]} (num_envs={num_envs}, {cells} cells in layout "
+                f"{layout.name!r}), got {tuple(value.shape)}"
+            )
+        if value.dtype == torch.bool or value.is_floating_point() or value.is_complex():
+            raise ValueError(f"state.{f.name} must have an integer dtype, got {value.dtype}")
+        values[f.name] = value.to(device=device, dtype=torch.long)
+
+    tables = layout_tensors(layout, device)
+    pos, ori, held = values["pos"], values["ori"], values["held"]
+    objects, onions, tick, timestep = values["objects"], values["pot_onions"], values["pot_tick"], values["timestep"]
+
+    def fail(mask: torch.Tensor, message: str) -> None:
+        bad = mask.reshape(num_envs, -1).any(1)
+        if bool(bad.any()):
+            raise ValueError(f"state {int(bad.nonzero()[0, 0])}: {message}")
+
+    fail((pos < 0) | (pos >= cells), f"chef positions must be cells 0..{cells - 1}")
+    fail(tables.terrain[pos.clamp(0, cells - 1)] != int(Terrain.FLOOR), "a chef stands on a cell that is not floor")
+    fail(pos[:, 0] == pos[:, 1], "both chefs stand on the same cell")
+    fail((ori < 0) | (ori > 3), "orientations must be Direction values 0..3")
+    fail((held < int(Obj.EMPTY)) | (held > int(Obj.SOUP)), "held objects must be Obj values 0..3")
+    fail((objects < int(Obj.EMPTY)) | (objects > int(Obj.SOUP)), "counter objects must be Obj values 0..3")
+    fail((objects != int(Obj.EMPTY)) & ~tables.is_counter, "objects lie only on counters")
+    fail((onions < 0) | (onions > ONIONS_PER_SOUP), f"pot_onions must be 0..{ONIONS_PER_SOUP}")
+    fail((onions != 0) & ~tables.is_pot, "pot_onions must be 0 off pots")
+    fail((tick < IDLE_TICK) | (tick > COOK_TIME), f"pot_tick must be {IDLE_TICK}..{COOK_TIME}")
+    fail((onions == 0) & (tick != IDLE_TICK), f"pot_tick must be {IDLE_TICK} where there is no soup")
+    fail((tick >= 0) & (onions != ONIONS_PER_SOUP), "only 3-onion soups cook (old dynamics)")
+    _check_timesteps(timestep, horizon)
+    return State(**{name: values[name].to(_FIELD_DTYPES[name]).clone() for name in _FIELD_DTYPES})
+
+
+def _check_timesteps(timestep: torch.Tensor, horizon: int) -> int:
+    first = int(timestep[0])
+    if bool((timestep != first).any()):
+        raise ValueError(
+            "all start states of a batch must have the same timestep (the batch truncates and resets together), "
+            f"got timesteps {sorted(set(timestep.tolist()))}"
+        )
+    if not 0 <= first < horizon:
+        raise ValueError(f"the start timestep must be in 0..{horizon - 1} (horizon {horizon}), got {first}")
+    return first
+
+
+def _as_dict(item: Any) -> Any:
+    to_dict = getattr(item, "to_dict", None)  # an overcooked_ai OvercookedState
+    return to_dict() if callable(to_dict) and not isinstance(item, Mapping) else item
+
+
+def _fallback_text(layout: Layout, state: State, index: int) -> str:
+    """A bare picture of game ``index``: the terrain with the chefs as 1 and 2 (used without core.sim.render)."""
+    rows = [list(row) for row in layout.terrain]
+    game = state.index(index).to("cpu")
+    for chef in range(NUM_CHEFS):
+        x, y = layout.cell_at(int(game.pos[0, chef]))
+        rows[y][x] = str(chef + 1)
+    return "\n".join("".join(row) for row in rows) + f"\ntimestep {int(game.timestep[0])}\n"
+
+
+def _render_text(layout: Layout, state: State, index: int) -> str:
+    try:
+        from core.sim.render import render_text
+    except ImportError:
+        return _fallback_text(layout, state, index)
+    return render_text(layout, state, index)
+
+
+# ---------------------------------------------------------------------------------------------------- vector env
+
+
+class OvercookedVectorEnv(VectorEnv):
+    """``num_envs`` Overcooked games stepped together on ``device``; see the module docstring for the contract."""
+
+    metadata: dict[str, Any] = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": RENDER_MODES}
+
+    def __init__(
+        self,
+        layout: Layout | str = "coordination_ring",
+        num_envs: int = 1,
+        horizon: int = 400,
+        device: Device = "cpu",
+        *,
+        obs_dtype: torch.dtype | np.dtype | str = torch.uint8,
+        array_backend: str = "numpy",
+        copy_obs: bool = True,
+        validate_actions: bool = True,
+        render_mode: str | None = None,
+    ) -> None:
+        """
+        Args:
+            layout: a ``Layout`` or the name of a built-in layout.
+            num_envs: games in the batch.
+            horizon: steps per episode; ``truncated`` is set when the timestep reaches it.
+            device: torch device the games are simulated on.
+            obs_dtype: dtype of the observations (torch or numpy dtype); ``uint8`` is exact.
+            array_backend: ``"numpy"`` (numpy arrays) or ``"torch"`` (tensors on ``device``).
+            copy_obs: return a fresh observation every call (``True``) or the env's buffer, overwritten by the
+                next ``step``/``reset`` (``False``).
+            validate_actions: check action values are in 0..5. Shapes and dtypes are always checked; on CUDA the
+                value check of a tensor costs a device sync, so training loops may turn it off.
+            render_mode: ``None`` or ``"ansi"`` (``render()`` then returns one text picture per game).
+        """
+        self.layout = _resolve_layout(layout)
+        if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
+            raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
+        if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or horizon < 1:
+            raise ValueError(f"horizon must be a positive integer, got {horizon!r}")
+        if array_backend not in ARRAY_BACKENDS:
+            raise ValueError(f"array_backend must be one of {ARRAY_BACKENDS}, got {array_backend!r}")
+        if render_mode is not None and render_mode not in RENDER_MODES:
+            raise ValueError(f"render_mode must be None or one of {RENDER_MODES}, got {render_mode!r}")
+        self.num_envs = int(num_envs)
+        self.horizon = int(horizon)
+        self.device = torch.device(device)
+        self.array_backend = array_backend
+        self.copy_obs = bool(copy_obs)
+        self.validate_actions = bool(validate_actions)
+        self.render_mode = render_mode
+        self.obs_dtype, self._np_obs_dtype = _dtypes(obs_dtype)
+
+        self.single_observation_space = single_observation_space(self.layout, self._np_obs_dtype)
+        self.single_action_space = single_action_space()
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
+        self._observation_space: spaces.Space | None = None  # built on first use: it holds 4 obs-sized arrays
+
+        shape = (self.num_envs, NUM_CHEFS, NUM_CHANNELS, self.layout.height, self.layout.width)
+        self._obs = torch.empty(shape, dtype=self.obs_dtype, device=self.device)
+        self._host_obs: np.ndarray | None = None  # persistent host copy for numpy + non-CPU device + no copy
+        if array_backend == "numpy" and self.device.type != "cpu" and not self.copy_obs:
+            pinned = self.device.type == "cuda"
+            self._host_obs = torch.empty(shape, dtype=self.obs_dtype, pin_memory=pinned).numpy()
+
+        self._standard_start = initial_state(self.layout, self.num_envs, device=self.device)
+        self._start_state = self._standard_start
+        self._start_timestep = 0
+        self._state = self._standard_start
+        self._timestep = 0  # the batch's shared clock, on the host
+        self._needs_reset = True
+        self._autoreset_pending = False
+
+    # ------------------------------------------------------------------ properties
+
+    @property
+    def observation_space(self) -> spaces.Space:
+        """The batched observation ``Box`` ``(num_envs, 2, 26, H, W)`` (built lazily: it is large)."""
+        if self._observation_space is None:
+            self._observation_space = batch_space(self.single_observation_space, self.num_envs)
+        return self._observation_space
+
+    @observation_space.setter
+    def observation_space(self, space: spaces.Space) -> None:
+        self._observation_space = space
+
+    @property
+    def state(self) -> State:
+        """The current batch of states. The env never modifies it in place (each step makes new tensors);
+        do not modify it either."""
+        return self._state
+
+    @property
+    def timestep(self) -> int:
+        """The timestep every game of the batch is at."""
+        return self._timestep
+
+    @property
+    def uses_custom_start(self) -> bool:
+        """Whether resets (and autoresets) go to start states given in ``reset`` options."""
+        return self._start_state is not self._standard_start
+
+    def state_dicts(self) -> list[dict[str, Any]]:
+        """The current states as overcooked_ai ``OvercookedState.to_dict()`` dicts, one per game."""
+        return state_to_dicts(self.layout, self._state)
+
+    # ------------------------------------------------------------------ reset / step
+
+    def _start_from_options(self, options: Mapping[str, Any] | None) -> State:
+        if options is None:
+            return self._standard_start
+        if not isinstance(options, Mapping):
+            raise ValueError(f"options must be a dict, got {type(options).__name__}")
+        unknown = sorted(set(options) - {"state", "states"})
+        if unknown:
+            raise ValueError(f"unknown reset option(s) {unknown}; supported: 'state' (a State), 'states' (dicts)")
+        if "state" in options and "states" in options:
+            raise ValueError("pass either options['state'] (a State) or options['states'] (dicts), not both")
+        if "state" in options:
+            return _check_state(self.layout, options["state"], self.num_envs, self.horizon, self.device)
+        if "states" in options:
+            dicts = options["states"]
+            if isinstance(dicts, Mapping) or not isinstance(dicts, Sequence) or isinstance(dicts, str):
+                raise ValueError(
+                    f"options['states'] must be a list of {self.num_envs} overcooked_ai state dicts, "
+                    f"got {type(dicts).__name__}"
+                )
+            if len(dicts) != self.num_envs:
+                raise ValueError(
+                    f"options['states'] has {len(dicts)} state dicts but the env has num_envs={self.num_envs}"
+                )
+            try:
+                state = state_from_dicts(self.layout, [_as_dict(d) for d in dicts], device=self.device)
+            except ValueError as exc:
+                raise ValueError(f"options['states']: {exc}") from exc
+            except (TypeError, KeyError, AttributeError) as exc:
+                raise ValueError(f"options['states']: malformed state dict ({type(exc).__name__}: {exc})") from exc
+            _check_timesteps(state.timestep, self.horizon)
+            return state
+        return self._standard_start
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
+        """Reset every game; ``options`` as in the module docstring. Returns ``(obs, {})``."""
+        start = self._start_from_options(options)  # validates before anything changes
+        super().reset(seed=seed)
+        self._start_state = start
+        self._start_timestep = int(start.timestep[0]) if start is not self._standard_start else 0
+        self._restart()
+        return self._observation(), {}
+
+    def _restart(self) -> None:
+        self._state = self._start_state
+        self._timestep = self._start_timestep
+        self._needs_reset = False
+        self._autoreset_pending = False
+        encode(self.layout, self._state, horizon=self.horizon, out=self._obs)
+
+    def _actions(self, actions: Any) -> torch.Tensor:
+        expected = (self.num_envs, NUM_CHEFS)
+        if isinstance(actions, torch.Tensor):
+            if tuple(actions.shape) != expected:
+                raise ValueError(f"actions must have shape {expected} (num_envs, chefs), got {tuple(actions.shape)}")
+            if actions.dtype == torch.bool or actions.is_floating_point() or actions.is_complex():
+                raise ValueError(f"actions must be integers, got dtype {actions.dtype}")
+            if self.validate_actions and bool(((actions < 0) | (actions >= NUM_ACTIONS)).any()):
+                raise ValueError(
+                    f"actions must be in 0..{NUM_ACTIONS - 1}, got values {int(actions.min())}..{int(actions.max())}"
+                )
+            return actions.to(device=self.device, dtype=torch.long)
+        try:
+            array = np.asarray(actions)
+        except ValueError as exc:  # ragged nested lists
+            raise ValueError(f"actions must be a {expected} integer array: {exc}") from exc
+        if array.shape != expected:
+            raise ValueError(f"actions must have shape {expected} (num_envs, chefs), got {array.shape}")
+        if array.dtype.kind not in "iu":
+            raise ValueError(f"actions must be integers, got dtype {array.dtype}")
+        if self.validate_actions and ((array < 0) | (array >= NUM_ACTIONS)).any():
+            raise ValueError(f"actions must be in 0..{NUM_ACTIONS - 1}, got values {array.min()}..{array.max()}")
+        return torch.from_numpy(array.astype(np.int64)).to(self.device)
+
+    def step(self, actions: Any) -> tuple[Any, Any, Any, Any, dict[str, Any]]:
+        """Advance every game by one joint action ``(num_envs, 2)``; returns ``(obs, reward, terminated,
+        truncated, info)``. The call after a truncation is the autoreset step (actions ignored)."""
+        if self._needs_reset:
+            raise ResetNeeded("call reset() before step()")
+        actions_t = self._actions(actions)
+        if self._autoreset_pending:
+            self._restart()
+            sparse = torch.zeros(self.num_envs, NUM_CHEFS, dtype=torch.float32, device=self.device)
+            shaped = torch.zeros_like(sparse)
+            truncated = False
+        else:
+            self._state, sparse_i, shaped_i = sim_step(self.layout, self._state, actions_t)
+            self._timestep += 1
+            truncated = self._timestep >= self.horizon
+            self._autoreset_pending = truncated
+            encode(self.layout, self._state, horizon=self.horizon, out=self._obs)
+            sparse, shaped = sparse_i.to(torch.float32), shaped_i.to(torch.float32)
+        reward = sparse.sum(1)
+        terminated_t = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
+        truncated_t = torch.full((self.num_envs,), truncated, dtype=torch.bool, device=self.device)
+        info = {"sparse_reward_by_agent": self._out(sparse), "shaped_reward_by_agent": self._out(shaped)}
+        return self._observation(), self._out(reward), self._out(terminated_t), self._out(truncated_t), info
+
+    # ------------------------------------------------------------------ output conversion
+
+    def _out(self, tensor: torch.Tensor) -> Any:
+        """A freshly computed tensor in the chosen backend (numpy: a zero-copy view on CPU)."""
+        if self.array_backend == "torch":
+            return tensor
+        return tensor.numpy() if tensor.device.type == "cpu" else tensor.cpu().numpy()
+
+    def _observation(self) -> Any:
+        obs = self._obs
+        if self.array_backend == "torch":
+            return obs.clone() if self.copy_obs else obs
+        if obs.device.type == "cpu":
+            return obs.numpy().copy() if self.copy_obs else obs.numpy()
+        if self._host_obs is None:
+            return obs.cpu().numpy()
+        torch.from_numpy(self._host_obs).copy_(obs)
+        return self._host_obs
+
+    # ------------------------------------------------------------------ misc
+
+    def render(self) -> tuple[str, ...] | None:
+        """With ``render_mode="ansi"``, one text picture per game; otherwise ``None``."""
+        if self.render_mode != "ansi":
+            return None
+        return tuple(_render_text(self.layout, self._state, b) for b in range(self.num_envs))
+
+    def __repr__(self) -> str:
+        return (
+            f"OvercookedVectorEnv(layout={self.layout.name!r}, num_envs={self.num_envs}, horizon={self.horizon}, "
+            f"device={str(self.device)!r}, array_backend={self.array_backend!r})"
+        )
+
+
+# ---------------------------------------------------------------------------------------------------- single env
+
+
+class OvercookedEnv(gymnasium.Env):
+    """One Overcooked game in self-play (one agent controls both chefs); see the module docstring."""
+
+    metadata: dict[str, Any] = {"render_modes": RENDER_MODES, "render_fps": 4}
+
+    def __init__(self, layout: Layout | str = "coordination_ring", horizon: int = 400, render_mode: str | None = None):
+        if render_mode is not None and render_mode not in RENDER_MODES:
+            raise ValueError(f"render_mode must be None or one of {RENDER_MODES}, got {render_mode!r}")
+        self._vec = OvercookedVectorEnv(layout, 1, horizon, "cpu", array_backend="numpy", copy_obs=True)
+        self.layout = self._vec.layout
+        self.horizon = self._vec.horizon
+        self.render_mode = render_mode
+        self.observation_space = self._vec.single_observation_space
+        self.action_space = self._vec.single_action_space
+
+    @property
+    def state(self) -> State:
+        """The current game as a one-game batched ``State`` (read-only)."""
+        return self._vec.state
+
+    def state_dict(self) -> dict[str, Any]:
+        """The current game as an overcooked_ai state dict."""
+        return self._vec.state_dicts()[0]
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict]:
+        """Reset to the standard start, or to ``options["state"]`` (an overcooked_ai state dict, an
+        ``OvercookedState`` or a one-game ``State``)."""
+        vec_options = None
+        if options is not None:
+            if not isinstance(options, Mapping):
+                raise ValueError(f"options must be a dict, got {type(options).__name__}")
+            unknown = sorted(set(options) - {"state"})
+            if unknown:
+                raise ValueError(f"unknown reset option(s) {unknown}; supported: 'state'")
+            if "state" in options:
+                given = options["state"]
+                if isinstance(given, State):
+                    vec_options = {"state": given}
+                else:
+                    given = _as_dict(given)
+                    if not isinstance(given, Mapping):
+                        raise ValueError(
+                            f"options['state'] must be an overcooked_ai state dict, got {type(given).__name__}"
+                        )
+                    vec_options = {"states": [given]}
+        obs, _ = self._vec.reset(options=vec_options)  # validates before anything changes
+        super().reset(seed=seed)
+        return obs[0], {}
+
+    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        try:
+            array = np.asarray(action)
+        except ValueError as exc:
+            raise ValueError(f"action must be 2 integers (one per chef): {exc}") from exc
+        if array.shape != (NUM_CHEFS,) or array.dtype.kind not in "iu":
+            raise ValueError(f"action must be 2 integers (one per chef), got {array.dtype} shape {array.shape}")
+        if ((array < 0) | (array >= NUM_ACTIONS)).any():
+            raise ValueError(f"actions must be in 0..{NUM_ACTIONS - 1}, got {array.tolist()}")
+        if self._vec._needs_reset:
+            raise ResetNeeded("call reset() before step()")
+        if self._vec._autoreset_pending:
+            raise ResetNeeded(f"the episode reached the horizon ({self.horizon} steps); call reset()")
+        obs, reward, terminated, truncated, info = self._vec.step(array[None])
+        info = {key: value[0] for key, value in info.items()}
+        return obs[0], float(reward[0]), bool(terminated[0]), bool(truncated[0]), info
+
+    def render(self) -> str | None:
+        if self.render_mode != "ansi":
+            return None
+        return _render_text(self.layout, self._vec.state, 0)
+
+
+# ---------------------------------------------------------------------------------------------------- registration
+
+
+def _register() -> None:
+    if ENV_ID in gymnasium.registry:
+        return
+    gymnasium.register(
+        id=ENV_ID,
+        entry_point=f"{__name__}:OvercookedEnv",
+        vector_entry_point=f"{__name__}:OvercookedVectorEnv",
+        kwargs={"layout": "coordination_ring"},
+    )
+
+
+_register()
+
+__all__ = [
+    "ENV_ID",
+    "OvercookedEnv",
+    "OvercookedVectorEnv",
+    "observation_high",
+    "single_action_space",
+    "single_observation_space",
+]
