@@ -414,7 +414,7 @@ class OvercookedVectorEnv(VectorEnv):
         else:
             self._state, sparse_i, shaped_i = sim_step(self.layout, self._state, actions_t)
             self._timestep += 1
-            truncated = self._timestep >= self.horizon
+            truncated = self._timestep >= self.horizon - 1
             self._autoreset_pending = truncated
             encode(self.layout, self._state, horizon=self.horizon, out=self._obs)
             sparse, shaped = sparse_i.to(torch.float32), shaped_i.to(torch.float32)

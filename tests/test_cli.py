@@ -1,0 +1,79 @@
+"""Subprocess smoke tests of the ``batlab`` command line: each command runs, prints what it claims, and bad input
+exits with status 2 and a message naming the problem."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+COMMANDS = [[], ["layouts"], ["layouts", "list"], ["layouts", "show"], ["play"], ["bench"], ["bench", "sim"]]
+
+
+def batlab(*args: str, check: bool = True) -> subprocess.CompletedProcess:
+    result = subprocess.run(
+        [sys.executable, "-m", "app.cli", *args], capture_output=True, text=True, timeout=300
+    )
+    if check and result.returncode != 0:
+        raise AssertionError(f"batlab {' '.join(args)} failed ({result.returncode}):\n{result.stdout}\n{result.stderr}")
+    return result
+
+
+@pytest.mark.parametrize("command", COMMANDS, ids=lambda c: " ".join(c) or "root")
+def test_every_command_has_help(command: list[str]) -> None:
+    out = batlab(*command, "--help").stdout
+    assert "Usage" in out
+
+
+def test_layouts_list_json() -> None:
+    rows = json.loads(batlab("layouts", "list", "--json").stdout)
+    assert [r["name"] for r in rows if r["paper"]] == [
+        "coordination_ring", "cross", "double_rings", "double_counters", "matrix", "clear_divider",
+    ]
+
+
+def test_layouts_show_units() -> None:
+    out = batlab("layouts", "show", "coordination_ring", "--units").stdout
+    assert "feasible unit perturbations: 20" in out
+    assert '{"kind": "pot_onions", "x": 4, "y": 1, "count": 3}' in out
+
+
+def test_play_random_prints_frames() -> None:
+    out = batlab("play", "--layout", "cross", "--policy", "random", "--steps", "30", "--every", "10").stdout
+    assert out.count("--- step") == 3
+    assert "final team score after 30 steps" in out
+
+
+def test_play_with_perturbation_file(tmp_path) -> None:
+    path = tmp_path / "units.json"
+    path.write_text(json.dumps([{"kind": "onion", "x": 2, "y": 2}, {"kind": "pot_onions", "x": 3, "y": 0, "count": 3}]))
+    out = batlab("play", "--policy", "random", "--steps", "5", "--perturb", str(path)).stdout
+    assert "applied 2 unit perturbation(s)" in out
+    assert "P~20" in out
+
+
+def test_bad_input_exits_2_with_a_clear_message(tmp_path) -> None:
+    result = batlab("play", "--layout", "nowhere", check=False)
+    assert result.returncode == 2 and "unknown layout 'nowhere'" in result.stderr
+    path = tmp_path / "units.json"
+    path.write_text(json.dumps([{"kind": "onion", "x": 1, "y": 1}]))
+    result = batlab("play", "--policy", "random", "--perturb", str(path), check=False)
+    assert result.returncode == 2 and "is not a counter" in result.stderr
+    result = batlab("bench", "sim", "--layout", "nowhere", check=False)
+    assert result.returncode == 2 and "unknown layout" in result.stderr
+
+
+def test_bench_sim_json_reports_measurements(tmp_path) -> None:
+    output = tmp_path / "bench.json"
+    out = batlab(
+        "bench", "sim", "--json", "--seconds", "0.2", "--layout", "cramped_room", "--batch", "1", "--batch", "16",
+        "--output", str(output),
+    ).stdout
+    report = json.loads(out)
+    assert json.loads(output.read_text()) == report
+    ours = [m for m in report["measurements"] if m["implementation"] == "batlab"]
+    assert {m["batch"] for m in ours} == {1, 16}
+    assert all(m["steps_per_s"] > 0 and m["steps"] > 0 for m in report["measurements"])
+    assert report["machine"]["cores"] >= 1
