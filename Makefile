@@ -7,7 +7,6 @@ BIN := $(VENV)/bin
 
 $(BIN)/activate:
 	$(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install --quiet --upgrade pip
 
 install: $(BIN)/activate
 	$(BIN)/python -m pip install --quiet -e .

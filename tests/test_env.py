@@ -19,7 +19,7 @@ from core.sim.constants import COOK_TIME, NUM_ACTIONS
 from core.sim.encoding import encode
 from core.sim.env import ENV_ID, OvercookedEnv, OvercookedVectorEnv, observation_high
 from core.sim.layouts import LAYOUT_NAMES, load_layout
-from core.sim.state import State, initial_state
+from core.sim.state import initial_state
 from tests.reference import (
     normalise_state_dict,
     random_state_dict,

@@ -79,7 +79,7 @@ def _ring_dict():
             ),
             "only 3-onion soups cook",
         ),
-        (lambda d: d.update(timestep=-3), "timestep must be non-negative"),
+        (lambda d: d.update(timestep=-3), "timestep must be a non-negative integer"),
     ],
 )
 def test_bad_dicts_raise_value_error(edit, message) -> None:
@@ -120,3 +120,25 @@ def test_frame_json_is_serialisable_and_complete() -> None:
     assert frame["chefs"][0] == {"index": 0, "x": 2, "y": 1, "orientation": "north", "held": None}
     assert frame["counters"] == [{"x": 0, "y": 1, "object": "dish"}]
     assert [p["onions"] for p in frame["pots"]] == [0, 0]
+
+
+def test_step_rejects_out_of_range_actions() -> None:
+    ring = load_layout("coordination_ring")
+    state = initial_state(ring, 2)
+    for bad in (torch.tensor([[0, 6], [1, 1]]), torch.tensor([[-1, 0], [1, 1]])):
+        with pytest.raises(ValueError, match="actions must be integers in 0..5"):
+            step(ring, state, bad)
+    with pytest.raises(ValueError, match=r"actions must have shape \(2, 2\)"):
+        step(ring, state, torch.zeros(3, 2, dtype=torch.long))
+
+
+def test_numpy_integer_positions_are_accepted_and_none_timestep_refused() -> None:
+    import numpy as np
+
+    ring, d = _ring_dict()
+    d = copy.deepcopy(d)
+    d["players"][0]["position"] = (np.int64(2), np.int64(1))
+    assert state_from_dicts(ring, [d]).equal(initial_state(ring))
+    d["timestep"] = None
+    with pytest.raises(ValueError, match="timestep must be a non-negative integer"):
+        state_from_dicts(ring, [d])

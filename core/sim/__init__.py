@@ -12,6 +12,7 @@ from core.sim.constants import (
 )
 from core.sim.dynamics import step
 from core.sim.encoding import CHANNEL, CHANNEL_NAMES, NUM_CHANNELS, encode
+from core.sim.env import OvercookedEnv, OvercookedVectorEnv
 from core.sim.interop import state_from_dicts, state_to_dicts
 from core.sim.layout import Layout, Terrain
 from core.sim.layouts import LAYOUT_NAMES, PAPER_LAYOUTS, load_layout
@@ -32,6 +33,8 @@ __all__ = [
     "Direction",
     "Layout",
     "Obj",
+    "OvercookedEnv",
+    "OvercookedVectorEnv",
     "State",
     "Terrain",
     "encode",

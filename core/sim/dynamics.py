@@ -18,6 +18,7 @@ from core.sim.constants import (
     IDLE_TICK,
     ONIONS_PER_SOUP,
     PLACEMENT_IN_POT_REW,
+    NUM_ACTIONS,
     SOUP_PICKUP_REWARD,
     Action,
     Obj,
@@ -28,13 +29,17 @@ from core.sim.state import State, layout_tensors
 _EMPTY, _ONION, _DISH, _SOUP = int(Obj.EMPTY), int(Obj.ONION), int(Obj.DISH), int(Obj.SOUP)
 
 
-def step(layout: Layout, state: State, actions: torch.Tensor) -> tuple[State, torch.Tensor, torch.Tensor]:
+def step(
+    layout: Layout, state: State, actions: torch.Tensor, *, validate: bool = True
+) -> tuple[State, torch.Tensor, torch.Tensor]:
     """Advance every game in the batch by one joint action.
 
     Args:
         layout: the kitchen all games are played in.
         state: the current batch of states (not modified).
         actions: (B, 2) integer ``Action`` of each chef.
+        validate: check that every action is in 0..5 (on CUDA this waits for the device; trainers whose actions
+            come from a 6-way categorical may turn it off).
 
     Returns:
         ``(next_state, sparse_reward_by_agent, shaped_reward_by_agent)``, the rewards as (B, 2) int64.
@@ -43,6 +48,8 @@ def step(layout: Layout, state: State, actions: torch.Tensor) -> tuple[State, to
     actions = actions.to(device=state.device, dtype=torch.long)
     if actions.shape != (state.batch_size, 2):
         raise ValueError(f"actions must have shape ({state.batch_size}, 2), got {tuple(actions.shape)}")
+    if validate and bool(((actions < 0) | (actions >= NUM_ACTIONS)).any()):
+        raise ValueError(f"actions must be integers in 0..{NUM_ACTIONS - 1} (north, south, east, west, stay, interact)")
     pos, ori = state.pos, state.ori
     held = state.held.clone()
     objects = state.objects.clone()

@@ -114,6 +114,8 @@ def encode(
         out = torch.empty(shape, dtype=dtype, device=device)
     elif tuple(out.shape) != shape or not out.is_contiguous():
         raise ValueError(f"out must be a contiguous tensor of shape {shape}, got {tuple(out.shape)}")
+    elif out.device != device:
+        raise ValueError(f"out is on {out.device} but the state is on {device}")
     flat = out.view(batch, 2, NUM_CHANNELS * cells)
     flat.copy_(_template(layout, str(device), out.dtype).expand(batch, 2, -1))
     planes = out.view(batch, 2, NUM_CHANNELS, cells)

@@ -4,7 +4,8 @@ Both are thin shells around ``core.sim.dynamics.step`` and ``core.sim.encoding.e
 
 ``OvercookedVectorEnv`` (a ``gymnasium.vector.VectorEnv``)
     * actions: ``(num_envs, 2)`` integers, the ``Action`` of chef 0 and chef 1 of every game
-      (``single_action_space`` is ``MultiDiscrete([6, 6])``, ``action_space`` its batch);
+      (``single_action_space`` is ``MultiDiscrete([6, 6])``; ``action_space`` is gymnasium's ``batch_space`` of it,
+      an ``int64`` ``Box(0, 5, (num_envs, 2))``, as ``SyncVectorEnv`` would declare);
     * observations: ``(num_envs, 2, 26, H, W)``, both chefs' lossless encodings (``encode``), ``obs_dtype``
       (``uint8`` by default); the ``Box`` bounds are the true per-channel maxima (1, except 3 for the two onion
       count channels and ``COOK_TIME`` for the cook-time channel);
@@ -414,7 +415,7 @@ class OvercookedVectorEnv(VectorEnv):
         else:
             self._state, sparse_i, shaped_i = sim_step(self.layout, self._state, actions_t)
             self._timestep += 1
-            truncated = self._timestep >= self.horizon - 1
+            truncated = self._timestep >= self.horizon
             self._autoreset_pending = truncated
             encode(self.layout, self._state, horizon=self.horizon, out=self._obs)
             sparse, shaped = sparse_i.to(torch.float32), shaped_i.to(torch.float32)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numbers
 from typing import Any, Mapping, Sequence
 
 import torch
@@ -80,8 +81,12 @@ def state_to_dicts(layout: Layout, state: State) -> list[dict[str, Any]]:
     return out
 
 
+def _is_integer(value: Any) -> bool:
+    return isinstance(value, numbers.Integral) and not isinstance(value, bool)
+
+
 def _cell(value: Any, where: str, layout: Layout) -> tuple[int, int]:
-    if not isinstance(value, Sequence) or len(value) != 2 or not all(isinstance(v, int) for v in value):
+    if not isinstance(value, Sequence) or len(value) != 2 or not all(_is_integer(v) for v in value):
         raise ValueError(f"{where}: position must be a pair of integers, got {value!r}")
     cell = (int(value[0]), int(value[1]))
     if not layout.in_bounds(cell):
@@ -97,7 +102,10 @@ def _soup_fields(obj: Mapping[str, Any], where: str) -> tuple[int, int]:
     onions = len(names)
     if not 1 <= onions <= ONIONS_PER_SOUP:
         raise ValueError(f"{where}: a soup holds 1 to {ONIONS_PER_SOUP} onions, got {onions}")
-    tick = int(obj.get("cooking_tick", obj.get("_cooking_tick", IDLE_TICK)))
+    tick = obj.get("cooking_tick", obj.get("_cooking_tick", IDLE_TICK))
+    if not _is_integer(tick):
+        raise ValueError(f"{where}: cooking_tick must be an integer, got {tick!r}")
+    tick = int(tick)
     cook_time = obj.get("cook_time", -1)
     if tick >= 0 and cook_time not in (-1, None, COOK_TIME):
         raise ValueError(f"{where}: cook_time must be {COOK_TIME}, got {cook_time}")
@@ -141,6 +149,8 @@ def state_from_dicts(layout: Layout, dicts: Sequence[Mapping[str, Any]], *, devi
         if not isinstance(d, Mapping) or "players" not in d:
             raise ValueError(f"state {b}: expected an overcooked_ai state dict with 'players' and 'objects'")
         players = d["players"]
+        if not isinstance(players, Sequence) or not all(isinstance(p, Mapping) for p in players):
+            raise ValueError(f"state {b}: 'players' must be a list of player dicts")
         if len(players) != 2:
             raise ValueError(f"state {b}: exactly 2 players are supported, got {len(players)}")
         for chef, player in enumerate(players):
@@ -157,6 +167,8 @@ def state_from_dicts(layout: Layout, dicts: Sequence[Mapping[str, Any]], *, devi
                 held[b, chef] = _loose_object(player["held_object"], f"{where}, held object")
         if pos[b, 0] == pos[b, 1]:
             raise ValueError(f"state {b}: both players stand on {layout.cell_at(int(pos[b, 0]))}")
+        if not isinstance(d.get("objects", []), Sequence):
+            raise ValueError(f"state {b}: 'objects' must be a list of object dicts")
         for k, obj in enumerate(d.get("objects", [])):
             where = f"state {b}, object {k}"
             if not isinstance(obj, Mapping):
@@ -177,7 +189,8 @@ def state_from_dicts(layout: Layout, dicts: Sequence[Mapping[str, Any]], *, devi
                 objects[b, index] = _loose_object(obj, where)
             else:
                 raise ValueError(f"{where}: objects lie on counters or in pots, {cell} is neither")
-        timestep[b] = int(d.get("timestep", 0))
-        if timestep[b] < 0:
-            raise ValueError(f"state {b}: timestep must be non-negative, got {int(timestep[b])}")
+        t = d.get("timestep", 0)
+        if not _is_integer(t) or t < 0:
+            raise ValueError(f"state {b}: timestep must be a non-negative integer, got {t!r}")
+        timestep[b] = int(t)
     return State(pos, ori, held, objects, pot_onions, pot_tick, timestep).to(device)
