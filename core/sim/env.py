@@ -51,7 +51,6 @@ Importing this module registers ``"batlab/Overcooked-v0"`` with gymnasium (``gym
 
 from __future__ import annotations
 
-from dataclasses import fields
 from typing import Any, Mapping, Sequence
 
 import gymnasium
@@ -62,29 +61,18 @@ from gymnasium.error import ResetNeeded
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from core.sim.constants import COOK_TIME, IDLE_TICK, NUM_ACTIONS, NUM_CHEFS, ONIONS_PER_SOUP, Obj
+from core.sim.constants import COOK_TIME, NUM_ACTIONS, NUM_CHEFS, ONIONS_PER_SOUP
 from core.sim.dynamics import step as sim_step
 from core.sim.encoding import CHANNEL, NUM_CHANNELS, encode
 from core.sim.interop import state_from_dicts, state_to_dicts
-from core.sim.layout import Layout, Terrain
+from core.sim.layout import Layout
 from core.sim.layouts import load_layout
-from core.sim.state import OBJ_DTYPE, Device, State, initial_state, layout_tensors
+from core.sim.render import render_text
+from core.sim.state import Device, State, initial_state, validated_state
 
 ENV_ID = "batlab/Overcooked-v0"
 ARRAY_BACKENDS = ("numpy", "torch")
 RENDER_MODES = ["ansi"]
-
-# dtype each State field is stored in.
-_FIELD_DTYPES = {
-    "pos": torch.long,
-    "ori": torch.long,
-    "held": OBJ_DTYPE,
-    "objects": OBJ_DTYPE,
-    "pot_onions": OBJ_DTYPE,
-    "pot_tick": OBJ_DTYPE,
-    "timestep": torch.long,
-}
-
 
 # ---------------------------------------------------------------------------------------------------- helpers
 
@@ -133,56 +121,12 @@ def single_action_space() -> spaces.MultiDiscrete:
 
 
 def _check_state(layout: Layout, state: Any, num_envs: int, horizon: int, device: torch.device) -> State:
-    """A validated copy of ``state`` on ``device`` in the simulator's dtypes; ``ValueError`` naming the problem."""
+    """A validated copy of ``state`` on ``device``, with one shared timestep below the horizon."""
     if not isinstance(state, State):
         raise ValueError(f"options['state'] must be a batched State, got {type(state).__name__}")
-    cells = layout.num_cells
-    shapes = {
-        "pos": (num_envs, NUM_CHEFS),
-        "ori": (num_envs, NUM_CHEFS),
-        "held": (num_envs, NUM_CHEFS),
-        "objects": (num_envs, cells),
-        "pot_onions": (num_envs, cells),
-        "pot_tick": (num_envs, cells),
-        "timestep": (num_envs,),
-    }
-    values: dict[str, torch.Tensor] = {}
-    for f in fields(State):
-        value = getattr(state, f.name)
-        if not isinstance(value, torch.Tensor):
-            raise ValueError(f"state.{f.name} must be a torch tensor, got {type(value).__name__}")
-        if tuple(value.shape) != shapes[f.name]:
-            raise ValueError(
-                f"state.{f.name} must have shape {shapes[f.name]} (num_envs={num_envs}, {cells} cells in layout "
-                f"{layout.name!r}), got {tuple(value.shape)}"
-            )
-        if value.dtype == torch.bool or value.is_floating_point() or value.is_complex():
-            raise ValueError(f"state.{f.name} must have an integer dtype, got {value.dtype}")
-        values[f.name] = value.to(device=device, dtype=torch.long)
-
-    tables = layout_tensors(layout, device)
-    pos, ori, held = values["pos"], values["ori"], values["held"]
-    objects, onions, tick, timestep = values["objects"], values["pot_onions"], values["pot_tick"], values["timestep"]
-
-    def fail(mask: torch.Tensor, message: str) -> None:
-        bad = mask.reshape(num_envs, -1).any(1)
-        if bool(bad.any()):
-            raise ValueError(f"state {int(bad.nonzero()[0, 0])}: {message}")
-
-    fail((pos < 0) | (pos >= cells), f"chef positions must be cells 0..{cells - 1}")
-    fail(tables.terrain[pos.clamp(0, cells - 1)] != int(Terrain.FLOOR), "a chef stands on a cell that is not floor")
-    fail(pos[:, 0] == pos[:, 1], "both chefs stand on the same cell")
-    fail((ori < 0) | (ori > 3), "orientations must be Direction values 0..3")
-    fail((held < int(Obj.EMPTY)) | (held > int(Obj.SOUP)), "held objects must be Obj values 0..3")
-    fail((objects < int(Obj.EMPTY)) | (objects > int(Obj.SOUP)), "counter objects must be Obj values 0..3")
-    fail((objects != int(Obj.EMPTY)) & ~tables.is_counter, "objects lie only on counters")
-    fail((onions < 0) | (onions > ONIONS_PER_SOUP), f"pot_onions must be 0..{ONIONS_PER_SOUP}")
-    fail((onions != 0) & ~tables.is_pot, "pot_onions must be 0 off pots")
-    fail((tick < IDLE_TICK) | (tick > COOK_TIME), f"pot_tick must be {IDLE_TICK}..{COOK_TIME}")
-    fail((onions == 0) & (tick != IDLE_TICK), f"pot_tick must be {IDLE_TICK} where there is no soup")
-    fail((tick >= 0) & (onions != ONIONS_PER_SOUP), "only 3-onion soups cook (old dynamics)")
-    _check_timesteps(timestep, horizon)
-    return State(**{name: values[name].to(_FIELD_DTYPES[name]).clone() for name in _FIELD_DTYPES})
+    checked = validated_state(layout, state, batch_size=num_envs, device=device)
+    _check_timesteps(checked.timestep, horizon)
+    return checked
 
 
 def _check_timesteps(timestep: torch.Tensor, horizon: int) -> int:
@@ -200,24 +144,6 @@ def _check_timesteps(timestep: torch.Tensor, horizon: int) -> int:
 def _as_dict(item: Any) -> Any:
     to_dict = getattr(item, "to_dict", None)  # an overcooked_ai OvercookedState
     return to_dict() if callable(to_dict) and not isinstance(item, Mapping) else item
-
-
-def _fallback_text(layout: Layout, state: State, index: int) -> str:
-    """A bare picture of game ``index``: the terrain with the chefs as 1 and 2 (used without core.sim.render)."""
-    rows = [list(row) for row in layout.terrain]
-    game = state.index(index).to("cpu")
-    for chef in range(NUM_CHEFS):
-        x, y = layout.cell_at(int(game.pos[0, chef]))
-        rows[y][x] = str(chef + 1)
-    return "\n".join("".join(row) for row in rows) + f"\ntimestep {int(game.timestep[0])}\n"
-
-
-def _render_text(layout: Layout, state: State, index: int) -> str:
-    try:
-        from core.sim.render import render_text
-    except ImportError:
-        return _fallback_text(layout, state, index)
-    return render_text(layout, state, index)
 
 
 # ---------------------------------------------------------------------------------------------------- vector env
@@ -450,7 +376,7 @@ class OvercookedVectorEnv(VectorEnv):
         """With ``render_mode="ansi"``, one text picture per game; otherwise ``None``."""
         if self.render_mode != "ansi":
             return None
-        return tuple(_render_text(self.layout, self._state, b) for b in range(self.num_envs))
+        return tuple(render_text(self.layout, self._state, b) for b in range(self.num_envs))
 
     def __repr__(self) -> str:
         return (
@@ -531,7 +457,7 @@ class OvercookedEnv(gymnasium.Env):
     def render(self) -> str | None:
         if self.render_mode != "ansi":
             return None
-        return _render_text(self.layout, self._vec.state, 0)
+        return render_text(self.layout, self._vec.state, 0)
 
 
 # ---------------------------------------------------------------------------------------------------- registration

@@ -8,7 +8,16 @@ from typing import Sequence
 
 import torch
 
-from core.sim.constants import DIRECTION_DELTAS, IDLE_TICK, NUM_ACTIONS, Direction, Obj
+from core.sim.constants import (
+    COOK_TIME,
+    DIRECTION_DELTAS,
+    IDLE_TICK,
+    NUM_ACTIONS,
+    NUM_CHEFS,
+    ONIONS_PER_SOUP,
+    Direction,
+    Obj,
+)
 from core.sim.layout import TERRAIN_BY_SYMBOL, Layout, Terrain
 
 Device = torch.device | str
@@ -155,4 +164,69 @@ def initial_state(layout: Layout, batch_size: int = 1, *, device: Device = "cpu"
     )
 
 
-__all__ = ["OBJ_DTYPE", "LayoutTensors", "State", "initial_state", "layout_tensors"]
+__all__ = ["OBJ_DTYPE", "LayoutTensors", "State", "initial_state", "layout_tensors", "validated_state"]
+
+
+_FIELD_DTYPES = {
+    "pos": torch.long,
+    "ori": torch.long,
+    "held": OBJ_DTYPE,
+    "objects": OBJ_DTYPE,
+    "pot_onions": OBJ_DTYPE,
+    "pot_tick": OBJ_DTYPE,
+    "timestep": torch.long,
+}
+
+
+def validated_state(layout: Layout, state: State, *, batch_size: int | None = None, device: Device | None = None) -> State:
+    """A copy of ``state`` in the simulator's dtypes on ``device``, after checking that every game is a legal
+    old-dynamics state of ``layout``; ``ValueError`` naming the first bad game and field otherwise."""
+    num_envs = state.batch_size if batch_size is None else batch_size
+    device = state.device if device is None else torch.device(device)
+    cells = layout.num_cells
+    shapes = {
+        "pos": (num_envs, NUM_CHEFS),
+        "ori": (num_envs, NUM_CHEFS),
+        "held": (num_envs, NUM_CHEFS),
+        "objects": (num_envs, cells),
+        "pot_onions": (num_envs, cells),
+        "pot_tick": (num_envs, cells),
+        "timestep": (num_envs,),
+    }
+    values: dict[str, torch.Tensor] = {}
+    for f in fields(State):
+        value = getattr(state, f.name)
+        if not isinstance(value, torch.Tensor):
+            raise ValueError(f"state.{f.name} must be a torch tensor, got {type(value).__name__}")
+        if tuple(value.shape) != shapes[f.name]:
+            raise ValueError(
+                f"state.{f.name} must have shape {shapes[f.name]} ({num_envs} games, {cells} cells in layout "
+                f"{layout.name!r}), got {tuple(value.shape)}"
+            )
+        if value.dtype == torch.bool or value.is_floating_point() or value.is_complex():
+            raise ValueError(f"state.{f.name} must have an integer dtype, got {value.dtype}")
+        values[f.name] = value.to(device=device, dtype=torch.long)
+
+    tables = layout_tensors(layout, device)
+    pos, ori, held = values["pos"], values["ori"], values["held"]
+    objects, onions, tick, timestep = values["objects"], values["pot_onions"], values["pot_tick"], values["timestep"]
+
+    def fail(mask: torch.Tensor, message: str) -> None:
+        bad = mask.reshape(num_envs, -1).any(1)
+        if bool(bad.any()):
+            raise ValueError(f"state {int(bad.nonzero()[0, 0])}: {message}")
+
+    fail((pos < 0) | (pos >= cells), f"chef positions must be cells 0..{cells - 1}")
+    fail(tables.terrain[pos.clamp(0, cells - 1)] != int(Terrain.FLOOR), "a chef stands on a cell that is not floor")
+    fail(pos[:, 0] == pos[:, 1], "both chefs stand on the same cell")
+    fail((ori < 0) | (ori > 3), "orientations must be Direction values 0..3")
+    fail((held < int(Obj.EMPTY)) | (held > int(Obj.SOUP)), "held objects must be Obj values 0..3")
+    fail((objects < int(Obj.EMPTY)) | (objects > int(Obj.SOUP)), "counter objects must be Obj values 0..3")
+    fail((objects != int(Obj.EMPTY)) & ~tables.is_counter, "objects lie only on counters")
+    fail((onions < 0) | (onions > ONIONS_PER_SOUP), f"pot_onions must be 0..{ONIONS_PER_SOUP}")
+    fail((onions != 0) & ~tables.is_pot, "pot_onions must be 0 off pots")
+    fail((tick < IDLE_TICK) | (tick > COOK_TIME), f"pot_tick must be {IDLE_TICK}..{COOK_TIME}")
+    fail((onions == 0) & (tick != IDLE_TICK), f"pot_tick must be {IDLE_TICK} where there is no soup")
+    fail((tick >= 0) & (onions != ONIONS_PER_SOUP), "only 3-onion soups cook (old dynamics)")
+    fail(timestep < 0, "timestep must be non-negative")
+    return State(**{name: values[name].to(_FIELD_DTYPES[name]).clone() for name in _FIELD_DTYPES})
