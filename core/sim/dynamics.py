@@ -58,36 +58,41 @@ def step(
 
     # overcooked_ai's get_pot_states() is evaluated once, before the chefs interact: count the ready, cooking and
     # partially filled (1-2 idle onions) pots; an idle 3-onion pot does not count.
-    has_soup = pot_onions > 0
-    idle = pot_tick < 0
-    non_empty_pots = torch.count_nonzero(has_soup & (~idle | (pot_onions < ONIONS_PER_SOUP)), dim=1)
+    # (Pot-wide rules read only the pot columns: whole-grid ops dominate the cost of large batches.)
+    onions_by_pot = pot_onions.index_select(1, tables.pot_cells)
+    ticks_by_pot = pot_tick.index_select(1, tables.pot_cells)
+    non_empty_pots = torch.count_nonzero(
+        (onions_by_pot > 0) & ((ticks_by_pot >= 0) | (onions_by_pot < ONIONS_PER_SOUP)), dim=1
+    )
     # Dishes on counters, kept up to date as the chefs interact (cheaper than re-scanning every counter).
     counter_dishes = torch.count_nonzero(objects == _DISH, dim=1)
 
-    # Chefs do not move while interactions resolve, so both chefs' targets can be looked up at once.
+    # Chefs do not move while interactions resolve, so both chefs' targets (and what kind of cell each faces) can
+    # be looked up at once; only the objects and pots they act on must be read chef by chef.
     interact = actions == int(Action.INTERACT)
-    targets = tables.facing[pos * 4 + ori]
-    terrains = tables.terrain[targets]
-    rewards = []
+    targets = tables.facing.index_select(0, (pos * 4 + ori).view(-1)).view(-1, 2)
+    terrains = tables.terrain.index_select(0, targets.view(-1)).view(-1, 2)
+    at_counter = interact & (terrains == int(Terrain.COUNTER))
+    at_onion_dispenser = interact & (terrains == int(Terrain.ONION_DISPENSER))
+    at_dish_dispenser = interact & (terrains == int(Terrain.DISH_DISPENSER))
+    at_pot = interact & (terrains == int(Terrain.POT))
+    at_serving = interact & (terrains == int(Terrain.SERVING))
+    potted, useful_dishes, soups_taken, delivered = [], [], [], []
     for chef in range(2):
         target_col = targets[:, chef : chef + 1]
-        terrain = terrains[:, chef]
         hand = held[:, chef].clone()  # a copy: held[:, chef] is overwritten below
         on_counter = objects.gather(1, target_col).squeeze(1)
         onions = pot_onions.gather(1, target_col).squeeze(1)
         tick = pot_tick.gather(1, target_col).squeeze(1)
         empty_hand = hand == _EMPTY
-        act = interact[:, chef]
 
-        at_counter = act & (terrain == int(Terrain.COUNTER))
-        drop = at_counter & ~empty_hand & (on_counter == _EMPTY)
-        pick_up = at_counter & empty_hand & (on_counter != _EMPTY)
-        take_onion = act & empty_hand & (terrain == int(Terrain.ONION_DISPENSER))
-        take_dish = act & empty_hand & (terrain == int(Terrain.DISH_DISPENSER))
-        at_pot = act & (terrain == int(Terrain.POT))
-        take_soup = at_pot & (hand == _DISH) & (tick >= COOK_TIME)
-        add_onion = at_pot & (hand == _ONION) & (tick < 0) & (onions < ONIONS_PER_SOUP)
-        deliver = act & (terrain == int(Terrain.SERVING)) & (hand == _SOUP)
+        drop = at_counter[:, chef] & ~empty_hand & (on_counter == _EMPTY)
+        pick_up = at_counter[:, chef] & empty_hand & (on_counter != _EMPTY)
+        take_onion = at_onion_dispenser[:, chef] & empty_hand
+        take_dish = at_dish_dispenser[:, chef] & empty_hand
+        take_soup = at_pot[:, chef] & (hand == _DISH) & (tick >= COOK_TIME)
+        add_onion = at_pot[:, chef] & (hand == _ONION) & (tick < 0) & (onions < ONIONS_PER_SOUP)
+        deliver = at_serving[:, chef] & (hand == _SOUP)
 
         # is_dish_pickup_useful: no dish on any counter now, and fewer dishes in hands now than non-empty pots.
         dish_useful = (counter_dishes == 0) & (torch.count_nonzero(held == _DISH, dim=1) < non_empty_pots)
@@ -98,33 +103,38 @@ def step(
         new_hand = torch.where(take_dish, _DISH, new_hand)
         held[:, chef] = torch.where(take_soup, _SOUP, new_hand)
 
-        counter_dishes = counter_dishes + (drop & (hand == _DISH)).long() - (pick_up & (on_counter == _DISH)).long()
+        if chef == 0:  # chef 1's dish rule sees the counters as chef 0 left them
+            counter_dishes = counter_dishes + (drop & (hand == _DISH)).long() - (pick_up & (on_counter == _DISH)).long()
         new_counter = torch.where(drop, hand, torch.where(pick_up, _EMPTY, on_counter))
         objects.scatter_(1, target_col, new_counter.unsqueeze(1))
         new_onions = torch.where(take_soup, 0, onions + add_onion.to(onions.dtype))
         pot_onions.scatter_(1, target_col, new_onions.unsqueeze(1))
         pot_tick.scatter_(1, target_col, torch.where(take_soup, IDLE_TICK, tick).unsqueeze(1))
 
-        rewards.append(deliver.long() * DELIVERY_REWARD)
-        rewards.append(
-            add_onion.long() * PLACEMENT_IN_POT_REW
-            + (take_dish & dish_useful).long() * DISH_PICKUP_REWARD
-            + take_soup.long() * SOUP_PICKUP_REWARD
-        )
-    sparse = torch.stack(rewards[0::2], dim=1)
-    shaped = torch.stack(rewards[1::2], dim=1)
+        potted.append(add_onion)
+        useful_dishes.append(take_dish & dish_useful)
+        soups_taken.append(take_soup)
+        delivered.append(deliver)
+    sparse = torch.stack(delivered, dim=1).long() * DELIVERY_REWARD
+    shaped = (
+        torch.stack(potted, dim=1).long() * PLACEMENT_IN_POT_REW
+        + torch.stack(useful_dishes, dim=1).long() * DISH_PICKUP_REWARD
+        + torch.stack(soups_taken, dim=1).long() * SOUP_PICKUP_REWARD
+    )
 
     # Movement with overcooked_ai's collision rule.
-    moved = tables.move[pos, actions]
+    moved = tables.move.view(-1).index_select(0, (pos * NUM_ACTIONS + actions).view(-1)).view(-1, 2)
     collide = (moved[:, 0] == moved[:, 1]) | ((moved[:, 0] == pos[:, 1]) & (moved[:, 1] == pos[:, 0]))
     new_pos = torch.where(collide.unsqueeze(1), pos, moved)
     new_ori = torch.where(actions < int(Action.STAY), actions, ori)
 
     # Environment effects: an idle pot with 3 onions begins cooking (tick 0), then every cooking soup ticks.
-    idle = pot_tick < 0
-    begin = idle & (pot_onions == ONIONS_PER_SOUP)
-    cooking = (begin | ~idle) & (pot_tick < COOK_TIME)
-    pot_tick = torch.where(begin, 0, pot_tick) + cooking.to(pot_tick.dtype)
+    onions_by_pot = pot_onions.index_select(1, tables.pot_cells)
+    ticks_by_pot = pot_tick.index_select(1, tables.pot_cells)
+    idle = ticks_by_pot < 0
+    begin = idle & (onions_by_pot == ONIONS_PER_SOUP)
+    cooking = (begin | ~idle) & (ticks_by_pot < COOK_TIME)
+    pot_tick.index_copy_(1, tables.pot_cells, torch.where(begin, 0, ticks_by_pot) + cooking.to(pot_tick.dtype))
 
     next_state = State(
         pos=new_pos,

@@ -108,6 +108,8 @@ class LayoutTensors:
     """(6, cells) the terrain channels 10-15 of the lossless encoding."""
     is_counter: torch.Tensor
     is_pot: torch.Tensor
+    pot_cells: torch.Tensor
+    """(pots,) flat cell index of every pot, so pot-wide rules touch only pot columns."""
 
 
 @lru_cache(maxsize=64)
@@ -139,6 +141,7 @@ def _layout_tensors(layout: Layout, device: str) -> LayoutTensors:
         static_channels=static.to(device),
         is_counter=(terrain_t == Terrain.COUNTER).to(device),
         is_pot=(terrain_t == Terrain.POT).to(device),
+        pot_cells=torch.tensor([layout.cell_index(c) for c in layout.pots], dtype=torch.long).to(device),
     )
 
 
