@@ -77,3 +77,10 @@ def test_bench_sim_json_reports_measurements(tmp_path) -> None:
     assert {m["batch"] for m in ours} == {1, 16}
     assert all(m["steps_per_s"] > 0 and m["steps"] > 0 for m in report["measurements"])
     assert report["machine"]["cores"] >= 1
+
+
+def test_play_scripted_delivers_soups() -> None:
+    """The README's main job: the scripted pair scores on coordination_ring within 200 steps."""
+    out = batlab("play", "--layout", "coordination_ring", "--policy", "scripted", "--steps", "200", "--every", "100").stdout
+    final = [line for line in out.splitlines() if line.startswith("final team score")][0]
+    assert int(final.rsplit(":", 1)[1]) >= 40

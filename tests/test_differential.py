@@ -1,7 +1,9 @@
 """Differential tests: batlab's batched simulator against the reference overcooked_ai (overcooked==0.2.1).
 
 Every step compares each game's full state dict, both chefs' sparse and shaped rewards and both chefs' lossless
-encodings, from standard, randomly perturbed and random mid-game start states, on all ten layouts.
+encodings, from standard, randomly perturbed and random mid-game start states, on all ten layouts. Half the games
+play random joint actions; the other half follow the scripted pair with random actions mixed in, so that soups are
+cooked, picked up and delivered on every layout.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ from core.sim.encoding import encode
 from core.sim.interop import state_from_dicts, state_to_dicts
 from core.sim.layouts import LAYOUT_NAMES, load_layout
 from core.sim.perturb import apply_perturbations, enumerate_unit_perturbations
+from core.sim.scripted import ScriptedPair
 from core.sim.state import initial_state
 from tests.reference import (
     normalise_state_dict,
@@ -34,6 +37,8 @@ HORIZON = 400
 GAMES = 16  # 4 standard, 6 perturbed, 6 random mid-game starts
 STEPS = 640  # 16 x 640 = 10,240 compared steps per layout
 ACTION_WEIGHTS = [1, 1, 1, 1, 1, 2]  # interact twice as often, to exercise more interactions
+SCRIPTED_GAMES = slice(8, 16)  # these games follow the scripted pair (with random actions) so soups get delivered
+SCRIPTED_EPSILON = 0.2
 
 
 def random_perturbed_dict(layout, rng: random.Random) -> dict:
@@ -82,9 +87,11 @@ def test_random_play_matches_reference(name: str) -> None:
     reference_states = [OvercookedState.from_dict(d) for d in dicts]
     ours = state_from_dicts(layout, dicts)
     assert_same(layout, mdp, ours, reference_states, "the start")
+    scripted = ScriptedPair(layout, epsilon=SCRIPTED_EPSILON, seed=0)
     delivered = shaped_events = 0
     for t in range(STEPS):
         actions = [rng.choices(range(6), weights=ACTION_WEIGHTS, k=2) for _ in range(GAMES)]
+        actions[SCRIPTED_GAMES] = scripted.act(ours.index(SCRIPTED_GAMES)).tolist()
         ours, sparse, shaped = step(layout, ours, torch.tensor(actions))
         for game in range(GAMES):
             joint = [reference_action(a) for a in actions[game]]

@@ -29,6 +29,11 @@ from core.sim.state import State, layout_tensors
 _EMPTY, _ONION, _DISH, _SOUP = int(Obj.EMPTY), int(Obj.ONION), int(Obj.DISH), int(Obj.SOUP)
 
 
+def _count(mask: torch.Tensor) -> torch.Tensor:
+    """Row-wise number of true entries (int32); summing an int8 view is the fastest reduction on CPU here."""
+    return mask.view(torch.int8).sum(1, dtype=torch.int32)
+
+
 def step(
     layout: Layout, state: State, actions: torch.Tensor, *, validate: bool = True
 ) -> tuple[State, torch.Tensor, torch.Tensor]:
@@ -61,11 +66,9 @@ def step(
     # (Pot-wide rules read only the pot columns: whole-grid ops dominate the cost of large batches.)
     onions_by_pot = pot_onions.index_select(1, tables.pot_cells)
     ticks_by_pot = pot_tick.index_select(1, tables.pot_cells)
-    non_empty_pots = torch.count_nonzero(
-        (onions_by_pot > 0) & ((ticks_by_pot >= 0) | (onions_by_pot < ONIONS_PER_SOUP)), dim=1
-    )
+    non_empty_pots = _count(onions_by_pot.gt(0) & (ticks_by_pot.ge(0) | onions_by_pot.lt(ONIONS_PER_SOUP)))
     # Dishes on counters, kept up to date as the chefs interact (cheaper than re-scanning every counter).
-    counter_dishes = torch.count_nonzero(objects == _DISH, dim=1)
+    counter_dishes = _count(objects == _DISH)
 
     # Chefs do not move while interactions resolve, so both chefs' targets (and what kind of cell each faces) can
     # be looked up at once; only the objects and pots they act on must be read chef by chef.
@@ -95,7 +98,7 @@ def step(
         deliver = at_serving[:, chef] & (hand == _SOUP)
 
         # is_dish_pickup_useful: no dish on any counter now, and fewer dishes in hands now than non-empty pots.
-        dish_useful = (counter_dishes == 0) & (torch.count_nonzero(held == _DISH, dim=1) < non_empty_pots)
+        dish_useful = (counter_dishes == 0) & (_count(held == _DISH) < non_empty_pots)
 
         new_hand = torch.where(drop | add_onion | deliver, _EMPTY, hand)
         new_hand = torch.where(pick_up, on_counter, new_hand)
@@ -104,7 +107,7 @@ def step(
         held[:, chef] = torch.where(take_soup, _SOUP, new_hand)
 
         if chef == 0:  # chef 1's dish rule sees the counters as chef 0 left them
-            counter_dishes = counter_dishes + (drop & (hand == _DISH)).long() - (pick_up & (on_counter == _DISH)).long()
+            counter_dishes = counter_dishes + (drop & (hand == _DISH)).int() - (pick_up & (on_counter == _DISH)).int()
         new_counter = torch.where(drop, hand, torch.where(pick_up, _EMPTY, on_counter))
         objects.scatter_(1, target_col, new_counter.unsqueeze(1))
         new_onions = torch.where(take_soup, 0, onions + add_onion.to(onions.dtype))

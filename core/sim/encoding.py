@@ -93,6 +93,24 @@ def _template(layout: Layout, device: str, dtype: torch.dtype) -> torch.Tensor:
     return template.view(1, 1, -1)
 
 
+@lru_cache(maxsize=128)
+def _player_offsets(layout: Layout, device: str) -> tuple[torch.Tensor, torch.Tensor]:
+    """Where each chef's four ones go inside a game's (2 * 26 * cells) block, by key ``cell * 4 + direction``.
+
+    Chef 0 is "own" in perspective 0 and "other" in perspective 1; chef 1 the reverse. Returns two (cells * 4, 4)
+    int64 tables, one per chef: [location, orientation] offsets in its first perspective, then in its second.
+    """
+    cells = layout.num_cells
+    block = NUM_CHANNELS * cells
+    key = torch.arange(cells * 4)
+    cell, direction = key // 4, key % 4
+    own = torch.stack((OWN_LOC * cells + cell, (OWN_ORIENTATION + direction) * cells + cell), dim=1)
+    other = torch.stack((OTHER_LOC * cells + cell, (OTHER_ORIENTATION + direction) * cells + cell), dim=1)
+    chef0 = torch.cat((own, other + block), dim=1)
+    chef1 = torch.cat((other, own + block), dim=1)
+    return chef0.to(device), chef1.to(device)
+
+
 def encode(
     layout: Layout,
     state: State,
@@ -120,42 +138,43 @@ def encode(
     flat.copy_(_template(layout, str(device), out.dtype).expand(batch, 2, -1))
     planes = out.view(batch, 2, NUM_CHANNELS, cells)
 
-    # Channels 16-25 are the same for both chefs: write them for chef 0, then copy the block to chef 1.
-    write_dynamic_channels(state, planes[:, 0], horizon=horizon)
-    planes[:, 1, FIRST_DYNAMIC_CHANNEL:] = planes[:, 0, FIRST_DYNAMIC_CHANNEL:]
+    # Channels 16-25 are the same for both chefs: computed once, contiguously, and broadcast to both perspectives.
+    planes[:, :, FIRST_DYNAMIC_CHANNEL:] = dynamic_channels(state, horizon=horizon).unsqueeze(1)
 
-    # Player channels 0-9: four ones per perspective at flat index channel * cells + cell.
-    pos, ori = state.pos, state.ori
-    swapped_pos, swapped_ori = pos.flip(1), ori.flip(1)
-    index = torch.stack(
-        (
-            OWN_LOC * cells + pos,
-            OTHER_LOC * cells + swapped_pos,
-            (OWN_ORIENTATION + ori) * cells + pos,
-            (OTHER_ORIENTATION + swapped_ori) * cells + swapped_pos,
-        ),
-        dim=2,
-    )
-    row_start = torch.arange(batch * 2, device=device).view(batch, 2, 1) * (NUM_CHANNELS * cells)
-    out.view(-1).index_fill_(0, (index + row_start).view(-1), 1)
+    # Player channels 0-9 (zero from the template): eight ones per game, looked up by each chef's cell * 4 + facing.
+    chef0_offsets, chef1_offsets = _player_offsets(layout, str(device))
+    key = state.pos * 4 + state.ori
+    offsets = torch.cat((chef0_offsets.index_select(0, key[:, 0]), chef1_offsets.index_select(0, key[:, 1])), dim=1)
+    game_start = torch.arange(0, batch * 2 * NUM_CHANNELS * cells, 2 * NUM_CHANNELS * cells, device=device)
+    out.view(-1).index_fill_(0, (offsets + game_start.unsqueeze(1)).view(-1), 1)
     return out
 
 
-def write_dynamic_channels(state: State, planes: torch.Tensor, *, horizon: int) -> None:
-    """Write channels 16-25 (onions_in_pot .. urgency) of one perspective into ``planes`` (B, 26, cells)."""
+def dynamic_channels(state: State, *, horizon: int) -> torch.Tensor:
+    """Channels 16-25 (onions_in_pot .. urgency), identical for both chefs, as a (B, 10, cells) int8 tensor.
+
+    Written for speed on large batches: masks are multiplied (a bool tensor viewed as int8) rather than passed to
+    ``torch.where``, which is several times slower on small integer tensors.
+    """
     # Objects with the held ones placed on their chef's cell (chefs stand on floor, never on counters).
     grid = state.objects.scatter(1, state.pos, state.held)
+    loose_soup = (grid == int(Obj.SOUP)).view(torch.int8)
     onions, tick = state.pot_onions, state.pot_tick
-    cooking_or_ready = tick >= 0  # only pots with a soup have tick >= 0
-    loose_soup = grid == int(Obj.SOUP)
-    # torch.where keeps int8 throughout (bool * int arithmetic would promote to int64 and copy).
-    planes[:, CHANNEL["onions_in_pot"]] = torch.where(cooking_or_ready, 0, onions)
-    # Loose soups are never on pots, so the two sources of onions_in_soup never overlap.
-    planes[:, CHANNEL["onions_in_soup"]] = torch.where(
-        loose_soup, ONIONS_PER_SOUP, torch.where(cooking_or_ready, onions, 0)
+    started = (tick >= 0).view(torch.int8)  # a cooking or ready pot (tick is -1 off pots and in empty pots)
+    zeros = torch.zeros_like(onions)
+    urgent = ((horizon - state.timestep) < URGENCY_STEPS).view(torch.int8)
+    return torch.stack(
+        (
+            onions - onions * started,  # onions_in_pot (idle pots)
+            zeros,  # tomatoes_in_pot
+            onions * started + loose_soup * ONIONS_PER_SOUP,  # onions_in_soup (loose soups are never on pots)
+            zeros,  # tomatoes_in_soup
+            (COOK_TIME - tick) * started,  # soup_cook_time_remaining
+            (tick >= COOK_TIME).view(torch.int8) + loose_soup,  # soup_done
+            (grid == int(Obj.DISH)).view(torch.int8),  # dishes
+            (grid == int(Obj.ONION)).view(torch.int8),  # onions
+            zeros,  # tomatoes
+            urgent.unsqueeze(1).expand_as(onions),  # urgency
+        ),
+        dim=1,
     )
-    planes[:, CHANNEL["soup_cook_time_remaining"]] = torch.where(cooking_or_ready, COOK_TIME - tick, 0)
-    planes[:, CHANNEL["soup_done"]] = (tick >= COOK_TIME) | loose_soup
-    planes[:, CHANNEL["dishes"]] = grid == int(Obj.DISH)
-    planes[:, CHANNEL["onions"]] = grid == int(Obj.ONION)
-    planes[:, CHANNEL["urgency"]] = ((horizon - state.timestep) < URGENCY_STEPS).unsqueeze(1)
