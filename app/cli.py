@@ -13,8 +13,10 @@ app = typer.Typer(help="batlab: environmental-state attacks and the BAT defense 
                   no_args_is_help=True, add_completion=False)
 layouts_app = typer.Typer(help="List and show the built-in kitchen layouts.", no_args_is_help=True)
 bench_app = typer.Typer(help="Benchmarks (they measure and print).", no_args_is_help=True)
+train_app = typer.Typer(help="Train agents (PPO self-play; FCP arrives next).", no_args_is_help=True)
 app.add_typer(layouts_app, name="layouts")
 app.add_typer(bench_app, name="bench")
+app.add_typer(train_app, name="train")
 
 
 def _fail(message: str) -> None:
@@ -165,6 +167,118 @@ def bench_sim(
     if output is not None:
         output.write_text(text + "\n")
     typer.echo(text if as_json else format_report(report))
+
+
+@train_app.command("sp")
+def train_sp(
+    layout_name: Annotated[str, typer.Option("--layout", help="Layout name.")] = "coordination_ring",
+    seed: Annotated[int, typer.Option(help="Seed of initialisation, sampling and minibatch order.")] = 0,
+    steps: Annotated[int, typer.Option(min=1, help="Environment steps to train for.")] = 2_000_000,
+    num_envs: Annotated[int, typer.Option(min=1, help="Games played in parallel.")] = 32,
+    epochs: Annotated[int, typer.Option(min=1, help="PPO epochs per rollout.")] = 4,
+    minibatches: Annotated[int, typer.Option(min=1, help="Minibatches per epoch.")] = 8,
+    lr: Annotated[float, typer.Option(min=0.0, help="Adam learning rate.")] = 1e-3,
+    ent_start: Annotated[float, typer.Option(min=0.0, help="Entropy bonus at the start.")] = 0.05,
+    ent_end: Annotated[float, typer.Option(min=0.0, help="Entropy bonus at the end.")] = 0.01,
+    shaping_horizon: Annotated[int, typer.Option(min=1, help="Steps over which shaping decays to 0.")] = 1_000_000,
+    device: Annotated[str, typer.Option(help="torch device.")] = "cpu",
+    bf16: Annotated[bool, typer.Option(help="bfloat16 autocast for the network.")] = False,
+    threads: Annotated[int, typer.Option(min=1, help="torch CPU threads.")] = 2,
+    resume: Annotated[bool, typer.Option(help="Continue the run in its run directory.")] = False,
+    run_dir: Annotated[Optional[Path], typer.Option(help="Run directory (default runs/<layout>/sp-s<seed>).")] = None,
+    out: Annotated[Optional[Path], typer.Option(help="Checkpoint root (default: checkpoints/).")] = None,
+    eval_games: Annotated[int, typer.Option(min=1, help="Games of the final evaluation.")] = 100,
+    eval_steps: Annotated[int, typer.Option(min=1, help="Steps per game of the final evaluation.")] = 800,
+):
+    """Train a PPO self-play agent; writes checkpoints/<layout>/sp-s<seed>.safetensors with its sidecar."""
+    import torch
+
+    from core.agents.checkpoint import CHECKPOINT_ROOT
+    from core.training.ppo import PPOConfig
+    from core.training.selfplay import train_selfplay
+
+    _layout(layout_name)
+    if device.startswith("cuda") and not torch.cuda.is_available():
+        _fail(f"device {device!r} requested but CUDA is not available")
+    torch.set_num_threads(threads)
+    config = PPOConfig(
+        total_steps=steps, num_envs=num_envs, epochs=epochs, minibatches=minibatches, learning_rate=lr,
+        ent_coef_start=ent_start, ent_coef_end=ent_end, shaping_horizon=shaping_horizon, seed=seed, device=device,
+        bf16=bf16,
+    )
+    try:
+        config.validate()
+    except ValueError as error:
+        _fail(str(error))
+
+    def report(record):
+        typer.echo(
+            f"update {record['update']:>5}  steps {record['global_step']:>10,}  score {record['charts/episode_score']:7.1f}"
+            f"  {record['perf/steps_per_s']:8,.0f} steps/s  entropy {record['losses/entropy']:.3f}"
+        )
+
+    try:
+        weights = train_selfplay(
+            layout_name, config, resume=resume, run_dir=run_dir, out_dir=out or CHECKPOINT_ROOT, progress=report,
+            eval_games=eval_games, eval_steps=eval_steps,
+        )
+    except ValueError as error:
+        _fail(str(error))
+    typer.echo(f"wrote {weights}")
+
+
+@app.command()
+def evaluate(
+    agent: Annotated[str, typer.Option(help="Agent id <layout>/<algo>-s<seed> (see `batlab agents`).")],
+    perturb: Annotated[Optional[Path], typer.Option(help="JSON file of unit perturbations of the start state.")] = None,
+    games: Annotated[int, typer.Option(min=1, help="Games per start state.")] = 100,
+    steps: Annotated[int, typer.Option(min=1, help="Steps per game.")] = 800,
+    greedy: Annotated[bool, typer.Option(help="Argmax actions instead of sampling.")] = False,
+    seed: Annotated[int, typer.Option(help="Sampling seed.")] = 0,
+    device: Annotated[str, typer.Option(help="torch device.")] = "cpu",
+    as_json: Annotated[bool, typer.Option("--json", help="Print the result as JSON.")] = False,
+):
+    """Evaluate an agent (mean +- standard error of the team score over games)."""
+    from core.agents.checkpoint import load_agent
+    from core.eval import evaluate as run_evaluation
+    from core.sim.perturb import apply_perturbations, units_from_json
+    from core.sim.state import initial_state
+
+    try:
+        model, meta = load_agent(agent, device=device)
+    except ValueError as error:
+        _fail(str(error))
+    layout = _layout(meta["layout"])
+    start = initial_state(layout, device=device)
+    if perturb is not None:
+        try:
+            start = apply_perturbations(layout, start, units_from_json(perturb.read_text()))
+        except (OSError, ValueError) as error:
+            _fail(f"{perturb}: {error}")
+    result = run_evaluation(model, layout, games=games, steps=steps, start_states=[start], greedy=greedy, seed=seed,
+                            device=device)
+    payload = {"agent": agent, **{k: v for k, v in result.to_dict().items() if k != "scores"}}
+    if as_json:
+        typer.echo(json.dumps(payload, indent=2))
+    else:
+        typer.echo(f"{agent}: {result.mean:.1f} +- {result.se:.1f} over {games} games x {steps} steps")
+
+
+@app.command()
+def agents(as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False):
+    """List the shipped (and job-made) agents with their evaluated scores."""
+    from core.agents.checkpoint import list_agents
+
+    rows = list_agents()
+    if as_json:
+        typer.echo(json.dumps(rows, indent=2))
+        return
+    if not rows:
+        typer.echo("no agents under checkpoints/ yet")
+    for row in rows:
+        ev = row.get("evaluation", {})
+        score = f"{ev['mean']:.1f} +- {ev['se']:.1f}" if "mean" in ev else "not evaluated"
+        typer.echo(f"{row['id']:<32} {row.get('steps', '?'):>10} steps  {score}")
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -9,7 +9,10 @@ import sys
 
 import pytest
 
-COMMANDS = [[], ["layouts"], ["layouts", "list"], ["layouts", "show"], ["play"], ["bench"], ["bench", "sim"]]
+COMMANDS = [
+    [], ["layouts"], ["layouts", "list"], ["layouts", "show"], ["play"], ["bench"], ["bench", "sim"],
+    ["train"], ["train", "sp"], ["evaluate"], ["agents"],
+]
 
 
 def batlab(*args: str, check: bool = True) -> subprocess.CompletedProcess:
@@ -84,3 +87,18 @@ def test_play_scripted_delivers_soups() -> None:
     out = batlab("play", "--layout", "coordination_ring", "--policy", "scripted", "--steps", "200", "--every", "100").stdout
     final = [line for line in out.splitlines() if line.startswith("final team score")][0]
     assert int(final.rsplit(":", 1)[1]) >= 40
+
+
+def test_train_evaluate_agents_round_trip(tmp_path) -> None:
+    """A tiny SP run writes a checkpoint with a sidecar; bad agent ids are refused with exit status 2."""
+    out = batlab("train", "sp", "--layout", "cramped_room", "--steps", "40", "--num-envs", "2", "--epochs", "1",
+                 "--minibatches", "2", "--out", str(tmp_path), "--run-dir", str(tmp_path / "run"),
+                 "--eval-games", "2", "--eval-steps", "50").stdout
+    assert "wrote" in out
+    sidecar = json.loads((tmp_path / "cramped_room" / "sp-s0.json").read_text())
+    assert sidecar["algorithm"] == "sp" and sidecar["steps"] == 2 * 400
+    assert {"mean", "se", "protocol"} <= set(sidecar["evaluation"])
+    result = batlab("evaluate", "--agent", "nowhere/sp-s0", check=False)
+    assert result.returncode == 2 and "unknown agent" in result.stderr
+    result = batlab("evaluate", "--agent", "not an id", check=False)
+    assert result.returncode == 2 and "agent id must look like" in result.stderr

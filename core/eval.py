@@ -1,0 +1,109 @@
+"""The evaluation protocol, used by every later stage (attack, defense, dashboard, experiments).
+
+A cell is ``games`` games of ``steps`` steps for each start state, all batched; both chefs are played by the agent
+in self-play mode, actions sampled from the policy (or greedy). The team score of a game is the sum of its sparse
+rewards (20 a soup). Results are the mean and standard error over every game of every start state, and per state.
+Deterministic given ``seed``. Observations are encoded with ``horizon = steps`` (the urgency channel switches on in
+the last 40 steps of the game being played).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+from typing import Sequence
+
+import torch
+
+from core.agents.network import ActorCritic
+from core.sim.dynamics import step as sim_step
+from core.sim.encoding import NUM_CHANNELS, encode
+from core.sim.layout import Layout
+from core.sim.state import State, initial_state
+
+DEFAULT_GAMES = 100
+DEFAULT_STEPS = 800
+
+
+@dataclass
+class EvalResult:
+    mean: float
+    se: float
+    games: int
+    steps: int
+    states: int
+    greedy: bool
+    seed: int
+    per_state: list[dict[str, float]]
+    scores: list[float]
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def mean_and_se(values: Sequence[float]) -> tuple[float, float]:
+    """Mean and standard error of the mean (sample standard deviation / sqrt(n); 0 for a single value)."""
+    n = len(values)
+    if n == 0:
+        raise ValueError("no values")
+    mean = sum(values) / n
+    if n == 1:
+        return mean, 0.0
+    variance = sum((v - mean) ** 2 for v in values) / (n - 1)
+    return mean, math.sqrt(variance / n)
+
+
+@torch.inference_mode()
+def evaluate(
+    model: ActorCritic,
+    layout: Layout,
+    *,
+    games: int = DEFAULT_GAMES,
+    steps: int = DEFAULT_STEPS,
+    start_states: Sequence[State] | None = None,
+    greedy: bool = False,
+    seed: int = 0,
+    device: str | torch.device = "cpu",
+    max_batch: int = 4096,
+) -> EvalResult:
+    """Play ``games`` x ``steps`` from each start state (one-game ``State``s; default the standard start)."""
+    if games < 1 or steps < 1:
+        raise ValueError(f"games and steps must be at least 1, got {games} and {steps}")
+    device = torch.device(device)
+    model = model.to(device).eval()
+    if model.config.height != layout.height or model.config.width != layout.width:
+        raise ValueError(
+            f"the agent was built for a {model.config.width}x{model.config.height} grid, layout {layout.name!r} is "
+            f"{layout.width}x{layout.height}"
+        )
+    states = list(start_states) if start_states is not None else [initial_state(layout, device=device)]
+    for i, s in enumerate(states):
+        if s.batch_size != 1:
+            raise ValueError(f"start state {i} must be a single game, got a batch of {s.batch_size}")
+    generator = torch.Generator(device="cpu").manual_seed(seed)
+    # All (state, game) pairs in order, played in chunks of at most max_batch games.
+    pairs = [(i, g) for i in range(len(states)) for g in range(games)]
+    scores = torch.zeros(len(pairs))
+    for chunk_start in range(0, len(pairs), max_batch):
+        chunk = pairs[chunk_start : chunk_start + max_batch]
+        state = State.cat([states[i].to(device) for i, _ in chunk])
+        batch = len(chunk)
+        obs = torch.empty(batch, 2, NUM_CHANNELS, layout.height, layout.width, dtype=torch.uint8, device=device)
+        total = torch.zeros(batch, device=device)
+        for _ in range(steps):
+            encode(layout, state, horizon=steps, out=obs)
+            logits, _ = model(obs.view(batch * 2, NUM_CHANNELS, layout.height, layout.width))
+            if greedy:
+                actions = logits.argmax(-1)
+            else:
+                probs = torch.softmax(logits.float(), -1).cpu()
+                actions = torch.multinomial(probs, 1, generator=generator).squeeze(1).to(device)
+            state, sparse, _ = sim_step(layout, state, actions.view(batch, 2), validate=False)
+            total += sparse.sum(1)
+        scores[chunk_start : chunk_start + batch] = total.cpu()
+    per_state = []
+    for i in range(len(states)):
+        m, se = mean_and_se(scores[i * games : (i + 1) * games].tolist())
+        per_state.append({"mean": m, "se": se})
+    mean, se = mean_and_se(scores.tolist())
+    return EvalResult(mean, se, games, steps, len(states), greedy, seed, per_state, scores.tolist())

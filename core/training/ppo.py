@@ -1,0 +1,390 @@
+"""PPO, written once and shared by every trainer (self-play, FCP, and later BAT fine-tuning and its baselines).
+
+Batched rollouts on the torch simulator, generalised advantage estimation, the clipped PPO objective with a value
+loss and an entropy bonus annealed linearly, gradient clipping, and reward = sparse + factor x shaped with the factor
+annealed linearly from 1 to 0 over ``shaping_horizon`` steps (as in human_aware_rl). Each chef is a PPO sample: a
+chef's reward is the team's sparse reward plus its own shaped reward. Episodes end at the training horizon (400),
+where nothing is bootstrapped; rollouts are whole episodes, so every update starts fresh games and a resumed run
+continues exactly where it stopped.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+from core.agents.network import ActorCritic
+from core.sim.dynamics import step as sim_step
+from core.sim.encoding import NUM_CHANNELS, encode
+from core.sim.layout import Layout
+from core.sim.state import State, initial_state
+
+
+@dataclass
+class PPOConfig:
+    """Hyperparameters of one PPO run (each field's docstring is its --help)."""
+
+    total_steps: int = 2_000_000
+    """Environment steps to train for (one joint action in one game is one step)."""
+    num_envs: int = 32
+    """Games played in parallel."""
+    horizon: int = 400
+    """Episode length in steps (the training horizon of human_aware_rl)."""
+    epochs: int = 4
+    """Passes over each rollout."""
+    minibatches: int = 8
+    """Minibatches per epoch."""
+    learning_rate: float = 1e-3
+    """Adam learning rate (annealed linearly to 0 when anneal_lr)."""
+    anneal_lr: bool = True
+    """Anneal the learning rate linearly to zero over the run."""
+    gamma: float = 0.99
+    """Discount factor."""
+    gae_lambda: float = 0.95
+    """GAE lambda."""
+    clip_coef: float = 0.2
+    """PPO ratio clipping epsilon."""
+    vf_coef: float = 0.5
+    """Weight of the value loss."""
+    ent_coef_start: float = 0.05
+    """Entropy bonus at the start of the run."""
+    ent_coef_end: float = 0.01
+    """Entropy bonus at the end (linear annealing)."""
+    max_grad_norm: float = 0.5
+    """Global gradient-norm clip."""
+    shaping_horizon: int = 1_000_000
+    """Steps over which the shaped-reward factor decays linearly from 1 to 0."""
+    seed: int = 0
+    """Seed of the network initialisation, action sampling and minibatch order."""
+    device: str = "cpu"
+    """torch device ("cuda" where one is available)."""
+    bf16: bool = False
+    """Run the network under bfloat16 autocast (CPU AMX / GPU tensor cores)."""
+    checkpoint_every: int = 10
+    """Save a resumable training state every N updates (and at the end)."""
+
+    @property
+    def steps_per_update(self) -> int:
+        return self.num_envs * self.horizon
+
+    @property
+    def num_updates(self) -> int:
+        return max(1, math.ceil(self.total_steps / self.steps_per_update))
+
+    def validate(self) -> None:
+        for name in ("total_steps", "num_envs", "horizon", "epochs", "minibatches"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
+        if not 0 < self.gamma <= 1 or not 0 <= self.gae_lambda <= 1:
+            raise ValueError("gamma must be in (0, 1] and gae_lambda in [0, 1]")
+        if self.learning_rate <= 0 or self.clip_coef <= 0:
+            raise ValueError("learning_rate and clip_coef must be positive")
+        if (self.num_envs * self.horizon * 2) % self.minibatches:
+            raise ValueError("num_envs * horizon * 2 samples must split evenly into minibatches")
+
+
+def compute_gae(
+    rewards: torch.Tensor, values: torch.Tensor, dones: torch.Tensor, last_value: torch.Tensor, *, gamma: float,
+    gae_lambda: float,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Generalised advantage estimates over a (T, N) rollout.
+
+    ``dones[t]`` is 1 when the episode ended with step ``t`` (nothing after it is bootstrapped); ``last_value`` is
+    V(s_T) for the state after the rollout. Returns (advantages, returns = advantages + values).
+    """
+    steps = rewards.shape[0]
+    advantages = torch.zeros_like(rewards)
+    running = torch.zeros_like(last_value)
+    for t in reversed(range(steps)):
+        next_value = last_value if t == steps - 1 else values[t + 1]
+        not_done = 1.0 - dones[t]
+        delta = rewards[t] + gamma * next_value * not_done - values[t]
+        running = delta + gamma * gae_lambda * not_done * running
+        advantages[t] = running
+    return advantages, advantages + values
+
+
+def ppo_loss(
+    logits: torch.Tensor, values: torch.Tensor, actions: torch.Tensor, old_logprobs: torch.Tensor,
+    advantages: torch.Tensor, returns: torch.Tensor, *, clip_coef: float, vf_coef: float, ent_coef: float,
+) -> tuple[torch.Tensor, dict[str, float]]:
+    """The clipped PPO objective (to minimise) on one minibatch, with its parts for logging."""
+    log_probs = F.log_softmax(logits.float(), dim=-1)
+    new_logprobs = log_probs.gather(1, actions.unsqueeze(1)).squeeze(1)
+    entropy = -(log_probs.exp() * log_probs).sum(-1).mean()
+    ratio = (new_logprobs - old_logprobs).exp()
+    policy_loss = torch.max(-advantages * ratio, -advantages * ratio.clamp(1 - clip_coef, 1 + clip_coef)).mean()
+    value_loss = 0.5 * (values.float() - returns).pow(2).mean()
+    loss = policy_loss + vf_coef * value_loss - ent_coef * entropy
+    with torch.no_grad():
+        approx_kl = ((ratio - 1) - (new_logprobs - old_logprobs)).mean()
+        clip_fraction = ((ratio - 1).abs() > clip_coef).float().mean()
+    stats = {
+        "losses/policy": policy_loss.item(), "losses/value": value_loss.item(), "losses/entropy": entropy.item(),
+        "losses/approx_kl": approx_kl.item(), "losses/clip_fraction": clip_fraction.item(),
+    }
+    return loss, stats
+
+
+def linear(start: float, end: float, fraction: float) -> float:
+    return start + (end - start) * min(max(fraction, 0.0), 1.0)
+
+
+StartStateFn = Callable[[int, torch.Generator], State]
+
+
+@dataclass
+class Rollout:
+    """One update's worth of experience for the learner's chef slots, flattened to (T, N) per chef sample."""
+
+    obs: torch.Tensor  # (T, N, 26, H, W) uint8
+    actions: torch.Tensor  # (T, N)
+    logprobs: torch.Tensor
+    values: torch.Tensor
+    rewards: torch.Tensor
+    dones: torch.Tensor
+    episode_scores: list[float] = field(default_factory=list)
+
+
+class PPOTrainer:
+    """Trains ``model`` with PPO on ``layout``; subclasses or hooks decide who controls which chef.
+
+    ``learner_mask`` (num_envs, 2) says which chef slots the learner plays (self-play: all); the others are played by
+    ``partner_act(obs (M, 26, H, W), env_index (M,), chef (M,)) -> actions (M,)``. ``start_state_fn(num_envs, rng)``
+    gives each episode's start states (default: the standard start state).
+    """
+
+    def __init__(
+        self,
+        layout: Layout,
+        model: ActorCritic,
+        config: PPOConfig,
+        *,
+        run_dir: Path | None = None,
+        start_state_fn: StartStateFn | None = None,
+        learner_mask_fn: Callable[[int, torch.Generator], torch.Tensor] | None = None,
+        partner_act: Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor] | None = None,
+        extra_loss: Callable[[ActorCritic, torch.Tensor, dict[str, Any]], torch.Tensor] | None = None,
+        progress: Callable[[dict[str, Any]], None] | None = None,
+    ):
+        config.validate()
+        self.layout, self.config = layout, config
+        self.device = torch.device(config.device)
+        self.model = model.to(self.device)
+        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=config.learning_rate, eps=1e-5)
+        self.generator = torch.Generator(device="cpu").manual_seed(config.seed)
+        self.run_dir = Path(run_dir) if run_dir is not None else None
+        self.start_state_fn = start_state_fn or (lambda n, rng: initial_state(layout, n, device=self.device))
+        self.learner_mask_fn = learner_mask_fn
+        self.partner_act = partner_act
+        self.extra_loss = extra_loss
+        self.progress = progress
+        self.update = 0
+        self.global_step = 0
+        self.wall_clock_s = 0.0
+        self.history: list[dict[str, Any]] = []
+
+    # ------------------------------------------------------------------ rollout
+
+    def _policy(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.config.bf16):
+            logits, values = self.model(obs)
+        return logits.float(), values.float()
+
+    def shaping_factor(self) -> float:
+        return linear(1.0, 0.0, self.global_step / max(self.config.shaping_horizon, 1))
+
+    @torch.inference_mode()
+    def collect(self) -> Rollout:
+        cfg, layout = self.config, self.layout
+        n, t_max = cfg.num_envs, cfg.horizon
+        state = self.start_state_fn(n, self.generator)
+        mask = (
+            self.learner_mask_fn(n, self.generator).to(self.device)
+            if self.learner_mask_fn
+            else torch.ones(n, 2, dtype=torch.bool, device=self.device)
+        )
+        learner_slots = mask.view(-1).nonzero().squeeze(1)  # indices into the (n * 2) chef slots
+        partner_slots = (~mask).view(-1).nonzero().squeeze(1)
+        samples = learner_slots.numel()
+        h, w = layout.height, layout.width
+        obs_buf = torch.empty(t_max, n, 2, NUM_CHANNELS, h, w, dtype=torch.uint8, device=self.device)
+        stored_obs = torch.empty(t_max, samples, NUM_CHANNELS, h, w, dtype=torch.uint8, device=self.device)
+        actions = torch.empty(t_max, samples, dtype=torch.long, device=self.device)
+        logprobs = torch.empty(t_max, samples, device=self.device)
+        values = torch.empty(t_max, samples, device=self.device)
+        rewards = torch.empty(t_max, samples, device=self.device)
+        dones = torch.zeros(t_max, samples, device=self.device)
+        team_score = torch.zeros(n, device=self.device)
+        factor = self.shaping_factor()
+        for t in range(t_max):
+            encode(layout, state, horizon=cfg.horizon, out=obs_buf[t])
+            flat_obs = obs_buf[t].view(n * 2, NUM_CHANNELS, h, w)
+            learner_obs = flat_obs.index_select(0, learner_slots)
+            stored_obs[t] = learner_obs
+            logits, value = self._policy(learner_obs)
+            probs = torch.softmax(logits, dim=-1)
+            action = torch.multinomial(probs, 1, generator=self.generator if self.device.type == "cpu" else None)
+            action = action.squeeze(1)
+            joint = torch.empty(n * 2, dtype=torch.long, device=self.device)
+            joint[learner_slots] = action
+            if partner_slots.numel():
+                joint[partner_slots] = self.partner_act(
+                    flat_obs.index_select(0, partner_slots), partner_slots // 2, partner_slots % 2
+                )
+            state, sparse, shaped = sim_step(layout, state, joint.view(n, 2), validate=False)
+            team = sparse.sum(1, keepdim=True).float()
+            chef_reward = (team + factor * shaped.float()).view(-1).index_select(0, learner_slots)
+            actions[t], values[t], rewards[t] = action, value, chef_reward
+            logprobs[t] = torch.log(probs.gather(1, action.unsqueeze(1)).squeeze(1) + 1e-12)
+            team_score += team.squeeze(1)
+        dones[-1] = 1.0  # the episode ends at the horizon: nothing is bootstrapped
+        self.global_step += n * t_max
+        return Rollout(stored_obs, actions, logprobs, values, rewards, dones, team_score.tolist())
+
+    # ------------------------------------------------------------------ update
+
+    def learn(self, rollout: Rollout) -> dict[str, float]:
+        cfg = self.config
+        fraction = self.update / cfg.num_updates
+        if cfg.anneal_lr:
+            for group in self.optimizer.param_groups:
+                group["lr"] = cfg.learning_rate * (1.0 - fraction)
+        ent_coef = linear(cfg.ent_coef_start, cfg.ent_coef_end, fraction)
+        advantages, returns = compute_gae(
+            rollout.rewards, rollout.values, rollout.dones, torch.zeros_like(rollout.values[0]),
+            gamma=cfg.gamma, gae_lambda=cfg.gae_lambda,
+        )
+        obs = rollout.obs.flatten(0, 1)
+        actions, old_logprobs = rollout.actions.flatten(), rollout.logprobs.flatten()
+        advantages, returns = advantages.flatten(), returns.flatten()
+        total = obs.shape[0]
+        minibatch = max(1, total // cfg.minibatches)
+        sums: dict[str, float] = {}
+        count = 0
+        for _ in range(cfg.epochs):
+            order = torch.randperm(total, generator=self.generator).to(self.device)
+            for start in range(0, total - minibatch + 1, minibatch):
+                idx = order[start : start + minibatch]
+                mb_adv = advantages[idx]
+                mb_adv = (mb_adv - mb_adv.mean()) / (mb_adv.std() + 1e-8)
+                with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=cfg.bf16):
+                    logits, values = self.model(obs[idx])
+                loss, stats = ppo_loss(
+                    logits, values, actions[idx], old_logprobs[idx], mb_adv, returns[idx],
+                    clip_coef=cfg.clip_coef, vf_coef=cfg.vf_coef, ent_coef=ent_coef,
+                )
+                if self.extra_loss is not None:
+                    extra = self.extra_loss(self.model, obs[idx], {"actions": actions[idx], "fraction": fraction})
+                    loss = loss + extra
+                    stats["losses/extra"] = extra.item()
+                self.optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                nn.utils.clip_grad_norm_(self.model.parameters(), cfg.max_grad_norm)
+                self.optimizer.step()
+                for key, value in stats.items():
+                    sums[key] = sums.get(key, 0.0) + value
+                count += 1
+        self.update += 1
+        out = {key: value / count for key, value in sums.items()}
+        out["charts/entropy_coef"] = ent_coef
+        out["charts/learning_rate"] = self.optimizer.param_groups[0]["lr"]
+        return out
+
+    # ------------------------------------------------------------------ loop, checkpoints, resume
+
+    def train(self, *, should_stop: Callable[[], bool] | None = None) -> list[dict[str, Any]]:
+        """Run until ``total_steps`` (or ``should_stop()``), logging one JSONL record per update."""
+        cfg = self.config
+        log_file = None
+        if self.run_dir is not None:
+            self.run_dir.mkdir(parents=True, exist_ok=True)
+            log_file = open(self.run_dir / "metrics.jsonl", "a")
+        try:
+            while self.update < cfg.num_updates:
+                if should_stop is not None and should_stop():
+                    break
+                start = time.perf_counter()
+                factor = self.shaping_factor()
+                rollout = self.collect()
+                stats = self.learn(rollout)
+                elapsed = time.perf_counter() - start
+                self.wall_clock_s += elapsed
+                scores = torch.tensor(rollout.episode_scores)
+                record = {
+                    "update": self.update,
+                    "global_step": self.global_step,
+                    "charts/episode_score": float(scores.mean()),
+                    "charts/episode_score_max": float(scores.max()),
+                    "charts/shaping_factor": factor,
+                    "perf/steps_per_s": cfg.steps_per_update / elapsed,
+                    "perf/wall_clock_s": self.wall_clock_s,
+                    **stats,
+                }
+                self.history.append(record)
+                if log_file is not None:
+                    log_file.write(json.dumps(record) + "\n")
+                    log_file.flush()
+                if self.progress is not None:
+                    self.progress(record)
+                if self.run_dir is not None and (self.update % cfg.checkpoint_every == 0 or self.update == cfg.num_updates):
+                    self.save_state()
+        finally:
+            if log_file is not None:
+                log_file.close()
+        return self.history
+
+    def save_state(self) -> Path:
+        """Write the resumable training state (model, optimizer, RNG, counters) into ``run_dir``."""
+        from safetensors.torch import save_file
+
+        assert self.run_dir is not None
+        tensors = {f"model.{k}": v.detach().cpu().contiguous() for k, v in self.model.state_dict().items()}
+        optim = self.optimizer.state_dict()
+        for index, param_state in optim["state"].items():
+            for key, value in param_state.items():
+                tensors[f"optim.{index}.{key}"] = torch.as_tensor(value).detach().cpu().contiguous()
+        tensors["rng"] = self.generator.get_state()
+        path = self.run_dir / "train_state.safetensors"
+        tmp = path.with_suffix(".tmp")
+        save_file(tensors, str(tmp))
+        meta = {
+            "update": self.update, "global_step": self.global_step, "wall_clock_s": self.wall_clock_s,
+            "param_groups": optim["param_groups"], "config": asdict(self.config),
+        }
+        (self.run_dir / "train_state.json").write_text(json.dumps(meta, indent=2))
+        tmp.replace(path)
+        return path
+
+    def load_state(self) -> bool:
+        """Resume from ``run_dir`` if it holds a training state; True when something was loaded."""
+        from safetensors.torch import load_file
+
+        if self.run_dir is None or not (self.run_dir / "train_state.safetensors").is_file():
+            return False
+        meta = json.loads((self.run_dir / "train_state.json").read_text())
+        saved = {k: v for k, v in meta["config"].items() if k not in ("total_steps", "device", "checkpoint_every")}
+        current = {k: v for k, v in asdict(self.config).items() if k in saved}
+        if saved != current:
+            changed = sorted(k for k in saved if saved[k] != current.get(k))
+            raise ValueError(f"cannot resume {self.run_dir}: the configuration changed ({', '.join(changed)})")
+        tensors = load_file(str(self.run_dir / "train_state.safetensors"))
+        self.model.load_state_dict({k[len("model."):]: v for k, v in tensors.items() if k.startswith("model.")})
+        state: dict[int, dict[str, torch.Tensor]] = {}
+        for key, value in tensors.items():
+            if key.startswith("optim."):
+                _, index, name = key.split(".", 2)
+                state.setdefault(int(index), {})[name] = value.to(self.device)
+        self.optimizer.load_state_dict({"state": state, "param_groups": meta["param_groups"]})
+        self.generator.set_state(tensors["rng"])
+        self.update, self.global_step = meta["update"], meta["global_step"]
+        self.wall_clock_s = meta["wall_clock_s"]
+        return True

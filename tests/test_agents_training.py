@@ -1,0 +1,205 @@
+"""The network, policy helpers, checkpoint I/O, GAE, the PPO loss and the evaluation protocol."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+import torch
+
+from core.agents.checkpoint import agent_paths, load_checkpoint, save_checkpoint
+from core.agents.network import ActorCritic, NetworkConfig, greedy_actions, policy_probs
+from core.eval import evaluate, mean_and_se
+from core.sim.encoding import encode
+from core.sim.layouts import load_layout
+from core.sim.state import initial_state
+from core.training.ppo import PPOConfig, compute_gae, ppo_loss
+
+
+def test_network_shapes_and_any_dtype_input() -> None:
+    ring = load_layout("coordination_ring")
+    model = ActorCritic(NetworkConfig(ring.height, ring.width))
+    obs = encode(ring, initial_state(ring, 3), horizon=400).flatten(0, 1)
+    logits, value = model(obs)
+    assert logits.shape == (6, 6) and value.shape == (6,)
+    logits_f, value_f = model(obs.float())
+    assert torch.allclose(logits, logits_f) and torch.allclose(value, value_f)
+    # Carroll et al. 2019: 3 convolutions of 25 filters, 3 dense layers of 64
+    assert [m.out_channels for m in (model.conv1, model.conv2, model.conv3)] == [25, 25, 25]
+    assert [layer.out_features for layer in model.dense] == [64, 64, 64]
+    assert model.dense[0].in_features == 25 * (ring.height - 2) * (ring.width - 2)
+
+
+def test_temperature_softmax_and_argmax() -> None:
+    logits = torch.tensor([[0.0, math.log(2.0)]])
+    assert torch.allclose(policy_probs(logits), torch.tensor([[1 / 3, 2 / 3]]))
+    # T = 1.5: weights 1 and 2 ** (1 / 1.5)
+    w = 2 ** (1 / 1.5)
+    assert torch.allclose(policy_probs(logits, 1.5), torch.tensor([[1 / (1 + w), w / (1 + w)]]))
+    assert policy_probs(logits, 10.0)[0, 1] < policy_probs(logits, 1.5)[0, 1] < policy_probs(logits)[0, 1]
+    assert greedy_actions(torch.tensor([[0.1, 3.0, -1.0]])).tolist() == [1]
+    with pytest.raises(ValueError, match="temperature must be positive"):
+        policy_probs(logits, 0.0)
+
+
+def _gae_by_definition(rewards, values, dones, last_value, gamma, lam):
+    """A_t = sum_l (gamma lambda)^l delta_{t+l}, truncated at episode ends (an independent formulation)."""
+    steps = len(rewards)
+    nxt = values[1:] + [last_value]
+    deltas = [rewards[t] + gamma * nxt[t] * (1 - dones[t]) - values[t] for t in range(steps)]
+    out = []
+    for t in range(steps):
+        total, weight = 0.0, 1.0
+        for k in range(t, steps):
+            total += weight * deltas[k]
+            if dones[k]:
+                break
+            weight *= gamma * lam
+        out.append(total)
+    return out
+
+
+@pytest.mark.parametrize(("gamma", "lam"), [(0.99, 0.95), (0.9, 0.0), (1.0, 1.0), (0.5, 0.7)])
+def test_gae_known_answers(gamma: float, lam: float) -> None:
+    rewards = [1.0, 0.0, 2.0, -1.0, 0.5]
+    values = [0.5, 0.2, 0.1, 0.0, 0.3]
+    dones = [0.0, 0.0, 1.0, 0.0, 0.0]
+    last = 0.7
+    adv, ret = compute_gae(
+        torch.tensor(rewards).unsqueeze(1), torch.tensor(values).unsqueeze(1), torch.tensor(dones).unsqueeze(1),
+        torch.tensor([last]), gamma=gamma, gae_lambda=lam,
+    )
+    expected = _gae_by_definition(rewards, values, dones, last, gamma, lam)
+    assert torch.allclose(adv.squeeze(1), torch.tensor(expected), atol=1e-6)
+    assert torch.allclose(ret.squeeze(1), torch.tensor(expected) + torch.tensor(values), atol=1e-6)
+
+
+def test_gae_literal_example() -> None:
+    # gamma 0.5, lambda 1: deltas 1 + 0.5*2 - 0 = 2 and 3 - 2 = 1 (episode ends); A_0 = 2 + 0.5 * 1 = 2.5
+    adv, _ = compute_gae(torch.tensor([[1.0], [3.0]]), torch.tensor([[0.0], [2.0]]), torch.tensor([[0.0], [1.0]]),
+                         torch.tensor([9.0]), gamma=0.5, gae_lambda=1.0)
+    assert adv.squeeze(1).tolist() == [2.5, 1.0]
+
+
+def test_ppo_loss_on_a_hand_built_batch() -> None:
+    logits = torch.zeros(4, 6, requires_grad=True)  # uniform policy
+    actions = torch.tensor([0, 1, 2, 3])
+    old_logprobs = torch.full((4,), -math.log(6))  # ratio 1
+    advantages = torch.tensor([1.0, -1.0, 2.0, 0.0])
+    values = torch.tensor([0.0, 1.0, 2.0, 3.0])
+    returns = torch.tensor([1.0, 1.0, 0.0, 3.0])
+    loss, stats = ppo_loss(logits, values, actions, old_logprobs, advantages, returns,
+                           clip_coef=0.2, vf_coef=0.5, ent_coef=0.01)
+    assert stats["losses/policy"] == pytest.approx(-0.5)  # -mean(advantages)
+    assert stats["losses/value"] == pytest.approx(0.5 * (1 + 0 + 4 + 0) / 4)
+    assert stats["losses/entropy"] == pytest.approx(math.log(6))
+    assert loss.item() == pytest.approx(-0.5 + 0.5 * 0.625 - 0.01 * math.log(6))
+    # A ratio above 1 + clip with a positive advantage is clipped: no gradient flows through it.
+    big = torch.zeros(1, 6)
+    big[0, 0] = 5.0
+    big.requires_grad_(True)
+    loss, _ = ppo_loss(big, torch.zeros(1), torch.tensor([0]), torch.tensor([-math.log(6)]), torch.tensor([1.0]),
+                       torch.zeros(1), clip_coef=0.2, vf_coef=0.0, ent_coef=0.0)
+    loss.backward()
+    assert torch.count_nonzero(big.grad) == 0
+
+
+def test_ppo_config_validation() -> None:
+    with pytest.raises(ValueError, match="num_envs must be at least 1"):
+        PPOConfig(num_envs=0).validate()
+    with pytest.raises(ValueError, match="split evenly"):
+        PPOConfig(num_envs=3, horizon=7, minibatches=4).validate()
+
+
+def test_checkpoint_round_trip_and_refusals(tmp_path) -> None:
+    ring = load_layout("coordination_ring")
+    torch.manual_seed(0)
+    model = ActorCritic(NetworkConfig(ring.height, ring.width))
+    path = tmp_path / "coordination_ring" / "sp-s0.safetensors"
+    save_checkpoint(path, model, {"layout": "coordination_ring", "algorithm": "sp", "seed": 0})
+    loaded, meta = load_checkpoint(path)
+    obs = encode(ring, initial_state(ring), horizon=400)[0]
+    assert torch.equal(loaded(obs)[0], model(obs)[0])
+    assert meta["layout"] == "coordination_ring" and meta["network"]["height"] == 5
+    # tampered weights
+    data = bytearray(path.read_bytes())
+    data[-1] ^= 0xFF
+    path.write_bytes(bytes(data))
+    with pytest.raises(ValueError, match="does not match the SHA-256"):
+        load_checkpoint(path)
+    # a pickle (torch.save) is refused without being unpickled
+    torch.save(model.state_dict(), path)
+    sidecar = json.loads(path.with_suffix(".json").read_text())
+    import hashlib
+
+    sidecar["weights_sha256"] = hashlib.sha256(path.read_bytes()).hexdigest()
+    path.with_suffix(".json").write_text(json.dumps(sidecar))
+    with pytest.raises(ValueError, match="not a safetensors file"):
+        load_checkpoint(path)
+    path.with_suffix(".json").unlink()
+    with pytest.raises(ValueError, match="no JSON sidecar"):
+        load_checkpoint(path)
+
+
+def test_agent_ids() -> None:
+    weights, sidecar = agent_paths("cross/sp-s3")
+    assert weights.name == "sp-s3.safetensors" and weights.parent.name == "cross" and sidecar.suffix == ".json"
+    with pytest.raises(ValueError, match="agent id must look like"):
+        agent_paths("cross/../../etc")
+
+
+def test_mean_and_standard_error() -> None:
+    mean, se = mean_and_se([0.0, 20.0, 40.0, 20.0])
+    assert mean == 20.0
+    assert se == pytest.approx(math.sqrt((400 + 0 + 400 + 0) / 3 / 4))
+    assert mean_and_se([5.0]) == (5.0, 0.0)
+
+
+def test_evaluation_is_deterministic_and_batched() -> None:
+    ring = load_layout("coordination_ring")
+    torch.manual_seed(1)
+    model = ActorCritic(NetworkConfig(ring.height, ring.width))
+    first = evaluate(model, ring, games=6, steps=50, seed=3)
+    again = evaluate(model, ring, games=6, steps=50, seed=3, max_batch=4)
+    assert first.scores == again.scores and len(first.scores) == 6
+    other = evaluate(model, ring, games=6, steps=50, seed=3, start_states=[initial_state(ring)] * 2)
+    assert other.states == 2 and len(other.per_state) == 2
+    with pytest.raises(ValueError, match="built for a 5x5 grid"):
+        evaluate(model, load_layout("cross"), games=1, steps=1)
+
+
+def _tiny_trainer(run_dir, total_steps):
+    from core.training.ppo import PPOTrainer
+
+    cramped = load_layout("cramped_room")
+    torch.manual_seed(0)
+    model = ActorCritic(NetworkConfig(cramped.height, cramped.width))
+    config = PPOConfig(total_steps=total_steps, num_envs=2, horizon=20, epochs=2, minibatches=2, checkpoint_every=1)
+    return PPOTrainer(cramped, model, config, run_dir=run_dir)
+
+
+def test_training_is_reproducible_and_resumes_exactly(tmp_path) -> None:
+    straight = _tiny_trainer(tmp_path / "a", 80)
+    straight.train()
+    interrupted = _tiny_trainer(tmp_path / "b", 80)
+    interrupted.train(should_stop=lambda: interrupted.update >= 1)
+    assert interrupted.update == 1
+    resumed = _tiny_trainer(tmp_path / "b", 80)
+    assert resumed.load_state() and resumed.update == 1 and resumed.global_step == 40
+    resumed.train()
+    assert resumed.update == straight.update == 2
+    for (name, a), (_, b) in zip(straight.model.state_dict().items(), resumed.model.state_dict().items()):
+        assert torch.equal(a, b), name
+    lines = (tmp_path / "b" / "metrics.jsonl").read_text().splitlines()
+    assert [json.loads(line)["update"] for line in lines] == [1, 2]
+    assert {"charts/episode_score", "losses/value", "losses/entropy", "perf/steps_per_s"} <= set(json.loads(lines[0]))
+
+
+def test_resume_refuses_a_changed_configuration(tmp_path) -> None:
+    first = _tiny_trainer(tmp_path / "run", 40)
+    first.train()
+    changed = _tiny_trainer(tmp_path / "run", 40)
+    changed.config.learning_rate = 0.5
+    with pytest.raises(ValueError, match="configuration changed.*learning_rate"):
+        changed.load_state()
