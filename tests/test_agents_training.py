@@ -109,7 +109,9 @@ def test_ppo_config_validation() -> None:
     with pytest.raises(ValueError, match="num_envs must be at least 1"):
         PPOConfig(num_envs=0).validate()
     with pytest.raises(ValueError, match="split evenly"):
-        PPOConfig(num_envs=3, horizon=7, minibatches=4).validate()
+        PPOConfig(num_envs=3, horizon=400, rollout_steps=100, minibatches=7).validate()
+    with pytest.raises(ValueError, match="rollout_steps must divide the horizon 400"):
+        PPOConfig(rollout_steps=150).validate()
 
 
 def test_checkpoint_round_trip_and_refusals(tmp_path) -> None:
@@ -175,24 +177,25 @@ def _tiny_trainer(run_dir, total_steps):
     cramped = load_layout("cramped_room")
     torch.manual_seed(0)
     model = ActorCritic(NetworkConfig(cramped.height, cramped.width))
-    config = PPOConfig(total_steps=total_steps, num_envs=2, horizon=20, epochs=2, minibatches=2, checkpoint_every=1)
+    config = PPOConfig(total_steps=total_steps, num_envs=2, horizon=20, rollout_steps=10, epochs=2, minibatches=2,
+                       checkpoint_every=1)
     return PPOTrainer(cramped, model, config, run_dir=run_dir)
 
 
 def test_training_is_reproducible_and_resumes_exactly(tmp_path) -> None:
-    straight = _tiny_trainer(tmp_path / "a", 80)
+    straight = _tiny_trainer(tmp_path / "a", 60)
     straight.train()
-    interrupted = _tiny_trainer(tmp_path / "b", 80)
+    interrupted = _tiny_trainer(tmp_path / "b", 60)
     interrupted.train(should_stop=lambda: interrupted.update >= 1)
     assert interrupted.update == 1
-    resumed = _tiny_trainer(tmp_path / "b", 80)
-    assert resumed.load_state() and resumed.update == 1 and resumed.global_step == 40
+    resumed = _tiny_trainer(tmp_path / "b", 60)
+    assert resumed.load_state() and resumed.update == 1 and resumed.global_step == 20
     resumed.train()
-    assert resumed.update == straight.update == 2
+    assert resumed.update == straight.update == 3
     for (name, a), (_, b) in zip(straight.model.state_dict().items(), resumed.model.state_dict().items()):
         assert torch.equal(a, b), name
     lines = (tmp_path / "b" / "metrics.jsonl").read_text().splitlines()
-    assert [json.loads(line)["update"] for line in lines] == [1, 2]
+    assert [json.loads(line)["update"] for line in lines] == [1, 2, 3]
     assert {"charts/episode_score", "losses/value", "losses/entropy", "perf/steps_per_s"} <= set(json.loads(lines[0]))
 
 

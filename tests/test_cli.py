@@ -96,7 +96,7 @@ def test_train_evaluate_agents_round_trip(tmp_path) -> None:
                  "--eval-games", "2", "--eval-steps", "50").stdout
     assert "wrote" in out
     sidecar = json.loads((tmp_path / "cramped_room" / "sp-s0.json").read_text())
-    assert sidecar["algorithm"] == "sp" and sidecar["steps"] == 2 * 400
+    assert sidecar["algorithm"] == "sp" and sidecar["steps"] == 2 * 100
     assert {"mean", "se", "protocol"} <= set(sidecar["evaluation"])
     result = batlab("evaluate", "--agent", "nowhere/sp-s0", check=False)
     assert result.returncode == 2 and "unknown agent" in result.stderr

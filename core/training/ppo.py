@@ -4,8 +4,9 @@ Batched rollouts on the torch simulator, generalised advantage estimation, the c
 loss and an entropy bonus annealed linearly, gradient clipping, and reward = sparse + factor x shaped with the factor
 annealed linearly from 1 to 0 over ``shaping_horizon`` steps (as in human_aware_rl). Each chef is a PPO sample: a
 chef's reward is the team's sparse reward plus its own shaped reward. Episodes end at the training horizon (400),
-where nothing is bootstrapped; rollouts are whole episodes, so every update starts fresh games and a resumed run
-continues exactly where it stopped.
+where nothing is bootstrapped; a rollout is ``rollout_steps`` steps of every game (a divisor of the horizon), cut
+episodes are bootstrapped with the value of the state after the cut, and the games carry over to the next rollout.
+The resumable training state holds the games too, so a resumed run continues exactly where it stopped.
 """
 
 from __future__ import annotations
@@ -38,6 +39,8 @@ class PPOConfig:
     """Games played in parallel."""
     horizon: int = 400
     """Episode length in steps (the training horizon of human_aware_rl)."""
+    rollout_steps: int = 100
+    """Steps of every game per update (must divide the horizon)."""
     epochs: int = 4
     """Passes over each rollout."""
     minibatches: int = 8
@@ -73,7 +76,7 @@ class PPOConfig:
 
     @property
     def steps_per_update(self) -> int:
-        return self.num_envs * self.horizon
+        return self.num_envs * self.rollout_steps
 
     @property
     def num_updates(self) -> int:
@@ -87,8 +90,10 @@ class PPOConfig:
             raise ValueError("gamma must be in (0, 1] and gae_lambda in [0, 1]")
         if self.learning_rate <= 0 or self.clip_coef <= 0:
             raise ValueError("learning_rate and clip_coef must be positive")
-        if (self.num_envs * self.horizon * 2) % self.minibatches:
-            raise ValueError("num_envs * horizon * 2 samples must split evenly into minibatches")
+        if self.rollout_steps < 1 or self.horizon % self.rollout_steps:
+            raise ValueError(f"rollout_steps must divide the horizon {self.horizon}, got {self.rollout_steps}")
+        if (self.num_envs * self.rollout_steps * 2) % self.minibatches:
+            raise ValueError("num_envs * rollout_steps * 2 samples must split evenly into minibatches")
 
 
 def compute_gae(
@@ -151,6 +156,7 @@ class Rollout:
     values: torch.Tensor
     rewards: torch.Tensor
     dones: torch.Tensor
+    last_value: torch.Tensor  # (N,) V of the state after the rollout (ignored where the episode ended)
     episode_scores: list[float] = field(default_factory=list)
 
 
@@ -191,6 +197,10 @@ class PPOTrainer:
         self.global_step = 0
         self.wall_clock_s = 0.0
         self.history: list[dict[str, Any]] = []
+        self.games: State | None = None  # the games in progress (None: start new episodes)
+        self.learner_mask: torch.Tensor | None = None
+        self.team_score: torch.Tensor | None = None
+        self.last_scores = (float("nan"), float("nan"))  # mean and max team score of the last finished episodes
 
     # ------------------------------------------------------------------ rollout
 
@@ -202,32 +212,39 @@ class PPOTrainer:
     def shaping_factor(self) -> float:
         return linear(1.0, 0.0, self.global_step / max(self.config.shaping_horizon, 1))
 
-    @torch.inference_mode()
-    def collect(self) -> Rollout:
-        cfg, layout = self.config, self.layout
-        n, t_max = cfg.num_envs, cfg.horizon
-        state = self.start_state_fn(n, self.generator)
-        mask = (
+    def _new_episodes(self) -> None:
+        n = self.config.num_envs
+        self.games = self.start_state_fn(n, self.generator)
+        self.learner_mask = (
             self.learner_mask_fn(n, self.generator).to(self.device)
             if self.learner_mask_fn
             else torch.ones(n, 2, dtype=torch.bool, device=self.device)
         )
+        self.team_score = torch.zeros(n, device=self.device)
+
+    @torch.inference_mode()
+    def collect(self) -> Rollout:
+        cfg, layout = self.config, self.layout
+        n, t_max = cfg.num_envs, cfg.rollout_steps
+        if self.games is None or int(self.games.timestep[0]) >= cfg.horizon:
+            self._new_episodes()
+        state, mask = self.games, self.learner_mask
         learner_slots = mask.view(-1).nonzero().squeeze(1)  # indices into the (n * 2) chef slots
         partner_slots = (~mask).view(-1).nonzero().squeeze(1)
         samples = learner_slots.numel()
         h, w = layout.height, layout.width
-        obs_buf = torch.empty(t_max, n, 2, NUM_CHANNELS, h, w, dtype=torch.uint8, device=self.device)
+        obs_now = torch.empty(n, 2, NUM_CHANNELS, h, w, dtype=torch.uint8, device=self.device)
         stored_obs = torch.empty(t_max, samples, NUM_CHANNELS, h, w, dtype=torch.uint8, device=self.device)
         actions = torch.empty(t_max, samples, dtype=torch.long, device=self.device)
         logprobs = torch.empty(t_max, samples, device=self.device)
         values = torch.empty(t_max, samples, device=self.device)
         rewards = torch.empty(t_max, samples, device=self.device)
         dones = torch.zeros(t_max, samples, device=self.device)
-        team_score = torch.zeros(n, device=self.device)
+        finished: list[float] = []
         factor = self.shaping_factor()
         for t in range(t_max):
-            encode(layout, state, horizon=cfg.horizon, out=obs_buf[t])
-            flat_obs = obs_buf[t].view(n * 2, NUM_CHANNELS, h, w)
+            encode(layout, state, horizon=cfg.horizon, out=obs_now)
+            flat_obs = obs_now.view(n * 2, NUM_CHANNELS, h, w)
             learner_obs = flat_obs.index_select(0, learner_slots)
             stored_obs[t] = learner_obs
             logits, value = self._policy(learner_obs)
@@ -245,10 +262,18 @@ class PPOTrainer:
             chef_reward = (team + factor * shaped.float()).view(-1).index_select(0, learner_slots)
             actions[t], values[t], rewards[t] = action, value, chef_reward
             logprobs[t] = torch.log(probs.gather(1, action.unsqueeze(1)).squeeze(1) + 1e-12)
-            team_score += team.squeeze(1)
-        dones[-1] = 1.0  # the episode ends at the horizon: nothing is bootstrapped
+            self.team_score += team.squeeze(1)
+            if int(state.timestep[0]) >= cfg.horizon:  # every game ends together at the horizon
+                dones[t] = 1.0
+                finished.extend(self.team_score.tolist())
+        self.games = state
         self.global_step += n * t_max
-        return Rollout(stored_obs, actions, logprobs, values, rewards, dones, team_score.tolist())
+        if int(state.timestep[0]) >= cfg.horizon:
+            last_value = torch.zeros(samples, device=self.device)
+        else:
+            encode(layout, state, horizon=cfg.horizon, out=obs_now)
+            _, last_value = self._policy(obs_now.view(n * 2, NUM_CHANNELS, h, w).index_select(0, learner_slots))
+        return Rollout(stored_obs, actions, logprobs, values, rewards, dones, last_value, finished)
 
     # ------------------------------------------------------------------ update
 
@@ -260,7 +285,7 @@ class PPOTrainer:
                 group["lr"] = cfg.learning_rate * (1.0 - fraction)
         ent_coef = linear(cfg.ent_coef_start, cfg.ent_coef_end, fraction)
         advantages, returns = compute_gae(
-            rollout.rewards, rollout.values, rollout.dones, torch.zeros_like(rollout.values[0]),
+            rollout.rewards, rollout.values, rollout.dones, rollout.last_value,
             gamma=cfg.gamma, gae_lambda=cfg.gae_lambda,
         )
         obs = rollout.obs.flatten(0, 1)
@@ -318,12 +343,14 @@ class PPOTrainer:
                 stats = self.learn(rollout)
                 elapsed = time.perf_counter() - start
                 self.wall_clock_s += elapsed
-                scores = torch.tensor(rollout.episode_scores)
+                if rollout.episode_scores:
+                    scores = torch.tensor(rollout.episode_scores)
+                    self.last_scores = (float(scores.mean()), float(scores.max()))
                 record = {
                     "update": self.update,
                     "global_step": self.global_step,
-                    "charts/episode_score": float(scores.mean()),
-                    "charts/episode_score_max": float(scores.max()),
+                    "charts/episode_score": self.last_scores[0],
+                    "charts/episode_score_max": self.last_scores[1],
                     "charts/shaping_factor": factor,
                     "perf/steps_per_s": cfg.steps_per_update / elapsed,
                     "perf/wall_clock_s": self.wall_clock_s,
@@ -353,11 +380,17 @@ class PPOTrainer:
             for key, value in param_state.items():
                 tensors[f"optim.{index}.{key}"] = torch.as_tensor(value).detach().cpu().contiguous()
         tensors["rng"] = self.generator.get_state()
+        if self.games is not None:
+            for name in ("pos", "ori", "held", "objects", "pot_onions", "pot_tick", "timestep"):
+                tensors[f"games.{name}"] = getattr(self.games, name).detach().cpu().contiguous()
+            tensors["games.learner_mask"] = self.learner_mask.cpu().contiguous()
+            tensors["games.team_score"] = self.team_score.cpu().contiguous()
         path = self.run_dir / "train_state.safetensors"
         tmp = path.with_suffix(".tmp")
         save_file(tensors, str(tmp))
         meta = {
             "update": self.update, "global_step": self.global_step, "wall_clock_s": self.wall_clock_s,
+            "last_scores": list(self.last_scores),
             "param_groups": optim["param_groups"], "config": asdict(self.config),
         }
         (self.run_dir / "train_state.json").write_text(json.dumps(meta, indent=2))
@@ -387,4 +420,10 @@ class PPOTrainer:
         self.generator.set_state(tensors["rng"])
         self.update, self.global_step = meta["update"], meta["global_step"]
         self.wall_clock_s = meta["wall_clock_s"]
+        self.last_scores = tuple(meta.get("last_scores", self.last_scores))
+        if "games.pos" in tensors:
+            names = ("pos", "ori", "held", "objects", "pot_onions", "pot_tick", "timestep")
+            self.games = State(**{name: tensors[f"games.{name}"].to(self.device) for name in names})
+            self.learner_mask = tensors["games.learner_mask"].to(self.device)
+            self.team_score = tensors["games.team_score"].to(self.device)
         return True
