@@ -13,7 +13,7 @@ app = typer.Typer(help="batlab: environmental-state attacks and the BAT defense 
                   no_args_is_help=True, add_completion=False)
 layouts_app = typer.Typer(help="List and show the built-in kitchen layouts.", no_args_is_help=True)
 bench_app = typer.Typer(help="Benchmarks (they measure and print).", no_args_is_help=True)
-train_app = typer.Typer(help="Train agents (PPO self-play; FCP arrives next).", no_args_is_help=True)
+train_app = typer.Typer(help="Train agents: PPO self-play (sp) and Fictitious Co-Play (fcp).", no_args_is_help=True)
 app.add_typer(layouts_app, name="layouts")
 app.add_typer(bench_app, name="bench")
 app.add_typer(train_app, name="train")
@@ -169,58 +169,106 @@ def bench_sim(
     typer.echo(text if as_json else format_report(report))
 
 
-@train_app.command("sp")
-def train_sp(
-    layout_name: Annotated[str, typer.Option("--layout", help="Layout name.")] = "coordination_ring",
-    seed: Annotated[int, typer.Option(help="Seed of initialisation, sampling and minibatch order.")] = 0,
-    steps: Annotated[int, typer.Option(min=1, help="Environment steps to train for.")] = 2_000_000,
-    num_envs: Annotated[int, typer.Option(min=1, help="Games played in parallel.")] = 32,
-    epochs: Annotated[int, typer.Option(min=1, help="PPO epochs per rollout.")] = 4,
-    minibatches: Annotated[int, typer.Option(min=1, help="Minibatches per epoch.")] = 8,
-    lr: Annotated[float, typer.Option(min=0.0, help="Adam learning rate.")] = 1e-3,
-    ent_start: Annotated[float, typer.Option(min=0.0, help="Entropy bonus at the start.")] = 0.05,
-    ent_end: Annotated[float, typer.Option(min=0.0, help="Entropy bonus at the end.")] = 0.01,
-    shaping_horizon: Annotated[int, typer.Option(min=1, help="Steps over which shaping decays to 0.")] = 1_000_000,
-    device: Annotated[str, typer.Option(help="torch device.")] = "cpu",
-    bf16: Annotated[bool, typer.Option(help="bfloat16 autocast for the network.")] = False,
-    threads: Annotated[int, typer.Option(min=1, help="torch CPU threads.")] = 2,
-    resume: Annotated[bool, typer.Option(help="Continue the run in its run directory.")] = False,
-    run_dir: Annotated[Optional[Path], typer.Option(help="Run directory (default runs/<layout>/sp-s<seed>).")] = None,
-    out: Annotated[Optional[Path], typer.Option(help="Checkpoint root (default: checkpoints/).")] = None,
-    eval_games: Annotated[int, typer.Option(min=1, help="Games of the final evaluation.")] = 100,
-    eval_steps: Annotated[int, typer.Option(min=1, help="Steps per game of the final evaluation.")] = 800,
-):
-    """Train a PPO self-play agent; writes checkpoints/<layout>/sp-s<seed>.safetensors with its sidecar."""
+def _ppo_config(**options) -> "PPOConfig":  # noqa: F821 - imported lazily
     import torch
 
-    from core.agents.checkpoint import CHECKPOINT_ROOT
     from core.training.ppo import PPOConfig
-    from core.training.selfplay import train_selfplay
 
-    _layout(layout_name)
-    if device.startswith("cuda") and not torch.cuda.is_available():
-        _fail(f"device {device!r} requested but CUDA is not available")
-    torch.set_num_threads(threads)
-    config = PPOConfig(
-        total_steps=steps, num_envs=num_envs, epochs=epochs, minibatches=minibatches, learning_rate=lr,
-        ent_coef_start=ent_start, ent_coef_end=ent_end, shaping_horizon=shaping_horizon, seed=seed, device=device,
-        bf16=bf16,
-    )
+    if options["device"].startswith("cuda") and not torch.cuda.is_available():
+        _fail(f"device {options['device']!r} requested but CUDA is not available")
+    torch.set_num_threads(options.pop("threads"))
+    config = PPOConfig(**options)
     try:
         config.validate()
     except ValueError as error:
         _fail(str(error))
+    return config
 
-    def report(record):
-        typer.echo(
-            f"update {record['update']:>5}  steps {record['global_step']:>10,}  score {record['charts/episode_score']:7.1f}"
-            f"  {record['perf/steps_per_s']:8,.0f} steps/s  entropy {record['losses/entropy']:.3f}"
-        )
 
+def _report(record) -> None:
+    typer.echo(
+        f"update {record['update']:>5}  steps {record['global_step']:>10,}  score {record['charts/episode_score']:7.1f}"
+        f"  {record['perf/steps_per_s']:8,.0f} steps/s  entropy {record['losses/entropy']:.3f}"
+    )
+
+
+LayoutOpt = Annotated[str, typer.Option("--layout", help="Layout name.")]
+SeedOpt = Annotated[int, typer.Option(help="Seed of initialisation, sampling and minibatch order.")]
+StepsOpt = Annotated[int, typer.Option(min=1, help="Environment steps to train for.")]
+EnvsOpt = Annotated[int, typer.Option(min=1, help="Games played in parallel.")]
+RolloutOpt = Annotated[int, typer.Option(min=1, help="Steps of every game per update (divides the horizon 400).")]
+EpochsOpt = Annotated[int, typer.Option(min=1, help="PPO epochs per rollout.")]
+MinibatchOpt = Annotated[int, typer.Option(min=1, help="Minibatches per epoch.")]
+LrOpt = Annotated[float, typer.Option(min=0.0, help="Adam learning rate.")]
+EntStartOpt = Annotated[float, typer.Option(min=0.0, help="Entropy bonus at the start.")]
+EntEndOpt = Annotated[float, typer.Option(min=0.0, help="Entropy bonus at the end.")]
+ShapingOpt = Annotated[int, typer.Option(min=1, help="Steps over which the shaped-reward factor decays to 0.")]
+DeviceOpt = Annotated[str, typer.Option(help="torch device.")]
+Bf16Opt = Annotated[bool, typer.Option(help="bfloat16 autocast for the network.")]
+ThreadsOpt = Annotated[int, typer.Option(min=1, help="torch CPU threads.")]
+ResumeOpt = Annotated[bool, typer.Option(help="Continue the run in its run directory.")]
+RunDirOpt = Annotated[Optional[Path], typer.Option(help="Run directory (default runs/<layout>/<algo>-s<seed>).")]
+OutOpt = Annotated[Optional[Path], typer.Option(help="Checkpoint root to write to (default: checkpoints/).")]
+EvalGamesOpt = Annotated[int, typer.Option(min=1, help="Games of the final evaluation.")]
+EvalStepsOpt = Annotated[int, typer.Option(min=1, help="Steps per game of the final evaluation.")]
+
+
+@train_app.command("sp")
+def train_sp(
+    layout_name: LayoutOpt = "coordination_ring", seed: SeedOpt = 0, steps: StepsOpt = 2_000_000,
+    num_envs: EnvsOpt = 32, rollout_steps: RolloutOpt = 100, epochs: EpochsOpt = 4, minibatches: MinibatchOpt = 4,
+    lr: LrOpt = 5e-4, ent_start: EntStartOpt = 0.01, ent_end: EntEndOpt = 0.01, shaping_horizon: ShapingOpt = 1_000_000,
+    device: DeviceOpt = "cpu", bf16: Bf16Opt = False, threads: ThreadsOpt = 2, resume: ResumeOpt = False,
+    run_dir: RunDirOpt = None, out: OutOpt = None, eval_games: EvalGamesOpt = 100, eval_steps: EvalStepsOpt = 800,
+):
+    """Train a PPO self-play agent: checkpoints/<layout>/sp-s<seed> (+ its -init and -mid partner checkpoints)."""
+    from core.agents.checkpoint import CHECKPOINT_ROOT
+    from core.training.selfplay import train_selfplay
+
+    _layout(layout_name)
+    config = _ppo_config(
+        total_steps=steps, num_envs=num_envs, rollout_steps=rollout_steps, epochs=epochs, minibatches=minibatches,
+        learning_rate=lr, ent_coef_start=ent_start, ent_coef_end=ent_end, shaping_horizon=shaping_horizon,
+        seed=seed, device=device, bf16=bf16, threads=threads,
+    )
     try:
         weights = train_selfplay(
-            layout_name, config, resume=resume, run_dir=run_dir, out_dir=out or CHECKPOINT_ROOT, progress=report,
+            layout_name, config, resume=resume, run_dir=run_dir, out_dir=out or CHECKPOINT_ROOT, progress=_report,
             eval_games=eval_games, eval_steps=eval_steps,
+        )
+    except ValueError as error:
+        _fail(str(error))
+    typer.echo(f"wrote {weights}")
+
+
+@train_app.command("fcp")
+def train_fcp_command(
+    partners: Annotated[str, typer.Option(help="Comma-separated SP agent ids, e.g. cross/sp-s0,cross/sp-s1.")],
+    layout_name: LayoutOpt = "coordination_ring", seed: SeedOpt = 0, steps: StepsOpt = 2_000_000,
+    num_envs: EnvsOpt = 32, rollout_steps: RolloutOpt = 100, epochs: EpochsOpt = 4, minibatches: MinibatchOpt = 4,
+    lr: LrOpt = 5e-4, ent_start: EntStartOpt = 0.01, ent_end: EntEndOpt = 0.01, shaping_horizon: ShapingOpt = 1_000_000,
+    device: DeviceOpt = "cpu", bf16: Bf16Opt = False, threads: ThreadsOpt = 2, resume: ResumeOpt = False,
+    run_dir: RunDirOpt = None, out: OutOpt = None, eval_games: EvalGamesOpt = 100, eval_steps: EvalStepsOpt = 800,
+    partner_root: Annotated[Optional[Path], typer.Option(help="Where the partners live (default: checkpoints/).")] = None,
+):
+    """Train an FCP agent against SP partners (each brings its init, mid and final checkpoints)."""
+    from core.agents.checkpoint import CHECKPOINT_ROOT
+    from core.training.fcp import train_fcp
+
+    _layout(layout_name)
+    partner_list = [p.strip() for p in partners.split(",") if p.strip()]
+    if not partner_list:
+        _fail("--partners needs at least one SP agent id")
+    config = _ppo_config(
+        total_steps=steps, num_envs=num_envs, rollout_steps=rollout_steps, epochs=epochs, minibatches=minibatches,
+        learning_rate=lr, ent_coef_start=ent_start, ent_coef_end=ent_end, shaping_horizon=shaping_horizon,
+        seed=seed, device=device, bf16=bf16, threads=threads,
+    )
+    try:
+        weights = train_fcp(
+            layout_name, partner_list, config, resume=resume, run_dir=run_dir, out_dir=out or CHECKPOINT_ROOT,
+            checkpoint_root=partner_root or out or CHECKPOINT_ROOT, progress=_report, eval_games=eval_games,
+            eval_steps=eval_steps,
         )
     except ValueError as error:
         _fail(str(error))

@@ -206,3 +206,67 @@ def test_resume_refuses_a_changed_configuration(tmp_path) -> None:
     changed.config.learning_rate = 0.5
     with pytest.raises(ValueError, match="configuration changed.*learning_rate"):
         changed.load_state()
+
+
+def _tiny_config(seed: int = 0) -> PPOConfig:
+    return PPOConfig(total_steps=40, num_envs=2, horizon=20, rollout_steps=10, epochs=1, minibatches=2, seed=seed)
+
+
+def test_selfplay_ships_agent_with_init_and_mid_partners(tmp_path) -> None:
+    from core.agents.checkpoint import load_agent
+    from core.training.selfplay import train_selfplay
+
+    weights = train_selfplay("cramped_room", _tiny_config(), run_dir=tmp_path / "run", out_dir=tmp_path,
+                             eval_games=2, eval_steps=20)
+    assert weights == tmp_path / "cramped_room" / "sp-s0.safetensors"
+    _, meta = load_agent("cramped_room/sp-s0", root=tmp_path)
+    assert meta["algorithm"] == "sp" and meta["steps"] == 40 and meta["evaluation"]["protocol"].startswith("2 games")
+    _, init = load_agent("cramped_room/sp-s0-init", root=tmp_path)
+    _, mid = load_agent("cramped_room/sp-s0-mid", root=tmp_path)
+    assert init["steps"] == 0 and init["partner_level"] == "init" and mid["partner_level"] == "mid"
+
+
+def test_choose_partner_snapshots_picks_half_the_final_score(tmp_path) -> None:
+    from core.training.selfplay import choose_partner_snapshots
+
+    cramped = load_layout("cramped_room")
+    model = ActorCritic(NetworkConfig(cramped.height, cramped.width))
+    for update, score in [(0, None), (5, 10.0), (10, 48.0), (15, 70.0), (20, 100.0)]:
+        save_checkpoint(tmp_path / "snapshots" / f"update-{update:06d}.safetensors", model,
+                        {"update": update, "steps": update * 100, "training_score": score})
+    chosen = choose_partner_snapshots(tmp_path)
+    assert [chosen[k].stem for k in ("init", "mid", "final")] == ["update-000000", "update-000010", "update-000020"]
+
+
+def test_fcp_trains_against_a_pool_of_partner_levels(tmp_path) -> None:
+    from core.agents.checkpoint import load_agent
+    from core.training.fcp import PartnerPool, train_fcp
+    from core.training.selfplay import train_selfplay
+
+    for seed in (0, 1):
+        train_selfplay("cramped_room", _tiny_config(seed), run_dir=tmp_path / f"sp{seed}", out_dir=tmp_path,
+                       eval_games=1, eval_steps=10)
+    weights = train_fcp("cramped_room", ["cramped_room/sp-s0", "cramped_room/sp-s1"], _tiny_config(7),
+                        run_dir=tmp_path / "fcp", out_dir=tmp_path, checkpoint_root=tmp_path, eval_games=2,
+                        eval_steps=20)
+    _, meta = load_agent("cramped_room/fcp-s7", root=tmp_path)
+    assert weights.name == "fcp-s7.safetensors" and meta["algorithm"] == "fcp"
+    assert meta["partners"] == [
+        "cramped_room/sp-s0-init", "cramped_room/sp-s0-mid", "cramped_room/sp-s0",
+        "cramped_room/sp-s1-init", "cramped_room/sp-s1-mid", "cramped_room/sp-s1",
+    ]
+    # The pool samples each game's partner and acts only through that partner's network.
+    cramped = load_layout("cramped_room")
+    silent, busy = ActorCritic(NetworkConfig(4, 5)), ActorCritic(NetworkConfig(4, 5))
+    for model, favourite in ((silent, 4), (busy, 5)):
+        for p in model.parameters():
+            p.data.zero_()
+        model.logits_head.bias.data[favourite] = 50.0
+    pool = PartnerPool([silent, busy], device=torch.device("cpu"), generator=torch.Generator().manual_seed(0))
+    pool.assign(8)
+    obs = encode(cramped, initial_state(cramped, 8), horizon=400)[:, 0]
+    actions = pool.act(obs, torch.arange(8), torch.zeros(8, dtype=torch.long))
+    assert actions.tolist() == [4 if p == 0 else 5 for p in pool.partner_of_game.tolist()]
+    with pytest.raises(ValueError, match="no file"):
+        train_fcp("cramped_room", ["cramped_room/sp-s9"], _tiny_config(), run_dir=tmp_path / "x",
+                  out_dir=tmp_path, checkpoint_root=tmp_path)

@@ -73,6 +73,9 @@ class PPOConfig:
     """Run the network under bfloat16 autocast (CPU AMX / GPU tensor cores)."""
     checkpoint_every: int = 10
     """Save a resumable training state every N updates (and at the end)."""
+    snapshot_every: int = 0
+    """Also keep the policy weights every N updates, and at update 0, in run_dir/snapshots (0: never); FCP
+    chooses its partners' init/mid/final checkpoints among them."""
 
     @property
     def steps_per_update(self) -> int:
@@ -333,6 +336,8 @@ class PPOTrainer:
         if self.run_dir is not None:
             self.run_dir.mkdir(parents=True, exist_ok=True)
             log_file = open(self.run_dir / "metrics.jsonl", "a")
+        if self.run_dir is not None and cfg.snapshot_every and self.update == 0:
+            self.save_snapshot()
         try:
             while self.update < cfg.num_updates:
                 if should_stop is not None and should_stop():
@@ -362,12 +367,26 @@ class PPOTrainer:
                     log_file.flush()
                 if self.progress is not None:
                     self.progress(record)
+                if self.run_dir is not None and cfg.snapshot_every and self.update % cfg.snapshot_every == 0:
+                    self.save_snapshot()
                 if self.run_dir is not None and (self.update % cfg.checkpoint_every == 0 or self.update == cfg.num_updates):
                     self.save_state()
         finally:
             if log_file is not None:
                 log_file.close()
         return self.history
+
+    def save_snapshot(self) -> Path:
+        """Keep the current policy as run_dir/snapshots/update-NNNNNN.safetensors, with the training score then."""
+        from core.agents.checkpoint import save_checkpoint
+
+        assert self.run_dir is not None
+        path = self.run_dir / "snapshots" / f"update-{self.update:06d}.safetensors"
+        save_checkpoint(path, self.model, {
+            "update": self.update, "steps": self.global_step,
+            "training_score": None if math.isnan(self.last_scores[0]) else self.last_scores[0],
+        })
+        return path
 
     def save_state(self) -> Path:
         """Write the resumable training state (model, optimizer, RNG, counters) into ``run_dir``."""
@@ -404,7 +423,8 @@ class PPOTrainer:
         if self.run_dir is None or not (self.run_dir / "train_state.safetensors").is_file():
             return False
         meta = json.loads((self.run_dir / "train_state.json").read_text())
-        saved = {k: v for k, v in meta["config"].items() if k not in ("total_steps", "device", "checkpoint_every")}
+        volatile = ("total_steps", "device", "checkpoint_every", "snapshot_every")
+        saved = {k: v for k, v in meta["config"].items() if k not in volatile}
         current = {k: v for k, v in asdict(self.config).items() if k in saved}
         if saved != current:
             changed = sorted(k for k in saved if saved[k] != current.get(k))

@@ -2,15 +2,17 @@
 
 from __future__ import annotations
 
+import json
+import math
 import platform
 import time
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Any, Callable
 
 import torch
 
-from core.agents.checkpoint import CHECKPOINT_ROOT, code_version, save_checkpoint
+from core.agents.checkpoint import CHECKPOINT_ROOT, code_version, load_checkpoint, save_checkpoint
 from core.agents.network import ActorCritic, NetworkConfig
 from core.eval import evaluate
 from core.sim.layouts import load_layout
@@ -40,6 +42,8 @@ def train_selfplay(
 ) -> Path:
     """Train an SP agent and write ``<out_dir>/<layout>/<algorithm>-s<seed>.safetensors`` (+ sidecar)."""
     layout = load_layout(layout_name)
+    if config.snapshot_every == 0:  # keep about 20 snapshots: FCP picks its partners' init and mid among them
+        config = replace(config, snapshot_every=max(1, config.num_updates // 20))
     torch.manual_seed(config.seed)
     model = ActorCritic(NetworkConfig(height=layout.height, width=layout.width))
     run_dir = run_dir or RUNS_ROOT / layout_name / f"{algorithm}-s{config.seed}"
@@ -72,4 +76,39 @@ def train_selfplay(
             "code_version": code_version(),
         },
     )
+    export_partner_checkpoints(run_dir, weights)
     return weights
+
+
+def choose_partner_snapshots(run_dir: Path) -> dict[str, Path]:
+    """init / mid / final snapshot paths of one SP run (``ValueError`` when it kept no snapshots)."""
+    sidecars = sorted((Path(run_dir) / "snapshots").glob("update-*.json"))
+    if len(sidecars) < 2:
+        raise ValueError(f"{run_dir} kept fewer than two snapshots; train SP with snapshot_every > 0")
+    entries = [(p.with_suffix(".safetensors"), json.loads(p.read_text())) for p in sidecars]
+    init, final = entries[0], entries[-1]
+    if init[1]["update"] != 0:
+        raise ValueError(f"{run_dir}: the first snapshot is not update 0")
+    final_score = final[1].get("training_score") or 0.0
+    middle = entries[1:-1] or [final]
+    mid = min(middle, key=lambda e: abs((e[1].get("training_score") or 0.0) - final_score / 2))
+    return {"init": init[0], "mid": mid[0], "final": final[0]}
+
+
+def export_partner_checkpoints(run_dir: Path, agent_weights: Path) -> list[Path]:
+    """Copy an SP run's init and mid snapshots next to its shipped agent as ``<agent>-init`` / ``<agent>-mid``."""
+    chosen = choose_partner_snapshots(run_dir)
+    written = []
+    base = json.loads(agent_weights.with_suffix(".json").read_text())
+    for level in ("init", "mid"):
+        model, meta = load_checkpoint(chosen[level])
+        target = agent_weights.with_name(f"{agent_weights.stem}-{level}.safetensors")
+        score = meta.get("training_score")
+        save_checkpoint(target, model, {
+            "layout": base["layout"], "algorithm": f"{base['algorithm']}-{level}", "seed": base["seed"],
+            "steps": meta["steps"], "partner_level": level, "parent": f"{base['layout']}/{agent_weights.stem}",
+            "training_score": None if score is None or (isinstance(score, float) and math.isnan(score)) else score,
+            "code_version": code_version(),
+        })
+        written.append(target)
+    return written

@@ -1,0 +1,119 @@
+"""Fictitious Co-Play (Strouse et al. 2021): a best response to a pool of self-play partners at several skill levels.
+
+The pool holds, for each partner seed, three checkpoints: ``init`` (update 0), ``mid`` (the snapshot whose training
+score is closest to half the final score) and ``final`` (the shipped agent). In every episode of every game the FCP
+learner plays one chef, chosen at random, and a partner drawn uniformly from the pool plays the other (frozen, actions
+sampled). Like SP agents, FCP agents are evaluated in self-play mode. The paper used 4 partners x 3 checkpoints.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any, Callable
+
+import torch
+
+from core.agents.checkpoint import CHECKPOINT_ROOT, code_version, load_agent, save_checkpoint
+from core.agents.network import ActorCritic, NetworkConfig
+from core.eval import evaluate
+from core.sim.layouts import load_layout
+from core.training.ppo import PPOConfig, PPOTrainer
+from core.training.selfplay import RUNS_ROOT, hardware
+
+PARTNER_LEVELS = ("init", "mid", "final")
+
+
+def partner_ids(agent_id: str) -> list[str]:
+    """The three pool members of a shipped SP agent: ``<id>-init``, ``<id>-mid`` and ``<id>`` itself."""
+    return [f"{agent_id}-init", f"{agent_id}-mid", agent_id]
+
+
+class PartnerPool:
+    """Frozen partner policies; ``assign`` draws one per game, ``act`` samples their actions."""
+
+    def __init__(self, models: list[ActorCritic], *, device: torch.device, generator: torch.Generator):
+        if not models:
+            raise ValueError("the partner pool is empty")
+        self.models = [m.to(device).eval() for m in models]
+        self.device, self.generator = device, generator
+        self.partner_of_game = torch.zeros(0, dtype=torch.long, device=device)
+
+    def assign(self, num_games: int) -> None:
+        self.partner_of_game = torch.randint(len(self.models), (num_games,), generator=self.generator).to(self.device)
+
+    @torch.inference_mode()
+    def act(self, obs: torch.Tensor, game: torch.Tensor, chef: torch.Tensor) -> torch.Tensor:
+        del chef  # partners act on their own perspective's observation, which obs already is
+        actions = torch.empty(obs.shape[0], dtype=torch.long, device=self.device)
+        who = self.partner_of_game[game]
+        for index, model in enumerate(self.models):
+            rows = (who == index).nonzero().squeeze(1)
+            if rows.numel() == 0:
+                continue
+            logits, _ = model(obs.index_select(0, rows))
+            probs = torch.softmax(logits.float(), -1).cpu()
+            actions[rows] = torch.multinomial(probs, 1, generator=self.generator).squeeze(1).to(self.device)
+        return actions
+
+
+def train_fcp(
+    layout_name: str,
+    partners: list[str],
+    config: PPOConfig,
+    *,
+    run_dir: Path | None = None,
+    resume: bool = False,
+    out_dir: Path = CHECKPOINT_ROOT,
+    checkpoint_root: Path = CHECKPOINT_ROOT,
+    eval_games: int = 100,
+    eval_steps: int = 800,
+    progress: Callable[[dict[str, Any]], None] | None = None,
+) -> Path:
+    """Train an FCP agent against ``partners`` (SP agent ids; each brings its init, mid and final checkpoints)."""
+    layout = load_layout(layout_name)
+    device = torch.device(config.device)
+    members, models = [], []
+    for agent_id in partners:
+        for member in partner_ids(agent_id):
+            model, meta = load_agent(member, root=checkpoint_root, device=device)
+            if meta.get("layout", layout_name) != layout_name:
+                raise ValueError(f"partner {member} was trained on {meta['layout']!r}, not {layout_name!r}")
+            members.append(member)
+            models.append(model)
+    torch.manual_seed(config.seed)
+    learner = ActorCritic(NetworkConfig(height=layout.height, width=layout.width))
+    generator = torch.Generator().manual_seed(config.seed + 10_007)  # partners' own stream
+    pool = PartnerPool(models, device=device, generator=generator)
+
+    def episode_setup(num_games: int, rng: torch.Generator) -> torch.Tensor:
+        pool.assign(num_games)
+        side = torch.randint(2, (num_games,), generator=rng)
+        mask = torch.zeros(num_games, 2, dtype=torch.bool)
+        mask[torch.arange(num_games), side] = True
+        return mask
+
+    run_dir = run_dir or RUNS_ROOT / layout_name / f"fcp-s{config.seed}"
+    trainer = PPOTrainer(layout, learner, config, run_dir=run_dir, learner_mask_fn=episode_setup,
+                         partner_act=pool.act, progress=progress)
+    if resume:
+        if trainer.load_state():
+            pool.assign(config.num_envs)  # partner draws of the interrupted episodes are not restored
+    elif (run_dir / "train_state.safetensors").exists():
+        raise ValueError(f"{run_dir} already holds a training state: pass --resume to continue it or remove it")
+    trainer.train()
+    start = time.perf_counter()
+    result = evaluate(trainer.model, layout, games=eval_games, steps=eval_steps, seed=config.seed, device=device)
+    weights = out_dir / layout_name / f"fcp-s{config.seed}.safetensors"
+    save_checkpoint(weights, trainer.model, {
+        "layout": layout_name, "algorithm": "fcp", "seed": config.seed, "steps": trainer.global_step,
+        "partners": members, "training_args": asdict(config), "wall_clock_s": round(trainer.wall_clock_s, 1),
+        "hardware": hardware(),
+        "evaluation": {
+            "protocol": f"{eval_games} games x {eval_steps} steps, self-play, sampled actions, seed {config.seed}",
+            "mean": result.mean, "se": result.se, "seconds": round(time.perf_counter() - start, 1),
+        },
+        "code_version": code_version(),
+    })
+    return weights
