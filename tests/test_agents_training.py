@@ -270,3 +270,21 @@ def test_fcp_trains_against_a_pool_of_partner_levels(tmp_path) -> None:
     with pytest.raises(ValueError, match="no file"):
         train_fcp("cramped_room", ["cramped_room/sp-s9"], _tiny_config(), run_dir=tmp_path / "x",
                   out_dir=tmp_path, checkpoint_root=tmp_path)
+
+
+def _shipped_agents():
+    from core.agents.checkpoint import list_agents
+
+    return [a for a in list_agents() if a.get("algorithm") in ("sp", "fcp")]
+
+
+@pytest.mark.parametrize("agent", _shipped_agents(), ids=lambda a: a["id"])
+def test_every_shipped_agent_loads_and_plays(agent) -> None:
+    """Each shipped checkpoint passes its SHA-256 check, fits its layout, and scores in a short evaluation."""
+    from core.agents.checkpoint import load_agent
+
+    model, meta = load_agent(agent["id"])
+    layout = load_layout(meta["layout"])
+    assert meta["evaluation"]["protocol"].startswith("100 games x 800 steps")
+    result = evaluate(model, layout, games=8, steps=200, seed=0)
+    assert result.mean > 0, f"{agent['id']} delivered no soup in 8 games of 200 steps"
