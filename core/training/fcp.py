@@ -8,19 +8,16 @@ sampled). Like SP agents, FCP agents are evaluated in self-play mode. The paper 
 
 from __future__ import annotations
 
-import time
-from dataclasses import asdict
 from pathlib import Path
 from typing import Any, Callable
 
 import torch
 
-from core.agents.checkpoint import CHECKPOINT_ROOT, code_version, load_agent, save_checkpoint
+from core.agents.checkpoint import CHECKPOINT_ROOT, load_agent
 from core.agents.network import ActorCritic, NetworkConfig
-from core.eval import evaluate
 from core.sim.layouts import load_layout
 from core.training.ppo import PPOConfig, PPOTrainer
-from core.training.selfplay import RUNS_ROOT, hardware
+from core.training.selfplay import RUNS_ROOT, evaluate_and_save
 
 PARTNER_LEVELS = ("init", "mid", "final")
 
@@ -103,17 +100,7 @@ def train_fcp(
     elif (run_dir / "train_state.safetensors").exists():
         raise ValueError(f"{run_dir} already holds a training state: pass --resume to continue it or remove it")
     trainer.train()
-    start = time.perf_counter()
-    result = evaluate(trainer.model, layout, games=eval_games, steps=eval_steps, seed=config.seed, device=device)
     weights = out_dir / layout_name / f"fcp-s{config.seed}.safetensors"
-    save_checkpoint(weights, trainer.model, {
-        "layout": layout_name, "algorithm": "fcp", "seed": config.seed, "steps": trainer.global_step,
-        "partners": members, "training_args": asdict(config), "wall_clock_s": round(trainer.wall_clock_s, 1),
-        "hardware": hardware(),
-        "evaluation": {
-            "protocol": f"{eval_games} games x {eval_steps} steps, self-play, sampled actions, seed {config.seed}",
-            "mean": result.mean, "se": result.se, "seconds": round(time.perf_counter() - start, 1),
-        },
-        "code_version": code_version(),
-    })
+    evaluate_and_save(trainer, weights, {"algorithm": "fcp", "partners": members},
+                      eval_games=eval_games, eval_steps=eval_steps)
     return weights

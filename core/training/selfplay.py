@@ -53,31 +53,36 @@ def train_selfplay(
     elif (run_dir / "train_state.safetensors").exists():
         raise ValueError(f"{run_dir} already holds a training state: pass --resume to continue it or remove it")
     trainer.train()
-    start = time.perf_counter()
-    result = evaluate(trainer.model, layout, games=eval_games, steps=eval_steps, seed=config.seed, device=config.device)
     weights = out_dir / layout_name / f"{algorithm}-s{config.seed}.safetensors"
-    save_checkpoint(
-        weights,
-        trainer.model,
-        {
-            "layout": layout_name,
-            "algorithm": algorithm,
-            "seed": config.seed,
-            "steps": trainer.global_step,
-            "training_args": asdict(config),
-            "wall_clock_s": round(trainer.wall_clock_s, 1),
-            "hardware": hardware(),
-            "evaluation": {
-                "protocol": f"{eval_games} games x {eval_steps} steps, sampled actions, seed {config.seed}",
-                "mean": result.mean,
-                "se": result.se,
-                "seconds": round(time.perf_counter() - start, 1),
-            },
-            "code_version": code_version(),
-        },
-    )
+    evaluate_and_save(trainer, weights, {"algorithm": algorithm}, eval_games=eval_games, eval_steps=eval_steps)
     export_partner_checkpoints(run_dir, weights)
     return weights
+
+
+def evaluate_and_save(
+    trainer: PPOTrainer, weights: Path, extra: dict[str, Any], *, eval_games: int, eval_steps: int
+) -> Path:
+    """Evaluate a finished run with the evaluation protocol (self-play mode) and write its checkpoint + sidecar."""
+    config = trainer.config
+    start = time.perf_counter()
+    result = evaluate(trainer.model, trainer.layout, games=eval_games, steps=eval_steps, seed=config.seed,
+                      device=config.device)
+    return save_checkpoint(weights, trainer.model, {
+        "layout": trainer.layout.name,
+        "seed": config.seed,
+        "steps": trainer.global_step,
+        **extra,
+        "training_args": asdict(config),
+        "wall_clock_s": round(trainer.wall_clock_s, 1),
+        "hardware": hardware(),
+        "evaluation": {
+            "protocol": f"{eval_games} games x {eval_steps} steps, self-play, sampled actions, seed {config.seed}",
+            "mean": result.mean,
+            "se": result.se,
+            "seconds": round(time.perf_counter() - start, 1),
+        },
+        "code_version": code_version(),
+    })
 
 
 def choose_partner_snapshots(run_dir: Path) -> dict[str, Path]:
