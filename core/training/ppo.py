@@ -190,6 +190,11 @@ class PPOTrainer:
         self.model = model.to(self.device)
         self.optimizer = torch.optim.Adam(self.model.parameters(), lr=config.learning_rate, eps=1e-5)
         self.generator = torch.Generator(device="cpu").manual_seed(config.seed)
+        # Actions are sampled on the training device, from a seeded generator of that device.
+        self.sampler = (
+            self.generator if self.device.type == "cpu"
+            else torch.Generator(device=self.device).manual_seed(config.seed + 1)
+        )
         self.run_dir = Path(run_dir) if run_dir is not None else None
         self.start_state_fn = start_state_fn or (lambda n, rng: initial_state(layout, n, device=self.device))
         self.learner_mask_fn = learner_mask_fn
@@ -252,7 +257,7 @@ class PPOTrainer:
             stored_obs[t] = learner_obs
             logits, value = self._policy(learner_obs)
             probs = torch.softmax(logits, dim=-1)
-            action = torch.multinomial(probs, 1, generator=self.generator if self.device.type == "cpu" else None)
+            action = torch.multinomial(probs, 1, generator=self.sampler)
             action = action.squeeze(1)
             joint = torch.empty(n * 2, dtype=torch.long, device=self.device)
             joint[learner_slots] = action
@@ -399,6 +404,8 @@ class PPOTrainer:
             for key, value in param_state.items():
                 tensors[f"optim.{index}.{key}"] = torch.as_tensor(value).detach().cpu().contiguous()
         tensors["rng"] = self.generator.get_state()
+        if self.sampler is not self.generator:
+            tensors["rng_device"] = self.sampler.get_state()
         if self.games is not None:
             for name in ("pos", "ori", "held", "objects", "pot_onions", "pot_tick", "timestep"):
                 tensors[f"games.{name}"] = getattr(self.games, name).detach().cpu().contiguous()
@@ -438,6 +445,8 @@ class PPOTrainer:
                 state.setdefault(int(index), {})[name] = value.to(self.device)
         self.optimizer.load_state_dict({"state": state, "param_groups": meta["param_groups"]})
         self.generator.set_state(tensors["rng"])
+        if self.sampler is not self.generator and "rng_device" in tensors:
+            self.sampler.set_state(tensors["rng_device"])
         self.update, self.global_step = meta["update"], meta["global_step"]
         self.wall_clock_s = meta["wall_clock_s"]
         self.last_scores = tuple(meta.get("last_scores", self.last_scores))
