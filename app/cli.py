@@ -215,9 +215,9 @@ EvalStepsOpt = Annotated[int, typer.Option(min=1, help="Steps per game of the fi
 
 @train_app.command("sp")
 def train_sp(
-    layout_name: LayoutOpt = "coordination_ring", seed: SeedOpt = 0, steps: StepsOpt = 2_000_000,
+    layout_name: LayoutOpt = "coordination_ring", seed: SeedOpt = 0, steps: StepsOpt = 4_000_000,
     num_envs: EnvsOpt = 32, rollout_steps: RolloutOpt = 100, epochs: EpochsOpt = 4, minibatches: MinibatchOpt = 4,
-    lr: LrOpt = 5e-4, ent_start: EntStartOpt = 0.01, ent_end: EntEndOpt = 0.01, shaping_horizon: ShapingOpt = 1_000_000,
+    lr: LrOpt = 5e-4, ent_start: EntStartOpt = 0.01, ent_end: EntEndOpt = 0.01, shaping_horizon: ShapingOpt = 3_000_000,
     device: DeviceOpt = "cpu", bf16: Bf16Opt = False, threads: ThreadsOpt = 2, resume: ResumeOpt = False,
     run_dir: RunDirOpt = None, out: OutOpt = None, eval_games: EvalGamesOpt = 100, eval_steps: EvalStepsOpt = 800,
 ):
@@ -244,9 +244,9 @@ def train_sp(
 @train_app.command("fcp")
 def train_fcp_command(
     partners: Annotated[str, typer.Option(help="Comma-separated SP agent ids, e.g. cross/sp-s0,cross/sp-s1.")],
-    layout_name: LayoutOpt = "coordination_ring", seed: SeedOpt = 0, steps: StepsOpt = 2_000_000,
+    layout_name: LayoutOpt = "coordination_ring", seed: SeedOpt = 0, steps: StepsOpt = 4_000_000,
     num_envs: EnvsOpt = 32, rollout_steps: RolloutOpt = 100, epochs: EpochsOpt = 4, minibatches: MinibatchOpt = 4,
-    lr: LrOpt = 5e-4, ent_start: EntStartOpt = 0.01, ent_end: EntEndOpt = 0.01, shaping_horizon: ShapingOpt = 1_000_000,
+    lr: LrOpt = 5e-4, ent_start: EntStartOpt = 0.01, ent_end: EntEndOpt = 0.01, shaping_horizon: ShapingOpt = 3_000_000,
     device: DeviceOpt = "cpu", bf16: Bf16Opt = False, threads: ThreadsOpt = 2, resume: ResumeOpt = False,
     run_dir: RunDirOpt = None, out: OutOpt = None, eval_games: EvalGamesOpt = 100, eval_steps: EvalStepsOpt = 800,
     partner_root: Annotated[Optional[Path], typer.Option(help="Where the partners live (default: checkpoints/).")] = None,

@@ -33,7 +33,7 @@ from core.sim.state import State, initial_state
 class PPOConfig:
     """Hyperparameters of one PPO run (each field's docstring is its --help)."""
 
-    total_steps: int = 2_000_000
+    total_steps: int = 4_000_000
     """Environment steps to train for (one joint action in one game is one step)."""
     num_envs: int = 32
     """Games played in parallel."""
@@ -43,9 +43,9 @@ class PPOConfig:
     """Steps of every game per update (must divide the horizon)."""
     epochs: int = 4
     """Passes over each rollout."""
-    minibatches: int = 8
+    minibatches: int = 4
     """Minibatches per epoch."""
-    learning_rate: float = 1e-3
+    learning_rate: float = 5e-4
     """Adam learning rate (annealed linearly to 0 when anneal_lr)."""
     anneal_lr: bool = True
     """Anneal the learning rate linearly to zero over the run."""
@@ -57,14 +57,15 @@ class PPOConfig:
     """PPO ratio clipping epsilon."""
     vf_coef: float = 0.5
     """Weight of the value loss."""
-    ent_coef_start: float = 0.05
+    ent_coef_start: float = 0.01
     """Entropy bonus at the start of the run."""
     ent_coef_end: float = 0.01
     """Entropy bonus at the end (linear annealing)."""
     max_grad_norm: float = 0.5
     """Global gradient-norm clip."""
-    shaping_horizon: int = 1_000_000
-    """Steps over which the shaped-reward factor decays linearly from 1 to 0."""
+    shaping_horizon: int = 3_000_000
+    """Steps over which the shaped-reward factor decays linearly from 1 to 0 (a run whose shaping ended at 1M of
+    1.5M steps collapsed to 0 on coordination_ring; 3M of 4M trained the shipped agents)."""
     seed: int = 0
     """Seed of the network initialisation, action sampling and minibatch order."""
     device: str = "cpu"
