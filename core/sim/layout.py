@@ -14,7 +14,7 @@ from enum import IntEnum
 from functools import cached_property
 from typing import Iterable
 
-from core.sim.constants import DIRECTION_DELTAS, NUM_CHEFS
+from core.sim.constants import DIRECTION_DELTAS
 
 
 class Terrain(IntEnum):
@@ -228,7 +228,3 @@ class Layout:
 
     def to_text(self) -> str:
         return "\n".join(self.rows)
-
-    def __post_init__(self) -> None:
-        if len(CHEF_SYMBOLS) != NUM_CHEFS:  # pragma: no cover - guards a constant
-            raise AssertionError("chef symbols and NUM_CHEFS disagree")

@@ -72,15 +72,6 @@ class State:
             idx = torch.as_tensor(list(idx), dtype=torch.long, device=self.device)
         return State(**{f.name: getattr(self, f.name)[idx] for f in fields(self)})
 
-    def assign(self, mask: torch.Tensor, other: State) -> State:
-        """A new state taking ``other`` where the (B,) bool ``mask`` is true, ``self`` elsewhere."""
-        out = {}
-        for f in fields(self):
-            mine, theirs = getattr(self, f.name), getattr(other, f.name)
-            m = mask.view(-1, *([1] * (mine.dim() - 1)))
-            out[f.name] = torch.where(m, theirs, mine)
-        return State(**out)
-
     @staticmethod
     def cat(states: Sequence[State]) -> State:
         return State(**{f.name: torch.cat([getattr(s, f.name) for s in states]) for f in fields(State)})
