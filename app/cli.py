@@ -156,17 +156,82 @@ def bench_sim(
         _layout(name)
     if any(b < 1 for b in batches or ()):
         _fail("batch sizes must be at least 1")
-    if device.startswith("cuda") and not torch.cuda.is_available():
-        _fail(f"device {device!r} requested but CUDA is not available")
+    _check_device(device)
     torch.set_num_threads(threads)
     report = run_benchmark(
         layouts=tuple(layouts or DEFAULT_LAYOUTS), batches=tuple(batches or DEFAULT_BATCHES),
         seconds=seconds, reference=reference, device=device,
     )
-    text = json.dumps(report, indent=2)
+    _emit(report, format_report(report), as_json, output)
+
+
+def _check_device(device: str) -> None:
+    import torch
+
+    if device.startswith("cuda") and not torch.cuda.is_available():
+        _fail(f"device {device!r} requested but CUDA is not available")
+
+
+def _emit(report: dict, text: str, as_json: bool, output: Optional[Path]) -> None:
+    dumped = json.dumps(report, indent=2)
     if output is not None:
-        output.write_text(text + "\n")
-    typer.echo(text if as_json else format_report(report))
+        output.write_text(dumped + "\n")
+    typer.echo(dumped if as_json else text)
+
+
+@bench_app.command("train")
+def bench_train_command(
+    as_json: Annotated[bool, typer.Option("--json", help="Print the report as JSON.")] = False,
+    layout_name: Annotated[str, typer.Option("--layout", help="Layout name.")] = "coordination_ring",
+    updates: Annotated[int, typer.Option(min=1, help="Timed PPO updates (3,200 env steps each).")] = 8,
+    warmup: Annotated[int, typer.Option(min=0, help="Untimed updates first.")] = 2,
+    bf16: Annotated[bool, typer.Option(help="bfloat16 autocast for the network (the shipped recipe).")] = True,
+    device: Annotated[str, typer.Option(help="torch device, e.g. cpu or cuda.")] = "cpu",
+    threads: Annotated[int, typer.Option(min=1, help="torch CPU threads.")] = 2,
+    output: Annotated[Optional[Path], typer.Option(help="Also write the JSON report to this file.")] = None,
+):
+    """Measure end-to-end PPO env-steps/s (rollout + update) with the paper network."""
+    import torch
+
+    from core.training.bench import bench_train, format_train
+
+    _layout(layout_name)
+    _check_device(device)
+    torch.set_num_threads(threads)
+    report = bench_train(layout_name, updates=updates, warmup=warmup, bf16=bf16, device=device)
+    _emit(report, format_train(report), as_json, output)
+
+
+@bench_app.command("eval")
+def bench_eval_command(
+    as_json: Annotated[bool, typer.Option("--json", help="Print the report as JSON.")] = False,
+    agent: Annotated[Optional[str], typer.Option(help="Agent id; default coordination_ring/sp-s0.")] = None,
+    layout_name: Annotated[Optional[str], typer.Option("--layout", help="Time a fresh network on this layout instead of an agent.")] = None,
+    games: Annotated[int, typer.Option(min=1, help="Games per cell.")] = 100,
+    steps: Annotated[int, typer.Option(min=1, help="Steps per game.")] = 800,
+    repeats: Annotated[int, typer.Option(min=1, help="Timed repetitions.")] = 3,
+    device: Annotated[str, typer.Option(help="torch device, e.g. cpu or cuda.")] = "cpu",
+    threads: Annotated[int, typer.Option(min=1, help="torch CPU threads.")] = 2,
+    output: Annotated[Optional[Path], typer.Option(help="Also write the JSON report to this file.")] = None,
+):
+    """Measure the seconds of one evaluation cell (default 100 games x 800 steps)."""
+    import torch
+
+    from core.training.bench import bench_eval, format_eval
+
+    if agent is not None and layout_name is not None:
+        _fail("give --agent or --layout, not both")
+    if layout_name is not None:
+        _layout(layout_name)
+    elif agent is None:
+        agent = "coordination_ring/sp-s0"
+    _check_device(device)
+    torch.set_num_threads(threads)
+    try:
+        report = bench_eval(agent, layout_name=layout_name, games=games, steps=steps, repeats=repeats, device=device)
+    except (KeyError, ValueError, FileNotFoundError) as error:
+        _fail(str(error))
+    _emit(report, format_eval(report), as_json, output)
 
 
 def _ppo_config(**options) -> "PPOConfig":  # noqa: F821 - imported lazily
@@ -174,8 +239,7 @@ def _ppo_config(**options) -> "PPOConfig":  # noqa: F821 - imported lazily
 
     from core.training.ppo import PPOConfig
 
-    if options["device"].startswith("cuda") and not torch.cuda.is_available():
-        _fail(f"device {options['device']!r} requested but CUDA is not available")
+    _check_device(options["device"])
     torch.set_num_threads(options.pop("threads"))
     config = PPOConfig(**options)
     try:

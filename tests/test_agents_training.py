@@ -171,6 +171,33 @@ def test_evaluation_is_deterministic_and_batched() -> None:
         evaluate(model, load_layout("cross"), games=1, steps=1)
 
 
+def test_tiny_training_beats_a_random_policy_on_cramped_room() -> None:
+    """Seconds of behaviour cloning on the scripted pair's games lift the evaluated score well above random."""
+    from core.training.imitation import behaviour_clone, scripted_dataset
+
+    cramped = load_layout("cramped_room")
+    torch.manual_seed(0)
+    model = ActorCritic(NetworkConfig(cramped.height, cramped.width))
+    before = evaluate(model, cramped, games=32, steps=400, seed=5)
+    observations, actions = scripted_dataset(cramped, games=16, steps=400, seed=0)
+    losses = behaviour_clone(model, observations, actions, epochs=10, seed=0)
+    after = evaluate(model, cramped, games=32, steps=400, seed=5)
+    assert losses[-1] < 0.6 * losses[0]
+    # At least one more soup per game on average, and clear of both standard errors.
+    assert after.mean >= before.mean + 20.0
+    assert after.mean - 3 * after.se > before.mean + 3 * before.se
+
+
+def test_behaviour_cloning_refuses_bad_input() -> None:
+    from core.training.imitation import behaviour_clone
+
+    model = ActorCritic(NetworkConfig(4, 5))
+    with pytest.raises(ValueError, match="as many actions as observations"):
+        behaviour_clone(model, torch.zeros(3, 26, 4, 5), torch.zeros(2, dtype=torch.long))
+    with pytest.raises(ValueError, match="epochs"):
+        behaviour_clone(model, torch.zeros(2, 26, 4, 5), torch.zeros(2, dtype=torch.long), epochs=0)
+
+
 def _tiny_trainer(run_dir, total_steps):
     from core.training.ppo import PPOTrainer
 

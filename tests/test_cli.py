@@ -11,7 +11,7 @@ import pytest
 
 COMMANDS = [
     [], ["layouts"], ["layouts", "list"], ["layouts", "show"], ["play"], ["bench"], ["bench", "sim"],
-    ["train"], ["train", "sp"], ["evaluate"], ["agents"],
+    ["bench", "train"], ["bench", "eval"], ["train"], ["train", "sp"], ["evaluate"], ["agents"],
 ]
 
 
@@ -80,6 +80,24 @@ def test_bench_sim_json_reports_measurements(tmp_path) -> None:
     assert {m["batch"] for m in ours} == {1, 16}
     assert all(m["steps_per_s"] > 0 and m["steps"] > 0 for m in report["measurements"])
     assert report["machine"]["cores"] >= 1
+
+
+def test_bench_train_and_eval_json(tmp_path) -> None:
+    report = json.loads(batlab("bench", "train", "--json", "--layout", "cramped_room", "--updates", "1",
+                               "--warmup", "0").stdout)
+    assert report["env_steps"] == 3200 and report["env_steps_per_s"] > 0 and report["layout"] == "cramped_room"
+    assert report["rollout_s_per_update"] > 0 and report["update_s_per_update"] > 0
+    output = tmp_path / "eval.json"
+    report = json.loads(batlab("bench", "eval", "--json", "--layout", "cramped_room", "--games", "2", "--steps", "20",
+                               "--repeats", "1", "--output", str(output)).stdout)
+    assert json.loads(output.read_text()) == report
+    assert report["games"] == 2 and report["steps"] == 20 and report["seconds_best"] > 0 and report["agent"] is None
+    result = batlab("bench", "eval", "--agent", "cross/sp-s0", "--layout", "cross", check=False)
+    assert result.returncode == 2 and "not both" in result.stderr
+    result = batlab("bench", "eval", "--agent", "nowhere/sp-s0", check=False)
+    assert result.returncode == 2 and "unknown agent" in result.stderr
+    result = batlab("bench", "train", "--layout", "nowhere", check=False)
+    assert result.returncode == 2 and "unknown layout" in result.stderr
 
 
 def test_play_scripted_delivers_soups() -> None:

@@ -71,6 +71,9 @@ class ActorCritic(nn.Module):
         self.dense = nn.ModuleList(nn.Linear(a, b) for a, b in zip(sizes[:-1], sizes[1:]))
         self.logits_head = nn.Linear(config.hidden_size, config.num_actions)
         self.value_head = nn.Linear(config.hidden_size, 1)
+        # Channels-last convolution weights: measured 1.2-1.4x faster training on this CPU (oneDNN's NHWC kernels;
+        # `batlab bench train`). Only the memory layout changes: the maths and the saved tensors are the same.
+        self.to(memory_format=torch.channels_last)
 
     def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``obs`` (N, 26, H, W) -> (logits (N, 6), value (N,))."""

@@ -1,0 +1,137 @@
+"""Training and evaluation benchmarks: end-to-end PPO env-steps/s, and seconds for one evaluation cell.
+
+A benchmark measures and prints; nothing here is asserted. ``bench_train`` runs the shipped PPO recipe (the
+``PPOConfig`` defaults: 32 games x 100 steps per update, 4 epochs x 4 minibatches over both chefs' samples) with the
+paper's network and reports env steps (one joint action in one game) per second of wall-clock, rollout and update
+included, after warm-up updates. ``bench_eval`` times the evaluation protocol (``core.eval.evaluate``) for one cell.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import torch
+
+from core.agents.checkpoint import load_agent
+from core.agents.network import ActorCritic, NetworkConfig
+from core.eval import evaluate
+from core.sim.bench import machine_info
+from core.sim.layouts import load_layout
+from core.training.ppo import PPOConfig, PPOTrainer
+
+
+def bench_train(
+    layout_name: str = "coordination_ring",
+    *,
+    updates: int = 8,
+    warmup: int = 2,
+    bf16: bool = True,
+    device: str = "cpu",
+    seed: int = 0,
+) -> dict[str, Any]:
+    """Time ``updates`` PPO updates (after ``warmup`` untimed ones) of the default recipe on ``layout_name``."""
+    if updates < 1 or warmup < 0:
+        raise ValueError(f"updates must be at least 1 and warmup at least 0, got {updates} and {warmup}")
+    layout = load_layout(layout_name)
+    config = PPOConfig(total_steps=10**9, bf16=bf16, device=device, seed=seed)
+    torch.manual_seed(seed)
+    trainer = PPOTrainer(layout, ActorCritic(NetworkConfig(height=layout.height, width=layout.width)), config)
+    collect_s = learn_s = 0.0
+    for index in range(warmup + updates):
+        start = time.perf_counter()
+        rollout = trainer.collect()
+        middle = time.perf_counter()
+        trainer.learn(rollout)
+        end = time.perf_counter()
+        if index >= warmup:
+            collect_s += middle - start
+            learn_s += end - middle
+    steps = updates * config.steps_per_update
+    return {
+        "benchmark": "train",
+        "machine": machine_info(),
+        "device": device,
+        "layout": layout_name,
+        "bf16": bf16,
+        "recipe": {"num_envs": config.num_envs, "rollout_steps": config.rollout_steps, "epochs": config.epochs,
+                   "minibatches": config.minibatches},
+        "updates_timed": updates,
+        "env_steps": steps,
+        "seconds": round(collect_s + learn_s, 3),
+        "env_steps_per_s": round(steps / (collect_s + learn_s)),
+        "rollout_s_per_update": round(collect_s / updates, 4),
+        "update_s_per_update": round(learn_s / updates, 4),
+    }
+
+
+def bench_eval(
+    agent: str | None = "coordination_ring/sp-s0",
+    *,
+    layout_name: str | None = None,
+    games: int = 100,
+    steps: int = 800,
+    repeats: int = 3,
+    device: str = "cpu",
+) -> dict[str, Any]:
+    """Seconds for one evaluation cell (``games`` x ``steps``, sampled actions), best and mean of ``repeats``.
+
+    ``agent=None`` times a freshly initialised network on ``layout_name`` (the same compute, a weaker policy).
+    """
+    if repeats < 1:
+        raise ValueError(f"repeats must be at least 1, got {repeats}")
+    if agent is not None:
+        model, meta = load_agent(agent, device=device)
+        layout_name = meta["layout"]
+    else:
+        if layout_name is None:
+            raise ValueError("give an agent id or a layout")
+        layout_cfg = load_layout(layout_name)
+        torch.manual_seed(0)
+        model = ActorCritic(NetworkConfig(height=layout_cfg.height, width=layout_cfg.width))
+    layout = load_layout(layout_name)
+    evaluate(model, layout, games=2, steps=10, device=device)  # warm-up (oneDNN kernel selection)
+    times, score = [], None
+    for _ in range(repeats):
+        start = time.perf_counter()
+        result = evaluate(model, layout, games=games, steps=steps, device=device)
+        times.append(time.perf_counter() - start)
+        score = (result.mean, result.se)
+    return {
+        "benchmark": "eval",
+        "machine": machine_info(),
+        "device": device,
+        "agent": agent,
+        "layout": layout_name,
+        "games": games,
+        "steps": steps,
+        "repeats": repeats,
+        "seconds_best": round(min(times), 3),
+        "seconds_mean": round(sum(times) / len(times), 3),
+        "score_mean": round(score[0], 2),
+        "score_se": round(score[1], 2),
+    }
+
+
+def format_train(report: dict[str, Any]) -> str:
+    m, r = report["machine"], report["recipe"]
+    return (
+        f"batlab PPO training benchmark, {m['date']}, {m['cpu']} ({m['cores']} cores, torch {m['torch']}, "
+        f"{m['torch_threads']} threads), device {report['device']}, bf16 {report['bf16']}\n"
+        f"{report['layout']}: {r['num_envs']} games x {r['rollout_steps']} steps per update, {r['epochs']} epochs x "
+        f"{r['minibatches']} minibatches\n"
+        f"{report['env_steps_per_s']:,} env-steps/s over {report['updates_timed']} updates "
+        f"(rollout {report['rollout_s_per_update']:.3f} s + update {report['update_s_per_update']:.3f} s per update)"
+    )
+
+
+def format_eval(report: dict[str, Any]) -> str:
+    m = report["machine"]
+    who = report["agent"] or f"a freshly initialised network on {report['layout']}"
+    return (
+        f"batlab evaluation benchmark, {m['date']}, {m['cpu']} ({m['cores']} cores, torch {m['torch']}, "
+        f"{m['torch_threads']} threads), device {report['device']}\n"
+        f"one cell = {report['games']} games x {report['steps']} steps of {who}: best {report['seconds_best']:.2f} s, "
+        f"mean {report['seconds_mean']:.2f} s over {report['repeats']} (score {report['score_mean']:.1f} "
+        f"+- {report['score_se']:.1f})"
+    )

@@ -1,0 +1,71 @@
+"""Behaviour cloning from the scripted chef pair: a supervised warm start that learns in seconds.
+
+``scripted_dataset`` plays ``ScriptedPair`` games and records both chefs' own-perspective observations and the
+actions the pair took; ``behaviour_clone`` fits the actor-critic's logits to them with cross-entropy (the value head
+is untouched). CI uses it for the "training measurably beats a random policy within seconds" check, where PPO from
+scratch needs minutes before its first soup.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch.nn import functional as F
+
+from core.agents.network import ActorCritic
+from core.sim.dynamics import step as sim_step
+from core.sim.encoding import encode
+from core.sim.layout import Layout
+from core.sim.scripted import ScriptedPair
+from core.sim.state import initial_state
+
+
+def scripted_dataset(
+    layout: Layout, *, games: int = 16, steps: int = 400, epsilon: float = 0.05, seed: int = 0
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """``games`` x ``steps`` of the scripted pair -> (observations (N, 26, H, W) uint8, actions (N,)), N = games*steps*2."""
+    if games < 1 or steps < 1:
+        raise ValueError(f"games and steps must be at least 1, got {games} and {steps}")
+    state = initial_state(layout, games)
+    pair = ScriptedPair(layout, epsilon=epsilon, seed=seed)
+    observations, actions = [], []
+    for _ in range(steps):
+        joint = pair.act(state)
+        observations.append(encode(layout, state, horizon=steps).flatten(0, 1))
+        actions.append(joint.flatten())
+        state, _, _ = sim_step(layout, state, joint)
+    return torch.cat(observations), torch.cat(actions)
+
+
+def behaviour_clone(
+    model: ActorCritic,
+    observations: torch.Tensor,
+    actions: torch.Tensor,
+    *,
+    epochs: int = 10,
+    batch_size: int = 256,
+    learning_rate: float = 1e-3,
+    seed: int = 0,
+) -> list[float]:
+    """Fit ``model``'s policy to (observation, action) pairs; returns the mean cross-entropy of every epoch."""
+    if observations.shape[0] != actions.shape[0] or observations.shape[0] == 0:
+        raise ValueError(f"need as many actions as observations (and some), got {observations.shape[0]} and {actions.shape[0]}")
+    if epochs < 1 or batch_size < 1 or learning_rate <= 0:
+        raise ValueError(f"epochs and batch_size must be at least 1 and the learning rate positive, got {epochs}, {batch_size}, {learning_rate}")
+    generator = torch.Generator().manual_seed(seed)
+    optimizer = torch.optim.Adam(model.parameters(), lr=learning_rate)
+    model.train()
+    history = []
+    for _ in range(epochs):
+        order = torch.randperm(observations.shape[0], generator=generator)
+        total, count = 0.0, 0
+        for start in range(0, len(order), batch_size):
+            index = order[start : start + batch_size]
+            logits, _ = model(observations[index])
+            loss = F.cross_entropy(logits, actions[index])
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            optimizer.step()
+            total += loss.item() * len(index)
+            count += len(index)
+        history.append(total / count)
+    return history

@@ -1,0 +1,39 @@
+#!/usr/bin/env bash
+# Train the shipped agents one after another (2 cores: never two at once), skipping finished ones and resuming
+# interrupted ones. Usage: nohup scripts/train_queue.sh > runs/queue.log 2>&1 &
+# Each entry is "<layout> <algo> <seed>"; FCP entries train against sp-s0, sp-s1 and sp-s2 of the same layout.
+set -uo pipefail
+cd "$(dirname "$0")/.."
+QUEUE=${QUEUE:-"
+double_rings sp 0
+double_counters sp 0
+matrix sp 0
+clear_divider sp 0
+coordination_ring sp 2
+coordination_ring fcp 0
+cross sp 1
+cross sp 2
+cross fcp 0
+double_rings sp 1
+double_rings sp 2
+double_rings fcp 0
+double_counters sp 1
+double_counters sp 2
+double_counters fcp 0
+matrix sp 1
+matrix sp 2
+matrix fcp 0
+clear_divider sp 1
+clear_divider sp 2
+clear_divider fcp 0
+"}
+while read -r layout algo seed; do
+  [ -z "$layout" ] && continue
+  if [ -f "checkpoints/$layout/$algo-s$seed.safetensors" ]; then echo "skip $layout/$algo-s$seed (shipped)"; continue; fi
+  run="runs/$layout/$algo-s$seed"; mkdir -p "runs/$layout"
+  extra=(); [ -f "$run/train_state.safetensors" ] && extra+=(--resume)
+  [ "$algo" = fcp ] && extra+=(--partners "$layout/sp-s0,$layout/sp-s1,$layout/sp-s2")
+  echo "$(date -u +%FT%TZ) start $layout/$algo-s$seed ${extra[*]}"
+  batlab train "$algo" --layout "$layout" --seed "$seed" --bf16 "${extra[@]}" >> "$run.log" 2>&1
+  echo "$(date -u +%FT%TZ) end $layout/$algo-s$seed rc=$?"
+done <<< "$QUEUE"
