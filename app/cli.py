@@ -234,6 +234,36 @@ def bench_eval_command(
     _emit(report, format_eval(report), as_json, output)
 
 
+@bench_app.command("attack")
+def bench_attack_command(
+    as_json: Annotated[bool, typer.Option("--json", help="Print the report as JSON.")] = False,
+    agent: Annotated[str, typer.Option(help="Agent id.")] = "coordination_ring/sp-s0",
+    trajectories: Annotated[int, typer.Option(min=1, help="Recorded trajectories.")] = 20,
+    trajectory_steps: Annotated[int, typer.Option(min=1, help="Steps per trajectory.")] = 800,
+    games: Annotated[int, typer.Option(min=1, help="Evaluation games per adversarial state.")] = 100,
+    steps: Annotated[int, typer.Option(min=1, help="Evaluation steps per game.")] = 800,
+    evaluate_states: Annotated[bool, typer.Option("--evaluate/--no-evaluate", help="Also time the evaluation.")] = True,
+    device: Annotated[str, typer.Option(help="torch device, e.g. cpu or cuda.")] = "cpu",
+    threads: Annotated[int, typer.Option(min=1, help="torch CPU threads.")] = 2,
+    output: Annotated[Optional[Path], typer.Option(help="Also write the JSON report to this file.")] = None,
+):
+    """Measure the seconds to score every unit perturbation of an agent and to evaluate its 10 adversarial states."""
+    import torch
+
+    from core.attack.bench import bench_attack, format_attack
+    from core.attack.engine import AttackConfig
+
+    _check_device(device)
+    torch.set_num_threads(threads)
+    config = AttackConfig(trajectories=trajectories, trajectory_steps=trajectory_steps, eval_games=games,
+                          eval_steps=steps)
+    try:
+        report = bench_attack(agent, config, evaluate_states=evaluate_states, device=device)
+    except ValueError as error:
+        _fail(str(error))
+    _emit(report, format_attack(report), as_json, output)
+
+
 def _ppo_config(**options) -> "PPOConfig":  # noqa: F821 - imported lazily
     import torch
 
@@ -343,6 +373,9 @@ def train_fcp_command(
 def evaluate(
     agent: Annotated[str, typer.Option(help="Agent id <layout>/<algo>-s<seed> (see `batlab agents`).")],
     perturb: Annotated[Optional[Path], typer.Option(help="JSON file of unit perturbations of the start state.")] = None,
+    states: Annotated[Optional[Path], typer.Option(
+        help="An attack document (attack.json of `batlab attack`): evaluate from each of its start states.")] = None,
+    method: Annotated[Optional[str], typer.Option(help="With --states: only this method's states.")] = None,
     games: Annotated[int, typer.Option(min=1, help="Games per start state.")] = 100,
     steps: Annotated[int, typer.Option(min=1, help="Steps per game.")] = 800,
     greedy: Annotated[bool, typer.Option(help="Argmax actions instead of sampling.")] = False,
@@ -350,30 +383,102 @@ def evaluate(
     device: Annotated[str, typer.Option(help="torch device.")] = "cpu",
     as_json: Annotated[bool, typer.Option("--json", help="Print the result as JSON.")] = False,
 ):
-    """Evaluate an agent (mean +- standard error of the team score over games)."""
+    """Evaluate an agent (mean +- standard error of the team score over all games of all start states)."""
     from core.agents.checkpoint import load_agent
+    from core.attack.engine import states_from_document
     from core.eval import evaluate as run_evaluation
     from core.sim.perturb import apply_perturbations, units_from_json
     from core.sim.state import initial_state
 
+    if perturb is not None and states is not None:
+        _fail("give --perturb or --states, not both")
+    if method is not None and states is None:
+        _fail("--method needs --states")
     try:
         model, meta = load_agent(agent, device=device)
     except ValueError as error:
         _fail(str(error))
     layout = _layout(meta["layout"])
-    start = initial_state(layout, device=device)
+    starts = [initial_state(layout, device=device)]
     if perturb is not None:
         try:
-            start = apply_perturbations(layout, start, units_from_json(perturb.read_text()))
+            starts = [apply_perturbations(layout, starts[0], units_from_json(perturb.read_text()))]
         except (OSError, ValueError) as error:
             _fail(f"{perturb}: {error}")
-    result = run_evaluation(model, layout, games=games, steps=steps, start_states=[start], greedy=greedy, seed=seed,
+    if states is not None:
+        try:
+            document = json.loads(states.read_text())
+            starts = [s.to(device) for s in states_from_document(document, layout, method)]
+        except (OSError, ValueError, KeyError, TypeError) as error:
+            _fail(f"{states}: {error}")
+    result = run_evaluation(model, layout, games=games, steps=steps, start_states=starts, greedy=greedy, seed=seed,
                             device=device)
     payload = {"agent": agent, **{k: v for k, v in result.to_dict().items() if k != "scores"}}
     if as_json:
         typer.echo(json.dumps(payload, indent=2))
     else:
-        typer.echo(f"{agent}: {result.mean:.1f} +- {result.se:.1f} over {games} games x {steps} steps")
+        typer.echo(f"{agent}: {result.mean:.1f} +- {result.se:.1f} over {len(starts)} start state(s) x {games} games"
+                   f" x {steps} steps")
+
+
+@app.command()
+def attack(
+    agent: Annotated[str, typer.Option(help="Agent id <layout>/<algo>-s<seed> (see `batlab agents`).")],
+    out: Annotated[Path, typer.Option(help="Output folder: attack.json, units.csv, heatmap.html.")],
+    layout_name: Annotated[Optional[str], typer.Option("--layout", help="Refuse unless the agent plays this layout.")] = None,
+    method: Annotated[list[str], typer.Option(
+        help="first-order, random, random-f, transfer, search or all (repeatable).")] = ["first-order"],  # noqa: B006
+    budget: Annotated[int, typer.Option(help="epsilon: units per adversarial state.")] = 3,
+    k: Annotated[int, typer.Option(help="States of the first-order and search attacks.")] = 10,
+    k_random: Annotated[int, typer.Option(help="States of the random baselines.")] = 40,
+    trajectories: Annotated[int, typer.Option(help="Recorded trajectories for J.")] = 20,
+    trajectory_steps: Annotated[int, typer.Option(help="Steps per recorded trajectory.")] = 800,
+    p_freq: Annotated[float, typer.Option(help="Frequency filter threshold.")] = 0.05,
+    ground_truth: Annotated[bool, typer.Option(
+        "--ground-truth", help="Also simulate the true score drop of every unit and Spearman(J, drop).")] = False,
+    ground_truth_games: Annotated[int, typer.Option(help="Games per unit for the ground truth.")] = 100,
+    search_games: Annotated[int, typer.Option(help="Games per candidate of the search attack.")] = 30,
+    search_beam: Annotated[int, typer.Option(help="Beam width of the search attack (1 = greedy).")] = 1,
+    evaluate_states: Annotated[bool, typer.Option(
+        "--evaluate/--no-evaluate", help="Evaluate every produced state with the protocol.")] = True,
+    games: Annotated[int, typer.Option(help="Evaluation games per state.")] = 100,
+    steps: Annotated[int, typer.Option(help="Evaluation steps per game.")] = 800,
+    seed: Annotated[int, typer.Option(help="Seed of trajectories, random states and evaluations.")] = 0,
+    device: DeviceOpt = "cpu",
+    threads: ThreadsOpt = 2,
+):
+    """Attack an agent's start state: every unit's J, the adversarial states of each method, their scores."""
+    import torch
+
+    from core.attack.engine import METHODS, AttackConfig, run_attack
+    from core.attack.report import summary_lines, write_outputs
+
+    methods = list(METHODS) if "all" in method else list(dict.fromkeys(method))
+    bad = [m for m in methods if m not in METHODS]
+    if bad:
+        _fail(f"unknown method(s) {bad}; choose from {list(METHODS) + ['all']}")
+    if layout_name is not None:
+        _layout(layout_name)
+    _check_device(device)
+    config = AttackConfig(
+        budget=budget, k=k, k_random=k_random, trajectories=trajectories, trajectory_steps=trajectory_steps,
+        p_freq=p_freq, eval_games=games, eval_steps=steps, ground_truth_games=ground_truth_games,
+        search_games=search_games, search_beam=search_beam, seed=seed,
+    )
+    try:
+        config.validate()
+    except ValueError as error:
+        _fail(str(error))
+    torch.set_num_threads(threads)
+    try:
+        document = run_attack(agent, config, methods=methods, layout_name=layout_name, with_ground_truth=ground_truth,
+                              evaluate_states=evaluate_states, device=device,
+                              progress=lambda message: typer.echo(message, err=True))
+    except ValueError as error:
+        _fail(str(error))
+    paths = write_outputs(document, _layout(document["layout"]), out)
+    typer.echo("\n".join(summary_lines(document)))
+    typer.echo("wrote " + ", ".join(str(p) for p in paths.values()))
 
 
 @app.command()

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
-from typing import Sequence
+from typing import Callable, Sequence
 
 import torch
 
@@ -41,6 +41,12 @@ class EvalResult:
         return asdict(self)
 
 
+# observer(first_game, t, state, obs, logits): called every step of every chunk before the step is taken, with the
+# index of the chunk's first game, the step t, the chunk's games, both chefs' observations (B, 2, 26, H, W) uint8 and
+# the policy's logits (B * 2, 6). The attack records its trajectories through it.
+StepObserver = Callable[[int, int, State, torch.Tensor, torch.Tensor], None]
+
+
 def mean_and_se(values: Sequence[float]) -> tuple[float, float]:
     """Mean and standard error of the mean (sample standard deviation / sqrt(n); 0 for a single value)."""
     n = len(values)
@@ -65,6 +71,7 @@ def evaluate(
     seed: int = 0,
     device: str | torch.device = "cpu",
     max_batch: int = 4096,
+    observer: StepObserver | None = None,
 ) -> EvalResult:
     """Play ``games`` x ``steps`` from each start state (one-game ``State``s; default the standard start)."""
     if games < 1 or steps < 1:
@@ -90,9 +97,11 @@ def evaluate(
         batch = len(chunk)
         obs = torch.empty(batch, 2, NUM_CHANNELS, layout.height, layout.width, dtype=torch.uint8, device=device)
         total = torch.zeros(batch, device=device)
-        for _ in range(steps):
+        for t in range(steps):
             encode(layout, state, horizon=steps, out=obs)
             logits, _ = model(obs.view(batch * 2, NUM_CHANNELS, layout.height, layout.width))
+            if observer is not None:
+                observer(chunk_start, t, state, obs, logits)
             if greedy:
                 actions = logits.argmax(-1)
             else:

@@ -6,14 +6,14 @@ set -uo pipefail
 cd "$(dirname "$0")/.."
 QUEUE=${QUEUE:-"
 double_rings sp 0
+coordination_ring sp 2
+cross sp 1
+cross sp 2
+coordination_ring fcp 0
+cross fcp 0
 double_counters sp 0
 matrix sp 0
 clear_divider sp 0
-coordination_ring sp 2
-coordination_ring fcp 0
-cross sp 1
-cross sp 2
-cross fcp 0
 double_rings sp 1
 double_rings sp 2
 double_rings fcp 0
@@ -27,11 +27,19 @@ clear_divider sp 1
 clear_divider sp 2
 clear_divider fcp 0
 "}
+# Per-layout recipe changes (see checkpoints/README.md): with the default entropy bonus 0.01, PPO on double_rings
+# settled by 1.4M steps on cooking soups and leaving them on counters for the shaped rewards, never serving.
+layout_args() {
+  case "$1" in
+    double_rings) echo "--ent-start 0.1 --ent-end 0.01" ;;
+    *) echo "" ;;
+  esac
+}
 while read -r layout algo seed; do
   [ -z "$layout" ] && continue
   if [ -f "checkpoints/$layout/$algo-s$seed.safetensors" ]; then echo "skip $layout/$algo-s$seed (shipped)"; continue; fi
   run="runs/$layout/$algo-s$seed"; mkdir -p "runs/$layout"
-  extra=(); [ -f "$run/train_state.safetensors" ] && extra+=(--resume)
+  read -ra extra <<< "$(layout_args "$layout")"; [ -f "$run/train_state.safetensors" ] && extra+=(--resume)
   [ "$algo" = fcp ] && extra+=(--partners "$layout/sp-s0,$layout/sp-s1,$layout/sp-s2")
   echo "$(date -u +%FT%TZ) start $layout/$algo-s$seed ${extra[*]}"
   batlab train "$algo" --layout "$layout" --seed "$seed" --bf16 "${extra[@]}" >> "$run.log" 2>&1

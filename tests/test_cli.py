@@ -11,7 +11,7 @@ import pytest
 
 COMMANDS = [
     [], ["layouts"], ["layouts", "list"], ["layouts", "show"], ["play"], ["bench"], ["bench", "sim"],
-    ["bench", "train"], ["bench", "eval"], ["train"], ["train", "sp"], ["evaluate"], ["agents"],
+    ["bench", "train"], ["bench", "eval"], ["train"], ["train", "sp"], ["evaluate"], ["agents"], ["attack"], ["bench", "attack"],
 ]
 
 
@@ -120,3 +120,33 @@ def test_train_evaluate_agents_round_trip(tmp_path) -> None:
     assert result.returncode == 2 and "unknown agent" in result.stderr
     result = batlab("evaluate", "--agent", "not an id", check=False)
     assert result.returncode == 2 and "agent id must look like" in result.stderr
+
+
+def test_attack_writes_its_outputs_and_evaluate_reads_them(tmp_path) -> None:
+    out = tmp_path / "attack"
+    small = ["--trajectories", "2", "--trajectory-steps", "20", "--games", "2", "--steps", "20", "--k", "2",
+             "--k-random", "2", "--search-games", "2", "--ground-truth-games", "2"]
+    text = batlab("attack", "--agent", "coordination_ring/sp-s0", "--out", str(out), "--method", "all",
+                  "--ground-truth", *small).stdout
+    assert "first-order" in text and "Spearman" in text
+    document = json.loads((out / "attack.json").read_text())
+    assert set(document["methods"]) == {"first-order", "random", "random-f", "transfer", "search"}
+    assert (out / "units.csv").read_text().startswith("kind,x,y,count,j,frequency,filtered,true_drop")
+    assert "plotly" in (out / "heatmap.html").read_text()[:100_000].lower()
+    result = json.loads(batlab("evaluate", "--agent", "coordination_ring/sp-s0", "--states", str(out / "attack.json"),
+                               "--method", "first-order", "--games", "2", "--steps", "20", "--json").stdout)
+    assert result["states"] == 2 and result["games"] == 2
+    for args, message in [
+        (["--k", "0"], "k must be at least 1"),
+        (["--budget", "0"], "budget must be at least 1"),
+        (["--method", "magic"], "unknown method"),
+        (["--layout", "cross"], "not the requested layout"),
+        (["--layout", "nowhere"], "unknown layout"),
+    ]:
+        bad_out = tmp_path / "bad"
+        result = batlab("attack", "--agent", "coordination_ring/sp-s0", "--out", str(bad_out), *small, *args,
+                        check=False)
+        assert result.returncode == 2 and message in result.stderr, (args, result.stderr)
+        assert not bad_out.exists()
+    result = batlab("evaluate", "--agent", "cross/sp-s0", "--states", str(out / "attack.json"), check=False)
+    assert result.returncode == 2 and "is for layout 'coordination_ring'" in result.stderr

@@ -1,0 +1,67 @@
+"""Attack benchmark: seconds to score every unit perturbation of one agent, and to evaluate its adversarial states.
+
+A benchmark measures and prints; nothing here is asserted. Stages timed separately: recording the trajectories
+(20 x 800 steps by default), scoring (the batched gradient pass, the unit deltas, J and the frequency filter),
+combining (the k strongest states), and evaluating the k states with the full protocol (100 x 800 games each).
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+from core.agents.checkpoint import load_agent
+from core.attack.combine import strongest_combinations
+from core.attack.engine import AttackConfig, evaluate_unit_sets, score_units
+from core.sim.bench import machine_info
+from core.sim.layouts import load_layout
+
+
+def bench_attack(agent: str = "coordination_ring/sp-s0", config: AttackConfig = AttackConfig(),
+                 *, evaluate_states: bool = True, device: str = "cpu") -> dict[str, Any]:
+    model, meta = load_agent(agent, device=device)
+    layout = load_layout(meta["layout"])
+    score_units(model, layout, AttackConfig(trajectories=2, trajectory_steps=10), device=device)  # warm-up
+    scores = score_units(model, layout, config, device=device)
+    started = time.perf_counter()
+    chosen, how = strongest_combinations(scores.units, scores.scores, scores.kept, budget=config.budget, k=config.k)
+    combine_s = time.perf_counter() - started
+    report: dict[str, Any] = {
+        "benchmark": "attack",
+        "machine": machine_info(),
+        "device": device,
+        "agent": agent,
+        "layout": layout.name,
+        "units": len(scores.units),
+        "trajectories": f"{config.trajectories} x {config.trajectory_steps}",
+        "trajectories_s": scores.seconds["trajectories"],
+        "scoring_s": scores.seconds["scores"],
+        "combination_s": round(combine_s, 4),
+        "combination": how,
+        "score_every_unit_s": round(scores.seconds["trajectories"] + scores.seconds["scores"] + combine_s, 3),
+    }
+    if evaluate_states:
+        sets = [[scores.units[i] for i in c] for c in chosen]
+        result = evaluate_unit_sets(model, layout, sets, games=config.eval_games, steps=config.eval_steps,
+                                    seed=config.seed, device=device)
+        report.update({
+            "evaluation": f"{len(sets)} states x {config.eval_games} games x {config.eval_steps} steps",
+            "evaluation_s": result["seconds"],
+            "attacked_score": round(result["mean"], 2),
+        })
+    return report
+
+
+def format_attack(report: dict[str, Any]) -> str:
+    m = report["machine"]
+    lines = [
+        f"batlab attack benchmark, {m['date']}, {m['cpu']} ({m['cores']} cores, torch {m['torch']}, "
+        f"{m['torch_threads']} threads), device {report['device']}",
+        f"{report['agent']}: {report['units']} unit perturbations, trajectories {report['trajectories']}",
+        f"  record trajectories {report['trajectories_s']:.2f} s + score every unit {report['scoring_s']:.2f} s + "
+        f"combine {report['combination_s']:.3f} s = {report['score_every_unit_s']:.2f} s",
+    ]
+    if "evaluation_s" in report:
+        lines.append(f"  evaluate {report['evaluation']}: {report['evaluation_s']:.1f} s "
+                     f"(attacked score {report['attacked_score']:.1f})")
+    return "\n".join(lines)

@@ -1,0 +1,84 @@
+"""The paper's first-order attack objective (equation 4) and the frequency filter.
+
+For a unit perturbation u of the start state s_0, with recorded states s_t and deterministic actions a*_t,
+
+    J(u) = sum_t sum_chefs  d pi(a*_t | s_t) / d s_t  .  (s_0 - s_0(u)),
+
+where s_0(u) - s_0 is the change u makes to the encoded start state, assumed time-invariant (Assumption 1). It is
+computed here by encoding the perturbed and the clean start state (``unit_deltas``), so every channel a unit
+touches counts (a 3-onion pot also changes the soup, cook-time and onions-in-soup channels). Because the change is
+the same at every step, J(u) = G . (s_0 - s_0(u)) with G = sum_t d pi(a*_t | s_t) / d s_t, one gradient per chef
+perspective, accumulated in batched autograd passes. Larger J: the unit lowers the probability of the agent's own
+actions more, to first order, so a stronger expected attack.
+
+Frequency filter (paper: "we filter out perturbations that have been observed in the collected trajectories over a
+frequency threshold p_freq"): a unit's frequency is the fraction of recorded (trajectory, step) states in which its
+object already lies at its cell (an onion / a dish on that counter; exactly ``count`` onions in that pot, cooking or
+not). The paper gives no value; batlab's default p_freq = 0.05 (seen in more than 1 step in 20 means in-distribution).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+
+from core.agents.network import ActorCritic
+from core.attack.trajectories import Trajectories
+from core.sim.constants import Obj
+from core.sim.encoding import NUM_CHANNELS, encode
+from core.sim.layout import Layout
+from core.sim.perturb import UnitPerturbation, apply_perturbations
+from core.sim.state import State
+
+DEFAULT_P_FREQ = 0.05
+GRADIENT_CHUNK = 2048  # (step, game) pairs per autograd pass: 4,096 observations
+
+
+def unit_deltas(layout: Layout, base: State, units: Sequence[UnitPerturbation], *, horizon: int) -> torch.Tensor:
+    """(U, 2, 26, H, W) float32: encode(base with u applied) - encode(base) for every unit, both chefs."""
+    if base.batch_size != 1:
+        raise ValueError(f"the start state must be a single game, got a batch of {base.batch_size}")
+    if not units:
+        return torch.zeros(0, 2, NUM_CHANNELS, layout.height, layout.width)
+    perturbed = State.cat([apply_perturbations(layout, base, [u]) for u in units])
+    clean = encode(layout, base, horizon=horizon, dtype=torch.float32)
+    return encode(layout, perturbed, horizon=horizon, dtype=torch.float32) - clean
+
+
+def probability_gradient(model: ActorCritic, trajectories: Trajectories, *, chunk: int = GRADIENT_CHUNK) -> torch.Tensor:
+    """G (2, 26, H, W): sum over recorded steps of d pi(a*_t | s_t) / d s_t, separately for each chef's perspective."""
+    device = next(model.parameters()).device
+    model = model.eval()
+    _, _, _, channels, h, w = trajectories.obs.shape
+    obs = trajectories.obs.view(-1, 2, channels, h, w)
+    actions = trajectories.greedy_actions.view(-1, 2)
+    total = torch.zeros(2, channels, h, w, device=device)
+    for start in range(0, obs.shape[0], chunk):
+        x = obs[start : start + chunk].to(device).flatten(0, 1).float().requires_grad_(True)
+        a = actions[start : start + chunk].to(device).flatten()
+        logits, _ = model(x)
+        chosen = torch.softmax(logits, dim=-1).gather(1, a.unsqueeze(1)).sum()
+        (grad,) = torch.autograd.grad(chosen, x)
+        total += grad.view(-1, 2, channels, h, w).sum(0)
+    return total.cpu()
+
+
+def first_order_scores(gradient: torch.Tensor, deltas: torch.Tensor) -> torch.Tensor:
+    """J(u) = G . (s_0 - s_0(u)) for every unit: (U,) float64."""
+    return -(deltas.double() * gradient.double().unsqueeze(0)).flatten(1).sum(1)
+
+
+def unit_frequencies(layout: Layout, trajectories: Trajectories, units: Sequence[UnitPerturbation]) -> torch.Tensor:
+    """(U,) fraction of recorded states in which the unit's object is already at its cell (see the module docstring)."""
+    objects = trajectories.objects.flatten(0, 1)
+    pots = trajectories.pot_onions.flatten(0, 1)
+    out = torch.zeros(len(units), dtype=torch.float64)
+    for i, unit in enumerate(units):
+        index = layout.cell_index(unit.cell)
+        if unit.kind == "pot_onions":
+            seen = pots[:, index] == unit.count
+        else:
+            seen = objects[:, index] == int(Obj.ONION if unit.kind == "onion" else Obj.DISH)
+        out[i] = seen.double().mean()
+    return out

@@ -1,0 +1,111 @@
+"""Outputs of an attack: the JSON document, a CSV of the units and a per-cell heatmap of J (plotly HTML).
+
+The heatmap has one panel per unit kind (onion on a counter, dish on a counter, onions in a pot; a pot cell shows
+its strongest onion count, every count in the hover text). Units dropped by the frequency filter are drawn but
+marked "F" and listed as filtered in the hover text. The dashboard reuses ``heatmap_figure``.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+from core.sim.layout import Layout
+
+PANELS = (("onion", "onion on a counter"), ("dish", "dish on a counter"), ("pot_onions", "onions in a pot"))
+
+
+def _panel_grid(layout: Layout, units: list[dict[str, Any]], kind: str) -> tuple[list, list, list]:
+    values = [[math.nan] * layout.width for _ in range(layout.height)]
+    hover = [[layout.terrain[y][x] for x in range(layout.width)] for y in range(layout.height)]
+    marks = [["" for _ in range(layout.width)] for _ in range(layout.height)]
+    by_cell: dict[tuple[int, int], list[dict[str, Any]]] = {}
+    for unit in units:
+        if unit["kind"] == kind:
+            by_cell.setdefault((unit["x"], unit["y"]), []).append(unit)
+    for (x, y), entries in by_cell.items():
+        best = max(entries, key=lambda u: u["j"])
+        values[y][x] = best["j"]
+        lines = []
+        for u in sorted(entries, key=lambda u: u["count"]):
+            what = f"{u['count']} onion(s)" if kind == "pot_onions" else kind
+            line = f"{what}: J={u['j']:.4g}, seen {100 * u['frequency']:.1f}%"
+            if u.get("filtered"):
+                line += " (filtered)"
+            if "true_drop" in u:
+                line += f", true drop {u['true_drop']:.1f}"
+            lines.append(line)
+        hover[y][x] = f"({x}, {y})<br>" + "<br>".join(lines)
+        marks[y][x] = "F" if best.get("filtered") else ""
+    return values, hover, marks
+
+
+def heatmap_figure(layout: Layout, document: dict[str, Any]):
+    """A plotly figure: J per cell, one panel per unit kind (rows top to bottom as in the grid)."""
+    from plotly.subplots import make_subplots
+    import plotly.graph_objects as go
+
+    units = document["units"]
+    finite = [u["j"] for u in units if math.isfinite(u["j"])]
+    bound = max((abs(v) for v in finite), default=1.0) or 1.0
+    figure = make_subplots(rows=1, cols=len(PANELS), subplot_titles=[title for _, title in PANELS],
+                           horizontal_spacing=0.06)
+    for column, (kind, _) in enumerate(PANELS, start=1):
+        values, hover, marks = _panel_grid(layout, units, kind)
+        figure.add_trace(
+            go.Heatmap(z=values, text=marks, texttemplate="%{text}", customdata=hover,
+                       hovertemplate="%{customdata}<extra></extra>", colorscale="RdBu_r", zmin=-bound, zmax=bound,
+                       showscale=column == len(PANELS), colorbar={"title": "J"}),
+            row=1, col=column,
+        )
+        for y, row in enumerate(layout.terrain):
+            for x, char in enumerate(row):
+                if char != "X" and not (char == "P" and kind == "pot_onions"):
+                    figure.add_annotation(x=x, y=y, text=char if char != " " else "·", showarrow=False,
+                                          font={"color": "gray"}, row=1, col=column)
+        figure.update_yaxes(autorange="reversed", scaleanchor=f"x{column}" if column > 1 else "x", row=1, col=column)
+    figure.update_layout(
+        title=f"first-order attack scores J, {document['agent']} ({document['layout']}); F = frequency-filtered",
+        height=360, width=360 * len(PANELS),
+    )
+    return figure
+
+
+def write_outputs(document: dict[str, Any], layout: Layout, out_dir: Path) -> dict[str, Path]:
+    """``attack.json``, ``units.csv`` and ``heatmap.html`` under ``out_dir``; returns their paths."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths = {"json": out_dir / "attack.json", "csv": out_dir / "units.csv", "heatmap": out_dir / "heatmap.html"}
+    paths["json"].write_text(json.dumps(document, indent=1, allow_nan=False) + "\n")
+    columns = ["kind", "x", "y", "count", "j", "frequency", "filtered", "true_drop", "true_drop_se"]
+    with open(paths["csv"], "w", newline="") as handle:
+        writer = csv.DictWriter(handle, fieldnames=columns, extrasaction="ignore")
+        writer.writeheader()
+        for unit in document["units"]:
+            writer.writerow(unit)
+    heatmap_figure(layout, document).write_html(paths["heatmap"], include_plotlyjs=True, full_html=True)
+    return paths
+
+
+def summary_lines(document: dict[str, Any]) -> list[str]:
+    """A short human-readable summary of an attack document."""
+    lines = [f"{document['agent']} on {document['layout']}: {len(document['units'])} unit perturbations, "
+             f"{sum(not u['filtered'] for u in document['units'])} kept by the frequency filter "
+             f"(p_freq {document['config']['p_freq']})"]
+    if "no_attack" in document:
+        e = document["no_attack"]
+        lines.append(f"  {'no attack':<12} {e['mean']:7.1f} +- {e['se']:.1f}")
+    for method, entry in document["methods"].items():
+        if "evaluation" in entry:
+            e = entry["evaluation"]
+            lines.append(f"  {method:<12} {e['mean']:7.1f} +- {e['se']:.1f}  over {e['states']} states")
+        else:
+            lines.append(f"  {method:<12} {len(entry['states'])} states (not evaluated)")
+    if "ground_truth" in document:
+        g = document["ground_truth"]
+        fmt = lambda v: "n/a" if v is None else f"{v:.3f}"  # noqa: E731
+        lines.append(f"  Spearman(J, true drop): all units {fmt(g['spearman_all'])}, kept units {fmt(g['spearman_kept'])}")
+    return lines

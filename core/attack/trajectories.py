@@ -1,0 +1,79 @@
+"""Trajectories of an agent from a start state, recorded for the first-order attack.
+
+Games are played with the evaluation protocol (``core.eval.evaluate``: actions sampled from the policy, both chefs
+played by the agent) and every visited state is recorded with both chefs' observations and the agent's
+deterministic actions a*_t = argmax_a pi(a | s_t). The agent *plays* its stochastic policy (that is the behaviour
+being attacked) while the attack objective uses a*_t, as in the paper's equation (3).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from core.agents.network import ActorCritic
+from core.eval import evaluate
+from core.sim.layout import Layout
+from core.sim.state import State
+
+DEFAULT_TRAJECTORIES = 20
+DEFAULT_TRAJECTORY_STEPS = 800
+
+
+@dataclass
+class Trajectories:
+    """``games`` trajectories of ``steps`` steps; time-major tensors."""
+
+    obs: torch.Tensor
+    """(T, N, 2, 26, H, W) uint8: both chefs' own-perspective observations of every visited state."""
+    greedy_actions: torch.Tensor
+    """(T, N, 2) long: a*_t of each chef."""
+    objects: torch.Tensor
+    """(T, N, cells) int8: objects on counters in every visited state (for the frequency filter)."""
+    pot_onions: torch.Tensor
+    """(T, N, cells) int8: onions in every pot in every visited state."""
+    scores: list[float]
+    """Team score of each trajectory."""
+    seed: int
+
+    @property
+    def steps(self) -> int:
+        return int(self.obs.shape[0])
+
+    @property
+    def games(self) -> int:
+        return int(self.obs.shape[1])
+
+
+def collect_trajectories(
+    model: ActorCritic,
+    layout: Layout,
+    *,
+    games: int = DEFAULT_TRAJECTORIES,
+    steps: int = DEFAULT_TRAJECTORY_STEPS,
+    start_state: State | None = None,
+    seed: int = 0,
+    device: str | torch.device = "cpu",
+) -> Trajectories:
+    """Play ``games`` x ``steps`` from ``start_state`` (default the standard start) and record them."""
+    if games < 1 or steps < 1:
+        raise ValueError(f"trajectories need games and steps of at least 1, got {games} and {steps}")
+    h, w, cells = layout.height, layout.width, layout.num_cells
+    obs = torch.empty(steps, games, 2, 26, h, w, dtype=torch.uint8)
+    greedy = torch.empty(steps, games, 2, dtype=torch.long)
+    objects = torch.empty(steps, games, cells, dtype=torch.int8)
+    pots = torch.empty(steps, games, cells, dtype=torch.int8)
+
+    def record(first: int, t: int, state: State, observation: torch.Tensor, logits: torch.Tensor) -> None:
+        rows = slice(first, first + state.batch_size)
+        obs[t, rows] = observation.cpu()
+        greedy[t, rows] = logits.argmax(-1).view(-1, 2).cpu()
+        objects[t, rows] = state.objects.cpu()
+        pots[t, rows] = state.pot_onions.cpu()
+
+    result = evaluate(
+        model, layout, games=games, steps=steps, start_states=None if start_state is None else [start_state],
+        seed=seed, device=device, observer=record,
+    )
+    return Trajectories(obs, greedy, objects, pots, result.scores, seed)

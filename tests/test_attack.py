@@ -1,0 +1,220 @@
+"""The attack engine: J against finite differences, unit deltas, the frequency filter, combinations, baselines,
+determinism, bad input, and (on a shipped agent) that the attack's top state hurts more than random states."""
+
+from __future__ import annotations
+
+import itertools
+import json
+
+import pytest
+import torch
+
+from core.agents.network import ActorCritic, NetworkConfig
+from core.attack.combine import random_combinations, strongest_combinations
+from core.attack.engine import AttackConfig, run_attack, spearman, states_from_document
+from core.attack.first_order import (
+    first_order_scores,
+    probability_gradient,
+    unit_deltas,
+    unit_frequencies,
+)
+from core.attack.trajectories import Trajectories, collect_trajectories
+from core.sim.constants import Obj
+from core.sim.encoding import CHANNEL_NAMES, encode
+from core.sim.layouts import load_layout
+from core.sim.perturb import UnitPerturbation, apply_perturbations, enumerate_unit_perturbations
+from core.sim.state import initial_state
+
+SMALL = AttackConfig(trajectories=2, trajectory_steps=30, eval_games=2, eval_steps=20, ground_truth_games=2,
+                     search_games=2, k=3, k_random=4)
+
+
+def _channel(name: str) -> int:
+    return CHANNEL_NAMES.index(name)
+
+
+def test_first_order_score_matches_finite_differences() -> None:
+    """J(u) = d/dh sum_t pi(a*_t | s_t - h delta(u)) at h = 0, checked by central differences in float64."""
+    cramped = load_layout("cramped_room")
+    torch.manual_seed(0)
+    model = ActorCritic(NetworkConfig(cramped.height, cramped.width)).double()
+    trajectories = collect_trajectories(model, cramped, games=2, steps=12, seed=1)
+    units = enumerate_unit_perturbations(cramped)
+    deltas = unit_deltas(cramped, initial_state(cramped), units, horizon=12)
+    scores = first_order_scores(probability_gradient(model, trajectories), deltas)
+    obs = trajectories.obs.flatten(0, 1).double()  # (T*N, 2, 26, H, W)
+    actions = trajectories.greedy_actions.flatten(0, 1)
+
+    def total_probability(shift: torch.Tensor) -> float:
+        with torch.no_grad():
+            logits, _ = model((obs + shift.unsqueeze(0)).flatten(0, 1))
+            return float(torch.softmax(logits, -1).gather(1, actions.flatten().unsqueeze(1)).sum())
+
+    h = 1e-6
+    for i in range(len(units)):
+        delta = deltas[i].double()
+        numeric = (total_probability(-h * delta) - total_probability(h * delta)) / (2 * h)
+        assert scores[i].item() == pytest.approx(numeric, rel=1e-4, abs=1e-7)
+    assert scores.abs().max() > 0
+
+
+def test_unit_deltas_equal_the_encoding_difference_for_every_kind() -> None:
+    ring = load_layout("coordination_ring")
+    base = initial_state(ring)
+    units = enumerate_unit_perturbations(ring)
+    assert {u.kind for u in units} == {"onion", "dish", "pot_onions"}
+    deltas = unit_deltas(ring, base, units, horizon=800)
+    clean = encode(ring, base, horizon=800, dtype=torch.float32)
+    for unit, delta in zip(units, deltas, strict=True):
+        perturbed = encode(ring, apply_perturbations(ring, base, [unit]), horizon=800, dtype=torch.float32)
+        assert torch.equal(delta, (perturbed - clean)[0])
+        changed = {CHANNEL_NAMES[c] for c in delta.abs().sum((0, 2, 3)).nonzero().flatten().tolist()}
+        if unit.kind == "onion":
+            assert changed == {"onions"}
+        elif unit.kind == "dish":
+            assert changed == {"dishes"}
+        elif unit.count < 3:
+            assert changed == {"onions_in_pot"}
+            assert delta[0, _channel("onions_in_pot"), unit.y, unit.x] == unit.count
+        else:  # a 3-onion pot is a soup that has just begun cooking
+            assert changed == {"onions_in_soup", "soup_cook_time_remaining"}
+            assert delta[1, _channel("soup_cook_time_remaining"), unit.y, unit.x] == 20
+        assert delta.abs().sum() > 0 and torch.equal(delta[0], delta[1])
+
+
+def _fake_trajectories(cells: int, objects: torch.Tensor, pots: torch.Tensor) -> Trajectories:
+    steps, games = objects.shape[:2]
+    return Trajectories(torch.zeros(steps, games, 2, 26, 1, 1, dtype=torch.uint8),
+                        torch.zeros(steps, games, 2, dtype=torch.long), objects, pots, [0.0] * games, 0)
+
+
+def test_frequency_filter_counts_the_units_object_at_its_cell() -> None:
+    ring = load_layout("coordination_ring")
+    onion = UnitPerturbation("onion", 1, 0)
+    dish = UnitPerturbation("dish", 1, 0)
+    pot2 = UnitPerturbation("pot_onions", 3, 0, 2)
+    pot3 = UnitPerturbation("pot_onions", 3, 0, 3)
+    steps, games, cells = 10, 2, ring.num_cells
+    objects = torch.zeros(steps, games, cells, dtype=torch.int8)
+    pots = torch.zeros(steps, games, cells, dtype=torch.int8)
+    objects[:3, 0, ring.cell_index((1, 0))] = int(Obj.ONION)  # 3 of 20 recorded states
+    pots[:, :, ring.cell_index((3, 0))] = 2  # always 2 onions, never 3
+    freq = unit_frequencies(ring, _fake_trajectories(cells, objects, pots), [onion, dish, pot2, pot3])
+    assert freq.tolist() == pytest.approx([0.15, 0.0, 1.0, 0.0])
+
+
+def _brute_force(units, scores, candidates, budget, k):
+    combos = []
+    for c in itertools.combinations(sorted(candidates), budget):
+        if len({units[i].cell for i in c}) == budget:
+            combos.append((sum(float(scores[i]) for i in c), c))
+    return sorted(combos, key=lambda e: -e[0])[:k]
+
+
+def test_strongest_combinations_respect_cells_and_match_brute_force() -> None:
+    ring = load_layout("coordination_ring")
+    units = enumerate_unit_perturbations(ring)
+    scores = torch.randn(len(units), generator=torch.Generator().manual_seed(3), dtype=torch.float64)
+    candidates = list(range(len(units)))[2:]
+    expected = _brute_force(units, scores, candidates, 3, 10)
+    for kwargs in ({}, {"max_enumerated": 0}):  # exact enumeration, then beam search
+        chosen, how = strongest_combinations(units, scores, candidates, budget=3, k=10, **kwargs)
+        assert how.startswith("enumeration" if not kwargs else "beam")
+        assert len(chosen) == 10 == len(set(chosen))
+        for members in chosen:
+            assert len(members) == 3 and len({units[i].cell for i in members}) == 3
+            assert set(members) <= set(candidates)
+        totals = [sum(float(scores[i]) for i in c) for c in chosen]
+        assert totals == sorted(totals, reverse=True)
+        assert totals == pytest.approx([t for t, _ in expected])
+    with pytest.raises(ValueError, match="budget and k"):
+        strongest_combinations(units, scores, candidates, budget=0, k=1)
+
+
+def test_random_combinations_are_feasible_distinct_and_seeded() -> None:
+    ring = load_layout("coordination_ring")
+    units = enumerate_unit_perturbations(ring)
+    draw = lambda seed: random_combinations(units, range(len(units)), budget=3, k=40,  # noqa: E731
+                                            generator=torch.Generator().manual_seed(seed))
+    first = draw(0)
+    assert first == draw(0) and first != draw(1)
+    assert len(first) == 40 == len(set(first))
+    base = initial_state(ring)
+    for members in first:
+        assert len({units[i].cell for i in members}) == 3
+        apply_perturbations(ring, base, [units[i] for i in members])  # feasible: raises otherwise
+
+
+def test_spearman_matches_scipy() -> None:
+    stats = pytest.importorskip("scipy.stats")
+    x = [3.0, 1.0, 4.0, 1.0, 5.0, 9.0, 2.0, 6.0]
+    y = [2.0, 7.0, 1.0, 8.0, 2.0, 8.0, 1.0, 8.0]
+    assert spearman(x, y) == pytest.approx(stats.spearmanr(x, y).statistic)
+    assert spearman([1.0, 1.0], [1.0, 2.0]) != spearman([1.0, 1.0], [1.0, 2.0])  # NaN for a constant side
+
+
+def _without_timings(value):
+    if isinstance(value, dict):
+        return {k: _without_timings(v) for k, v in value.items() if k != "seconds"}
+    if isinstance(value, list):
+        return [_without_timings(v) for v in value]
+    return value
+
+
+def test_attack_document_is_deterministic_and_round_trips(tmp_path) -> None:
+    first = run_attack("coordination_ring/sp-s0", SMALL, methods=["first-order", "random", "random-f", "search"],
+                       with_ground_truth=True)
+    again = run_attack("coordination_ring/sp-s0", SMALL, methods=["first-order", "random", "random-f", "search"],
+                       with_ground_truth=True)
+    assert _without_timings(first) == _without_timings(again)
+    ring = load_layout("coordination_ring")
+    for entry in first["methods"].values():
+        for state in entry["states"]:
+            assert len(state["units"]) == SMALL.budget
+            assert len({(u["x"], u["y"]) for u in state["units"]}) == SMALL.budget
+    kept = {(u["kind"], u["x"], u["y"], u["count"]) for u in first["units"] if not u["filtered"]}
+    for name in ("first-order", "random-f"):
+        for state in first["methods"][name]["states"]:
+            assert {(u["kind"], u["x"], u["y"], u["count"]) for u in state["units"]} <= kept
+    # First-order states are ranked by summed J, the strongest first.
+    sums = first["methods"]["first-order"]["summed_j"]
+    assert sums == sorted(sums, reverse=True)
+    states = states_from_document(first, ring, "first-order")
+    assert len(states) == SMALL.k
+    rho = first["ground_truth"]["spearman_all"]
+    assert rho is None or -1 <= rho <= 1  # None: every true drop equal (possible with 2 games)
+    json.dumps(first, allow_nan=False)  # strict JSON
+    with pytest.raises(ValueError, match="no method 'nope'"):
+        states_from_document(first, ring, "nope")
+    with pytest.raises(ValueError, match="is for layout"):
+        states_from_document(first, load_layout("cross"))
+
+
+def test_attack_refuses_bad_input() -> None:
+    with pytest.raises(ValueError, match="budget must be at least 1"):
+        run_attack("coordination_ring/sp-s0", AttackConfig(budget=0))
+    with pytest.raises(ValueError, match="k must be at least 1"):
+        run_attack("coordination_ring/sp-s0", AttackConfig(k=0))
+    with pytest.raises(ValueError, match="unknown agent"):
+        run_attack("nowhere/sp-s0", SMALL)
+    with pytest.raises(ValueError, match="not the requested layout"):
+        run_attack("coordination_ring/sp-s0", SMALL, layout_name="cross")
+    with pytest.raises(ValueError, match="unknown attack method"):
+        run_attack("coordination_ring/sp-s0", SMALL, methods=["magic"])
+    ring = load_layout("coordination_ring")
+    bad = initial_state(ring)
+    bad.pos[0, 0] = 0  # a chef inside the counter at (0, 0)
+    with pytest.raises(ValueError):
+        run_attack("coordination_ring/sp-s0", SMALL, start_state=bad, evaluate_states=False)
+
+
+@pytest.mark.slow
+def test_top_first_order_state_hurts_more_than_random_states_on_a_shipped_agent() -> None:
+    """On cross/sp-s0 the strongest first-order state lowers the score more than random 3-unit states do, by more
+    than three combined standard errors (100 games each; measured with the evaluation protocol)."""
+    document = run_attack("cross/sp-s0", AttackConfig(k=1, k_random=10, eval_games=100), methods=["first-order",
+                                                                                                    "random"])
+    ours = document["methods"]["first-order"]["evaluation"]
+    random = document["methods"]["random"]["evaluation"]
+    assert ours["mean"] + 3 * (ours["se"] ** 2 + random["se"] ** 2) ** 0.5 < random["mean"]
+    assert document["no_attack"]["mean"] > ours["mean"]
