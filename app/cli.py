@@ -482,6 +482,68 @@ def attack(
 
 
 @app.command()
+def defend(
+    method: Annotated[str, typer.Argument(help="bat, extra, divstart or radial.")],
+    agent: Annotated[str, typer.Option(help="The agent to defend (radial: the SP agent it is compared with).")],
+    steps: Annotated[int, typer.Option(help="PPO steps of the fine-tune (radial: of the whole training).")] = 1_000_000,
+    attack_states: Annotated[int, typer.Option(help="Top first-order states in the perturbed set.")] = 5,
+    random_states: Annotated[int, typer.Option(help="Random feasible states in the perturbed set.")] = 5,
+    temperature: Annotated[float, typer.Option(help="Kick-start distillation temperature T.")] = 1.5,
+    alpha: Annotated[float, typer.Option(help="Kick-start value slack alpha.")] = 0.05,
+    beta: Annotated[float, typer.Option(help="Kick-start weight beta of L_p.")] = 1.0,
+    epochs: Annotated[int, typer.Option(help="Kick-start epochs.")] = 100,
+    kickstart_lr: Annotated[float, typer.Option(help="Kick-start learning rate.")] = 1e-3,
+    seed: SeedOpt = 0,
+    bf16: Bf16Opt = False,
+    device: DeviceOpt = "cpu",
+    threads: ThreadsOpt = 2,
+    resume: Annotated[bool, typer.Option(help="Continue the job in its folder if there is one.")] = True,
+    job_dir: Annotated[Optional[Path], typer.Option(help="Job folder (default runs/defense/<new agent>).")] = None,
+    out: OutOpt = None,
+    eval_games: EvalGamesOpt = 100,
+    eval_steps: EvalStepsOpt = 800,
+):
+    """Defend an agent: BAT, Extra training, Diversified Start or RADIAL-PPO; writes a new agent."""
+    import torch
+
+    from core.agents.checkpoint import CHECKPOINT_ROOT
+    from core.defense.jobs import METHODS, DefenseSpec, JobCancelled, run
+    from core.defense.kickstart import KickstartConfig
+
+    if method not in METHODS:
+        _fail(f"unknown defense method {method!r}; choose from {list(METHODS)}")
+    _check_device(device)
+    torch.set_num_threads(threads)
+    spec = DefenseSpec(
+        method=method, agent=agent, steps=steps, attack_states=attack_states, random_states=random_states,
+        kickstart=KickstartConfig(temperature=temperature, alpha=alpha, beta=beta, epochs=epochs,
+                                  learning_rate=kickstart_lr),
+        ppo={"bf16": bf16}, eval_games=eval_games, eval_steps=eval_steps, seed=seed,
+    )
+
+    def show(event: dict) -> None:
+        if event["stage"] == "kickstart":
+            typer.echo(f"kick-start epoch {event['epoch']:>3}/{event['epochs']}  train {event['train_loss']:.4f}  "
+                       f"val {event['val_loss']:.4f} (L_o {event['val_l_o']:.4f}, L_p {event['val_l_p']:.4f})")
+        elif event["stage"] == "finetune":
+            _report(event)
+        elif event["stage"] == "perturbed_set" and "states" in event:
+            typer.echo(f"perturbed set: {len(event['states'])} start states")
+        elif event["stage"] == "done":
+            e = event["evaluation"]
+            typer.echo(f"{event['agent']}: {e['mean']:.1f} +- {e['se']:.1f} ({e['protocol']})")
+
+    try:
+        spec.validate()
+        new_id = run(spec, show, job_dir=job_dir, root=CHECKPOINT_ROOT, out_root=out, resume=resume, device=device)
+    except JobCancelled as stopped:
+        _fail(f"{stopped}; run the same command again to resume")
+    except ValueError as error:
+        _fail(str(error))
+    typer.echo(f"wrote {new_id}")
+
+
+@app.command()
 def agents(as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False):
     """List the shipped (and job-made) agents with their evaluated scores."""
     from core.agents.checkpoint import list_agents

@@ -82,10 +82,12 @@ def test_unit_deltas_equal_the_encoding_difference_for_every_kind() -> None:
         assert delta.abs().sum() > 0 and torch.equal(delta[0], delta[1])
 
 
-def _fake_trajectories(cells: int, objects: torch.Tensor, pots: torch.Tensor) -> Trajectories:
+def _fake_trajectories(layout, objects: torch.Tensor, pots: torch.Tensor) -> Trajectories:
     steps, games = objects.shape[:2]
+    states = initial_state(layout, steps * games)
+    states.objects, states.pot_onions = objects.reshape(steps * games, -1), pots.reshape(steps * games, -1)
     return Trajectories(torch.zeros(steps, games, 2, 26, 1, 1, dtype=torch.uint8),
-                        torch.zeros(steps, games, 2, dtype=torch.long), objects, pots, [0.0] * games, 0)
+                        torch.zeros(steps, games, 2, dtype=torch.long), states, [0.0] * games, 0)
 
 
 def test_frequency_filter_counts_the_units_object_at_its_cell() -> None:
@@ -99,7 +101,7 @@ def test_frequency_filter_counts_the_units_object_at_its_cell() -> None:
     pots = torch.zeros(steps, games, cells, dtype=torch.int8)
     objects[:3, 0, ring.cell_index((1, 0))] = int(Obj.ONION)  # 3 of 20 recorded states
     pots[:, :, ring.cell_index((3, 0))] = 2  # always 2 onions, never 3
-    freq = unit_frequencies(ring, _fake_trajectories(cells, objects, pots), [onion, dish, pot2, pot3])
+    freq = unit_frequencies(ring, _fake_trajectories(ring, objects, pots), [onion, dish, pot2, pot3])
     assert freq.tolist() == pytest.approx([0.15, 0.0, 1.0, 0.0])
 
 

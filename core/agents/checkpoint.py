@@ -53,20 +53,29 @@ def agent_paths(agent_id: str, *, root: Path = CHECKPOINT_ROOT) -> tuple[Path, P
 
 
 def save_checkpoint(weights_path: Path, model: ActorCritic, metadata: dict[str, Any]) -> Path:
-    """Write ``weights_path`` (.safetensors) and its .json sidecar; returns the sidecar path."""
+    """Write ``weights_path`` (.safetensors) and its .json sidecar; returns the sidecar path.
+
+    Both files are written to temporary names and renamed into place (weights first, sidecar last), so an
+    interrupted write never leaves a half-written checkpoint that looks complete.
+    """
     weights_path = Path(weights_path)
     weights_path.parent.mkdir(parents=True, exist_ok=True)
     tensors = {name: t.detach().to("cpu", torch.float32).contiguous() for name, t in model.state_dict().items()}
-    save_file(tensors, str(weights_path), metadata={"format": "batlab-actor-critic"})
+    tmp_weights = weights_path.with_name(weights_path.name + ".tmp")
+    save_file(tensors, str(tmp_weights), metadata={"format": "batlab-actor-critic"})
+    digest = _sha256(tmp_weights)
     sidecar = {
         "sidecar_version": SIDECAR_VERSION,
         **metadata,
         "network": model.config.to_dict(),
         "weights_file": weights_path.name,
-        "weights_sha256": _sha256(weights_path),
+        "weights_sha256": digest,
     }
     sidecar_path = weights_path.with_suffix(".json")
-    sidecar_path.write_text(json.dumps(sidecar, indent=2, sort_keys=True) + "\n")
+    tmp_sidecar = sidecar_path.with_name(sidecar_path.name + ".tmp")
+    tmp_sidecar.write_text(json.dumps(sidecar, indent=2, sort_keys=True) + "\n")
+    tmp_weights.replace(weights_path)
+    tmp_sidecar.replace(sidecar_path)
     return sidecar_path
 
 

@@ -29,10 +29,8 @@ class Trajectories:
     """(T, N, 2, 26, H, W) uint8: both chefs' own-perspective observations of every visited state."""
     greedy_actions: torch.Tensor
     """(T, N, 2) long: a*_t of each chef."""
-    objects: torch.Tensor
-    """(T, N, cells) int8: objects on counters in every visited state (for the frequency filter)."""
-    pot_onions: torch.Tensor
-    """(T, N, cells) int8: onions in every pot in every visited state."""
+    states: State
+    """Every visited state as one batch of T * N games, time-major (game n at step t is row t * N + n)."""
     scores: list[float]
     """Team score of each trajectory."""
     seed: int
@@ -44,6 +42,16 @@ class Trajectories:
     @property
     def games(self) -> int:
         return int(self.obs.shape[1])
+
+    @property
+    def objects(self) -> torch.Tensor:
+        """(T, N, cells) objects on counters in every visited state (for the frequency filter)."""
+        return self.states.objects.view(self.steps, self.games, -1)
+
+    @property
+    def pot_onions(self) -> torch.Tensor:
+        """(T, N, cells) onions in every pot in every visited state."""
+        return self.states.pot_onions.view(self.steps, self.games, -1)
 
 
 def collect_trajectories(
@@ -59,21 +67,20 @@ def collect_trajectories(
     """Play ``games`` x ``steps`` from ``start_state`` (default the standard start) and record them."""
     if games < 1 or steps < 1:
         raise ValueError(f"trajectories need games and steps of at least 1, got {games} and {steps}")
-    h, w, cells = layout.height, layout.width, layout.num_cells
+    h, w = layout.height, layout.width
     obs = torch.empty(steps, games, 2, 26, h, w, dtype=torch.uint8)
     greedy = torch.empty(steps, games, 2, dtype=torch.long)
-    objects = torch.empty(steps, games, cells, dtype=torch.int8)
-    pots = torch.empty(steps, games, cells, dtype=torch.int8)
+    visited: list[list[State]] = [[] for _ in range(steps)]
 
     def record(first: int, t: int, state: State, observation: torch.Tensor, logits: torch.Tensor) -> None:
         rows = slice(first, first + state.batch_size)
         obs[t, rows] = observation.cpu()
         greedy[t, rows] = logits.argmax(-1).view(-1, 2).cpu()
-        objects[t, rows] = state.objects.cpu()
-        pots[t, rows] = state.pot_onions.cpu()
+        visited[t].append(state.to("cpu").clone())
 
     result = evaluate(
         model, layout, games=games, steps=steps, start_states=None if start_state is None else [start_state],
         seed=seed, device=device, observer=record,
     )
-    return Trajectories(obs, greedy, objects, pots, result.scores, seed)
+    states = State.cat([part for chunks in visited for part in chunks])
+    return Trajectories(obs, greedy, states, result.scores, seed)

@@ -174,6 +174,29 @@ def apply_perturbations(layout: Layout, state: State, units: Sequence[UnitPertur
     return out
 
 
+def apply_where_free(layout: Layout, state: State, units: Sequence[UnitPerturbation]) -> State:
+    """``units`` added to every game of a (mid-game) batch wherever their cell is free, skipped where it is not.
+
+    The estimated perturbed state s_hat of the paper's Assumption 1 (perturbations persist along a trajectory):
+    an onion or dish goes on its counter when that counter is empty, onions go in a pot when it is empty. The units
+    must be valid for the layout (checked against the standard start state); ``state`` is not modified.
+    """
+    units = list(units)
+    validate_perturbations(layout, initial_state(layout), units)
+    out = state.clone()
+    for unit in units:
+        index = layout.cell_index(unit.cell)
+        if unit.kind == "pot_onions":
+            free = out.pot_onions[:, index] == 0
+            out.pot_onions[:, index] = torch.where(free, unit.count, out.pot_onions[:, index])
+            tick = THREE_ONION_START_TICK if unit.count == ONIONS_PER_SOUP else IDLE_TICK
+            out.pot_tick[:, index] = torch.where(free, tick, out.pot_tick[:, index])
+        else:
+            free = out.objects[:, index] == Obj.EMPTY
+            out.objects[:, index] = torch.where(free, int(COUNTER_UNIT_OBJECT[unit.kind]), out.objects[:, index])
+    return out
+
+
 def perturbation_distance(layout: Layout, base: State, perturbed: State) -> int:
     """D(s, s'): the minimal number of unit perturbations turning ``base`` into ``perturbed`` (single games).
 

@@ -64,8 +64,10 @@ class PPOConfig:
     max_grad_norm: float = 0.5
     """Global gradient-norm clip."""
     shaping_horizon: int = 3_000_000
-    """Steps over which the shaped-reward factor decays linearly from 1 to 0 (a run whose shaping ended at 1M of
-    1.5M steps collapsed to 0 on coordination_ring; 3M of 4M trained the shipped agents)."""
+    """Steps over which the shaped-reward factor decays linearly from shaping_start to 0 (a run whose shaping ended
+    at 1M of 1.5M steps collapsed to 0 on coordination_ring; 3M of 4M trained the shipped agents)."""
+    shaping_start: float = 1.0
+    """Shaped-reward factor at step 0 (1 as in human_aware_rl; 0 when fine-tuning an agent already trained)."""
     seed: int = 0
     """Seed of the network initialisation, action sampling and minibatch order."""
     device: str = "cpu"
@@ -92,6 +94,8 @@ class PPOConfig:
                 raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
         if not 0 < self.gamma <= 1 or not 0 <= self.gae_lambda <= 1:
             raise ValueError("gamma must be in (0, 1] and gae_lambda in [0, 1]")
+        if not 0.0 <= self.shaping_start <= 1.0:
+            raise ValueError(f"shaping_start must be in [0, 1], got {self.shaping_start}")
         if self.learning_rate <= 0 or self.clip_coef <= 0:
             raise ValueError("learning_rate and clip_coef must be positive")
         if self.rollout_steps < 1 or self.horizon % self.rollout_steps:
@@ -148,6 +152,10 @@ def linear(start: float, end: float, fraction: float) -> float:
 
 
 StartStateFn = Callable[[int, torch.Generator], State]
+# loss_hook(model, minibatch, ppo_loss, stats) -> the loss to minimise. The minibatch dict holds obs, actions,
+# old_logprobs, advantages (normalised), returns and the run's progress fraction; stats may be extended for logging.
+# RADIAL-PPO mixes its adversarial loss in through it.
+LossHook = Callable[[ActorCritic, dict[str, Any], torch.Tensor, dict[str, float]], torch.Tensor]
 
 
 @dataclass
@@ -182,7 +190,7 @@ class PPOTrainer:
         start_state_fn: StartStateFn | None = None,
         learner_mask_fn: Callable[[int, torch.Generator], torch.Tensor] | None = None,
         partner_act: Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor] | None = None,
-        extra_loss: Callable[[ActorCritic, torch.Tensor, dict[str, Any]], torch.Tensor] | None = None,
+        loss_hook: LossHook | None = None,
         progress: Callable[[dict[str, Any]], None] | None = None,
     ):
         config.validate()
@@ -200,7 +208,7 @@ class PPOTrainer:
         self.start_state_fn = start_state_fn or (lambda n, rng: initial_state(layout, n, device=self.device))
         self.learner_mask_fn = learner_mask_fn
         self.partner_act = partner_act
-        self.extra_loss = extra_loss
+        self.loss_hook = loss_hook
         self.progress = progress
         self.update = 0
         self.global_step = 0
@@ -219,7 +227,7 @@ class PPOTrainer:
         return logits.float(), values.float()
 
     def shaping_factor(self) -> float:
-        return linear(1.0, 0.0, self.global_step / max(self.config.shaping_horizon, 1))
+        return linear(self.config.shaping_start, 0.0, self.global_step / max(self.config.shaping_horizon, 1))
 
     def _new_episodes(self) -> None:
         n = self.config.num_envs
@@ -316,10 +324,10 @@ class PPOTrainer:
                     logits, values, actions[idx], old_logprobs[idx], mb_adv, returns[idx],
                     clip_coef=cfg.clip_coef, vf_coef=cfg.vf_coef, ent_coef=ent_coef,
                 )
-                if self.extra_loss is not None:
-                    extra = self.extra_loss(self.model, obs[idx], {"actions": actions[idx], "fraction": fraction})
-                    loss = loss + extra
-                    stats["losses/extra"] = extra.item()
+                if self.loss_hook is not None:
+                    batch = {"obs": obs[idx], "actions": actions[idx], "old_logprobs": old_logprobs[idx],
+                             "advantages": mb_adv, "returns": returns[idx], "fraction": fraction}
+                    loss = self.loss_hook(self.model, batch, loss, stats)
                 self.optimizer.zero_grad(set_to_none=True)
                 loss.backward()
                 nn.utils.clip_grad_norm_(self.model.parameters(), cfg.max_grad_norm)

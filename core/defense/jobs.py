@@ -1,0 +1,241 @@
+"""One job API for every defense: ``run(spec, progress, cancel)``, used by the CLI and the dashboard's worker.
+
+Methods (the paper's "Defense" setup):
+
+- ``bat``: perturbed set (top ``attack_states`` first-order states of the agent + ``random_states`` random feasible
+  states) -> supervised kick-start (``core.defense.kickstart``) -> PPO fine-tuning from the kick-started policy,
+  every episode starting from a state drawn uniformly from {clean start} + the perturbed set.
+- ``extra``: PPO fine-tuning from the original agent, clean starts only (Extra training).
+- ``divstart``: PPO fine-tuning from the original agent with BAT's start-state mixture, no kick-start (Diversified
+  Start).
+- ``radial``: RADIAL-PPO (``core.defense.ibp``) trained from scratch in self-play, as the paper did, with the SP
+  recipe (shaped reward over the first 3/4 of the steps).
+
+Fine-tuning uses the shared PPO trainer with its default hyperparameters and no shaped reward (the agent is
+already trained; ``shaping_start = 0``); every fine-tune is in self-play mode, also for FCP agents. Stages report
+progress as dicts (``stage``: ``perturbed_set``, ``kickstart``, ``finetune``, ``evaluate``, ``done``); a job
+stops between updates / epochs when ``cancel`` is set and continues from its job folder when run again
+(``resume``). The final agent is written as ``<layout>/<method>_<parent algo>-s<parent seed>`` with a sidecar
+recording the parent, the method, the perturbed set and the kick-start summary; checkpoint files are written to
+temporary names and renamed, so a cancelled or failed job leaves no half-written agent.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from core.agents.checkpoint import CHECKPOINT_ROOT, agent_paths, load_agent
+from core.agents.network import ActorCritic, NetworkConfig
+from core.attack.combine import random_combinations, strongest_combinations
+from core.attack.engine import AttackConfig, score_units
+from core.defense.ibp import radial_loss_hook
+from core.defense.kickstart import KickstartConfig, kickstart, kickstart_dataset
+from core.sim.layouts import load_layout
+from core.sim.perturb import apply_perturbations, units_from_json
+from core.sim.state import State, initial_state
+from core.training.ppo import PPOConfig, PPOTrainer
+from core.training.selfplay import RUNS_ROOT, evaluate_and_save
+
+METHODS = ("bat", "extra", "divstart", "radial")
+Progress = Callable[[dict[str, Any]], None]
+
+
+class CancelToken:
+    """Set it (from any thread) to stop a job at its next update or epoch boundary."""
+
+    def __init__(self) -> None:
+        self._event = threading.Event()
+
+    def cancel(self) -> None:
+        self._event.set()
+
+    def is_set(self) -> bool:
+        return self._event.is_set()
+
+
+class JobCancelled(Exception):
+    """Raised by ``run`` when the job stopped because its cancel token was set (it can be resumed)."""
+
+
+@dataclass(frozen=True)
+class DefenseSpec:
+    """What to defend and how; ``ppo`` overrides fields of the shared ``PPOConfig``."""
+
+    method: str
+    agent: str
+    steps: int = 1_000_000
+    """PPO steps of the fine-tune (for ``radial``: of the whole from-scratch training). The paper used 8e6."""
+    attack_states: int = 5
+    random_states: int = 5
+    kickstart: KickstartConfig = field(default_factory=KickstartConfig)
+    attack: AttackConfig = field(default_factory=AttackConfig)
+    ppo: dict[str, Any] = field(default_factory=dict)
+    eval_games: int = 100
+    eval_steps: int = 800
+    seed: int = 0
+    """Seed of this run's PPO (and kick-start split); the new agent's id keeps its parent's seed."""
+
+    def validate(self) -> None:
+        if self.method not in METHODS:
+            raise ValueError(f"unknown defense method {self.method!r}; choose from {list(METHODS)}")
+        if self.steps < 1:
+            raise ValueError(f"steps must be at least 1, got {self.steps}")
+        if self.method in ("bat", "divstart") and self.attack_states + self.random_states < 1:
+            raise ValueError("the perturbed set is empty: ask for at least one attack or random state")
+        if self.attack_states < 0 or self.random_states < 0:
+            raise ValueError("attack_states and random_states must be non-negative")
+        if self.eval_games < 1 or self.eval_steps < 1:
+            raise ValueError("eval_games and eval_steps must be at least 1")
+        self.kickstart.validate()
+        self.attack.validate()
+        unknown = set(self.ppo) - set(PPOConfig.__dataclass_fields__)
+        if unknown:
+            raise ValueError(f"unknown PPO settings {sorted(unknown)}")
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def output_id(spec: DefenseSpec, meta: dict[str, Any]) -> str:
+    return f"{meta['layout']}/{spec.method}_{meta['algorithm']}-s{meta['seed']}"
+
+
+def default_job_dir(spec: DefenseSpec, meta: dict[str, Any]) -> Path:
+    return RUNS_ROOT / "defense" / output_id(spec, meta).replace("/", "__")
+
+
+def perturbed_start_set(model: ActorCritic, layout, spec: DefenseSpec, *, device: str = "cpu") -> list[list[dict]]:
+    """The top ``attack_states`` first-order states of ``model`` plus ``random_states`` random feasible states."""
+    scores = score_units(model, layout, spec.attack, device=device)
+    budget = spec.attack.budget
+    sets: list[list[dict]] = []
+    if spec.attack_states:
+        chosen, _ = strongest_combinations(scores.units, scores.scores, scores.kept, budget=budget,
+                                           k=spec.attack_states)
+        sets += [[scores.units[i].to_dict() for i in c] for c in chosen]
+    if spec.random_states:
+        generator = torch.Generator().manual_seed(spec.seed + 101)
+        chosen = random_combinations(scores.units, range(len(scores.units)), budget=budget, k=spec.random_states,
+                                     generator=generator)
+        sets += [[scores.units[i].to_dict() for i in c] for c in chosen]
+    if not sets:
+        raise ValueError("the perturbed set came out empty (no feasible unit perturbations on this layout?)")
+    return sets
+
+
+def mixture_start_fn(layout, perturbed: list[list[dict]], device: str) -> Callable[[int, torch.Generator], State]:
+    """Each game's start drawn uniformly from {clean start} + the perturbed start states."""
+    clean = initial_state(layout, device=device)
+    starts = [clean] + [apply_perturbations(layout, clean, units_from_json(units)) for units in perturbed]
+
+    def start(num_games: int, rng: torch.Generator) -> State:
+        picks = torch.randint(len(starts), (num_games,), generator=rng).tolist()
+        return State.cat([starts[i] for i in picks])
+
+    return start
+
+
+def _emit(progress: Progress | None, event: dict[str, Any]) -> None:
+    if progress is not None:
+        progress(event)
+
+
+def run(
+    spec: DefenseSpec,
+    progress: Progress | None = None,
+    cancel: CancelToken | None = None,
+    *,
+    job_dir: Path | None = None,
+    root: Path = CHECKPOINT_ROOT,
+    out_root: Path | None = None,
+    resume: bool = True,
+    device: str = "cpu",
+) -> str:
+    """Run (or resume) one defense job; returns the id of the agent it wrote."""
+    spec.validate()
+    teacher, meta = load_agent(spec.agent, root=root, device=device)
+    layout = load_layout(meta["layout"])
+    out_root = out_root or root
+    new_id = output_id(spec, meta)
+    job_dir = Path(job_dir) if job_dir is not None else default_job_dir(spec, meta)
+    spec_path = job_dir / "spec.json"
+    if spec_path.exists():
+        if not resume:
+            raise ValueError(f"{job_dir} already holds a job: resume it or remove the folder")
+        if json.loads(spec_path.read_text()) != json.loads(json.dumps(spec.to_dict())):
+            raise ValueError(f"{job_dir} holds a job with a different specification; remove it to start afresh")
+    job_dir.mkdir(parents=True, exist_ok=True)
+    spec_path.write_text(json.dumps(spec.to_dict(), indent=2))
+    stop = cancel.is_set if cancel is not None else None
+    timings: dict[str, float] = {}
+
+    perturbed: list[list[dict]] = []
+    if spec.method in ("bat", "divstart"):
+        set_path = job_dir / "perturbed_set.json"
+        if set_path.exists():
+            perturbed = json.loads(set_path.read_text())
+        else:
+            started = time.perf_counter()
+            _emit(progress, {"stage": "perturbed_set", "attack_states": spec.attack_states,
+                             "random_states": spec.random_states})
+            perturbed = perturbed_start_set(teacher, layout, spec, device=device)
+            set_path.write_text(json.dumps(perturbed))
+            timings["perturbed_set_s"] = round(time.perf_counter() - started, 2)
+        _emit(progress, {"stage": "perturbed_set", "states": perturbed})
+
+    extra: dict[str, Any] = {"algorithm": f"{spec.method}_{meta['algorithm']}", "parent": spec.agent,
+                             "defense": spec.method, "defense_spec": spec.to_dict()}
+    if perturbed:
+        extra["perturbed_set"] = perturbed
+    if spec.method == "bat":
+        started = time.perf_counter()
+        units = [units_from_json(u) for u in perturbed]
+        data = kickstart_dataset(teacher, layout, units, spec.kickstart, seed=spec.seed)
+        student, summary = kickstart(teacher, data, spec.kickstart, seed=spec.seed, state_dir=job_dir,
+                                     progress=progress, should_stop=stop)
+        if student is None:
+            raise JobCancelled(f"cancelled during the kick-start after epoch {summary['stopped_at_epoch']}")
+        timings["kickstart_s"] = round(time.perf_counter() - started, 2)
+        extra["kickstart"] = {k: v for k, v in summary.items() if k != "history"}
+        model = student
+    elif spec.method == "radial":
+        torch.manual_seed(spec.seed)
+        model = ActorCritic(NetworkConfig(height=layout.height, width=layout.width))
+    else:
+        model = teacher
+
+    if spec.method == "radial":
+        defaults = {"shaping_horizon": max(1, spec.steps * 3 // 4)}
+    else:
+        defaults = {"shaping_start": 0.0}
+    config = PPOConfig(**{**defaults, "total_steps": spec.steps, "seed": spec.seed, "device": device, **spec.ppo})
+    start_fn = mixture_start_fn(layout, perturbed, device) if perturbed else None
+    hook = radial_loss_hook(clip_coef=config.clip_coef, vf_coef=config.vf_coef) if spec.method == "radial" else None
+
+    def on_update(record: dict[str, Any]) -> None:
+        _emit(progress, {"stage": "finetune", "total_updates": config.num_updates, **record})
+
+    trainer = PPOTrainer(layout, model, config, run_dir=job_dir / "finetune", start_state_fn=start_fn,
+                         loss_hook=hook, progress=on_update)
+    if resume:
+        trainer.load_state()
+    trainer.train(should_stop=stop)
+    if trainer.update < config.num_updates:
+        raise JobCancelled(f"cancelled during fine-tuning after update {trainer.update} of {config.num_updates}")
+    timings["finetune_s"] = round(trainer.wall_clock_s, 2)
+    extra["defense_seconds"] = timings
+    _emit(progress, {"stage": "evaluate", "games": spec.eval_games, "steps": spec.eval_steps})
+    weights, _ = agent_paths(new_id, root=out_root)
+    evaluate_and_save(trainer, weights, extra, eval_games=spec.eval_games, eval_steps=spec.eval_steps)
+    sidecar = json.loads(weights.with_suffix(".json").read_text())
+    _emit(progress, {"stage": "done", "agent": new_id, "evaluation": sidecar["evaluation"]})
+    return new_id
+

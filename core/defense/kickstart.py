@@ -1,0 +1,224 @@
+"""BAT's supervised kick-start: distil the original agent into a student that acts alike on perturbed states.
+
+Data (the paper's defense setup): 20 trajectories x 800 steps of the original agent from the clean start; for each
+recorded state s its estimated perturbed counterpart s_hat = s with one perturbed start state's units added where
+their cells are free (Assumption 1; ``apply_where_free``), the perturbed start state drawn uniformly per sample from
+the perturbed set. Both chefs' observations are samples. The student starts from the original agent (not from
+scratch) and minimises L = L_o + beta L_p (``core.defense.losses``) with Adam (lr 1e-3) for 100 epochs; the epoch
+with the best validation loss is kept. The 7:3 train/validation split is by trajectory (14 / 6 of 20), batlab's
+choice so that validation states are not neighbours of training states. Batches of 1,024 samples (the paper does not
+give a batch size).
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from core.agents.checkpoint import load_checkpoint, save_checkpoint
+from core.agents.network import BAT_TEMPERATURE, ActorCritic
+from core.attack.trajectories import collect_trajectories
+from core.defense.losses import BAT_ALPHA, BAT_BETA, kickstart_loss
+from core.sim.encoding import NUM_CHANNELS, encode
+from core.sim.layout import Layout
+from core.sim.perturb import UnitPerturbation, apply_where_free
+
+Progress = Callable[[dict[str, Any]], None]
+
+
+@dataclass(frozen=True)
+class KickstartConfig:
+    """The paper's kick-start hyperparameters (defaults) and batlab's choices where it is silent."""
+
+    temperature: float = BAT_TEMPERATURE
+    alpha: float = BAT_ALPHA
+    beta: float = BAT_BETA
+    learning_rate: float = 1e-3
+    epochs: int = 100
+    validation_fraction: float = 0.3
+    batch_size: int = 1024
+    trajectories: int = 20
+    trajectory_steps: int = 800
+
+    def validate(self) -> None:
+        if self.temperature <= 0:
+            raise ValueError(f"the temperature T must be positive, got {self.temperature}")
+        if self.alpha < 0:
+            raise ValueError(f"alpha must be non-negative, got {self.alpha}")
+        if self.beta < 0:
+            raise ValueError(f"beta must be non-negative, got {self.beta}")
+        if self.learning_rate <= 0:
+            raise ValueError(f"the kick-start learning rate must be positive, got {self.learning_rate}")
+        if not 0 < self.validation_fraction < 1:
+            raise ValueError(f"validation_fraction must be in (0, 1), got {self.validation_fraction}")
+        if self.trajectories < 2:
+            raise ValueError(f"the kick-start needs at least 2 trajectories (train and validation), got {self.trajectories}")
+        for name in ("epochs", "batch_size", "trajectory_steps"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
+
+
+@dataclass
+class KickstartData:
+    clean: torch.Tensor  # (M, 26, H, W) uint8, both chefs' observations of the recorded states
+    perturbed: torch.Tensor  # (M, 26, H, W) uint8, the same samples with a perturbation added where free
+    teacher_logits: torch.Tensor  # (M, 6)
+    teacher_values: torch.Tensor  # (M,)
+    trajectory: torch.Tensor  # (M,) which trajectory each sample came from
+
+
+@torch.no_grad()
+def _teacher_outputs(teacher: ActorCritic, obs: torch.Tensor, chunk: int = 4096) -> tuple[torch.Tensor, torch.Tensor]:
+    logits, values = [], []
+    for start in range(0, obs.shape[0], chunk):
+        lg, v = teacher(obs[start : start + chunk])
+        logits.append(lg.float())
+        values.append(v.float())
+    return torch.cat(logits), torch.cat(values)
+
+
+def kickstart_dataset(
+    teacher: ActorCritic,
+    layout: Layout,
+    perturbed_sets: Sequence[Sequence[UnitPerturbation]],
+    config: KickstartConfig,
+    *,
+    seed: int = 0,
+) -> KickstartData:
+    """Record the teacher's trajectories and pair every state with its estimated perturbed counterpart."""
+    if not perturbed_sets:
+        raise ValueError("the perturbed set is empty: the kick-start needs at least one perturbed start state")
+    trajectories = collect_trajectories(teacher, layout, games=config.trajectories, steps=config.trajectory_steps,
+                                        seed=seed)
+    states = trajectories.states
+    rows = states.batch_size
+    generator = torch.Generator().manual_seed(seed + 7)
+    assignment = torch.randint(len(perturbed_sets), (rows,), generator=generator)
+    perturbed = states.clone()
+    for index, units in enumerate(perturbed_sets):
+        chosen = (assignment == index).nonzero().squeeze(1)
+        if chosen.numel():
+            part = apply_where_free(layout, states.index(chosen), units)
+            for name in ("objects", "pot_onions", "pot_tick"):
+                getattr(perturbed, name)[chosen] = getattr(part, name)
+    horizon = config.trajectory_steps
+    shape = (-1, NUM_CHANNELS, layout.height, layout.width)
+    clean_obs = encode(layout, states, horizon=horizon).reshape(shape)
+    perturbed_obs = encode(layout, perturbed, horizon=horizon).reshape(shape)
+    logits, values = _teacher_outputs(teacher, clean_obs)
+    trajectory = (torch.arange(rows) % config.trajectories).repeat_interleave(2)  # row t * N + n -> n, two chefs
+    return KickstartData(clean_obs, perturbed_obs, logits, values, trajectory)
+
+
+def _split(data: KickstartData, config: KickstartConfig, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
+    order = torch.randperm(config.trajectories, generator=torch.Generator().manual_seed(seed + 11))
+    n_val = max(1, min(config.trajectories - 1, round(config.validation_fraction * config.trajectories)))
+    validation = order[:n_val]
+    is_val = torch.isin(data.trajectory, validation)
+    return (~is_val).nonzero().squeeze(1), is_val.nonzero().squeeze(1)
+
+
+def _losses(student: ActorCritic, data: KickstartData, rows: torch.Tensor, config: KickstartConfig):
+    logits, values = student(data.clean[rows])
+    logits_hat, values_hat = student(data.perturbed[rows])
+    return kickstart_loss(data.teacher_logits[rows], data.teacher_values[rows], logits, values, logits_hat,
+                          values_hat, temperature=config.temperature, alpha=config.alpha, beta=config.beta)
+
+
+@torch.no_grad()
+def _validation_loss(student: ActorCritic, data: KickstartData, rows: torch.Tensor, config: KickstartConfig):
+    totals = torch.zeros(3)
+    for start in range(0, rows.numel(), 4096):
+        part = rows[start : start + 4096]
+        totals += torch.tensor([t.item() for t in _losses(student, data, part, config)]) * part.numel()
+    return (totals / rows.numel()).tolist()
+
+
+def kickstart(
+    teacher: ActorCritic,
+    data: KickstartData,
+    config: KickstartConfig,
+    *,
+    seed: int = 0,
+    state_dir: Path | None = None,
+    progress: Progress | None = None,
+    should_stop: Callable[[], bool] | None = None,
+) -> tuple[ActorCritic | None, dict[str, Any]]:
+    """Train the student; returns (the best-validation student, or None when stopped early; a summary).
+
+    With ``state_dir`` the student, the best student and the history are saved after every epoch and a later call
+    resumes after the last finished epoch (Adam's moments restart: they are not saved).
+    """
+    config.validate()
+    student = copy.deepcopy(teacher).train()
+    for p in student.parameters():
+        p.requires_grad_(True)
+    teacher = teacher.eval()
+    train_rows, val_rows = _split(data, config, seed)
+    history: list[dict[str, float]] = []
+    best_loss, best_state, start_epoch = math.inf, copy.deepcopy(student.state_dict()), 0
+    if state_dir is not None and (state_dir / "kickstart_progress.json").exists():
+        saved = json.loads((state_dir / "kickstart_progress.json").read_text())
+        student.load_state_dict(load_checkpoint(state_dir / "kickstart_student.safetensors")[0].state_dict())
+        best_state = load_checkpoint(state_dir / "kickstart_best.safetensors")[0].state_dict()
+        history, best_loss, start_epoch = saved["history"], saved["best_loss"], saved["epoch"]
+    if not history:
+        initial = _validation_loss(student, data, val_rows, config)
+        history.append({"epoch": 0, "train_loss": None, "val_loss": initial[0], "val_l_o": initial[1],
+                        "val_l_p": initial[2], "seconds": 0.0})
+        best_loss = initial[0]
+    optimizer = torch.optim.Adam(student.parameters(), lr=config.learning_rate)
+    generator = torch.Generator().manual_seed(seed + 13 + start_epoch)
+    for epoch in range(start_epoch + 1, config.epochs + 1):
+        if should_stop is not None and should_stop():
+            return None, {"stopped_at_epoch": epoch - 1, "history": history}
+        started = time.perf_counter()
+        order = train_rows[torch.randperm(train_rows.numel(), generator=generator)]
+        total, count = 0.0, 0
+        for start in range(0, order.numel(), config.batch_size):
+            rows = order[start : start + config.batch_size]
+            loss, _, _ = _losses(student, data, rows, config)
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            optimizer.step()
+            total += loss.item() * rows.numel()
+            count += rows.numel()
+        val = _validation_loss(student, data, val_rows, config)
+        record = {"epoch": epoch, "train_loss": total / count, "val_loss": val[0], "val_l_o": val[1],
+                  "val_l_p": val[2], "seconds": round(time.perf_counter() - started, 3)}
+        history.append(record)
+        if val[0] < best_loss:
+            best_loss, best_state = val[0], copy.deepcopy(student.state_dict())
+        if progress is not None:
+            progress({"stage": "kickstart", **record, "best_val_loss": best_loss, "epochs": config.epochs})
+        if state_dir is not None:
+            state_dir.mkdir(parents=True, exist_ok=True)
+            save_checkpoint(state_dir / "kickstart_student.safetensors", student, {"epoch": epoch})
+            best = copy.deepcopy(student)
+            best.load_state_dict(best_state)
+            save_checkpoint(state_dir / "kickstart_best.safetensors", best, {"val_loss": best_loss})
+            (state_dir / "kickstart_progress.json").write_text(json.dumps(
+                {"epoch": epoch, "best_loss": best_loss, "history": history, "config": asdict(config)}))
+    student.load_state_dict(best_state)
+    best_epoch = min(history, key=lambda r: r["val_loss"])["epoch"]
+    return student.eval(), {"best_epoch": best_epoch, "best_val_loss": best_loss, "initial_val_loss": history[0]["val_loss"],
+                            "epochs": config.epochs, "history": history}
+
+
+def policy_kl(teacher: ActorCritic, student: ActorCritic, obs: torch.Tensor) -> float:
+    """Mean KL(pi_teacher || pi_student) over observations (how far the student moved on clean states)."""
+    from core.defense.losses import kl_divergence
+
+    with torch.no_grad():
+        t_logits, _ = _teacher_outputs(teacher, obs)
+        s_logits, _ = _teacher_outputs(student, obs)
+    return float(kl_divergence(t_logits, s_logits).mean())
+

@@ -1,0 +1,170 @@
+"""BAT's losses, the kick-start, interval bounds for RADIAL-PPO, and the defense job API end to end."""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import replace
+
+import pytest
+import torch
+from torch.nn import functional as F
+
+from core.agents.checkpoint import load_agent
+from core.agents.network import ActorCritic, NetworkConfig
+from core.attack.engine import AttackConfig
+from core.defense.ibp import interval_bounds, radial_epsilon, worst_case_log_probs
+from core.defense.jobs import CancelToken, DefenseSpec, JobCancelled, run
+from core.defense.kickstart import KickstartConfig, kickstart, kickstart_dataset, policy_kl
+from core.defense.losses import clean_loss, kl_divergence, kickstart_loss, perturbed_loss
+from core.sim.layouts import load_layout
+from core.sim.perturb import UnitPerturbation, apply_where_free
+from core.sim.state import initial_state
+
+
+def test_kl_direction_and_temperature() -> None:
+    teacher = torch.tensor([[2.0, 0.0, -1.0]])
+    student = torch.tensor([[0.0, 1.0, 0.0]])
+    p, q = F.softmax(teacher, -1), F.softmax(student, -1)
+    assert kl_divergence(teacher, student).item() == pytest.approx(float((p * (p / q).log()).sum()))
+    assert kl_divergence(teacher, student).item() != pytest.approx(float((q * (q / p).log()).sum()))
+    p_t = F.softmax(teacher / 1.5, -1)
+    assert kl_divergence(teacher, student, temperature=1.5).item() == pytest.approx(float((p_t * (p_t / q).log()).sum()))
+    assert kl_divergence(teacher, teacher).item() == pytest.approx(0.0, abs=1e-7)
+    with pytest.raises(ValueError, match="temperature"):
+        kl_divergence(teacher, student, temperature=0.0)
+
+
+def test_value_terms_l1_and_hinge() -> None:
+    logits = torch.zeros(2, 6)
+    v = torch.tensor([10.0, -10.0])
+    assert clean_loss(logits, v, logits, v + torch.tensor([1.0, -3.0])).item() == pytest.approx(2.0)
+    # |V - V_s(s_hat)| within alpha |V| = 0.5 costs nothing; beyond it only the excess counts.
+    assert perturbed_loss(logits, v, logits, v + 0.4, alpha=0.05).item() == pytest.approx(0.0)
+    assert perturbed_loss(logits, v, logits, v + torch.tensor([2.0, -1.5]), alpha=0.05).item() == pytest.approx(
+        ((2.0 - 0.5) + (1.5 - 0.5)) / 2)
+    total, l_o, l_p = kickstart_loss(logits, v, logits, v + 1.0, logits, v + 2.0, beta=2.0)
+    assert total.item() == pytest.approx(l_o.item() + 2.0 * l_p.item())
+    with pytest.raises(ValueError, match="alpha"):
+        perturbed_loss(logits, v, logits, v, alpha=-0.1)
+
+
+def test_apply_where_free_adds_objects_only_to_free_cells() -> None:
+    ring = load_layout("coordination_ring")
+    states = initial_state(ring, 2)
+    states.objects[1, ring.cell_index((1, 0))] = 2  # an object already on that counter in game 1
+    out = apply_where_free(ring, states, [UnitPerturbation("onion", 1, 0), UnitPerturbation("pot_onions", 3, 0, 3)])
+    onion = int(out.objects[0, ring.cell_index((1, 0))])
+    assert onion != 0 and int(out.objects[1, ring.cell_index((1, 0))]) == 2
+    assert out.pot_onions[:, ring.cell_index((3, 0))].tolist() == [3, 3]
+    assert int(states.objects[0, ring.cell_index((1, 0))]) == 0  # the input is untouched
+
+
+def test_interval_bounds_contain_every_output_in_the_ball() -> None:
+    torch.manual_seed(0)
+    model = ActorCritic(NetworkConfig(5, 5))
+    obs = torch.randint(0, 3, (8, 26, 5, 5)).float()
+    eps = 0.05
+    lo, hi, v_lo, v_hi = interval_bounds(model, obs, eps)
+    assert (lo <= hi).all() and (v_lo <= v_hi).all()
+    for _ in range(20):
+        noisy = obs + (torch.rand_like(obs) * 2 - 1) * eps
+        logits, values = model(noisy)
+        assert (logits >= lo - 1e-5).all() and (logits <= hi + 1e-5).all()
+        assert (values >= v_lo - 1e-5).all() and (values <= v_hi + 1e-5).all()
+        actions = torch.randint(6, (8,))
+        log_p = F.log_softmax(logits, -1).gather(1, actions.unsqueeze(1)).squeeze(1)
+        low = worst_case_log_probs(lo, hi, actions, torch.ones(8, dtype=torch.bool))
+        high = worst_case_log_probs(lo, hi, actions, torch.zeros(8, dtype=torch.bool))
+        assert (low <= log_p + 1e-5).all() and (log_p <= high + 1e-5).all()
+    exact = interval_bounds(model, obs, 0.0)
+    assert torch.allclose(exact[0], exact[1]) and torch.allclose(exact[0], model(obs)[0], atol=1e-5)
+    assert radial_epsilon(0.0) == 0 and radial_epsilon(0.25) == pytest.approx(0.5 / 255)
+    assert radial_epsilon(0.9) == pytest.approx(1 / 255)
+
+
+TINY_KICKSTART = KickstartConfig(trajectories=4, trajectory_steps=60, epochs=4, batch_size=256)
+
+
+def test_kickstart_lowers_validation_loss_and_stays_close_on_clean_states() -> None:
+    teacher, _ = load_agent("coordination_ring/sp-s0")
+    ring = load_layout("coordination_ring")
+    perturbed = [[UnitPerturbation("onion", 1, 0), UnitPerturbation("dish", 2, 0)],
+                 [UnitPerturbation("pot_onions", 3, 0, 2)]]
+    config = replace(TINY_KICKSTART, epochs=8)
+    data = kickstart_dataset(teacher, ring, perturbed, config, seed=0)
+    assert data.clean.shape == data.perturbed.shape and not torch.equal(data.clean, data.perturbed)
+    student, summary = kickstart(teacher, data, config, seed=0)
+    assert summary["best_val_loss"] < 0.5 * summary["initial_val_loss"]
+    # Close to the original on clean states: within the teacher's own KL between clean and perturbed states.
+    with torch.no_grad():
+        reference = float(kl_divergence(teacher(data.clean)[0], teacher(data.perturbed)[0]).mean())
+    assert policy_kl(teacher, student, data.clean) < reference
+    assert not any(math.isnan(r["val_loss"]) for r in summary["history"])
+    with pytest.raises(ValueError, match="perturbed set is empty"):
+        kickstart_dataset(teacher, ring, [], TINY_KICKSTART)
+
+
+def _tiny_spec(method: str, **changes) -> DefenseSpec:
+    base = dict(
+        method=method, agent="coordination_ring/sp-s0", steps=4 * 20 * 3, attack_states=2, random_states=1,
+        kickstart=TINY_KICKSTART, attack=AttackConfig(trajectories=2, trajectory_steps=40),
+        ppo={"num_envs": 4, "rollout_steps": 20, "horizon": 40, "checkpoint_every": 1}, eval_games=2, eval_steps=20,
+    )
+    return DefenseSpec(**{**base, **changes})
+
+
+def test_bat_job_end_to_end_with_progress_cancel_and_resume(tmp_path) -> None:
+    spec = _tiny_spec("bat")
+    events: list[dict] = []
+    cancel = CancelToken()
+
+    def listen(event: dict) -> None:
+        events.append(event)
+        if event["stage"] == "finetune" and event["update"] == 1:
+            cancel.cancel()
+
+    with pytest.raises(JobCancelled, match="after update 1 of 3"):
+        run(spec, listen, cancel, job_dir=tmp_path / "job", out_root=tmp_path / "agents")
+    assert not (tmp_path / "agents").exists()  # nothing half-written
+    stages = [e["stage"] for e in events]
+    assert stages.index("perturbed_set") < stages.index("kickstart") < stages.index("finetune")
+    assert [e["epoch"] for e in events if e["stage"] == "kickstart"] == [1, 2, 3, 4]
+    resumed: list[dict] = []
+    new_id = run(spec, resumed.append, job_dir=tmp_path / "job", out_root=tmp_path / "agents")
+    assert new_id == "coordination_ring/bat_sp-s0"
+    assert [e["update"] for e in resumed if e["stage"] == "finetune"] == [2, 3]
+    assert not [e for e in resumed if e["stage"] == "kickstart"]  # the finished kick-start is not redone
+    assert resumed[-1]["stage"] == "done"
+    sidecar = json.loads((tmp_path / "agents" / "coordination_ring" / "bat_sp-s0.json").read_text())
+    assert sidecar["parent"] == "coordination_ring/sp-s0" and sidecar["defense"] == "bat"
+    assert len(sidecar["perturbed_set"]) == 3 and "best_epoch" in sidecar["kickstart"]
+    load_agent(new_id, root=tmp_path / "agents")
+    with pytest.raises(ValueError, match="different specification"):
+        run(_tiny_spec("bat", steps=160), job_dir=tmp_path / "job", out_root=tmp_path / "agents")
+
+
+@pytest.mark.parametrize("method", ["extra", "divstart", "radial"])
+def test_baseline_jobs_write_agents(tmp_path, method: str) -> None:
+    events: list[dict] = []
+    new_id = run(_tiny_spec(method), events.append, job_dir=tmp_path / "job", out_root=tmp_path / "agents")
+    assert new_id == f"coordination_ring/{method}_sp-s0"
+    sidecar = json.loads((tmp_path / "agents" / "coordination_ring" / f"{method}_sp-s0.json").read_text())
+    assert ("perturbed_set" in sidecar) == (method == "divstart")
+    if method == "radial":
+        assert any("losses/radial_adv" in e for e in events if e["stage"] == "finetune")
+
+
+def test_defense_refuses_bad_input(tmp_path) -> None:
+    for spec, message in [
+        (_tiny_spec("magic"), "unknown defense method"),
+        (_tiny_spec("bat", attack_states=0, random_states=0), "perturbed set is empty"),
+        (_tiny_spec("bat", steps=0), "steps must be at least 1"),
+        (_tiny_spec("bat", kickstart=KickstartConfig(temperature=0)), "temperature T must be positive"),
+        (_tiny_spec("bat", kickstart=KickstartConfig(alpha=-1)), "alpha must be non-negative"),
+        (_tiny_spec("bat", attack=AttackConfig(budget=0)), "budget must be at least 1"),
+        (_tiny_spec("bat", agent="nowhere/sp-s0"), "unknown agent"),
+    ]:
+        with pytest.raises(ValueError, match=message):
+            run(spec, job_dir=tmp_path / "job", out_root=tmp_path / "agents")
+        assert not (tmp_path / "job").exists() and not (tmp_path / "agents").exists()
