@@ -481,6 +481,24 @@ def attack(
     typer.echo("wrote " + ", ".join(str(p) for p in paths.values()))
 
 
+@app.command("attack-report")
+def attack_report(
+    documents: Annotated[list[Path], typer.Argument(help="attack.json files written by `batlab attack`.")],
+    out: Annotated[Path, typer.Option(help="Markdown file to write.")] = Path("docs/results/attack.md"),
+):
+    """Tabulate attack documents (the paper's Figure 4) with the paper's ordering claim checked per agent."""
+    from core.attack.results import load_documents, markdown_report
+
+    try:
+        loaded = load_documents(documents)
+    except ValueError as error:
+        _fail(str(error))
+    text = markdown_report(loaded, command="batlab attack-report " + " ".join(str(d) for d in documents))
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(text)
+    typer.echo(text)
+
+
 @app.command()
 def defend(
     method: Annotated[str, typer.Argument(help="bat, extra, divstart or radial.")],

@@ -11,7 +11,7 @@ import pytest
 
 COMMANDS = [
     [], ["layouts"], ["layouts", "list"], ["layouts", "show"], ["play"], ["bench"], ["bench", "sim"],
-    ["bench", "train"], ["bench", "eval"], ["train"], ["train", "sp"], ["evaluate"], ["agents"], ["attack"], ["bench", "attack"],
+    ["bench", "train"], ["bench", "eval"], ["train"], ["train", "sp"], ["evaluate"], ["agents"], ["attack"], ["bench", "attack"], ["attack-report"], ["defend"],
 ]
 
 
@@ -150,3 +150,23 @@ def test_attack_writes_its_outputs_and_evaluate_reads_them(tmp_path) -> None:
         assert not bad_out.exists()
     result = batlab("evaluate", "--agent", "cross/sp-s0", "--states", str(out / "attack.json"), check=False)
     assert result.returncode == 2 and "is for layout 'coordination_ring'" in result.stderr
+    report = tmp_path / "attack.md"
+    batlab("attack-report", str(out / "attack.json"), "--out", str(report))
+    row = next(line for line in report.read_text().splitlines() if line.startswith("| coordination_ring/sp-s0"))
+    assert row.count("+-") == 6  # no attack and the five methods
+    result = batlab("attack-report", str(report), check=False)
+    assert result.returncode == 2 and "not a readable attack document" in result.stderr
+
+
+def test_defend_refuses_bad_input(tmp_path) -> None:
+    for args, message in [
+        (["magic", "--agent", "cross/sp-s0"], "unknown defense method"),
+        (["bat", "--agent", "cross/sp-s0", "--temperature", "0"], "temperature T must be positive"),
+        (["bat", "--agent", "cross/sp-s0", "--alpha", "-0.5"], "alpha must be non-negative"),
+        (["bat", "--agent", "cross/sp-s0", "--attack-states", "0", "--random-states", "0"], "perturbed set is empty"),
+        (["extra", "--agent", "nowhere/sp-s0"], "unknown agent"),
+    ]:
+        result = batlab("defend", *args, "--job-dir", str(tmp_path / "job"), "--out", str(tmp_path / "out"),
+                        check=False)
+        assert result.returncode == 2 and message in result.stderr, (args, result.stderr)
+        assert not (tmp_path / "job").exists() and not (tmp_path / "out").exists()
