@@ -28,10 +28,11 @@ clear_divider sp 2
 clear_divider fcp 0
 "}
 # Per-layout recipe changes (see checkpoints/README.md): with the default entropy bonus 0.01, PPO on double_rings
-# settled by 1.4M steps on cooking soups and leaving them on counters for the shaped rewards, never serving.
+# settled by 1.4M steps on cooking soups and leaving them on counters for the shaped rewards, never serving; an
+# entropy bonus annealed from 0.1 to 0.01 learned to serve. The larger reconstructed layouts get the same schedule.
 layout_args() {
   case "$1" in
-    double_rings) echo "--ent-start 0.1 --ent-end 0.01" ;;
+    double_rings|double_counters|matrix|clear_divider) echo "--ent-start 0.1 --ent-end 0.01" ;;
     *) echo "" ;;
   esac
 }
