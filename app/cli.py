@@ -16,6 +16,8 @@ bench_app = typer.Typer(help="Benchmarks (they measure and print).", no_args_is_
 train_app = typer.Typer(help="Train agents: PPO self-play (sp) and Fictitious Co-Play (fcp).", no_args_is_help=True)
 app.add_typer(layouts_app, name="layouts")
 app.add_typer(bench_app, name="bench")
+reproduce_app = typer.Typer(help="Reproduce the paper's results on the shipped agents.", no_args_is_help=True)
+app.add_typer(reproduce_app, name="reproduce")
 app.add_typer(train_app, name="train")
 
 
@@ -496,6 +498,40 @@ def attack_report(
     text = markdown_report(loaded, command="batlab attack-report " + " ".join(str(d) for d in documents))
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(text)
+    typer.echo(text)
+
+
+@reproduce_app.command("defense")
+def reproduce_defense(
+    out: Annotated[Path, typer.Option(help="Markdown report; the figure goes beside it as .html.")] = Path(
+        "docs/results/defense.md"),
+    layouts: Annotated[Optional[list[str]], typer.Option("--layout", help="Layouts (repeatable; default all six).")] = None,
+    games: Annotated[int, typer.Option(min=1, help="Games per start state.")] = 100,
+    steps: Annotated[int, typer.Option(min=1, help="Steps per game.")] = 800,
+    cache: Annotated[Optional[Path], typer.Option(help="JSON cache of measured agents.")] = Path(
+        "docs/results/defense-measurements.json"),
+    root: Annotated[Optional[Path], typer.Option(help="Checkpoint root (default checkpoints/).")] = None,
+    threads: ThreadsOpt = 2,
+):
+    """Table I: every defended agent and its original under No attack, Random and Our attack."""
+    import torch
+
+    from core.agents.checkpoint import CHECKPOINT_ROOT
+    from core.attack.engine import AttackConfig
+    from core.defense.reproduce import collect, figure, markdown
+    from core.sim.layouts import PAPER_LAYOUTS
+
+    for name in layouts or ():
+        _layout(name)
+    torch.set_num_threads(threads)
+    chosen = tuple(layouts or PAPER_LAYOUTS)
+    results = collect(AttackConfig(eval_games=games, eval_steps=steps), root=root or CHECKPOINT_ROOT,
+                      layouts=chosen, cache=cache, progress=lambda m: typer.echo(m, err=True))
+    command = "batlab reproduce defense" + "".join(f" --layout {name}" for name in layouts or ())
+    text = markdown(results, layouts=chosen, command=command)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(text)
+    figure(results, layouts=chosen).write_html(out.with_suffix(".html"), include_plotlyjs=True)
     typer.echo(text)
 
 

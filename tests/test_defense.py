@@ -168,3 +168,29 @@ def test_defense_refuses_bad_input(tmp_path) -> None:
         with pytest.raises(ValueError, match=message):
             run(spec, job_dir=tmp_path / "job", out_root=tmp_path / "agents")
         assert not (tmp_path / "job").exists() and not (tmp_path / "agents").exists()
+
+
+def test_reproduce_defense_tabulates_and_checks_claims(tmp_path) -> None:
+    import shutil
+
+    from core.defense.reproduce import collect, figure, markdown
+
+    root = tmp_path / "agents"
+    (root / "coordination_ring").mkdir(parents=True)
+    for suffix in (".safetensors", ".json"):
+        shutil.copy(f"checkpoints/coordination_ring/sp-s0{suffix}", root / "coordination_ring" / f"sp-s0{suffix}")
+    for method in ("bat", "extra"):
+        run(_tiny_spec(method), job_dir=tmp_path / f"job-{method}", root=root, out_root=root)
+    tiny = AttackConfig(trajectories=2, trajectory_steps=40, eval_games=2, eval_steps=20, k=2, k_random=2)
+    cache = tmp_path / "cache.json"
+    results = collect(tiny, root=root, layouts=("coordination_ring",), cache=cache)
+    assert set(results) == {"SP (original)", "BAT+SP", "Extra SP"}
+    assert results["BAT+SP"]["coordination_ring"]["agents"] == ["coordination_ring/bat_sp-s0"]
+    text = markdown(results, layouts=("coordination_ring",))
+    assert "| BAT+SP | Our attack |" in text and "/ 197.2 +- 10.9" in text  # ours beside the paper's
+    assert "BAT+SP beats every baseline under our attack (Extra SP):" in text
+    assert "clean score" in text
+    again = collect(tiny, root=root, layouts=("coordination_ring",), cache=cache,
+                    progress=lambda m: pytest.fail(f"re-measured despite the cache: {m}"))
+    assert again == results
+    figure(results, layouts=("coordination_ring",)).to_html()

@@ -1,0 +1,182 @@
+"""Reproduce the paper's Table I: every defended agent and its original under No attack, Random and Our attack.
+
+For each agent the attack is computed against that agent itself (white-box): ``run_attack`` with the first-order
+and random methods, each state evaluated with the protocol. Rows are grouped as the paper's table (method x attack)
+with the layouts as columns, our mean +- s.e. beside the paper's. The claims the paper makes are checked and
+written as pass / fail lines: BAT beats every baseline under our attack on every layout; BAT's clean score is at
+least its original agent's; Diversified Start is the strongest baseline under our attack.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+from core.agents.checkpoint import CHECKPOINT_ROOT, list_agents
+from core.attack.engine import AttackConfig, run_attack
+from core.sim.layouts import PAPER_LAYOUTS
+
+ATTACKS = ("No attack", "Random", "Our attack")
+# Table I of Wang & Liu (mean, s.e.), per method, attack and layout (PAPER_LAYOUTS order).
+PAPER_TABLE: dict[str, dict[str, list[tuple[float, float]]]] = {
+    "Extra SP": {
+        "No attack": [(341.8, 16.2), (399.5, 11.6), (325.2, 7.8), (304.7, 7.3), (320.6, 13.2), (549.5, 41.1)],
+        "Random": [(88.4, 12.8), (36.1, 8.2), (54.1, 8.4), (29.8, 6.6), (46.9, 8.2), (23.5, 6.2)],
+        "Our attack": [(36.8, 6.3), (5.0, 1.2), (39.4, 6.3), (9.3, 2.6), (10.8, 2.9), (4.9, 1.0)],
+    },
+    "Extra FCP": {
+        "No attack": [(365.6, 4.2), (399.2, 7.4), (327.6, 14.6), (324.4, 12.1), (307.6, 8.0), (631.0, 12.9)],
+        "Random": [(234.7, 13.9), (75.8, 11.0), (44.5, 6.9), (37.8, 6.6), (16.8, 4.8), (45.6, 12.7)],
+        "Our attack": [(121.3, 12.9), (19.4, 2.8), (37.7, 9.6), (6.6, 1.8), (1.0, 0.3), (5.1, 1.2)],
+    },
+    "RADIAL": {
+        "No attack": [(273.6, 9.6), (287.6, 7.1), (204.6, 6.7), (218.4, 8.2), (202.2, 8.7), (303.5, 13.1)],
+        "Random": [(138.8, 10.1), (47.9, 10.4), (43.9, 7.3), (75.3, 9.3), (40.4, 7.5), (39.7, 8.7)],
+        "Our attack": [(103.1, 9.1), (51.1, 7.2), (15.1, 2.8), (53.3, 7.3), (14.7, 3.7), (25.3, 5.6)],
+    },
+    "Div. Start": {
+        "No attack": [(311.7, 20.4), (391.7, 9.7), (304.1, 23.0), (330.8, 16.0), (330.9, 8.4), (540.4, 33.1)],
+        "Random": [(240.2, 8.9), (173.3, 13.8), (176.2, 13.1), (151.2, 11.6), (172.8, 11.2), (242.7, 20.1)],
+        "Our attack": [(221.1, 11.2), (90.8, 7.8), (153.7, 14.0), (88.4, 6.6), (106.1, 8.2), (114.1, 16.2)],
+    },
+    "BAT+SP": {
+        "No attack": [(372.8, 9.8), (459.7, 14.3), (373.3, 24.5), (352.8, 4.5), (335.9, 23.4), (612.2, 35.6)],
+        "Random": [(269.6, 15.1), (279.4, 14.7), (190.2, 13.0), (180.6, 13.8), (209.3, 14.8), (364.9, 18.3)],
+        "Our attack": [(197.2, 10.9), (196.3, 16.1), (138.0, 14.7), (98.5, 11.8), (107.6, 12.3), (247.8, 15.3)],
+    },
+    "BAT+FCP": {
+        "No attack": [(456.9, 27.3), (460.4, 9.5), (353.7, 12.8), (340.9, 19.0), (351.8, 15.5), (759.0, 36.8)],
+        "Random": [(389.8, 9.2), (333.8, 11.8), (219.2, 12.5), (171.3, 11.5), (178.6, 13.6), (467.7, 24.2)],
+        "Our attack": [(308.6, 12.3), (206.3, 10.1), (178.9, 12.3), (120.7, 13.0), (58.3, 9.3), (289.4, 24.3)],
+    },
+}
+# Our rows: table method -> the algorithm recorded in the agent's sidecar.
+METHOD_ALGORITHMS = {
+    "SP (original)": "sp", "FCP (original)": "fcp", "Extra SP": "extra_sp", "Extra FCP": "extra_fcp",
+    "RADIAL": "radial_sp", "Div. Start": "divstart_sp", "BAT+SP": "bat_sp", "BAT+FCP": "bat_fcp",
+}
+BASELINES = ("Extra SP", "Extra FCP", "RADIAL", "Div. Start")
+
+
+def measure(agent_id: str, config: AttackConfig, *, root: Path = CHECKPOINT_ROOT) -> dict[str, dict[str, float]]:
+    """No attack, Random and Our attack (white-box first-order on this agent) for one agent."""
+    document = run_attack(agent_id, config, methods=("first-order", "random"), root=root)
+    pick = lambda e: {"mean": e["mean"], "se": e["se"]}  # noqa: E731
+    return {"No attack": pick(document["no_attack"]),
+            "Random": pick(document["methods"]["random"]["evaluation"]),
+            "Our attack": pick(document["methods"]["first-order"]["evaluation"])}
+
+
+def collect(
+    config: AttackConfig, *, root: Path = CHECKPOINT_ROOT, layouts: Sequence[str] = PAPER_LAYOUTS,
+    progress: Callable[[str], None] | None = None, cache: Path | None = None,
+) -> dict[str, dict[str, dict[str, Any]]]:
+    """results[method][layout] = {attack: {mean, se}, "agents": [...]} over every shipped agent of that method.
+
+    Several agents (seeds) of one method and layout are pooled as the paper does (it averages over agents): the
+    mean of their means, with s.e. sqrt(sum se^2) / n. With ``cache`` (a JSON file) measured agents are stored and
+    reused, keyed by agent id, weights digest and attack settings.
+    """
+    store = json.loads(cache.read_text()) if cache is not None and cache.exists() else {}
+    by_algorithm = {v: k for k, v in METHOD_ALGORITHMS.items()}
+    measured: dict[str, dict[str, list[tuple[str, dict[str, dict[str, float]]]]]] = {}
+    for agent in sorted(list_agents(root=root), key=lambda a: a["id"]):
+        method = by_algorithm.get(agent.get("algorithm"))
+        layout = agent.get("layout")
+        if method is None or layout not in layouts:
+            continue
+        key = f"{agent['id']}@{agent.get('weights_sha256')}@{json.dumps(asdict(config), sort_keys=True)}"
+        if key not in store:
+            if progress is not None:
+                progress(f"measuring {agent['id']}")
+            store[key] = measure(agent["id"], config, root=root)
+            if cache is not None:
+                cache.parent.mkdir(parents=True, exist_ok=True)
+                cache.write_text(json.dumps(store, indent=1))
+        measured.setdefault(method, {}).setdefault(layout, []).append((agent["id"], store[key]))
+    results: dict[str, dict[str, dict[str, Any]]] = {}
+    for method, per_layout in measured.items():
+        for layout, entries in per_layout.items():
+            n = len(entries)
+            pooled: dict[str, Any] = {"agents": [agent_id for agent_id, _ in entries]}
+            for attack in ATTACKS:
+                pooled[attack] = {"mean": sum(e[attack]["mean"] for _, e in entries) / n,
+                                  "se": sum(e[attack]["se"] ** 2 for _, e in entries) ** 0.5 / n}
+            results.setdefault(method, {})[layout] = pooled
+    return results
+
+
+def _fmt(entry: dict[str, float] | None) -> str:
+    return "-" if not entry else f"{entry['mean']:.1f} +- {entry['se']:.1f}"
+
+
+def claims(results, layouts: Sequence[str]) -> list[str]:
+    lines = []
+    for layout in layouts:
+        ours = {m: results.get(m, {}).get(layout, {}).get("Our attack") for m in METHOD_ALGORITHMS}
+        for bat in ("BAT+SP", "BAT+FCP"):
+            if not ours.get(bat):
+                continue
+            present = [b for b in BASELINES if ours.get(b)]
+            if present:
+                ok = all(ours[bat]["mean"] > ours[b]["mean"] for b in present)
+                lines.append(f"- {layout}: {bat} beats every baseline under our attack "
+                             f"({', '.join(present)}): {'PASS' if ok else 'FAIL'}")
+            original = "SP (original)" if bat == "BAT+SP" else "FCP (original)"
+            clean_bat = results.get(bat, {}).get(layout, {}).get("No attack")
+            clean_orig = results.get(original, {}).get(layout, {}).get("No attack")
+            if clean_bat and clean_orig:
+                ok = clean_bat["mean"] >= clean_orig["mean"]
+                lines.append(f"- {layout}: {bat}'s clean score ({clean_bat['mean']:.1f}) is at least its original's "
+                             f"({clean_orig['mean']:.1f}): {'PASS' if ok else 'FAIL'}")
+        present = [b for b in BASELINES if ours.get(b)]
+        if len(present) > 1 and ours.get("Div. Start"):
+            ok = all(ours["Div. Start"]["mean"] >= ours[b]["mean"] for b in present)
+            lines.append(f"- {layout}: Diversified Start is the strongest baseline under our attack: "
+                         f"{'PASS' if ok else 'FAIL'}")
+    return lines or ["- no defended agents were found, so no claim could be checked"]
+
+
+def markdown(results, *, layouts: Sequence[str] = PAPER_LAYOUTS, command: str = "") -> str:
+    lines = ["# Defense results (the paper's Table I)", ""]
+    if command:
+        lines += [f"Regenerate: `{command}`", ""]
+    lines += ["Team score, 100 games x 800 steps from each start state, mean +- s.e. over all games of all states. "
+              "Random: 40 random 3-unit states; Our attack: the 10 strongest first-order states computed against "
+              "that agent itself. Each cell: ours / the paper's.", "",
+              "| method | attack | " + " | ".join(layouts) + " |", "|---|---|" + "---|" * len(layouts)]
+    for method in METHOD_ALGORITHMS:
+        for attack in ATTACKS:
+            cells = []
+            for layout in layouts:
+                ours = results.get(method, {}).get(layout, {}).get(attack)
+                paper = PAPER_TABLE.get(method, {}).get(attack)
+                index = list(PAPER_LAYOUTS).index(layout) if layout in PAPER_LAYOUTS else None
+                theirs = f"{paper[index][0]:.1f} +- {paper[index][1]:.1f}" if paper and index is not None else "-"
+                cells.append(f"{_fmt(ours)} / {theirs}")
+            lines.append(f"| {method} | {attack} | " + " | ".join(cells) + " |")
+    agents = sorted(a for per_layout in results.values() for e in per_layout.values() for a in e["agents"])
+    lines += ["", "Agents measured: " + (", ".join(agents) or "none"), "",
+        "## Claims", ""] + claims(results, layouts)
+    return "\n".join(lines) + "\n"
+
+
+def figure(results, *, layouts: Sequence[str] = PAPER_LAYOUTS):
+    """Grouped bars (one panel per attack) of every method's score per layout, with s.e. error bars."""
+    import plotly.graph_objects as go
+    from plotly.subplots import make_subplots
+
+    fig = make_subplots(rows=1, cols=len(ATTACKS), subplot_titles=ATTACKS, shared_yaxes=True)
+    for method in METHOD_ALGORITHMS:
+        for column, attack in enumerate(ATTACKS, start=1):
+            entries = [results.get(method, {}).get(layout, {}).get(attack) for layout in layouts]
+            if not any(entries):
+                continue
+            fig.add_trace(go.Bar(name=method, x=list(layouts), y=[e["mean"] if e else None for e in entries],
+                                 error_y={"type": "data", "array": [e["se"] if e else 0 for e in entries]},
+                                 legendgroup=method, showlegend=column == 1), row=1, col=column)
+    fig.update_layout(barmode="group", height=450, width=1500, title="Defense results (team score, 100 x 800)")
+    return fig
