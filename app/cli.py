@@ -208,7 +208,8 @@ def bench_train_command(
 def bench_eval_command(
     as_json: Annotated[bool, typer.Option("--json", help="Print the report as JSON.")] = False,
     agent: Annotated[Optional[str], typer.Option(help="Agent id; default coordination_ring/sp-s0.")] = None,
-    layout_name: Annotated[Optional[str], typer.Option("--layout", help="Time a fresh network on this layout instead of an agent.")] = None,
+    layout_name: Annotated[Optional[str], typer.Option(
+        "--layout", help="Time a fresh network on this layout instead of an agent.")] = None,
     games: Annotated[int, typer.Option(min=1, help="Games per cell.")] = 100,
     steps: Annotated[int, typer.Option(min=1, help="Steps per game.")] = 800,
     repeats: Annotated[int, typer.Option(min=1, help="Timed repetitions.")] = 3,
@@ -427,7 +428,8 @@ def evaluate(
 def attack(
     agent: Annotated[str, typer.Option(help="Agent id <layout>/<algo>-s<seed> (see `batlab agents`).")],
     out: Annotated[Path, typer.Option(help="Output folder: attack.json, units.csv, heatmap.html.")],
-    layout_name: Annotated[Optional[str], typer.Option("--layout", help="Refuse unless the agent plays this layout.")] = None,
+    layout_name: Annotated[Optional[str], typer.Option(
+        "--layout", help="Refuse unless the agent plays this layout.")] = None,
     method: Annotated[list[str], typer.Option(
         help="first-order, random, random-f, transfer, search or all (repeatable).")] = ["first-order"],  # noqa: B006
     budget: Annotated[int, typer.Option(help="epsilon: units per adversarial state.")] = 3,
@@ -505,7 +507,8 @@ def attack_report(
 def reproduce_defense(
     out: Annotated[Path, typer.Option(help="Markdown report; the figure goes beside it as .html.")] = Path(
         "docs/results/defense.md"),
-    layouts: Annotated[Optional[list[str]], typer.Option("--layout", help="Layouts (repeatable; default all six).")] = None,
+    layouts: Annotated[Optional[list[str]], typer.Option(
+        "--layout", help="Layouts (repeatable; default all six).")] = None,
     games: Annotated[int, typer.Option(min=1, help="Games per start state.")] = 100,
     steps: Annotated[int, typer.Option(min=1, help="Steps per game.")] = 800,
     cache: Annotated[Optional[Path], typer.Option(help="JSON cache of measured agents.")] = Path(

@@ -11,7 +11,8 @@ import pytest
 
 COMMANDS = [
     [], ["layouts"], ["layouts", "list"], ["layouts", "show"], ["play"], ["bench"], ["bench", "sim"],
-    ["bench", "train"], ["bench", "eval"], ["train"], ["train", "sp"], ["evaluate"], ["agents"], ["attack"], ["bench", "attack"], ["attack-report"], ["defend"],
+    ["bench", "train"], ["bench", "eval"], ["train"], ["train", "sp"], ["evaluate"], ["agents"], ["attack"],
+    ["bench", "attack"], ["attack-report"], ["defend"], ["reproduce"], ["reproduce", "defense"], ["train", "fcp"],
 ]
 
 

@@ -29,7 +29,8 @@ def test_kl_direction_and_temperature() -> None:
     assert kl_divergence(teacher, student).item() == pytest.approx(float((p * (p / q).log()).sum()))
     assert kl_divergence(teacher, student).item() != pytest.approx(float((q * (q / p).log()).sum()))
     p_t = F.softmax(teacher / 1.5, -1)
-    assert kl_divergence(teacher, student, temperature=1.5).item() == pytest.approx(float((p_t * (p_t / q).log()).sum()))
+    expected = float((p_t * (p_t / q).log()).sum())
+    assert kl_divergence(teacher, student, temperature=1.5).item() == pytest.approx(expected)
     assert kl_divergence(teacher, teacher).item() == pytest.approx(0.0, abs=1e-7)
     with pytest.raises(ValueError, match="temperature"):
         kl_divergence(teacher, student, temperature=0.0)

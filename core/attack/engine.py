@@ -242,7 +242,8 @@ def search_attack(
         if not candidates:
             break
         result = evaluate(model, layout, games=config.search_games, steps=config.eval_steps, seed=config.seed,
-                          device=device, start_states=_states(layout, base, [[units[i] for i in c] for c in candidates]))
+                          device=device,
+                          start_states=_states(layout, base, [[units[i] for i in c] for c in candidates]))
         scored = sorted(((s["mean"], c) for s, c in zip(result.per_state, candidates, strict=True)),
                         key=lambda e: (e[0], e[1]))
         beam = [c for _, c in scored[: config.search_beam]]

@@ -46,7 +46,9 @@ def unit_deltas(layout: Layout, base: State, units: Sequence[UnitPerturbation], 
     return encode(layout, perturbed, horizon=horizon, dtype=torch.float32) - clean
 
 
-def probability_gradient(model: ActorCritic, trajectories: Trajectories, *, chunk: int = GRADIENT_CHUNK) -> torch.Tensor:
+def probability_gradient(
+    model: ActorCritic, trajectories: Trajectories, *, chunk: int = GRADIENT_CHUNK
+) -> torch.Tensor:
     """G (2, 26, H, W): sum over recorded steps of d pi(a*_t | s_t) / d s_t, separately for each chef's perspective."""
     device = next(model.parameters()).device
     model = model.eval()

@@ -107,5 +107,6 @@ def summary_lines(document: dict[str, Any]) -> list[str]:
     if "ground_truth" in document:
         g = document["ground_truth"]
         fmt = lambda v: "n/a" if v is None else f"{v:.3f}"  # noqa: E731
-        lines.append(f"  Spearman(J, true drop): all units {fmt(g['spearman_all'])}, kept units {fmt(g['spearman_kept'])}")
+        lines.append(f"  Spearman(J, true drop): all units {fmt(g['spearman_all'])}, "
+                     f"kept units {fmt(g['spearman_kept'])}")
     return lines

@@ -73,6 +73,6 @@ def markdown_report(documents: Sequence[dict[str, Any]], *, command: str = "") -
         verdicts = [f"{name}: {'holds' if ok else 'fails'}" for name, ok in parts if ok is not None]
         if verdicts:
             checks.append(f"- {d['agent']}: " + "; ".join(verdicts))
-    lines += ["", "The paper's ordering (our attack < Random_F < Random < No attack), per agent, each step by more than",
-              "two combined standard errors:", ""] + checks
+    lines += ["", "The paper's ordering (our attack < Random_F < Random < No attack), per agent, each step by more",
+              "than two combined standard errors:", ""] + checks
     return "\n".join(lines) + "\n"

@@ -60,7 +60,8 @@ class KickstartConfig:
         if not 0 < self.validation_fraction < 1:
             raise ValueError(f"validation_fraction must be in (0, 1), got {self.validation_fraction}")
         if self.trajectories < 2:
-            raise ValueError(f"the kick-start needs at least 2 trajectories (train and validation), got {self.trajectories}")
+            raise ValueError(
+                f"the kick-start needs at least 2 trajectories (train and validation), got {self.trajectories}")
         for name in ("epochs", "batch_size", "trajectory_steps"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
@@ -209,8 +210,9 @@ def kickstart(
                 {"epoch": epoch, "best_loss": best_loss, "history": history, "config": asdict(config)}))
     student.load_state_dict(best_state)
     best_epoch = min(history, key=lambda r: r["val_loss"])["epoch"]
-    return student.eval(), {"best_epoch": best_epoch, "best_val_loss": best_loss, "initial_val_loss": history[0]["val_loss"],
-                            "epochs": config.epochs, "history": history}
+    summary = {"best_epoch": best_epoch, "best_val_loss": best_loss, "initial_val_loss": history[0]["val_loss"],
+               "epochs": config.epochs, "history": history}
+    return student.eval(), summary
 
 
 def policy_kl(teacher: ActorCritic, student: ActorCritic, obs: torch.Tensor) -> float:

@@ -20,7 +20,9 @@ BAT_ALPHA = 0.05  # the paper's value-slack alpha
 BAT_BETA = 1.0  # the paper's weight beta of L_p
 
 
-def kl_divergence(teacher_logits: torch.Tensor, student_logits: torch.Tensor, *, temperature: float = 1.0) -> torch.Tensor:
+def kl_divergence(
+    teacher_logits: torch.Tensor, student_logits: torch.Tensor, *, temperature: float = 1.0
+) -> torch.Tensor:
     """(N,) KL(pi_teacher^T || pi_student) per sample (student at temperature 1)."""
     if temperature <= 0:
         raise ValueError(f"temperature must be positive, got {temperature}")

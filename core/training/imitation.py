@@ -22,7 +22,9 @@ from core.sim.state import initial_state
 def scripted_dataset(
     layout: Layout, *, games: int = 16, steps: int = 400, epsilon: float = 0.05, seed: int = 0
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """``games`` x ``steps`` of the scripted pair -> (observations (N, 26, H, W) uint8, actions (N,)), N = games*steps*2."""
+    """``games`` x ``steps`` of the scripted pair -> (observations (N, 26, H, W) uint8, actions (N,)).
+
+    N = games * steps * 2 (both chefs)."""
     if games < 1 or steps < 1:
         raise ValueError(f"games and steps must be at least 1, got {games} and {steps}")
     state = initial_state(layout, games)
@@ -48,9 +50,11 @@ def behaviour_clone(
 ) -> list[float]:
     """Fit ``model``'s policy to (observation, action) pairs; returns the mean cross-entropy of every epoch."""
     if observations.shape[0] != actions.shape[0] or observations.shape[0] == 0:
-        raise ValueError(f"need as many actions as observations (and some), got {observations.shape[0]} and {actions.shape[0]}")
+        raise ValueError(f"need as many actions as observations (and some), got {observations.shape[0]} and "
+                         f"{actions.shape[0]}")
     if epochs < 1 or batch_size < 1 or learning_rate <= 0:
-        raise ValueError(f"epochs and batch_size must be at least 1 and the learning rate positive, got {epochs}, {batch_size}, {learning_rate}")
+        raise ValueError(f"epochs and batch_size must be at least 1 and the learning rate positive, got {epochs}, "
+                         f"{batch_size}, {learning_rate}")
     generator = torch.Generator().manual_seed(seed)
     optimizer = torch.optim.Adam(model.parameters(), lr=learning_rate)
     model.train()
