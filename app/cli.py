@@ -283,9 +283,16 @@ def _ppo_config(**options) -> "PPOConfig":  # noqa: F821 - imported lazily
 
 
 def _report(record) -> None:
+    """One progress line per PPO update: a bar, steps, speed, ETA, the mean score of the last finished episodes."""
+    done, total = record["global_step"], record.get("total_steps") or record["global_step"]
+    fraction = min(1.0, done / max(total, 1))
+    bar = "#" * round(20 * fraction) + "." * (20 - round(20 * fraction))
+    speed = record["perf/steps_per_s"]
+    eta = (total - done) / speed if speed > 0 else 0.0
     typer.echo(
-        f"update {record['update']:>5}  steps {record['global_step']:>10,}  score {record['charts/episode_score']:7.1f}"
-        f"  {record['perf/steps_per_s']:8,.0f} steps/s  entropy {record['losses/entropy']:.3f}"
+        f"[{bar}] {100 * fraction:5.1f}%  update {record['update']:>5}  steps {done:>10,}  "
+        f"score {record['charts/episode_score']:7.1f}  {speed:8,.0f} steps/s  ETA {eta / 60:5.1f} min  "
+        f"entropy {record['losses/entropy']:.3f}"
     )
 
 

@@ -373,6 +373,7 @@ class PPOTrainer:
                     "charts/shaping_factor": factor,
                     "perf/steps_per_s": cfg.steps_per_update / elapsed,
                     "perf/wall_clock_s": self.wall_clock_s,
+                    "total_steps": cfg.num_updates * cfg.steps_per_update,
                     **stats,
                 }
                 self.history.append(record)
