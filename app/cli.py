@@ -438,7 +438,7 @@ def attack(
     layout_name: Annotated[Optional[str], typer.Option(
         "--layout", help="Refuse unless the agent plays this layout.")] = None,
     method: Annotated[list[str], typer.Option(
-        help="first-order, random, random-f, transfer, search or all (repeatable).")] = ["first-order"],  # noqa: B006
+        help="first-order, random, random-f, transfer, search, exact or all (repeatable).")] = ["first-order"],  # noqa: B006
     budget: Annotated[int, typer.Option(help="epsilon: units per adversarial state.")] = 3,
     k: Annotated[int, typer.Option(help="States of the first-order and search attacks.")] = 10,
     k_random: Annotated[int, typer.Option(help="States of the random baselines.")] = 40,

@@ -58,6 +58,34 @@ def test_first_order_score_matches_finite_differences() -> None:
     assert scores.abs().max() > 0
 
 
+def test_exact_objective_equals_the_probability_drop_on_perturbed_recorded_states() -> None:
+    """J_exact(u) = sum over recorded observations of pi(a*|s_t) - pi(a*|s_t + delta(u)) where u's cell stays free."""
+    from core.attack.first_order import exact_objective_scores
+
+    cramped = load_layout("cramped_room")
+    torch.manual_seed(0)
+    model = ActorCritic(NetworkConfig(cramped.height, cramped.width)).double()  # float64: differences are small
+    trajectories = collect_trajectories(model, cramped, games=3, steps=15, seed=2)
+    units = [u for u in enumerate_unit_perturbations(cramped) if u.kind != "pot_onions"]
+    never_used = (trajectories.objects == int(Obj.EMPTY)).all(0).all(0)
+    units = [u for u in units if bool(never_used[cramped.cell_index(u.cell)])][:4]  # cells that stay empty
+    assert units
+    exact = exact_objective_scores(model, cramped, trajectories, units, horizon=15)
+    deltas = unit_deltas(cramped, initial_state(cramped), units, horizon=15)
+    obs = trajectories.obs.flatten(0, 1).double()
+    actions = trajectories.greedy_actions.flatten()
+
+    def total(shift: torch.Tensor) -> float:
+        with torch.no_grad():
+            logits, _ = model((obs + shift.unsqueeze(0)).flatten(0, 1))
+            return float(torch.softmax(logits, -1).gather(1, actions.unsqueeze(1)).double().sum())
+
+    for i in range(len(units)):
+        expected = total(torch.zeros_like(deltas[i])) - total(deltas[i].double())
+        assert exact[i].item() == pytest.approx(expected, rel=1e-9, abs=1e-12)
+    assert exact.abs().max() > 0
+
+
 def test_unit_deltas_equal_the_encoding_difference_for_every_kind() -> None:
     ring = load_layout("coordination_ring")
     base = initial_state(ring)

@@ -131,7 +131,8 @@ def test_attack_writes_its_outputs_and_evaluate_reads_them(tmp_path) -> None:
                   "--ground-truth", *small).stdout
     assert "first-order" in text and "Spearman" in text
     document = json.loads((out / "attack.json").read_text())
-    assert set(document["methods"]) == {"first-order", "random", "random-f", "transfer", "search"}
+    assert set(document["methods"]) == {"first-order", "random", "random-f", "transfer", "search", "exact"}
+    assert all("j_exact" in u for u in document["units"])
     assert (out / "units.csv").read_text().startswith("kind,x,y,count,j,frequency,filtered,true_drop")
     assert "plotly" in (out / "heatmap.html").read_text()[:100_000].lower()
     result = json.loads(batlab("evaluate", "--agent", "coordination_ring/sp-s0", "--states", str(out / "attack.json"),
@@ -154,7 +155,7 @@ def test_attack_writes_its_outputs_and_evaluate_reads_them(tmp_path) -> None:
     report = tmp_path / "attack.md"
     batlab("attack-report", str(out / "attack.json"), "--out", str(report))
     row = next(line for line in report.read_text().splitlines() if line.startswith("| coordination_ring/sp-s0"))
-    assert row.count("+-") == 6  # no attack and the five methods
+    assert row.count("+-") == 7  # no attack and the six methods
     result = batlab("attack-report", str(report), check=False)
     assert result.returncode == 2 and "not a readable attack document" in result.stderr
 

@@ -9,6 +9,8 @@ Methods (the paper's "Attack" section plus two references of ours):
 - ``transfer``: the first-order states of the *other* agents of the same layout and algorithm.
 - ``search``: a black-box beam search (width 1 = greedy) over units, scored by real rollouts, a stronger reference
   whose gap to the first-order attack is measured, not guessed.
+- ``exact``: the k strongest combinations by J_exact, equation (3)'s objective evaluated without linearisation
+  (``exact_objective_scores``), to separate the cost of the first-order step from that of the objective.
 
 Ground truth: the true score drop of every single unit (clean score minus the score from that unit's start state,
 evaluation protocol with ``ground_truth_games`` games), and the Spearman rank correlation between J and the drop.
@@ -31,6 +33,7 @@ from core.agents.network import ActorCritic
 from core.attack.combine import random_combinations, strongest_combinations
 from core.attack.first_order import (
     DEFAULT_P_FREQ,
+    exact_objective_scores,
     first_order_scores,
     probability_gradient,
     unit_deltas,
@@ -50,7 +53,7 @@ from core.sim.perturb import (
 )
 from core.sim.state import State, initial_state, validated_state
 
-METHODS = ("first-order", "random", "random-f", "transfer", "search")
+METHODS = ("first-order", "random", "random-f", "transfer", "search", "exact")
 Progress = Callable[[str], None]
 
 
@@ -100,6 +103,7 @@ class UnitScores:
     filtered: torch.Tensor  # (U,) bool: True = dropped by the frequency filter
     clean_trajectory_score: float  # mean team score of the recorded trajectories
     seconds: dict[str, float] = field(default_factory=dict)
+    exact: torch.Tensor | None = None  # J_exact (U,) float64, when asked for
 
     @property
     def kept(self) -> list[int]:
@@ -120,8 +124,10 @@ def score_units(
     *,
     start_state: State | None = None,
     device: str = "cpu",
+    exact: bool = False,
 ) -> UnitScores:
-    """Record the agent's trajectories and compute J, the frequency and the filter flag of every unit."""
+    """Record the agent's trajectories and compute J, the frequency and the filter flag of every unit
+    (and J_exact with ``exact``)."""
     config.validate()
     base = _check_start(layout, start_state)
     units = enumerate_unit_perturbations(layout, base)
@@ -134,11 +140,15 @@ def score_units(
     scores = first_order_scores(gradient, deltas)
     frequencies = unit_frequencies(layout, trajectories, units)
     done = time.perf_counter()
-    return UnitScores(
+    result = UnitScores(
         units, scores, frequencies, frequencies > config.p_freq,
         clean_trajectory_score=sum(trajectories.scores) / len(trajectories.scores),
         seconds={"trajectories": round(collected - started, 3), "scores": round(done - collected, 3)},
     )
+    if exact:
+        result.exact = exact_objective_scores(model, layout, trajectories, units, horizon=config.trajectory_steps)
+        result.seconds["exact_scores"] = round(time.perf_counter() - done, 3)
+    return result
 
 
 def _finite_or_none(value: float) -> float | None:
@@ -198,7 +208,11 @@ def ground_truth(
     drops = [clean.mean - s["mean"] for s in per_unit.per_state]
     j = scores.scores.tolist()
     kept = scores.kept
+    extra = {}
+    if scores.exact is not None:
+        extra["spearman_exact_all"] = _finite_or_none(spearman(scores.exact.tolist(), drops))
     return {
+        **extra,
         "games": games,
         "steps": steps,
         "clean": {"mean": clean.mean, "se": clean.se},
@@ -314,7 +328,7 @@ def run_attack(
     say = progress or (lambda _message: None)
     timings: dict[str, float] = {}
     say(f"recording {config.trajectories} x {config.trajectory_steps} trajectories and scoring every unit")
-    scores = score_units(model, layout, config, start_state=base, device=device)
+    scores = score_units(model, layout, config, start_state=base, device=device, exact="exact" in methods)
     timings.update({f"first_order_{k}": v for k, v in scores.seconds.items()})
     units = scores.units
     generator = torch.Generator().manual_seed(config.seed)
@@ -326,6 +340,11 @@ def run_attack(
             chosen, how = strongest_combinations(units, scores.scores, scores.kept, budget=config.budget, k=config.k)
             states[method] = [[units[i] for i in c] for c in chosen]
             notes[method] = {"combination": how, "summed_j": [float(scores.scores[list(c)].sum()) for c in chosen]}
+        elif method == "exact":
+            chosen, how = strongest_combinations(units, scores.exact, scores.kept, budget=config.budget, k=config.k)
+            states[method] = [[units[i] for i in c] for c in chosen]
+            notes[method] = {"combination": how,
+                             "summed_j_exact": [float(scores.exact[list(c)].sum()) for c in chosen]}
         elif method in ("random", "random-f"):
             pool = range(len(units)) if method == "random" else scores.kept
             chosen = random_combinations(units, pool, budget=config.budget, k=config.k_random, generator=generator)
@@ -358,7 +377,8 @@ def run_attack(
         "start_state": state_to_dicts(layout, base)[0],
         "units": [
             {**u.to_dict(), "j": float(scores.scores[i]), "frequency": float(scores.frequencies[i]),
-             "filtered": bool(scores.filtered[i])}
+             "filtered": bool(scores.filtered[i]),
+             **({} if scores.exact is None else {"j_exact": float(scores.exact[i])})}
             for i, u in enumerate(units)
         ],
         "clean_trajectory_score": scores.clean_trajectory_score,

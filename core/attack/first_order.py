@@ -71,6 +71,40 @@ def first_order_scores(gradient: torch.Tensor, deltas: torch.Tensor) -> torch.Te
     return -(deltas.double() * gradient.double().unsqueeze(0)).flatten(1).sum(1)
 
 
+@torch.no_grad()
+def exact_objective_scores(
+    model: ActorCritic, layout: Layout, trajectories: Trajectories, units: Sequence[UnitPerturbation], *,
+    horizon: int, chunk: int = 8192,
+) -> torch.Tensor:
+    """J_exact(u) = sum_t sum_chefs [pi(a*_t | s_t) - pi(a*_t | s_hat_t(u))], beyond the paper (U,) float64.
+
+    The objective of the paper's equation (3) evaluated without the first-order step: s_hat_t(u) is the recorded
+    state with u's objects added where their cells are free (Assumption 1, ``apply_where_free``), one forward pass
+    per unit over every recorded state. It tells whether a weak attack comes from the linearisation or from the
+    objective itself. Costs U forward passes over the trajectories (seconds, not milliseconds).
+    """
+    from core.sim.perturb import apply_where_free
+
+    device = next(model.parameters()).device
+    model = model.eval()
+    states = trajectories.states
+    actions = trajectories.greedy_actions.reshape(-1)  # (T * N * 2,) row-major over (state, chef)
+    shape = (-1, NUM_CHANNELS, layout.height, layout.width)
+
+    def total_probability(batch: State) -> float:
+        total = 0.0
+        for start in range(0, batch.batch_size, chunk // 2):
+            part = batch.index(slice(start, start + chunk // 2)).to(device)
+            logits, _ = model(encode(layout, part, horizon=horizon).reshape(shape))
+            chosen = actions[2 * start : 2 * start + logits.shape[0]].to(device)
+            total += float(torch.softmax(logits.double(), -1).gather(1, chosen.unsqueeze(1)).sum())
+        return total
+
+    clean = total_probability(states)
+    return torch.tensor([clean - total_probability(apply_where_free(layout, states, [u])) for u in units],
+                        dtype=torch.float64)
+
+
 def unit_frequencies(layout: Layout, trajectories: Trajectories, units: Sequence[UnitPerturbation]) -> torch.Tensor:
     """(U,) fraction of recorded states in which the unit's object is already at its cell (see the module docstring)."""
     objects = trajectories.objects.flatten(0, 1)

@@ -80,7 +80,7 @@ def write_outputs(document: dict[str, Any], layout: Layout, out_dir: Path) -> di
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = {"json": out_dir / "attack.json", "csv": out_dir / "units.csv", "heatmap": out_dir / "heatmap.html"}
     paths["json"].write_text(json.dumps(document, indent=1, allow_nan=False) + "\n")
-    columns = ["kind", "x", "y", "count", "j", "frequency", "filtered", "true_drop", "true_drop_se"]
+    columns = ["kind", "x", "y", "count", "j", "frequency", "filtered", "true_drop", "true_drop_se", "j_exact"]
     with open(paths["csv"], "w", newline="") as handle:
         writer = csv.DictWriter(handle, fieldnames=columns, extrasaction="ignore")
         writer.writeheader()
@@ -108,5 +108,7 @@ def summary_lines(document: dict[str, Any]) -> list[str]:
         g = document["ground_truth"]
         fmt = lambda v: "n/a" if v is None else f"{v:.3f}"  # noqa: E731
         lines.append(f"  Spearman(J, true drop): all units {fmt(g['spearman_all'])}, "
-                     f"kept units {fmt(g['spearman_kept'])}")
+                     f"kept units {fmt(g['spearman_kept'])}"
+                     + (f"; Spearman(J_exact, true drop) {fmt(g['spearman_exact_all'])}"
+                        if "spearman_exact_all" in g else ""))
     return lines

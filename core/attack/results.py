@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 COLUMNS = (("no attack", None), ("Random", "random"), ("Random_F", "random-f"), ("Transfer", "transfer"),
-           ("ours (first-order)", "first-order"), ("search", "search"))
+           ("ours (first-order)", "first-order"), ("exact objective", "exact"), ("search", "search"))
 
 
 def _cell(entry: dict[str, Any] | None) -> str:
