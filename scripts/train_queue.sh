@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Train the shipped agents one after another (2 cores: never two at once), skipping finished ones and resuming
 # interrupted ones. Usage: nohup scripts/train_queue.sh > runs/queue.log 2>&1 &
-# Each entry is "<layout> <algo> <seed>"; FCP entries train against sp-s0, sp-s1 and sp-s2 of the same layout.
+# Each entry is "<layout> <algo> <seed> [partner seeds]"; FCP entries train against the SP agents of those seeds of
+# the same layout (default 0,1,2).
 set -uo pipefail
 cd "$(dirname "$0")/.."
 QUEUE=${QUEUE:-"
@@ -36,12 +37,17 @@ layout_args() {
     *) echo "" ;;
   esac
 }
-while read -r layout algo seed; do
+while read -r layout algo seed partner_seeds; do
   [ -z "$layout" ] && continue
   if [ -f "checkpoints/$layout/$algo-s$seed.safetensors" ]; then echo "skip $layout/$algo-s$seed (shipped)"; continue; fi
   run="runs/$layout/$algo-s$seed"; mkdir -p "runs/$layout"
   read -ra extra <<< "$(layout_args "$layout")"; [ -f "$run/train_state.safetensors" ] && extra+=(--resume)
-  [ "$algo" = fcp ] && extra+=(--partners "$layout/sp-s0,$layout/sp-s1,$layout/sp-s2")
+  if [ "$algo" = fcp ]; then
+    partners=""
+    IFS=, read -ra seeds <<< "${partner_seeds:-0,1,2}"
+    for s in "${seeds[@]}"; do partners+="${partners:+,}$layout/sp-s$s"; done
+    extra+=(--partners "$partners")
+  fi
   echo "$(date -u +%FT%TZ) start $layout/$algo-s$seed ${extra[*]}"
   batlab train "$algo" --layout "$layout" --seed "$seed" --bf16 "${extra[@]}" >> "$run.log" 2>&1
   echo "$(date -u +%FT%TZ) end $layout/$algo-s$seed rc=$?"
