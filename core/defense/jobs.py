@@ -203,8 +203,9 @@ def run(
                                      progress=progress, should_stop=stop)
         if student is None:
             raise JobCancelled(f"cancelled during the kick-start after epoch {summary['stopped_at_epoch']}")
-        timings["kickstart_s"] = round(time.perf_counter() - started, 2)
+        timings["kickstart_s"] = round(time.perf_counter() - started, 2)  # this call (a resume: only what was left)
         extra["kickstart"] = {k: v for k, v in summary.items() if k != "history"}
+        extra["kickstart"]["epoch_seconds_total"] = round(sum(r["seconds"] for r in summary["history"]), 2)
         model = student
     elif spec.method == "radial":
         torch.manual_seed(spec.seed)
