@@ -2,28 +2,26 @@
 # Train the shipped agents one after another (2 cores: never two at once), skipping finished ones and resuming
 # interrupted ones. Usage: nohup scripts/train_queue.sh > runs/queue.log 2>&1 &
 # Each entry is "<layout> <algo> <seed> [partner seeds]"; FCP entries train against the SP agents of those seeds of
-# the same layout (default 0,1,2).
+# the same layout (default 0,1,2; coordination_ring uses 0,1,3 because seed 2 collapsed, see checkpoints/README.md).
 set -uo pipefail
 cd "$(dirname "$0")/.."
 QUEUE=${QUEUE:-"
-double_rings sp 0
-coordination_ring sp 2
+coordination_ring fcp 0 0,1,3
 cross sp 1
 cross sp 2
-coordination_ring fcp 0
 cross fcp 0
-double_counters sp 0
-matrix sp 0
-clear_divider sp 0
 double_rings sp 1
 double_rings sp 2
 double_rings fcp 0
+double_counters sp 0
 double_counters sp 1
 double_counters sp 2
 double_counters fcp 0
+matrix sp 0
 matrix sp 1
 matrix sp 2
 matrix fcp 0
+clear_divider sp 0
 clear_divider sp 1
 clear_divider sp 2
 clear_divider fcp 0
