@@ -35,11 +35,19 @@ layout_args() {
     *) echo "" ;;
   esac
 }
+# FCP: the first 4M-step run (coordination_ring) scored 0 in self-play with entropy still at 1.34; the learner sees half
+# of SP's samples per env step, so FCP gets twice the steps and an entropy bonus that falls to 0.
+algo_args() {
+  case "$1" in
+    fcp) echo "--steps 8000000 --shaping-horizon 6000000 --ent-end 0" ;;
+    *) echo "" ;;
+  esac
+}
 while read -r layout algo seed partner_seeds; do
   [ -z "$layout" ] && continue
   if [ -f "checkpoints/$layout/$algo-s$seed.safetensors" ]; then echo "skip $layout/$algo-s$seed (shipped)"; continue; fi
   run="runs/$layout/$algo-s$seed"; mkdir -p "runs/$layout"
-  read -ra extra <<< "$(layout_args "$layout")"; [ -f "$run/train_state.safetensors" ] && extra+=(--resume)
+  read -ra extra <<< "$(layout_args "$layout") $(algo_args "$algo")"; [ -f "$run/train_state.safetensors" ] && extra+=(--resume)
   if [ "$algo" = fcp ]; then
     partners=""
     IFS=, read -ra seeds <<< "${partner_seeds:-0,1,2}"
