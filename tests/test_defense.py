@@ -10,7 +10,7 @@ import pytest
 import torch
 from torch.nn import functional as F
 
-from core.agents.checkpoint import load_agent
+from core.agents.checkpoint import CHECKPOINT_ROOT, load_agent
 from core.agents.network import ActorCritic, NetworkConfig
 from core.attack.engine import AttackConfig
 from core.defense.ibp import interval_bounds, radial_epsilon, worst_case_log_probs
@@ -179,7 +179,7 @@ def test_reproduce_defense_tabulates_and_checks_claims(tmp_path) -> None:
     root = tmp_path / "agents"
     (root / "coordination_ring").mkdir(parents=True)
     for suffix in (".safetensors", ".json"):
-        shutil.copy(f"checkpoints/coordination_ring/sp-s0{suffix}", root / "coordination_ring" / f"sp-s0{suffix}")
+        shutil.copy(CHECKPOINT_ROOT / "coordination_ring" / f"sp-s0{suffix}", root / "coordination_ring" / f"sp-s0{suffix}")
     for method in ("bat", "extra"):
         run(_tiny_spec(method), job_dir=tmp_path / f"job-{method}", root=root, out_root=root)
     tiny = AttackConfig(trajectories=2, trajectory_steps=40, eval_games=2, eval_steps=20, k=2, k_random=2)
