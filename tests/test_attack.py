@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import itertools
 import json
+import math
 
 import pytest
 import torch
@@ -180,7 +181,7 @@ def test_spearman_matches_scipy() -> None:
     x = [3.0, 1.0, 4.0, 1.0, 5.0, 9.0, 2.0, 6.0]
     y = [2.0, 7.0, 1.0, 8.0, 2.0, 8.0, 1.0, 8.0]
     assert spearman(x, y) == pytest.approx(stats.spearmanr(x, y).statistic)
-    assert spearman([1.0, 1.0], [1.0, 2.0]) != spearman([1.0, 1.0], [1.0, 2.0])  # NaN for a constant side
+    assert math.isnan(spearman([1.0, 1.0], [1.0, 2.0]))  # a constant side has no rank correlation
 
 
 def _without_timings(value):

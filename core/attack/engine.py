@@ -265,9 +265,9 @@ def search_attack(
     return [c for _, c in top], [s for s, _ in top]
 
 
-def other_agents(agent_id: str, *, root=CHECKPOINT_ROOT) -> list[str]:
-    """The shipped agents of the same layout and algorithm as ``agent_id``, itself excluded (transfer sources)."""
-    _, meta = load_agent(agent_id, root=root)
+def other_agents(agent_id: str, meta: dict[str, Any], *, root=CHECKPOINT_ROOT) -> list[str]:
+    """The shipped agents of the same layout and algorithm as ``agent_id`` (its sidecar ``meta``), itself excluded:
+    the transfer attack's sources."""
     return [
         a["id"] for a in list_agents(root=root)
         if a["id"] != agent_id and a.get("layout") == meta["layout"] and a.get("algorithm") == meta["algorithm"]
@@ -350,7 +350,7 @@ def run_attack(
             chosen = random_combinations(units, pool, budget=config.budget, k=config.k_random, generator=generator)
             states[method] = [[units[i] for i in c] for c in chosen]
         elif method == "transfer":
-            sources = other_agents(agent_id, root=root)
+            sources = other_agents(agent_id, meta, root=root)
             collected: list[list[UnitPerturbation]] = []
             for source in sources:
                 say(f"transfer: attacking {source}")

@@ -37,7 +37,7 @@ from core.agents.network import ActorCritic, NetworkConfig
 from core.attack.combine import random_combinations, strongest_combinations
 from core.attack.engine import AttackConfig, score_units
 from core.defense.ibp import radial_loss_hook
-from core.defense.kickstart import KickstartConfig, kickstart, kickstart_dataset
+from core.defense.kickstart import KickstartConfig, finished_kickstart, kickstart, kickstart_dataset
 from core.sim.layouts import load_layout
 from core.sim.perturb import apply_perturbations, units_from_json
 from core.sim.state import State, initial_state
@@ -197,10 +197,14 @@ def run(
         extra["perturbed_set"] = perturbed
     if spec.method == "bat":
         started = time.perf_counter()
-        units = [units_from_json(u) for u in perturbed]
-        data = kickstart_dataset(teacher, layout, units, spec.kickstart, seed=spec.seed)
-        student, summary = kickstart(teacher, data, spec.kickstart, seed=spec.seed, state_dir=job_dir,
-                                     progress=progress, should_stop=stop)
+        finished = finished_kickstart(job_dir, spec.kickstart)
+        if finished is not None:
+            student, summary = finished
+        else:
+            units = [units_from_json(u) for u in perturbed]
+            data = kickstart_dataset(teacher, layout, units, spec.kickstart, seed=spec.seed)
+            student, summary = kickstart(teacher, data, spec.kickstart, seed=spec.seed, state_dir=job_dir,
+                                         progress=progress, should_stop=stop)
         if student is None:
             raise JobCancelled(f"cancelled during the kick-start after epoch {summary['stopped_at_epoch']}")
         timings["kickstart_s"] = round(time.perf_counter() - started, 2)  # this call (a resume: only what was left)

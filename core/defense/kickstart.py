@@ -209,10 +209,26 @@ def kickstart(
             (state_dir / "kickstart_progress.json").write_text(json.dumps(
                 {"epoch": epoch, "best_loss": best_loss, "history": history, "config": asdict(config)}))
     student.load_state_dict(best_state)
+    return student.eval(), _summary(history, best_loss, config)
+
+
+def _summary(history: list[dict[str, Any]], best_loss: float, config: KickstartConfig) -> dict[str, Any]:
     best_epoch = min(history, key=lambda r: r["val_loss"])["epoch"]
-    summary = {"best_epoch": best_epoch, "best_val_loss": best_loss, "initial_val_loss": history[0]["val_loss"],
-               "epochs": config.epochs, "history": history}
-    return student.eval(), summary
+    return {"best_epoch": best_epoch, "best_val_loss": best_loss, "initial_val_loss": history[0]["val_loss"],
+            "epochs": config.epochs, "history": history}
+
+
+def finished_kickstart(state_dir: Path, config: KickstartConfig) -> tuple[ActorCritic, dict[str, Any]] | None:
+    """The best student and summary of a kick-start already run to its last epoch in ``state_dir`` (else None),
+    so a resumed job does not record the teacher's trajectories again."""
+    progress_path = state_dir / "kickstart_progress.json"
+    if not progress_path.exists():
+        return None
+    saved = json.loads(progress_path.read_text())
+    if saved["epoch"] < config.epochs:
+        return None
+    best, _ = load_checkpoint(state_dir / "kickstart_best.safetensors")
+    return best.eval(), _summary(saved["history"], saved["best_loss"], config)
 
 
 def policy_kl(teacher: ActorCritic, student: ActorCritic, obs: torch.Tensor) -> float:

@@ -82,14 +82,13 @@ def bench_eval(
         raise ValueError(f"repeats must be at least 1, got {repeats}")
     if agent is not None:
         model, meta = load_agent(agent, device=device)
-        layout_name = meta["layout"]
+        layout = load_layout(meta["layout"])
+    elif layout_name is None:
+        raise ValueError("give an agent id or a layout")
     else:
-        if layout_name is None:
-            raise ValueError("give an agent id or a layout")
-        layout_cfg = load_layout(layout_name)
+        layout = load_layout(layout_name)
         torch.manual_seed(0)
-        model = ActorCritic(NetworkConfig(height=layout_cfg.height, width=layout_cfg.width))
-    layout = load_layout(layout_name)
+        model = ActorCritic(NetworkConfig(height=layout.height, width=layout.width))
     evaluate(model, layout, games=2, steps=10, device=device)  # warm-up (oneDNN kernel selection)
     times, score = [], None
     for _ in range(repeats):
@@ -102,7 +101,7 @@ def bench_eval(
         "machine": machine_info(),
         "device": device,
         "agent": agent,
-        "layout": layout_name,
+        "layout": layout.name,
         "games": games,
         "steps": steps,
         "repeats": repeats,
