@@ -10,7 +10,7 @@ the last 40 steps of the game being played).
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass, fields
 from typing import Callable, Sequence
 
 import torch
@@ -36,9 +36,26 @@ class EvalResult:
     seed: int
     per_state: list[dict[str, float]]
     scores: list[float]
+    recorded: Recording | None = None
+    """Game 0 of start state 0, step by step, when ``record=True`` (the dashboard's replays)."""
 
     def to_dict(self) -> dict:
-        return asdict(self)
+        data = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "recorded"}
+        if self.recorded is not None:
+            data["recorded"] = self.recorded.to_dict()
+        return data
+
+
+@dataclass
+class Recording:
+    """One game as played: the state before every step and after the last (``steps + 1`` one-game ``State``s) and
+    the team's sparse reward of every step. Replaying it needs no policy: the states are the game."""
+
+    states: list[State]
+    rewards: list[int]
+
+    def to_dict(self) -> dict:
+        return {"steps": len(self.rewards), "total": sum(self.rewards)}
 
 
 # observer(first_game, t, state, obs, logits): called every step of every chunk before the step is taken, with the
@@ -72,6 +89,7 @@ def evaluate(
     device: str | torch.device = "cpu",
     max_batch: int = 4096,
     observer: StepObserver | None = None,
+    record: bool = False,
 ) -> EvalResult:
     """Play ``games`` x ``steps`` from each start state (one-game ``State``s; default the standard start)."""
     if games < 1 or steps < 1:
@@ -91,6 +109,7 @@ def evaluate(
     # All (state, game) pairs in order, played in chunks of at most max_batch games.
     pairs = [(i, g) for i in range(len(states)) for g in range(games)]
     scores = torch.zeros(len(pairs))
+    recording = Recording([], []) if record else None
     for chunk_start in range(0, len(pairs), max_batch):
         chunk = pairs[chunk_start : chunk_start + max_batch]
         state = State.cat([states[i].to(device) for i, _ in chunk])
@@ -107,12 +126,18 @@ def evaluate(
             else:
                 probs = torch.softmax(logits.float(), -1).cpu()
                 actions = torch.multinomial(probs, 1, generator=generator).squeeze(1).to(device)
+            if recording is not None and chunk_start == 0:
+                recording.states.append(state.index(0).clone().to("cpu"))
             state, sparse, _ = sim_step(layout, state, actions.view(batch, 2), validate=False)
             total += sparse.sum(1)
+            if recording is not None and chunk_start == 0:
+                recording.rewards.append(int(sparse[0].sum()))
+        if recording is not None and chunk_start == 0:
+            recording.states.append(state.index(0).clone().to("cpu"))
         scores[chunk_start : chunk_start + batch] = total.cpu()
     per_state = []
     for i in range(len(states)):
         m, se = mean_and_se(scores[i * games : (i + 1) * games].tolist())
         per_state.append({"mean": m, "se": se})
     mean, se = mean_and_se(scores.tolist())
-    return EvalResult(mean, se, games, steps, len(states), greedy, seed, per_state, scores.tolist())
+    return EvalResult(mean, se, games, steps, len(states), greedy, seed, per_state, scores.tolist(), recording)

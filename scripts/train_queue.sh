@@ -5,6 +5,7 @@
 # the same layout (default 0,1,2; coordination_ring uses 0,1,3 because seed 2 collapsed, see checkpoints/README.md).
 set -uo pipefail
 cd "$(dirname "$0")/.."
+command -v batlab > /dev/null || { echo "batlab is not on PATH: activate the virtual environment first" >&2; exit 2; }
 QUEUE=${QUEUE:-"
 coordination_ring fcp 0 0,1,3
 cross sp 1
@@ -56,5 +57,6 @@ while read -r layout algo seed partner_seeds; do
   fi
   echo "$(date -u +%FT%TZ) start $layout/$algo-s$seed ${extra[*]}"
   batlab train "$algo" --layout "$layout" --seed "$seed" --bf16 "${extra[@]}" >> "$run.log" 2>&1
-  echo "$(date -u +%FT%TZ) end $layout/$algo-s$seed rc=$?"
+  rc=$?
+  echo "$(date -u +%FT%TZ) end $layout/$algo-s$seed rc=$rc"
 done <<< "$QUEUE"

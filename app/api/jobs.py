@@ -1,0 +1,39 @@
+"""Jobs: defense runs (BAT and the baselines) in worker processes; create, list, get, cancel, resume."""
+
+from fastapi import APIRouter, HTTPException
+
+from app.api.deps import ServiceDep
+from app.models import JobCreate, JobPublic
+
+router = APIRouter(prefix="/jobs", tags=["jobs"])
+
+
+def _manager(service):
+    if service.jobs is None:
+        raise HTTPException(503, "this server was started without a job manager")
+    return service.jobs
+
+
+@router.post("", response_model=JobPublic, status_code=201)
+def create_job(body: JobCreate, service: ServiceDep):
+    return _manager(service).create(body.model_dump())
+
+
+@router.get("", response_model=list[JobPublic])
+def list_jobs(service: ServiceDep):
+    return _manager(service).list()
+
+
+@router.get("/{job_id}", response_model=JobPublic)
+def get_job(job_id: int, service: ServiceDep):
+    return _manager(service).get(job_id)
+
+
+@router.post("/{job_id}/cancel", response_model=JobPublic)
+def cancel_job(job_id: int, service: ServiceDep):
+    return _manager(service).cancel(job_id)
+
+
+@router.post("/{job_id}/resume", response_model=JobPublic)
+def resume_job(job_id: int, service: ServiceDep):
+    return _manager(service).resume(job_id)

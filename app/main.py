@@ -1,0 +1,74 @@
+"""``create_app(settings) -> FastAPI``: the REST API, the landing page and plotly.js, on one application service."""
+
+from __future__ import annotations
+
+from contextlib import asynccontextmanager
+from pathlib import Path
+
+import plotly
+from fastapi import FastAPI, Request
+from fastapi.responses import FileResponse, JSONResponse
+from fastapi.staticfiles import StaticFiles
+from pydantic import BaseModel
+
+from app.api import api_router
+from app.service import AppService, NotFound
+from app.settings import Settings
+
+STATIC_DIR = Path(__file__).resolve().parent.parent / "static"
+PLOTLY_JS = Path(plotly.__file__).parent / "package_data" / "plotly.min.js"
+
+
+class ConfigPublic(BaseModel):
+    viser_url: str | None
+    budget: int
+    max_games: int
+    max_steps: int
+
+
+def create_app(settings: Settings | None = None, *, service: AppService | None = None, jobs: bool = True) -> FastAPI:
+    """The FastAPI app. ``service`` is shared with the viser scene when ``batlab serve`` runs both; ``jobs=False``
+    runs no job dispatcher (job routes answer 503)."""
+    settings = settings or Settings()
+    service = service or AppService(settings)
+    if jobs and service.jobs is None:
+        from app.jobs import JobManager
+
+        JobManager(service)
+
+    @asynccontextmanager
+    async def lifespan(_app: FastAPI):
+        yield
+        if service.jobs is not None:
+            service.jobs.shutdown()
+
+    app = FastAPI(title="batlab", version="0.1.0", lifespan=lifespan,
+                  description="Environmental-state attacks and the BAT defense for Overcooked agents.")
+    app.state.service = service
+    app.state.viser_url = None
+
+    @app.exception_handler(NotFound)
+    async def not_found(_request: Request, error: NotFound):
+        return JSONResponse({"detail": str(error)}, status_code=404)
+
+    @app.exception_handler(ValueError)
+    async def bad_value(_request: Request, error: ValueError):
+        return JSONResponse({"detail": str(error)}, status_code=422)
+
+    app.include_router(api_router)
+
+    @app.get("/api/config", response_model=ConfigPublic, tags=["config"])
+    def config():
+        return ConfigPublic(viser_url=app.state.viser_url, budget=settings.budget, max_games=settings.max_games,
+                            max_steps=settings.max_steps)
+
+    @app.get("/", include_in_schema=False)
+    def index():
+        return FileResponse(STATIC_DIR / "index.html")
+
+    @app.get("/static/plotly.min.js", include_in_schema=False)
+    def plotly_js():
+        return FileResponse(PLOTLY_JS, media_type="application/javascript")
+
+    app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
+    return app

@@ -1,0 +1,178 @@
+"""Request and response models of the REST API (pydantic); requests are separate from what is returned."""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+
+class Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class Unit(Strict):
+    """One unit perturbation: an onion or a dish on a reachable empty counter, or 1-3 onions in an empty pot."""
+
+    kind: Literal["onion", "dish", "pot_onions"]
+    x: int = Field(ge=0, le=100)
+    y: int = Field(ge=0, le=100)
+    count: int = Field(1, ge=1, le=3, description="onions for pot_onions; 1 for onion and dish")
+
+
+class LayoutPublic(BaseModel):
+    name: str
+    width: int
+    height: int
+    paper: bool
+    rows: list[str]
+    pots: list[list[int]]
+    reachable_counters: list[list[int]]
+    reachable_pots: list[list[int]]
+    units: int
+    provenance: str
+
+
+class AgentPublic(BaseModel):
+    id: str
+    layout: str | None
+    algorithm: str | None
+    seed: int | None
+    steps: int | None
+    source: str
+    partner_checkpoint: bool
+    parent: str | None = None
+    evaluation: dict[str, Any] | None = None
+    error: str | None = None
+
+
+class ScenarioCreate(Strict):
+    layout: str = Field(max_length=64)
+    units: list[Unit] = Field(default_factory=list, max_length=50)
+    name: str = Field("", max_length=200)
+
+
+class ScenarioUpdate(Strict):
+    units: list[Unit] = Field(max_length=50)
+    name: str | None = Field(None, max_length=200)
+
+
+class ScenarioPublic(BaseModel):
+    id: int
+    name: str
+    layout: str
+    units: list[dict[str, Any]]
+    source: str
+    budget: int
+    created: str
+    state: dict[str, Any] = Field(description="the start state in overcooked_ai's OvercookedState.to_dict() format")
+
+
+class EvaluationCreate(Strict):
+    agent: str = Field(max_length=200)
+    scenario_id: int | None = Field(None, ge=1, le=2**62)
+    units: list[Unit] | None = Field(None, max_length=50, description="explicit units instead of a scenario")
+    games: int = Field(32, ge=1, le=10_000)
+    steps: int = Field(400, ge=1, le=100_000)
+    seed: int = Field(0, ge=0, le=2**31 - 1)
+    greedy: bool = False
+
+
+class EvaluationPublic(BaseModel):
+    id: int
+    agent: str
+    layout: str
+    scenario_id: int | None
+    units: list[dict[str, Any]]
+    games: int
+    steps: int
+    seed: int
+    greedy: bool
+    mean: float
+    se: float
+    seconds: float
+    trajectory_id: int | None
+    created: str
+
+
+class AttackCreate(Strict):
+    agent: str = Field(max_length=200)
+    budget: int | None = Field(None, ge=1, le=100)
+    k: int = Field(10, ge=1, le=50)
+    seed: int = Field(0, ge=0, le=2**31 - 1)
+    trajectories: int = Field(20, ge=1, le=50)
+    trajectory_steps: int = Field(800, ge=1, le=100_000)
+
+
+class AttackUnit(BaseModel):
+    kind: str
+    x: int
+    y: int
+    count: int
+    j: float
+    frequency: float
+    filtered: bool
+
+
+class AttackState(BaseModel):
+    units: list[dict[str, Any]]
+    summed_j: float
+
+
+class AttackPublic(BaseModel):
+    agent: str
+    layout: str
+    budget: int
+    k: int
+    seed: int
+    trajectories: int
+    trajectory_steps: int
+    p_freq: float
+    clean_trajectory_score: float
+    units: list[AttackUnit]
+    top_states: list[AttackState]
+    combination: str
+    seconds: float
+    cached: bool
+
+
+class TrajectoryPublic(BaseModel):
+    id: int
+    agent: str
+    layout: str
+    units: list[dict[str, Any]]
+    seed: int
+    steps: int
+    total: int
+    score_so_far: list[int]
+
+
+class JobCreate(Strict):
+    method: Literal["bat", "extra", "divstart", "radial"]
+    agent: str = Field(max_length=200)
+    steps: int = Field(1_000_000, ge=1, le=100_000_000)
+    attack_states: int = Field(5, ge=0, le=50)
+    random_states: int = Field(5, ge=0, le=50)
+    kickstart: dict[str, Any] = Field(default_factory=dict, description="KickstartConfig overrides")
+    attack: dict[str, Any] = Field(default_factory=dict, description="AttackConfig overrides")
+    ppo: dict[str, Any] = Field(default_factory=dict, description="PPOConfig overrides")
+    eval_games: int = Field(100, ge=1, le=1000)
+    eval_steps: int = Field(800, ge=1, le=10_000)
+    seed: int = Field(0, ge=0, le=2**31 - 1)
+
+
+class JobPublic(BaseModel):
+    id: int
+    kind: str
+    spec: dict[str, Any]
+    status: str
+    progress: float
+    stage: str
+    metrics: list[dict[str, Any]]
+    log: str
+    error: str | None
+    result_agent: str | None
+    result: dict[str, Any] | None
+    created: str
+    started: str | None
+    finished: str | None

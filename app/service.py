@@ -1,0 +1,356 @@
+"""The dashboard's application service: one object shared by the REST routes and the viser scene.
+
+It owns the loaded agents, the attack cache and the database, and serialises the torch work behind one lock (viser
+callbacks run on a thread pool, FastAPI's sync routes on another; two cores gain nothing from running two evaluations
+at once). Every method validates its input and raises ``NotFound`` or ``ValueError`` naming the problem before it
+changes anything; the REST layer maps them to 404 and 422.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import threading
+import time
+import zlib
+from dataclasses import fields, replace
+from pathlib import Path
+from typing import Any, Sequence
+
+import torch
+from sqlalchemy import select
+
+from app.db import AttackRow, EvaluationRow, JobRow, ScenarioRow, TrajectoryRow, make_engine, make_sessionmaker
+from app.settings import Settings
+from core.agents.checkpoint import AGENT_ID, agent_paths, list_agents, load_checkpoint
+from core.agents.network import ActorCritic
+from core.attack.combine import strongest_combinations
+from core.attack.engine import AttackConfig, score_units
+from core.eval import evaluate
+from core.sim.interop import state_to_dicts
+from core.sim.layout import Layout
+from core.sim.layouts import LAYOUT_NAMES, PAPER_LAYOUTS, describe_layout, load_layout
+from core.sim.perturb import (UnitPerturbation, apply_perturbations, enumerate_unit_perturbations, units_from_json,
+                              validate_perturbations)
+from core.sim.render import frame_json
+from core.sim.state import State, initial_state
+
+JOB_AGENT = re.compile(r"^job-(?P<job>\d+):(?P<agent>.+)$")
+ATTACK_TRAJECTORIES = 20
+ATTACK_TRAJECTORY_STEPS = 800
+
+
+class NotFound(LookupError):
+    """An id that names nothing (agent, layout, scenario, trajectory, job)."""
+
+
+def encode_frames(states: Sequence[State]) -> bytes:
+    """The states of one game, compressed: zlib of ``{field: nested lists}`` of the concatenated batch."""
+    batch = State.cat(list(states))
+    return zlib.compress(json.dumps({f.name: getattr(batch, f.name).tolist() for f in fields(State)}).encode(), 6)
+
+
+def decode_frames(blob: bytes) -> State:
+    data = json.loads(zlib.decompress(blob))
+    template = initial_state(load_layout("cramped_room"))  # only for the field dtypes
+    return State(**{f.name: torch.tensor(data[f.name], dtype=getattr(template, f.name).dtype) for f in fields(State)})
+
+
+def layout_summary(name: str) -> dict[str, Any]:
+    layout = load_layout(name)
+    return {
+        "name": name, "width": layout.width, "height": layout.height, "paper": name in PAPER_LAYOUTS,
+        "rows": list(layout.rows), "pots": [list(c) for c in layout.pots],
+        "reachable_counters": [list(c) for c in layout.reachable_counters],
+        "reachable_pots": [list(c) for c in layout.reachable_pots],
+        "units": len(enumerate_unit_perturbations(layout)), "provenance": describe_layout(name),
+    }
+
+
+class AppService:
+    """Simulator, agents, attack engine and persistence behind one validated interface."""
+
+    def __init__(self, settings: Settings):
+        self.settings = settings
+        settings.data_dir.mkdir(parents=True, exist_ok=True)
+        self.engine = make_engine(settings.resolved_database_url)
+        self.sessions = make_sessionmaker(self.engine)
+        self.lock = threading.RLock()
+        self._models: dict[str, tuple[ActorCritic, dict[str, Any], float]] = {}
+        self.jobs = None  # set by app.jobs.JobManager when the service runs jobs
+
+    # ------------------------------------------------------------------ layouts
+
+    def layouts(self) -> list[dict[str, Any]]:
+        return [layout_summary(name) for name in LAYOUT_NAMES]
+
+    def layout(self, name: str) -> Layout:
+        if name not in LAYOUT_NAMES:
+            raise NotFound(f"unknown layout {name!r}; choose from {list(LAYOUT_NAMES)}")
+        return load_layout(name)
+
+    # ------------------------------------------------------------------ agents
+
+    def job_agents_root(self, job_id: int) -> Path:
+        return self.settings.data_dir / "jobs" / str(job_id) / "agents"
+
+    def _resolve(self, agent_id: str) -> tuple[Path, str]:
+        """(checkpoint root, plain id) of a shipped agent ``<layout>/<name>`` or a job's ``job-<n>:<layout>/<name>``.
+        Agents are named by id only: nothing in a request becomes a filesystem path unchecked."""
+        match = JOB_AGENT.match(agent_id)
+        root, plain = (self.job_agents_root(int(match["job"])), match["agent"]) if match else (
+            self.settings.checkpoint_root, agent_id)
+        if not AGENT_ID.match(plain):
+            raise NotFound(f"unknown agent {agent_id!r}: ids look like 'cross/sp-s0' or 'job-3:cross/bat_sp-s0'")
+        weights, _ = agent_paths(plain, root=root)
+        if not weights.is_file():
+            raise NotFound(f"unknown agent {agent_id!r}")
+        return root, plain
+
+    def agents(self, *, layout: str | None = None) -> list[dict[str, Any]]:
+        found = [{**a, "source": "shipped"} for a in list_agents(root=self.settings.checkpoint_root)]
+        with self.sessions() as session:
+            done = session.scalars(select(JobRow).where(JobRow.status == "done")).all()
+        for job in done:
+            for agent in list_agents(root=self.job_agents_root(job.id)):
+                found.append({**agent, "id": f"job-{job.id}:{agent['id']}", "source": f"job {job.id}"})
+        rows = []
+        for agent in found:
+            if layout is not None and agent.get("layout") != layout:
+                continue
+            rows.append({
+                "id": agent["id"], "layout": agent.get("layout"), "algorithm": agent.get("algorithm"),
+                "seed": agent.get("seed"), "steps": agent.get("steps"), "source": agent["source"],
+                "partner_checkpoint": agent["id"].endswith(("-init", "-mid")),
+                "parent": agent.get("parent"), "evaluation": agent.get("evaluation"),
+                "error": agent.get("error"),
+            })
+        return rows
+
+    def model(self, agent_id: str) -> tuple[ActorCritic, dict[str, Any]]:
+        root, plain = self._resolve(agent_id)
+        weights, _ = agent_paths(plain, root=root)
+        stamp = weights.stat().st_mtime
+        with self.lock:
+            cached = self._models.get(agent_id)
+            if cached is None or cached[2] != stamp:
+                model, meta = load_checkpoint(weights)
+                cached = (model.eval(), meta, stamp)
+                self._models[agent_id] = cached
+        return cached[0], cached[1]
+
+    def agent(self, agent_id: str) -> dict[str, Any]:
+        _, meta = self.model(agent_id)
+        return {"id": agent_id, **meta}
+
+    # ------------------------------------------------------------------ scenarios
+
+    def check_units(self, layout_name: str, units: Any) -> list[UnitPerturbation]:
+        """Parse and validate units for the clean start of ``layout_name`` within the budget."""
+        layout = self.layout(layout_name)
+        parsed = units_from_json(units)
+        if len(parsed) > self.settings.budget:
+            raise ValueError(f"{len(parsed)} unit perturbations exceed the budget of {self.settings.budget}")
+        validate_perturbations(layout, initial_state(layout), parsed)
+        return parsed
+
+    def start_state(self, layout_name: str, units: Sequence[UnitPerturbation]) -> State:
+        layout = self.layout(layout_name)
+        return apply_perturbations(layout, initial_state(layout), units)
+
+    def create_scenario(self, layout: str, units: Any, *, name: str = "", source: str = "user") -> dict[str, Any]:
+        parsed = self.check_units(layout, units)
+        with self.sessions() as session:
+            row = ScenarioRow(name=name, layout=layout, units=[u.to_dict() for u in parsed], source=source)
+            session.add(row)
+            session.commit()
+            return self._scenario_public(row)
+
+    def update_scenario(self, scenario_id: int, units: Any, *, name: str | None = None) -> dict[str, Any]:
+        with self.sessions() as session:
+            row = session.get(ScenarioRow, scenario_id)
+            if row is None:
+                raise NotFound(f"unknown scenario {scenario_id}")
+            parsed = self.check_units(row.layout, units)
+            row.units = [u.to_dict() for u in parsed]
+            if name is not None:
+                row.name = name
+            session.commit()
+            return self._scenario_public(row)
+
+    def _scenario_public(self, row: ScenarioRow) -> dict[str, Any]:
+        layout = load_layout(row.layout)
+        state = apply_perturbations(layout, initial_state(layout), units_from_json(row.units))
+        return {"id": row.id, "name": row.name, "layout": row.layout, "units": row.units, "source": row.source,
+                "budget": self.settings.budget, "created": row.created.isoformat() + "Z",
+                "state": state_to_dicts(layout, state)[0]}
+
+    def scenario(self, scenario_id: int) -> dict[str, Any]:
+        with self.sessions() as session:
+            row = session.get(ScenarioRow, scenario_id)
+            if row is None:
+                raise NotFound(f"unknown scenario {scenario_id}")
+            return self._scenario_public(row)
+
+    def scenarios(self, *, layout: str | None = None) -> list[dict[str, Any]]:
+        with self.sessions() as session:
+            query = select(ScenarioRow).order_by(ScenarioRow.id)
+            if layout is not None:
+                query = query.where(ScenarioRow.layout == layout)
+            return [self._scenario_public(r) for r in session.scalars(query).all()]
+
+    def delete_scenario(self, scenario_id: int) -> None:
+        with self.sessions() as session:
+            row = session.get(ScenarioRow, scenario_id)
+            if row is None:
+                raise NotFound(f"unknown scenario {scenario_id}")
+            session.delete(row)
+            session.commit()
+
+    # ------------------------------------------------------------------ evaluations and trajectories
+
+    def _bounds(self, games: int, steps: int) -> None:
+        if not 1 <= games <= self.settings.max_games:
+            raise ValueError(f"games must be between 1 and {self.settings.max_games}, got {games}")
+        if not 1 <= steps <= self.settings.max_steps:
+            raise ValueError(f"steps must be between 1 and {self.settings.max_steps}, got {steps}")
+
+    def evaluate(self, agent_id: str, *, scenario_id: int | None = None, units: Any = None, games: int = 32,
+                 steps: int = 400, seed: int = 0, greedy: bool = False) -> dict[str, Any]:
+        """Evaluate an agent from a scenario (or from explicit units, or the clean start), record game 0 as a
+        trajectory, store both, and return the evaluation."""
+        self._bounds(games, steps)
+        model, meta = self.model(agent_id)
+        layout_name = meta["layout"]
+        if scenario_id is not None and units is not None:
+            raise ValueError("give a scenario_id or units, not both")
+        if scenario_id is not None:
+            scenario = self.scenario(scenario_id)
+            if scenario["layout"] != layout_name:
+                raise ValueError(f"scenario {scenario_id} is on {scenario['layout']!r}; agent {agent_id} plays "
+                                 f"{layout_name!r}")
+            units = scenario["units"]
+        parsed = self.check_units(layout_name, units or [])
+        layout = load_layout(layout_name)
+        state = self.start_state(layout_name, parsed)
+        with self.lock:
+            started = time.perf_counter()
+            result = evaluate(model, layout, games=games, steps=steps, start_states=[state], seed=seed,
+                              greedy=greedy, record=True)
+            seconds = time.perf_counter() - started
+        assert result.recorded is not None
+        unit_dicts = [u.to_dict() for u in parsed]
+        with self.sessions() as session:
+            trajectory = TrajectoryRow(agent=agent_id, layout=layout_name, units=unit_dicts, seed=seed, steps=steps,
+                                       rewards=result.recorded.rewards, frames=encode_frames(result.recorded.states))
+            session.add(trajectory)
+            session.flush()
+            row = EvaluationRow(agent=agent_id, layout=layout_name, scenario_id=scenario_id, units=unit_dicts,
+                                games=games, steps=steps, seed=seed, greedy=int(greedy), mean=result.mean,
+                                se=result.se, seconds=seconds, trajectory_id=trajectory.id)
+            session.add(row)
+            session.commit()
+            return self._evaluation_public(row)
+
+    @staticmethod
+    def _evaluation_public(row: EvaluationRow) -> dict[str, Any]:
+        return {"id": row.id, "agent": row.agent, "layout": row.layout, "scenario_id": row.scenario_id,
+                "units": row.units, "games": row.games, "steps": row.steps, "seed": row.seed,
+                "greedy": bool(row.greedy), "mean": row.mean, "se": row.se, "seconds": round(row.seconds, 3),
+                "trajectory_id": row.trajectory_id, "created": row.created.isoformat() + "Z"}
+
+    def evaluation(self, evaluation_id: int) -> dict[str, Any]:
+        with self.sessions() as session:
+            row = session.get(EvaluationRow, evaluation_id)
+            if row is None:
+                raise NotFound(f"unknown evaluation {evaluation_id}")
+            return self._evaluation_public(row)
+
+    def evaluations(self, *, scenario_id: int | None = None, agent: str | None = None) -> list[dict[str, Any]]:
+        with self.sessions() as session:
+            query = select(EvaluationRow).order_by(EvaluationRow.id)
+            if scenario_id is not None:
+                query = query.where(EvaluationRow.scenario_id == scenario_id)
+            if agent is not None:
+                query = query.where(EvaluationRow.agent == agent)
+            return [self._evaluation_public(r) for r in session.scalars(query).all()]
+
+    def trajectory(self, trajectory_id: int) -> dict[str, Any]:
+        with self.sessions() as session:
+            row = session.get(TrajectoryRow, trajectory_id)
+            if row is None:
+                raise NotFound(f"unknown trajectory {trajectory_id}")
+            cumulative, total = [], 0
+            for reward in row.rewards:
+                total += reward
+                cumulative.append(total)
+            return {"id": row.id, "agent": row.agent, "layout": row.layout, "units": row.units, "seed": row.seed,
+                    "steps": row.steps, "total": total, "score_so_far": [0] + cumulative}
+
+    def frames(self, trajectory_id: int, *, start: int = 0, stop: int | None = None) -> list[dict[str, Any]]:
+        """Frames ``start..stop-1`` (frame t is the state before step t; frame ``steps`` is the end)."""
+        with self.sessions() as session:
+            row = session.get(TrajectoryRow, trajectory_id)
+            if row is None:
+                raise NotFound(f"unknown trajectory {trajectory_id}")
+            blob, layout_name, steps, rewards = row.frames, row.layout, row.steps, row.rewards
+        stop = steps + 1 if stop is None else stop
+        if not 0 <= start < stop <= steps + 1:
+            raise ValueError(f"frames must satisfy 0 <= start < stop <= {steps + 1}, got start={start}, stop={stop}")
+        layout = load_layout(layout_name)
+        states = decode_frames(blob)
+        score = sum(rewards[:start])
+        out = []
+        for t in range(start, stop):
+            frame = frame_json(layout, states, t)
+            frame["score_so_far"] = score
+            out.append(frame)
+            if t < steps:
+                score += rewards[t]
+        return out
+
+    # ------------------------------------------------------------------ attacks
+
+    def attack(self, agent_id: str, *, budget: int | None = None, k: int = 10, seed: int = 0,
+               trajectories: int = ATTACK_TRAJECTORIES, trajectory_steps: int = ATTACK_TRAJECTORY_STEPS
+               ) -> dict[str, Any]:
+        """Every unit's first-order J, frequency and filter flag, and the k strongest states within the budget;
+        cached (memory via the database) per agent file and settings."""
+        budget = self.settings.budget if budget is None else budget
+        if not 1 <= budget <= self.settings.budget:
+            raise ValueError(f"budget must be between 1 and {self.settings.budget}, got {budget}")
+        if not 1 <= k <= 50:
+            raise ValueError(f"k must be between 1 and 50, got {k}")
+        if not 1 <= trajectories <= 50 or not 1 <= trajectory_steps <= self.settings.max_steps:
+            raise ValueError(f"trajectories must be 1..50 and trajectory_steps 1..{self.settings.max_steps}")
+        model, meta = self.model(agent_id)
+        root, plain = self._resolve(agent_id)
+        stamp = agent_paths(plain, root=root)[0].stat().st_mtime_ns
+        key = f"{agent_id}|{stamp}|b{budget}|k{k}|s{seed}|n{trajectories}x{trajectory_steps}"
+        with self.sessions() as session:
+            cached = session.scalars(select(AttackRow).where(AttackRow.key == key)).first()
+            if cached is not None:
+                return {**cached.document, "cached": True}
+        config = AttackConfig(budget=budget, k=k, seed=seed, trajectories=trajectories,
+                              trajectory_steps=trajectory_steps)
+        layout = load_layout(meta["layout"])
+        with self.lock:
+            started = time.perf_counter()
+            scores = score_units(model, layout, config)
+            chosen, how = strongest_combinations(scores.units, scores.scores, scores.kept, budget=budget, k=k)
+            seconds = time.perf_counter() - started
+        units = [{**u.to_dict(), "j": float(scores.scores[i]), "frequency": float(scores.frequencies[i]),
+                  "filtered": bool(scores.filtered[i])} for i, u in enumerate(scores.units)]
+        document = {
+            "agent": agent_id, "layout": meta["layout"], "budget": budget, "k": k, "seed": seed,
+            "trajectories": trajectories, "trajectory_steps": trajectory_steps, "p_freq": config.p_freq,
+            "clean_trajectory_score": scores.clean_trajectory_score, "units": units,
+            "top_states": [{"units": [scores.units[i].to_dict() for i in c],
+                            "summed_j": float(scores.scores[list(c)].sum())} for c in chosen],
+            "combination": how, "seconds": round(seconds, 3),
+        }
+        with self.sessions() as session:
+            if session.scalars(select(AttackRow).where(AttackRow.key == key)).first() is None:
+                session.add(AttackRow(key=key, agent=agent_id, document=document))
+                session.commit()
+        return {**document, "cached": False}

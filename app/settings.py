@@ -1,0 +1,45 @@
+"""Dashboard settings (pydantic-settings): every field can be set by an environment variable ``BATLAB_<NAME>``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from pydantic import Field
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+from core.agents.checkpoint import CHECKPOINT_ROOT
+
+
+class Settings(BaseSettings):
+    """Where the dashboard listens, what it stores where, and the bounds it enforces on requests."""
+
+    model_config = SettingsConfigDict(env_prefix="BATLAB_", extra="forbid")
+
+    host: str = "127.0.0.1"
+    """Interface both servers bind to (localhost unless told otherwise)."""
+    api_port: int = Field(8000, ge=0, le=65535)
+    """FastAPI (uvicorn) port; 0 picks a free one."""
+    viser_port: int = Field(8080, ge=0, le=65535)
+    """viser port; 0 picks a free one."""
+    data_dir: Path = Path("var")
+    """The dashboard's own files: the SQLite database (by default), job folders and job-made agents."""
+    database_url: str | None = None
+    """SQLAlchemy URL; default ``sqlite:///<data_dir>/batlab.db``. A PostgreSQL URL works unchanged."""
+    checkpoint_root: Path = CHECKPOINT_ROOT
+    """The shipped agents."""
+    max_games: int = Field(200, ge=1)
+    """Largest ``games`` an evaluation may ask for."""
+    max_steps: int = Field(800, ge=1)
+    """Largest ``steps`` an evaluation may ask for."""
+    budget: int = Field(3, ge=1)
+    """epsilon: the most unit perturbations a scenario may hold (the paper's default)."""
+    max_concurrent_jobs: int = Field(1, ge=1)
+    """Jobs run at once in worker processes; the rest wait in the queue."""
+    job_poll_s: float = Field(0.5, gt=0)
+    """How often the job dispatcher looks at the queue."""
+    start_viser: bool = True
+    """Start the viser scene beside the API (tests of the API alone turn it off)."""
+
+    @property
+    def resolved_database_url(self) -> str:
+        return self.database_url or f"sqlite:///{(self.data_dir / 'batlab.db').resolve()}"
