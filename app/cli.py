@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 from enum import Enum
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated
 
 import typer
 
@@ -97,7 +97,7 @@ def play(
     seed: Annotated[int, typer.Option(help="Random seed.")] = 0,
     epsilon: Annotated[float, typer.Option(min=0.0, max=1.0, help="Random-action rate of the scripted pair.")] = 0.0,
     horizon: Annotated[int, typer.Option(min=1, help="Episode horizon (affects the urgency channel only).")] = 400,
-    perturb: Annotated[Optional[Path], typer.Option(help="JSON file with unit perturbations of the start state.")] = None,
+    perturb: Annotated[Path | None, typer.Option(help="JSON file with unit perturbations of the start state.")] = None,
 ):
     """Play one game with a random or scripted chef pair and print ASCII frames."""
     import torch
@@ -142,12 +142,12 @@ def play(
 def bench_sim(
     as_json: Annotated[bool, typer.Option("--json", help="Print the report as JSON.")] = False,
     seconds: Annotated[float, typer.Option(min=0.1, help="Seconds per measurement.")] = 2.0,
-    layouts: Annotated[Optional[list[str]], typer.Option("--layout", help="Layouts (repeatable).")] = None,
-    batches: Annotated[Optional[list[int]], typer.Option("--batch", help="Batch sizes (repeatable).")] = None,
+    layouts: Annotated[list[str] | None, typer.Option("--layout", help="Layouts (repeatable).")] = None,
+    batches: Annotated[list[int] | None, typer.Option("--batch", help="Batch sizes (repeatable).")] = None,
     reference: Annotated[bool, typer.Option(help="Also measure overcooked_ai when installed.")] = True,
     device: Annotated[str, typer.Option(help="torch device, e.g. cpu or cuda.")] = "cpu",
     threads: Annotated[int, typer.Option(min=1, help="torch CPU threads.")] = 2,
-    output: Annotated[Optional[Path], typer.Option(help="Also write the JSON report to this file.")] = None,
+    output: Annotated[Path | None, typer.Option(help="Also write the JSON report to this file.")] = None,
 ):
     """Measure env-steps/s with observations (ours at several batch sizes, and the reference's)."""
     import torch
@@ -174,7 +174,7 @@ def _check_device(device: str) -> None:
         _fail(f"device {device!r} requested but CUDA is not available")
 
 
-def _emit(report: dict, text: str, as_json: bool, output: Optional[Path]) -> None:
+def _emit(report: dict, text: str, as_json: bool, output: Path | None) -> None:
     dumped = json.dumps(report, indent=2)
     if output is not None:
         output.write_text(dumped + "\n")
@@ -190,7 +190,7 @@ def bench_train_command(
     bf16: Annotated[bool, typer.Option(help="bfloat16 autocast for the network (the shipped recipe).")] = True,
     device: Annotated[str, typer.Option(help="torch device, e.g. cpu or cuda.")] = "cpu",
     threads: Annotated[int, typer.Option(min=1, help="torch CPU threads.")] = 2,
-    output: Annotated[Optional[Path], typer.Option(help="Also write the JSON report to this file.")] = None,
+    output: Annotated[Path | None, typer.Option(help="Also write the JSON report to this file.")] = None,
 ):
     """Measure end-to-end PPO env-steps/s (rollout + update) with the paper network."""
     import torch
@@ -207,15 +207,15 @@ def bench_train_command(
 @bench_app.command("eval")
 def bench_eval_command(
     as_json: Annotated[bool, typer.Option("--json", help="Print the report as JSON.")] = False,
-    agent: Annotated[Optional[str], typer.Option(help="Agent id; default coordination_ring/sp-s0.")] = None,
-    layout_name: Annotated[Optional[str], typer.Option(
+    agent: Annotated[str | None, typer.Option(help="Agent id; default coordination_ring/sp-s0.")] = None,
+    layout_name: Annotated[str | None, typer.Option(
         "--layout", help="Time a fresh network on this layout instead of an agent.")] = None,
     games: Annotated[int, typer.Option(min=1, help="Games per cell.")] = 100,
     steps: Annotated[int, typer.Option(min=1, help="Steps per game.")] = 800,
     repeats: Annotated[int, typer.Option(min=1, help="Timed repetitions.")] = 3,
     device: Annotated[str, typer.Option(help="torch device, e.g. cpu or cuda.")] = "cpu",
     threads: Annotated[int, typer.Option(min=1, help="torch CPU threads.")] = 2,
-    output: Annotated[Optional[Path], typer.Option(help="Also write the JSON report to this file.")] = None,
+    output: Annotated[Path | None, typer.Option(help="Also write the JSON report to this file.")] = None,
 ):
     """Measure the seconds of one evaluation cell (default 100 games x 800 steps)."""
     import torch
@@ -248,7 +248,7 @@ def bench_attack_command(
     evaluate_states: Annotated[bool, typer.Option("--evaluate/--no-evaluate", help="Also time the evaluation.")] = True,
     device: Annotated[str, typer.Option(help="torch device, e.g. cpu or cuda.")] = "cpu",
     threads: Annotated[int, typer.Option(min=1, help="torch CPU threads.")] = 2,
-    output: Annotated[Optional[Path], typer.Option(help="Also write the JSON report to this file.")] = None,
+    output: Annotated[Path | None, typer.Option(help="Also write the JSON report to this file.")] = None,
 ):
     """Measure the seconds to score every unit perturbation of an agent and to evaluate its 10 adversarial states."""
     import torch
@@ -267,7 +267,7 @@ def bench_attack_command(
     _emit(report, format_attack(report), as_json, output)
 
 
-def _ppo_config(**options) -> "PPOConfig":  # noqa: F821 - imported lazily
+def _ppo_config(**options) -> PPOConfig:  # noqa: F821 - imported lazily
     import torch
 
     from core.training.ppo import PPOConfig
@@ -311,8 +311,8 @@ DeviceOpt = Annotated[str, typer.Option(help="torch device.")]
 Bf16Opt = Annotated[bool, typer.Option(help="bfloat16 autocast for the network.")]
 ThreadsOpt = Annotated[int, typer.Option(min=1, help="torch CPU threads.")]
 ResumeOpt = Annotated[bool, typer.Option(help="Continue the run in its run directory.")]
-RunDirOpt = Annotated[Optional[Path], typer.Option(help="Run directory (default runs/<layout>/<algo>-s<seed>).")]
-OutOpt = Annotated[Optional[Path], typer.Option(help="Checkpoint root to write to (default: checkpoints/).")]
+RunDirOpt = Annotated[Path | None, typer.Option(help="Run directory (default runs/<layout>/<algo>-s<seed>).")]
+OutOpt = Annotated[Path | None, typer.Option(help="Checkpoint root to write to (default: checkpoints/).")]
 EvalGamesOpt = Annotated[int, typer.Option(min=1, help="Games of the final evaluation.")]
 EvalStepsOpt = Annotated[int, typer.Option(min=1, help="Steps per game of the final evaluation.")]
 
@@ -353,7 +353,7 @@ def train_fcp_command(
     lr: LrOpt = 5e-4, ent_start: EntStartOpt = 0.01, ent_end: EntEndOpt = 0.01, shaping_horizon: ShapingOpt = 3_000_000,
     device: DeviceOpt = "cpu", bf16: Bf16Opt = False, threads: ThreadsOpt = 2, resume: ResumeOpt = False,
     run_dir: RunDirOpt = None, out: OutOpt = None, eval_games: EvalGamesOpt = 100, eval_steps: EvalStepsOpt = 800,
-    partner_root: Annotated[Optional[Path], typer.Option(help="Where the partners live (default: checkpoints/).")] = None,
+    partner_root: Annotated[Path | None, typer.Option(help="Where the partners live (default: checkpoints/).")] = None,
 ):
     """Train an FCP agent against SP partners (each brings its init, mid and final checkpoints)."""
     from core.agents.checkpoint import CHECKPOINT_ROOT
@@ -382,10 +382,10 @@ def train_fcp_command(
 @app.command()
 def evaluate(
     agent: Annotated[str, typer.Option(help="Agent id <layout>/<algo>-s<seed> (see `batlab agents`).")],
-    perturb: Annotated[Optional[Path], typer.Option(help="JSON file of unit perturbations of the start state.")] = None,
-    states: Annotated[Optional[Path], typer.Option(
+    perturb: Annotated[Path | None, typer.Option(help="JSON file of unit perturbations of the start state.")] = None,
+    states: Annotated[Path | None, typer.Option(
         help="An attack document (attack.json of `batlab attack`): evaluate from each of its start states.")] = None,
-    method: Annotated[Optional[str], typer.Option(help="With --states: only this method's states.")] = None,
+    method: Annotated[str | None, typer.Option(help="With --states: only this method's states.")] = None,
     games: Annotated[int, typer.Option(min=1, help="Games per start state.")] = 100,
     steps: Annotated[int, typer.Option(min=1, help="Steps per game.")] = 800,
     greedy: Annotated[bool, typer.Option(help="Argmax actions instead of sampling.")] = False,
@@ -435,7 +435,7 @@ def evaluate(
 def attack(
     agent: Annotated[str, typer.Option(help="Agent id <layout>/<algo>-s<seed> (see `batlab agents`).")],
     out: Annotated[Path, typer.Option(help="Output folder: attack.json, units.csv, heatmap.html.")],
-    layout_name: Annotated[Optional[str], typer.Option(
+    layout_name: Annotated[str | None, typer.Option(
         "--layout", help="Refuse unless the agent plays this layout.")] = None,
     method: Annotated[list[str], typer.Option(
         help="first-order, random, random-f, transfer, search, exact or all (repeatable).")] = ["first-order"],  # noqa: B006
@@ -514,13 +514,13 @@ def attack_report(
 def reproduce_defense(
     out: Annotated[Path, typer.Option(help="Markdown report; the figure goes beside it as .html.")] = Path(
         "docs/results/defense.md"),
-    layouts: Annotated[Optional[list[str]], typer.Option(
+    layouts: Annotated[list[str] | None, typer.Option(
         "--layout", help="Layouts (repeatable; default all six).")] = None,
     games: Annotated[int, typer.Option(min=1, help="Games per start state.")] = 100,
     steps: Annotated[int, typer.Option(min=1, help="Steps per game.")] = 800,
-    cache: Annotated[Optional[Path], typer.Option(help="JSON cache of measured agents.")] = Path(
+    cache: Annotated[Path | None, typer.Option(help="JSON cache of measured agents.")] = Path(
         "docs/results/defense-measurements.json"),
-    root: Annotated[Optional[Path], typer.Option(help="Checkpoint root (default checkpoints/).")] = None,
+    root: Annotated[Path | None, typer.Option(help="Checkpoint root (default checkpoints/).")] = None,
     threads: ThreadsOpt = 2,
 ):
     """Table I: every defended agent and its original under No attack, Random and Our attack."""
@@ -562,7 +562,7 @@ def defend(
     device: DeviceOpt = "cpu",
     threads: ThreadsOpt = 2,
     resume: Annotated[bool, typer.Option(help="Continue the job in its folder if there is one.")] = True,
-    job_dir: Annotated[Optional[Path], typer.Option(help="Job folder (default runs/defense/<new agent>).")] = None,
+    job_dir: Annotated[Path | None, typer.Option(help="Job folder (default runs/defense/<new agent>).")] = None,
     out: OutOpt = None,
     eval_games: EvalGamesOpt = 100,
     eval_steps: EvalStepsOpt = 800,
@@ -626,3 +626,26 @@ def agents(as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] 
 
 if __name__ == "__main__":  # pragma: no cover
     app()
+
+
+@app.command()
+def serve(
+    host: Annotated[str | None, typer.Option(help="Interface to bind (default 127.0.0.1, or BATLAB_HOST).")] = None,
+    port: Annotated[int | None, typer.Option(help="FastAPI port (default 8000, or BATLAB_API_PORT).")] = None,
+    viser_port: Annotated[int | None, typer.Option(help="viser port (default 8080, or BATLAB_VISER_PORT).")] = None,
+    data_dir: Annotated[Path | None, typer.Option(help="Database, job folders and job-made agents (default var/).")]
+    = None,
+):
+    """Start the dashboard: the REST API and landing page, and the viser kitchen scene beside it."""
+    from pydantic import ValidationError
+
+    from app.serve import serve as run_server
+    from app.settings import Settings
+
+    overrides = {k: v for k, v in {"host": host, "api_port": port, "viser_port": viser_port,
+                                   "data_dir": data_dir}.items() if v is not None}
+    try:
+        settings = Settings(**overrides)
+    except ValidationError as error:
+        _fail(f"bad setting: {error.errors()[0]['loc'][0]}: {error.errors()[0]['msg']}")
+    run_server(settings)

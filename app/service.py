@@ -13,9 +13,10 @@ import re
 import threading
 import time
 import zlib
-from dataclasses import fields, replace
+from collections.abc import Sequence
+from dataclasses import fields
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import torch
 from sqlalchemy import select
@@ -30,8 +31,13 @@ from core.eval import evaluate
 from core.sim.interop import state_to_dicts
 from core.sim.layout import Layout
 from core.sim.layouts import LAYOUT_NAMES, PAPER_LAYOUTS, describe_layout, load_layout
-from core.sim.perturb import (UnitPerturbation, apply_perturbations, enumerate_unit_perturbations, units_from_json,
-                              validate_perturbations)
+from core.sim.perturb import (
+    UnitPerturbation,
+    apply_perturbations,
+    enumerate_unit_perturbations,
+    units_from_json,
+    validate_perturbations,
+)
 from core.sim.render import frame_json
 from core.sim.state import State, initial_state
 

@@ -1,0 +1,28 @@
+"""``batlab serve``: FastAPI (uvicorn) and the viser scene in one process, on one application service."""
+
+from __future__ import annotations
+
+import uvicorn
+
+from app.main import create_app
+from app.service import AppService
+from app.settings import Settings
+
+
+def serve(settings: Settings) -> None:
+    """Run until interrupted. The job workers are separate processes; the viser callbacks run on its own threads."""
+    service = AppService(settings)
+    app = create_app(settings, service=service)
+    scene_server = None
+    if settings.start_viser:
+        from app.scene import start_scene
+
+        scene_server, _scene = start_scene(service, host=settings.host, port=settings.viser_port)
+        app.state.viser_url = f"http://{settings.host}:{scene_server.get_port()}"
+    print(f"batlab dashboard: http://{settings.host}:{settings.api_port}  (viser scene: {app.state.viser_url}, "
+          f"API docs: http://{settings.host}:{settings.api_port}/docs)", flush=True)
+    try:
+        uvicorn.run(app, host=settings.host, port=settings.api_port, log_level="warning")
+    finally:
+        if scene_server is not None:
+            scene_server.stop()

@@ -1,0 +1,114 @@
+// batlab landing page: pickers, jobs, the failure gallery with shareable links (#scenario=ID, #trajectory=ID),
+// a 2D replay of stored games, and the viser scene embedded beside them. Plain JS on the REST API.
+"use strict";
+const $ = (id) => document.getElementById(id);
+const api = async (path, options) => {
+  const response = await fetch("/api" + path, options);
+  if (!response.ok) throw new Error((await response.json()).detail || response.statusText);
+  return response.status === 204 ? null : response.json();
+};
+const fmt = (e) => e ? `${e.mean.toFixed(1)} ± ${e.se.toFixed(1)}` : "–";
+let layouts = [], agents = [], replay = { frames: [], t: 0, playing: false, layout: null };
+
+async function init() {
+  const config = await api("/config");
+  if (config.viser_url) $("viser").src = config.viser_url; else { $("viser").hidden = true; $("scene-missing").hidden = false; }
+  layouts = await api("/layouts");
+  $("layout").innerHTML = layouts.map((l) => `<option value="${l.name}">${l.name}${l.paper ? "" : " (extra)"}</option>`).join("");
+  $("layout").value = "coordination_ring";
+  $("layout").onchange = () => refreshLayout();
+  $("agent").onchange = () => showAgent();
+  $("replay-t").oninput = () => drawFrame(+$("replay-t").value);
+  $("replay-play").onclick = () => { replay.playing = !replay.playing; };
+  setInterval(() => { if (replay.playing && replay.t < replay.frames.length - 1) drawFrame(replay.t + 1); }, 150);
+  await refreshLayout();
+  await refreshJobs();
+  setInterval(refreshJobs, 2000);
+  window.onhashchange = openHash;
+  await openHash();
+}
+
+async function refreshLayout() {
+  const layout = $("layout").value;
+  agents = (await api(`/agents?layout=${layout}`)).filter((a) => !a.partner_checkpoint);
+  $("agent").innerHTML = agents.map((a) => `<option value="${a.id}">${a.id} (${fmt(a.evaluation)})</option>`).join("");
+  showAgent();
+  Plotly.react("agent-chart", [{ type: "bar", x: agents.map((a) => a.id.split("/")[1] || a.id),
+    y: agents.map((a) => a.evaluation ? a.evaluation.mean : 0),
+    error_y: { type: "data", array: agents.map((a) => a.evaluation ? a.evaluation.se : 0) } }],
+    { height: 200, margin: { l: 35, r: 5, t: 25, b: 60 }, title: { text: "clean score, 100 x 800", font: { size: 12 } } },
+    { displayModeBar: false });
+  await refreshGallery();
+}
+
+function showAgent() {
+  const agent = agents.find((a) => a.id === $("agent").value);
+  $("agent-info").textContent = agent ? `${agent.algorithm}, seed ${agent.seed}, ${agent.steps ?? "?"} steps, ${agent.source}` +
+    (agent.parent ? `, parent ${agent.parent}` : "") : "no agent shipped for this layout";
+}
+
+async function refreshJobs() {
+  const jobs = await api("/jobs").catch(() => []);
+  $("jobs").querySelector("tbody").innerHTML = jobs.slice(-8).reverse().map((j) => `<tr>
+    <td>${j.id}</td><td>${j.kind}</td><td>${j.spec.agent}</td><td>${j.status}</td><td>${(100 * j.progress).toFixed(0)}%</td>
+    <td>${["queued", "running"].includes(j.status) ? `<button data-cancel="${j.id}">cancel</button>` : ""}
+        ${["cancelled", "interrupted", "failed"].includes(j.status) ? `<button data-resume="${j.id}">resume</button>` : ""}</td></tr>`).join("");
+  document.querySelectorAll("[data-cancel]").forEach((b) => b.onclick = () => api(`/jobs/${b.dataset.cancel}/cancel`, { method: "POST" }).then(refreshJobs));
+  document.querySelectorAll("[data-resume]").forEach((b) => b.onclick = () => api(`/jobs/${b.dataset.resume}/resume`, { method: "POST" }).then(refreshJobs));
+  const last = jobs[jobs.length - 1];
+  const fine = last ? last.metrics.filter((m) => m.stage === "finetune" && "charts/episode_score" in m) : [];
+  if (fine.length) Plotly.react("job-chart", [{ x: fine.map((m) => m.global_step), y: fine.map((m) => m["charts/episode_score"]), name: "score" }],
+    { height: 180, margin: { l: 35, r: 5, t: 25, b: 30 }, title: { text: `job ${last.id}: fine-tune score`, font: { size: 12 } } }, { displayModeBar: false });
+}
+
+async function refreshGallery() {
+  const scenarios = (await api(`/scenarios?layout=${$("layout").value}`)).filter((s) => s.name !== "workspace");
+  if (!scenarios.length) return;
+  $("gallery").innerHTML = scenarios.map((s) => `<div class="scenario"><a href="#scenario=${s.id}">#${s.id} ${s.name || "untitled"}</a>
+    <span class="muted">${s.units.map((u) => `${u.kind}${u.kind === "pot_onions" ? "×" + u.count : ""}@(${u.x},${u.y})`).join(", ") || "clean"}</span></div>`).join("");
+}
+
+async function openHash() {
+  const match = location.hash.match(/^#(scenario|trajectory)=(\d+)$/);
+  if (!match) return;
+  if (match[1] === "scenario") return showScenario(+match[2]);
+  return loadReplay(+match[2]);
+}
+
+async function showScenario(id) {
+  const scenario = await api(`/scenarios/${id}`).catch((e) => { $("scenario-detail").textContent = e.message; });
+  if (!scenario) return;
+  const evaluations = await api(`/evaluations?scenario_id=${id}`);
+  $("scenario-detail").innerHTML = `<b>#${id} ${scenario.name}</b> on ${scenario.layout}: ` +
+    (evaluations.length ? evaluations.map((e) => `<div>${e.agent}: ${fmt(e)} (${e.games}×${e.steps})
+      <a href="#trajectory=${e.trajectory_id}">replay</a></div>`).join("") : "<span class='muted'>not evaluated yet</span>");
+  if (evaluations.length) Plotly.react("eval-chart", [{ type: "bar", x: evaluations.map((e) => e.agent), y: evaluations.map((e) => e.mean),
+    error_y: { type: "data", array: evaluations.map((e) => e.se) } }], { height: 200, margin: { l: 35, r: 5, t: 10, b: 70 } }, { displayModeBar: false });
+  if (evaluations.length) await loadReplay(evaluations[evaluations.length - 1].trajectory_id);
+}
+
+async function loadReplay(id) {
+  const trajectory = await api(`/trajectories/${id}`);
+  replay = { frames: await api(`/trajectories/${id}/frames`), t: 0, playing: false, layout: layouts.find((l) => l.name === trajectory.layout) };
+  $("replay-controls").hidden = false;
+  $("replay-t").max = replay.frames.length - 1;
+  drawFrame(0);
+}
+
+const COLOURS = { X: "#c4a478", O: "#e6c83c", D: "#ebebf0", S: "#5aaa5a", P: "#46464f", " ": "#d7d7cd" };
+function drawFrame(t) {
+  replay.t = t; $("replay-t").value = t;
+  const frame = replay.frames[t], rows = replay.layout.rows, canvas = $("replay"), g = canvas.getContext("2d");
+  const size = Math.floor(Math.min(canvas.width / frame.width, canvas.height / frame.height));
+  g.clearRect(0, 0, canvas.width, canvas.height);
+  frame.terrain.forEach((row, y) => [...row].forEach((c, x) => { g.fillStyle = COLOURS[c] || "#888"; g.fillRect(x * size + 1, y * size + 1, size - 2, size - 2); }));
+  const dot = (x, y, colour, r) => { g.fillStyle = colour; g.beginPath(); g.arc((x + 0.5) * size, (y + 0.5) * size, r * size, 0, 7); g.fill(); };
+  const object = (name, x, y) => dot(x, y, name === "onion" ? "#ebbe28" : name === "dish" ? "#fafafa" : "#e66e28", 0.18);
+  frame.counters.forEach((c) => object(c.object, c.x, c.y));
+  frame.pots.forEach((p) => { if (p.onions) { g.fillStyle = "#fff"; g.font = `${size / 3}px sans-serif`; g.fillText(p.ready ? "ready" : `${p.onions}${p.cook_time_remaining != null ? "~" + p.cook_time_remaining : ""}`, p.x * size + 4, (p.y + 0.6) * size); } });
+  frame.chefs.forEach((c) => { dot(c.x, c.y, c.index ? "#dc4646" : "#3c6edc", 0.32); if (c.held) object(c.held, c.x, c.y); });
+  $("replay-text").textContent = `t=${frame.timestep}, score ${frame.score_so_far}`;
+  void rows;
+}
+
+init().catch((error) => { document.body.insertAdjacentHTML("afterbegin", `<p style="color:#c00">${error.message}</p>`); });
