@@ -157,6 +157,11 @@ class JobManager:
         service.jobs = self
         self._thread: threading.Thread | None = None
         if start:
+            self.start()
+
+    def start(self) -> None:
+        """Start the dispatcher thread (once)."""
+        if self._thread is None:
             self._thread = threading.Thread(target=self._dispatch_loop, name="batlab-jobs", daemon=True)
             self._thread.start()
 

@@ -53,7 +53,7 @@ def create_app(settings: Settings | None = None, *, service: AppService | None =
 
     @app.exception_handler(ValueError)
     async def bad_value(_request: Request, error: ValueError):
-        return JSONResponse({"detail": str(error)}, status_code=422)
+        return JSONResponse({"detail": str(error)}, status_code=400)
 
     app.include_router(api_router)
 

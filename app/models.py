@@ -11,6 +11,10 @@ class Strict(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
 
+class ErrorPublic(BaseModel):
+    detail: str
+
+
 class Unit(Strict):
     """One unit perturbation: an onion or a dish on a reachable empty counter, or 1-3 onions in an empty pot."""
 

@@ -1,9 +1,17 @@
-"""The REST API: one router per resource, gathered by ``api_router``."""
+"""The REST API: one router per resource, gathered by ``api_router``.
+
+Errors: a request that does not match its schema gets FastAPI's 422; a well-formed request that names something that
+does not exist gets 404, and one that the domain refuses (an unreachable counter, an over-budget scenario, games
+above the limit) gets 400; both with ``{"detail": "<what is wrong>"}``.
+"""
 
 from fastapi import APIRouter
 
 from app.api import agents, attacks, evaluations, jobs, layouts, scenarios, trajectories
+from app.models import ErrorPublic
 
-api_router = APIRouter(prefix="/api")
+ERRORS = {400: {"model": ErrorPublic, "description": "refused: the detail names the problem"},
+          404: {"model": ErrorPublic, "description": "no such resource"}}
+api_router = APIRouter(prefix="/api", responses=ERRORS)
 for module in (layouts, agents, scenarios, evaluations, attacks, trajectories, jobs):
     api_router.include_router(module.router)

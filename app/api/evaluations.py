@@ -2,7 +2,7 @@
 
 from fastapi import APIRouter
 
-from app.api.deps import ServiceDep
+from app.api.deps import OptionalRowId, RowId, ServiceDep
 from app.models import EvaluationCreate, EvaluationPublic
 
 router = APIRouter(prefix="/evaluations", tags=["evaluations"])
@@ -16,10 +16,10 @@ def create_evaluation(body: EvaluationCreate, service: ServiceDep):
 
 
 @router.get("", response_model=list[EvaluationPublic])
-def list_evaluations(service: ServiceDep, scenario_id: int | None = None, agent: str | None = None):
+def list_evaluations(service: ServiceDep, scenario_id: OptionalRowId = None, agent: str | None = None):
     return service.evaluations(scenario_id=scenario_id, agent=agent)
 
 
 @router.get("/{evaluation_id}", response_model=EvaluationPublic)
-def get_evaluation(evaluation_id: int, service: ServiceDep):
+def get_evaluation(evaluation_id: RowId, service: ServiceDep):
     return service.evaluation(evaluation_id)

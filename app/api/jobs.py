@@ -2,10 +2,11 @@
 
 from fastapi import APIRouter, HTTPException
 
-from app.api.deps import ServiceDep
-from app.models import JobCreate, JobPublic
+from app.api.deps import RowId, ServiceDep
+from app.models import ErrorPublic, JobCreate, JobPublic
 
-router = APIRouter(prefix="/jobs", tags=["jobs"])
+router = APIRouter(prefix="/jobs", tags=["jobs"],
+                   responses={503: {"model": ErrorPublic, "description": "no job manager runs"}})
 
 
 def _manager(service):
@@ -25,15 +26,15 @@ def list_jobs(service: ServiceDep):
 
 
 @router.get("/{job_id}", response_model=JobPublic)
-def get_job(job_id: int, service: ServiceDep):
+def get_job(job_id: RowId, service: ServiceDep):
     return _manager(service).get(job_id)
 
 
 @router.post("/{job_id}/cancel", response_model=JobPublic)
-def cancel_job(job_id: int, service: ServiceDep):
+def cancel_job(job_id: RowId, service: ServiceDep):
     return _manager(service).cancel(job_id)
 
 
 @router.post("/{job_id}/resume", response_model=JobPublic)
-def resume_job(job_id: int, service: ServiceDep):
+def resume_job(job_id: RowId, service: ServiceDep):
     return _manager(service).resume(job_id)

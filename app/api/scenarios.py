@@ -5,7 +5,7 @@ from typing import Literal
 from fastapi import APIRouter, Response
 from pydantic import Field
 
-from app.api.deps import ServiceDep
+from app.api.deps import RowId, ServiceDep
 from app.models import ScenarioCreate, ScenarioPublic, ScenarioUpdate, Strict, Unit
 
 router = APIRouter(prefix="/scenarios", tags=["scenarios"])
@@ -41,23 +41,23 @@ def import_scenario(body: ScenarioExport, service: ServiceDep):
 
 
 @router.get("/{scenario_id}", response_model=ScenarioPublic)
-def get_scenario(scenario_id: int, service: ServiceDep):
+def get_scenario(scenario_id: RowId, service: ServiceDep):
     return service.scenario(scenario_id)
 
 
 @router.put("/{scenario_id}", response_model=ScenarioPublic)
-def update_scenario(scenario_id: int, body: ScenarioUpdate, service: ServiceDep):
+def update_scenario(scenario_id: RowId, body: ScenarioUpdate, service: ServiceDep):
     return service.update_scenario(scenario_id, _units(body.units), name=body.name)
 
 
 @router.delete("/{scenario_id}", status_code=204)
-def delete_scenario(scenario_id: int, service: ServiceDep):
+def delete_scenario(scenario_id: RowId, service: ServiceDep):
     service.delete_scenario(scenario_id)
     return Response(status_code=204)
 
 
 @router.get("/{scenario_id}/export", response_model=ScenarioExport)
-def export_scenario(scenario_id: int, service: ServiceDep):
+def export_scenario(scenario_id: RowId, service: ServiceDep):
     scenario = service.scenario(scenario_id)
     return ScenarioExport(layout=scenario["layout"], name=scenario["name"],
                           units=[Unit(**u) for u in scenario["units"]])

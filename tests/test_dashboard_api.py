@@ -1,0 +1,225 @@
+"""The dashboard's REST API through FastAPI's TestClient: every route, its bad input, and that refusals change nothing."""
+
+from __future__ import annotations
+
+import pytest
+from fastapi.testclient import TestClient
+
+from app.jobs import JobManager
+from app.main import create_app
+from app.service import AppService, decode_frames
+from app.settings import Settings
+from core.sim.layouts import load_layout
+from core.sim.state import initial_state
+
+AGENT = "coordination_ring/sp-s0"
+RING = load_layout("coordination_ring")
+COUNTER = list(RING.reachable_counters[0])
+POT = list(RING.reachable_pots[0])
+
+
+@pytest.fixture(scope="module")
+def client(tmp_path_factory):
+    settings = Settings(data_dir=tmp_path_factory.mktemp("dashboard"), max_games=8, max_steps=60, start_viser=False)
+    service = AppService(settings)
+    JobManager(service, start=False)  # jobs are stored and listed but no worker runs here (see test_dashboard_jobs)
+    with TestClient(create_app(settings, service=service)) as test_client:
+        yield test_client
+
+
+def test_layouts_and_agents(client) -> None:
+    layouts = client.get("/api/layouts").json()
+    assert {"coordination_ring", "cross", "cramped_room"} <= {layout["name"] for layout in layouts}
+    ring = client.get("/api/layouts/coordination_ring").json()
+    assert ring["rows"] == list(RING.rows) and COUNTER in ring["reachable_counters"]
+    assert client.get("/api/layouts/atlantis").status_code == 404
+    agents = client.get("/api/agents", params={"layout": "coordination_ring"}).json()
+    ids = {a["id"] for a in agents}
+    assert AGENT in ids and all(a["layout"] == "coordination_ring" for a in agents)
+    assert any(a["partner_checkpoint"] for a in agents if a["id"].endswith("-init"))
+    sidecar = client.get(f"/api/agents/{AGENT}").json()
+    assert sidecar["layout"] == "coordination_ring" and sidecar["algorithm"] == "sp"
+    for bad in ("nowhere/sp-s0", "..%2F..%2Fetc%2Fpasswd", "job-99:coordination_ring/sp-s0"):
+        response = client.get(f"/api/agents/{bad}")
+        assert response.status_code == 404 and "unknown agent" in response.json()["detail"]
+    assert client.get("/api/agents", params={"layout": "atlantis"}).status_code == 404
+
+
+def test_scenario_lifecycle_export_import(client) -> None:
+    units = [{"kind": "onion", "x": COUNTER[0], "y": COUNTER[1]}, {"kind": "pot_onions", "x": POT[0], "y": POT[1],
+                                                                   "count": 2}]
+    created = client.post("/api/scenarios", json={"layout": "coordination_ring", "units": units, "name": "two"})
+    assert created.status_code == 201
+    scenario = created.json()
+    assert [u["kind"] for u in scenario["units"]] == ["onion", "pot_onions"] and scenario["budget"] == 3
+    pot = next(o for o in scenario["state"]["objects"] if o["name"] == "soup")
+    assert pot["position"] == POT and len(pot["_ingredients"]) == 2  # overcooked_ai's state format
+    sid = scenario["id"]
+    assert client.get(f"/api/scenarios/{sid}").json()["units"] == scenario["units"]
+    assert sid in [s["id"] for s in client.get("/api/scenarios", params={"layout": "coordination_ring"}).json()]
+    updated = client.put(f"/api/scenarios/{sid}", json={"units": units[:1], "name": "one"}).json()
+    assert len(updated["units"]) == 1 and updated["name"] == "one"
+    exported = client.get(f"/api/scenarios/{sid}/export").json()
+    assert exported == {"batlab_scenario": 1, "layout": "coordination_ring", "name": "one",
+                        "units": [{"kind": "onion", "x": COUNTER[0], "y": COUNTER[1], "count": 1}]}
+    imported = client.post("/api/scenarios/import", json=exported).json()
+    assert imported["id"] != sid and imported["units"] == updated["units"] and imported["source"] == "import"
+    assert client.delete(f"/api/scenarios/{sid}").status_code == 204
+    assert client.get(f"/api/scenarios/{sid}").status_code == 404
+    assert client.delete(f"/api/scenarios/{sid}").status_code == 404
+
+
+@pytest.mark.parametrize("units, message", [
+    ([{"kind": "onion", "x": 0, "y": 0}], "not reachable"),  # a corner counter no chef can reach
+    ([{"kind": "onion", "x": 1, "y": 1}], "is not a counter"),  # floor
+    ([{"kind": "dish", "x": 40, "y": 40}], "off the"),
+    ([{"kind": "onion", "x": COUNTER[0], "y": COUNTER[1]}, {"kind": "dish", "x": COUNTER[0], "y": COUNTER[1]}],
+     "two units on one cell"),
+    ([{"kind": "pot_onions", "x": COUNTER[0], "y": COUNTER[1], "count": 1}], "is not a pot"),
+    ([{"kind": "onion", "x": x, "y": y} for x, y in RING.reachable_counters[:4]], "exceed the budget of 3"),
+])
+def test_scenarios_refuse_bad_units_and_change_nothing(client, units, message) -> None:
+    before = client.get("/api/scenarios").json()
+    response = client.post("/api/scenarios", json={"layout": "coordination_ring", "units": units})
+    assert response.status_code == 400 and message in response.json()["detail"]
+    good = client.post("/api/scenarios", json={"layout": "coordination_ring", "units": []}).json()
+    response = client.put(f"/api/scenarios/{good['id']}", json={"units": units})
+    assert response.status_code == 400 and message in response.json()["detail"]
+    assert client.get(f"/api/scenarios/{good['id']}").json()["units"] == []
+    client.delete(f"/api/scenarios/{good['id']}")
+    assert client.get("/api/scenarios").json() == before
+
+
+@pytest.mark.parametrize("body", [
+    {"layout": "coordination_ring", "units": [{"kind": "pot_onions", "x": POT[0], "y": POT[1], "count": 4}]},
+    {"layout": "coordination_ring", "units": [{"kind": "tomato", "x": 1, "y": 0}]},
+    {"layout": "coordination_ring", "units": [{"kind": "onion", "x": 1}]},
+    {"layout": "coordination_ring", "units": [], "extra": 1},
+    {"units": []},
+])
+def test_scenarios_refuse_malformed_bodies(client, body) -> None:
+    assert client.post("/api/scenarios", json=body).status_code == 422
+
+
+def test_scenario_on_unknown_layout(client) -> None:
+    response = client.post("/api/scenarios", json={"layout": "atlantis", "units": []})
+    assert response.status_code == 404 and "unknown layout" in response.json()["detail"]
+
+
+def test_evaluation_records_an_exact_replay(client) -> None:
+    units = [{"kind": "dish", "x": COUNTER[0], "y": COUNTER[1], "count": 1}]
+    scenario = client.post("/api/scenarios", json={"layout": "coordination_ring", "units": units}).json()
+    response = client.post("/api/evaluations", json={"agent": AGENT, "scenario_id": scenario["id"], "games": 4,
+                                                     "steps": 60, "seed": 3})
+    assert response.status_code == 201
+    evaluation = response.json()
+    assert evaluation["games"] == 4 and evaluation["units"] == units and evaluation["se"] >= 0
+    again = client.post("/api/evaluations", json={"agent": AGENT, "units": units, "games": 4, "steps": 60,
+                                                  "seed": 3}).json()
+    assert again["mean"] == evaluation["mean"]  # deterministic given the seed
+    assert client.get(f"/api/evaluations/{evaluation['id']}").json() == evaluation
+    listed = client.get("/api/evaluations", params={"scenario_id": scenario["id"]}).json()
+    assert [e["id"] for e in listed] == [evaluation["id"]]
+    trajectory = client.get(f"/api/trajectories/{evaluation['trajectory_id']}").json()
+    assert trajectory["steps"] == 60 and len(trajectory["score_so_far"]) == 61
+    frames = client.get(f"/api/trajectories/{evaluation['trajectory_id']}/frames").json()
+    assert len(frames) == 61 and [f["timestep"] for f in frames] == list(range(61))
+    assert frames[0]["counters"] == [{"x": COUNTER[0], "y": COUNTER[1], "object": "dish"}]
+    assert frames[-1]["score_so_far"] == trajectory["total"] == trajectory["score_so_far"][-1]
+    middle = client.get(f"/api/trajectories/{evaluation['trajectory_id']}/frames",
+                        params={"start": 10, "stop": 12}).json()
+    assert middle == frames[10:12]
+    for params in ({"start": 5, "stop": 5}, {"start": 0, "stop": 62}):
+        assert client.get(f"/api/trajectories/{evaluation['trajectory_id']}/frames", params=params).status_code == 400
+    assert client.get("/api/trajectories/999999").status_code == 404
+
+
+@pytest.mark.parametrize("body, status, message", [
+    ({"agent": AGENT, "games": 9}, 400, "games must be between 1 and 8"),
+    ({"agent": AGENT, "games": 2, "steps": 61}, 400, "steps must be between 1 and 60"),
+    ({"agent": "nowhere/sp-s0", "games": 2, "steps": 10}, 404, "unknown agent"),
+    ({"agent": AGENT, "scenario_id": 999999, "games": 2, "steps": 10}, 404, "unknown scenario"),
+    ({"agent": AGENT, "units": [{"kind": "onion", "x": 1, "y": 1}], "games": 2, "steps": 10}, 400, "not a counter"),
+])
+def test_evaluations_refuse_bad_input(client, body, status, message) -> None:
+    before = client.get("/api/evaluations").json()
+    response = client.post("/api/evaluations", json=body)
+    assert response.status_code == status and message in response.json()["detail"]
+    assert client.get("/api/evaluations").json() == before
+
+
+def test_evaluation_refuses_a_scenario_of_another_layout(client) -> None:
+    cross = client.post("/api/scenarios", json={"layout": "cross", "units": []}).json()
+    response = client.post("/api/evaluations", json={"agent": AGENT, "scenario_id": cross["id"], "games": 2,
+                                                     "steps": 10})
+    assert response.status_code == 400 and "is on 'cross'" in response.json()["detail"]
+
+
+def test_attack_scores_every_unit_and_is_cached(client) -> None:
+    body = {"agent": AGENT, "budget": 2, "k": 3, "trajectories": 2, "trajectory_steps": 40}
+    first = client.post("/api/attacks", json=body).json()
+    expected = len(RING.reachable_counters) * 2 + len(RING.reachable_pots) * 3
+    assert len(first["units"]) == expected and first["cached"] is False
+    assert 1 <= len(first["top_states"]) <= 3 and all(len(s["units"]) == 2 for s in first["top_states"])
+    sums = [s["summed_j"] for s in first["top_states"]]
+    assert sums == sorted(sums, reverse=True)
+    by_unit = {(u["kind"], u["x"], u["y"], u["count"]): u for u in first["units"]}
+    best = first["top_states"][0]
+    assert all(not by_unit[(u["kind"], u["x"], u["y"], u["count"])]["filtered"] for u in best["units"])
+    assert sum(by_unit[(u["kind"], u["x"], u["y"], u["count"])]["j"] for u in best["units"]) == pytest.approx(
+        best["summed_j"])
+    second = client.post("/api/attacks", json=body).json()
+    assert second["cached"] is True and second["units"] == first["units"]
+    for bad, message in (({"budget": 4}, "budget must be between 1 and 3"),
+                         ({"trajectory_steps": 61}, "trajectory_steps 1..60")):
+        response = client.post("/api/attacks", json={**body, **bad})
+        assert response.status_code == 400 and message in response.json()["detail"]
+    assert client.post("/api/attacks", json={**body, "agent": "cross/nothing-s0"}).status_code == 404
+
+
+def test_jobs_are_validated_before_they_are_stored(client) -> None:
+    good = {"method": "bat", "agent": AGENT, "steps": 160, "kickstart": {"epochs": 2}}
+    created = client.post("/api/jobs", json=good)
+    assert created.status_code == 201 and created.json()["status"] == "queued"
+    job_id = created.json()["id"]
+    assert client.get(f"/api/jobs/{job_id}").json()["spec"]["kickstart"] == {"epochs": 2}
+    before = client.get("/api/jobs").json()
+    for body, status, message in [
+        ({**good, "agent": "nowhere/sp-s0"}, 404, "unknown agent"),
+        ({**good, "kickstart": {"epochs": 2, "temperature": 0}}, 400, "temperature T must be positive"),
+        ({**good, "kickstart": {"warp": 1}}, 400, "unknown kickstart settings"),
+        ({**good, "ppo": {"warp": 1}}, 400, "unknown PPO settings"),
+        ({**good, "attack_states": 0, "random_states": 0}, 400, "perturbed set is empty"),
+    ]:
+        response = client.post("/api/jobs", json=body)
+        assert response.status_code == status and message in response.json()["detail"], body
+    assert client.post("/api/jobs", json={**good, "method": "magic"}).status_code == 422
+    assert client.get("/api/jobs").json() == before
+    cancelled = client.post(f"/api/jobs/{job_id}/cancel").json()
+    assert cancelled["status"] == "cancelled"  # a queued job is cancelled at once
+    response = client.post(f"/api/jobs/{job_id}/cancel")
+    assert response.status_code == 400 and "only queued or running" in response.json()["detail"]
+    assert client.post(f"/api/jobs/{job_id}/resume").json()["status"] == "queued"
+    response = client.post(f"/api/jobs/{job_id}/resume")
+    assert response.status_code == 400 and "can be resumed" in response.json()["detail"]
+    assert client.get("/api/jobs/999999").status_code == 404
+
+
+def test_landing_page_and_plotly_are_served_locally(client) -> None:
+    page = client.get("/")
+    assert page.status_code == 200 and '<script src="/static/plotly.min.js">' in page.text
+    assert "cdn" not in page.text.lower()
+    script = client.get("/static/plotly.min.js")
+    assert script.status_code == 200 and len(script.content) > 1_000_000
+    assert client.get("/static/app.js").status_code == 200
+    assert client.get("/api/config").json()["budget"] == 3
+    schema = client.get("/openapi.json").json()
+    assert {"/api/scenarios", "/api/evaluations", "/api/attacks", "/api/jobs"} <= set(schema["paths"])
+
+
+def test_frames_round_trip_through_storage() -> None:
+    from app.service import encode_frames
+
+    state = initial_state(RING)
+    decoded = decode_frames(encode_frames([state, state]))
+    assert decoded.batch_size == 2 and decoded.index(1).equal(state)

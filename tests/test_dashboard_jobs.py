@@ -1,0 +1,72 @@
+"""The job lifecycle with a tiny BAT job in real worker processes: create, progress, cancel, resume, a service
+restart in the middle of the job, and the finished job's agent appearing as a new agent."""
+
+from __future__ import annotations
+
+import time
+
+from fastapi.testclient import TestClient
+
+from app.jobs import JobManager
+from app.main import create_app
+from app.service import AppService
+from app.settings import Settings
+
+UPDATES = 40
+TINY_BAT = {
+    "method": "bat", "agent": "coordination_ring/sp-s0", "steps": 4 * 20 * UPDATES, "attack_states": 2,
+    "random_states": 1, "kickstart": {"trajectories": 4, "trajectory_steps": 60, "epochs": 3, "batch_size": 256},
+    "attack": {"trajectories": 2, "trajectory_steps": 40},
+    "ppo": {"num_envs": 4, "rollout_steps": 20, "horizon": 40, "checkpoint_every": 1}, "eval_games": 2,
+    "eval_steps": 20,
+}
+
+
+def _wait(client: TestClient, job_id: int, until, *, timeout_s: float = 180.0) -> dict:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        job = client.get(f"/api/jobs/{job_id}").json()
+        if until(job):
+            return job
+        time.sleep(0.2)
+    raise AssertionError(f"job {job_id} never reached the awaited state; last seen {job['status']} {job['stage']}")
+
+
+def _finetune_updates(job: dict) -> list[int]:
+    return [m["update"] for m in job["metrics"] if m["stage"] == "finetune"]
+
+
+def test_bat_job_lifecycle_with_cancel_resume_and_restart(tmp_path) -> None:
+    settings = Settings(data_dir=tmp_path, job_poll_s=0.1, start_viser=False)
+    with TestClient(create_app(settings)) as client:
+        job = client.post("/api/jobs", json=TINY_BAT).json()
+        job_id = job["id"]
+        running = _wait(client, job_id, lambda j: len(_finetune_updates(j)) >= 3)
+        assert running["status"] == "running" and 0.3 < running["progress"] < 1.0
+        kickstart = [m for m in running["metrics"] if m["stage"] == "kickstart"]
+        assert [m["epoch"] for m in kickstart] == [1, 2, 3] and all("val_loss" in m for m in kickstart)
+        assert client.post(f"/api/jobs/{job_id}/cancel").json()["status"] == "cancelling"
+        cancelled = _wait(client, job_id, lambda j: j["status"] == "cancelled")
+        stopped_at = _finetune_updates(cancelled)[-1]
+        assert stopped_at < UPDATES and "cancelled during fine-tuning" in cancelled["log"]
+        assert client.post(f"/api/jobs/{job_id}/resume").json()["status"] == "queued"
+        _wait(client, job_id, lambda j: j["status"] == "running" and _finetune_updates(j)[-1] > stopped_at + 1)
+    # The TestClient's shutdown stopped the manager and its worker mid-job, as a server restart would.
+    service = AppService(settings)
+    restarted = JobManager(service, start=False)
+    interrupted = restarted.get(job_id)
+    assert interrupted["status"] == "interrupted" and "server stopped" in interrupted["log"]
+    with TestClient(create_app(settings, service=service)) as client:
+        restarted.start()
+        assert client.post(f"/api/jobs/{job_id}/resume").json()["status"] == "queued"
+        done = _wait(client, job_id, lambda j: j["status"] in ("done", "failed"))
+        assert done["status"] == "done", done["error"]
+        updates = _finetune_updates(done)
+        assert updates[-1] == UPDATES and updates.count(1) == 1  # resumed from checkpoints, never restarted
+        assert done["result_agent"] == f"job-{job_id}:coordination_ring/bat_sp-s0" and done["progress"] == 1.0
+        agents = {a["id"]: a for a in client.get("/api/agents", params={"layout": "coordination_ring"}).json()}
+        new = agents[done["result_agent"]]
+        assert new["source"] == f"job {job_id}" and new["parent"] == "coordination_ring/sp-s0"
+        evaluation = client.post("/api/evaluations", json={"agent": done["result_agent"], "games": 2,
+                                                           "steps": 20}).json()
+        assert evaluation["agent"] == done["result_agent"]
