@@ -14,9 +14,9 @@ install: $(BIN)/activate
 install-test: $(BIN)/activate
 	$(BIN)/python -m pip install --quiet -e '.[test]'
 
-# Main job: a short demo rollout of the scripted chef pair, printed as ASCII frames.
+# Main job: the dashboard on the shipped checkpoints (http://127.0.0.1:8000, viser scene on :8080; Ctrl-C stops).
 run: install
-	$(BIN)/batlab play --layout coordination_ring --policy scripted --steps 60 --every 20
+	$(BIN)/batlab serve
 
 # Tests: the whole pytest suite (differential tests against overcooked==0.2.1 included).
 test: install-test

@@ -105,7 +105,7 @@ class AttackCreate(Strict):
     k: int = Field(10, ge=1, le=50)
     seed: int = Field(0, ge=0, le=2**31 - 1)
     trajectories: int = Field(20, ge=1, le=50)
-    trajectory_steps: int = Field(800, ge=1, le=100_000)
+    trajectory_steps: int | None = Field(None, ge=1, le=100_000, description="default 800 (or max_steps if lower)")
 
 
 class AttackUnit(BaseModel):

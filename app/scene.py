@@ -256,9 +256,11 @@ class KitchenScene:
                     self._static.append(scene.add_label(f"/kitchen/label/{x}_{y}", text,
                                                         position=(x, -y, 0.6), anchor="center-center",
                                                         font_screen_scale=0.7))
-        self.server.initial_camera.position = ((layout.width - 1) / 2, -(layout.height - 1) / 2 - 0.1,
-                                               max(layout.width, layout.height) * 1.15)
-        self.server.initial_camera.look_at = ((layout.width - 1) / 2, -(layout.height - 1) / 2, 0.0)
+        # Looking down at a point right of the kitchen's centre, so the kitchen sits left of the GUI panel.
+        centre_x = (layout.width - 1) / 2 + 0.25 * layout.width
+        self.server.initial_camera.position = (centre_x, -(layout.height - 1) / 2 - 0.1,
+                                               max(layout.width, layout.height) * 1.5)
+        self.server.initial_camera.look_at = (centre_x, -(layout.height - 1) / 2, 0.0)
         for client in self.server.get_clients().values():
             client.camera.position = self.server.initial_camera.position
             client.camera.look_at = self.server.initial_camera.look_at
@@ -386,8 +388,9 @@ class _Gui:
             self.apply = gui.add_button("Apply the attack's top state")
             self.heatmap = gui.add_plotly(go.Figure(), aspect=2.6, visible=False)
         with gui.add_folder("Compare"):
-            self.games = gui.add_number("Games", 32, min=1, max=service.settings.max_games, step=1)
-            self.steps = gui.add_number("Steps", 400, min=1, max=service.settings.max_steps, step=1)
+            limits = service.settings
+            self.games = gui.add_number("Games", min(32, limits.max_games), min=1, max=limits.max_games, step=1)
+            self.steps = gui.add_number("Steps", min(400, limits.max_steps), min=1, max=limits.max_steps, step=1)
             self.compare = gui.add_button("Compare yours with the attack")
             self.bars = gui.add_plotly(go.Figure(), aspect=1.4, visible=False)
         with gui.add_folder("Replay"):

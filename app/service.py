@@ -318,11 +318,13 @@ class AppService:
     # ------------------------------------------------------------------ attacks
 
     def attack(self, agent_id: str, *, budget: int | None = None, k: int = 10, seed: int = 0,
-               trajectories: int = ATTACK_TRAJECTORIES, trajectory_steps: int = ATTACK_TRAJECTORY_STEPS
-               ) -> dict[str, Any]:
+               trajectories: int = ATTACK_TRAJECTORIES, trajectory_steps: int | None = None) -> dict[str, Any]:
         """Every unit's first-order J, frequency and filter flag, and the k strongest states within the budget;
-        cached (memory via the database) per agent file and settings."""
+        cached in the database per agent file and settings. Trajectories are 20 x 800 steps by default (the
+        attack issue's protocol), shortened to ``max_steps`` where that is lower."""
         budget = self.settings.budget if budget is None else budget
+        if trajectory_steps is None:
+            trajectory_steps = min(ATTACK_TRAJECTORY_STEPS, self.settings.max_steps)
         if not 1 <= budget <= self.settings.budget:
             raise ValueError(f"budget must be between 1 and {self.settings.budget}, got {budget}")
         if not 1 <= k <= 50:

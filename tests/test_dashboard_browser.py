@@ -1,0 +1,93 @@
+"""End to end in a real browser: ``batlab serve`` on free ports, the landing page and the viser scene in headless
+Chromium (over the DevTools protocol), a click on a counter, and the server's scenario changing.
+
+Skipped only where Chromium is absent; CI installs Debian's chromium, and there the test must run (BATLAB_CI_BROWSER
+set by .ci/run turns the skip into a failure). The landing page's screenshot is written to BATLAB_SCREENSHOT when
+that is set (the README's screenshot comes from here).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+
+import pytest
+
+from tests.cdp import Browser, find_chromium, png_colours
+from tests.test_dashboard_scene import free_port
+
+CHROMIUM = find_chromium()
+if CHROMIUM is None and os.environ.get("BATLAB_CI_BROWSER"):
+    raise RuntimeError("BATLAB_CI_BROWSER is set but no chromium is installed")
+pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed")
+
+
+def _get(url: str):
+    return json.loads(urllib.request.urlopen(url, timeout=10).read())
+
+
+@pytest.fixture
+def server(tmp_path):
+    api, viser_port = free_port(), free_port()
+    process = subprocess.Popen(
+        [sys.executable, "-c", "from app.cli import app; app()", "serve", "--port", str(api), "--viser-port",
+         str(viser_port), "--data-dir", str(tmp_path)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    base = f"http://127.0.0.1:{api}"
+    deadline = time.monotonic() + 90
+    while True:
+        try:
+            config = _get(f"{base}/api/config")
+            break
+        except OSError:
+            if process.poll() is not None or time.monotonic() > deadline:
+                output = process.stdout.read().decode() if process.poll() is not None else ""
+                process.kill()
+                raise RuntimeError(f"batlab serve did not come up: {output}") from None
+            time.sleep(0.3)
+    yield base, config["viser_url"]
+    process.terminate()
+    process.wait(timeout=20)
+
+
+def _workspace_units(base: str) -> list[dict]:
+    scenarios = _get(f"{base}/api/scenarios?layout=coordination_ring")
+    return [s for s in scenarios if s["name"] == "workspace"][-1]["units"]
+
+
+def test_click_a_counter_in_the_browser_changes_the_scenario(server) -> None:
+    base, viser_url = server
+    assert viser_url and viser_url.startswith("http://127.0.0.1:")
+    browser = Browser(CHROMIUM, width=1400, height=900)
+    try:
+        browser.navigate(viser_url, settle_s=5)
+        assert browser.evaluate("document.querySelectorAll('canvas').length") >= 1
+        assert png_colours(browser.screenshot()) > 50
+        assert _workspace_units(base) == []
+        width, height = browser.evaluate("[window.innerWidth, window.innerHeight]")
+        # The kitchen sits left of the centre (the GUI panel is on the right): sweep clicks over that region
+        # until one lands on a reachable counter (floor and unreachable counters change nothing).
+        placed = []
+        for fy in (0.30, 0.40, 0.50, 0.60, 0.70, 0.35, 0.45, 0.55, 0.65):
+            for fx in (0.26, 0.32, 0.38, 0.44, 0.50, 0.56):
+                browser.click(width * fx, height * fy)
+                time.sleep(0.4)
+                placed = _workspace_units(base)
+                if placed:
+                    break
+            if placed:
+                break
+        assert len(placed) == 1 and placed[0]["kind"] == "onion"  # the GUI's default click mode
+        browser.navigate(base + "/", settle_s=8)
+        assert browser.evaluate("document.getElementById('viser').src").startswith(viser_url)
+        assert browser.evaluate("!!document.querySelector('#agent-chart .main-svg')")  # plotly drew the chart
+        screenshot = browser.screenshot()
+        assert png_colours(screenshot) > 100
+        if os.environ.get("BATLAB_SCREENSHOT"):
+            Path(os.environ["BATLAB_SCREENSHOT"]).write_bytes(screenshot)
+    finally:
+        browser.close()
