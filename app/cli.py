@@ -181,6 +181,28 @@ def _emit(report: dict, text: str, as_json: bool, output: Path | None) -> None:
     typer.echo(dumped if as_json else text)
 
 
+@bench_app.command("serve")
+def bench_serve_command(
+    agent: Annotated[str, typer.Option(help="A shipped agent.")] = "coordination_ring/sp-s0",
+    games: Annotated[int, typer.Option(help="Games per evaluation.")] = 32,
+    steps: Annotated[int, typer.Option(help="Steps per game.")] = 400,
+    runs: Annotated[int, typer.Option(help="Timed evaluations (and cached attack calls).")] = 10,
+    clients: Annotated[int, typer.Option(help="Concurrent GET clients.")] = 50,
+    as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
+    output: Annotated[Path | None, typer.Option(help="Also write the JSON report here.")] = None,
+):
+    """Dashboard latency over HTTP: evaluating a scenario, the attack heatmap cold and cached, GETs under load."""
+    from app.bench import bench_serve, format_serve
+
+    if min(games, steps, runs, clients) < 1:
+        _fail("games, steps, runs and clients must be at least 1")
+    try:
+        report = bench_serve(agent=agent, games=games, steps=steps, runs=runs, clients=clients)
+    except (ValueError, LookupError) as error:
+        _fail(str(error))
+    _emit(report, format_serve(report), as_json, output)
+
+
 @bench_app.command("train")
 def bench_train_command(
     as_json: Annotated[bool, typer.Option("--json", help="Print the report as JSON.")] = False,

@@ -9,6 +9,7 @@ changes anything; the REST layer maps them to 404 and 422.
 from __future__ import annotations
 
 import json
+import os
 import re
 import threading
 import time
@@ -83,6 +84,7 @@ class AppService:
         self.sessions = make_sessionmaker(self.engine)
         self.lock = threading.RLock()
         self._models: dict[str, tuple[ActorCritic, dict[str, Any], float]] = {}
+        self._agents_cache: tuple[tuple, list[dict[str, Any]]] | None = None
         self.jobs = None  # set by app.jobs.JobManager when the service runs jobs
 
     # ------------------------------------------------------------------ layouts
@@ -113,17 +115,38 @@ class AppService:
             raise NotFound(f"unknown agent {agent_id!r}")
         return root, plain
 
+    def _agents_stamp(self, done_jobs: Sequence[int]) -> tuple:
+        """What the agent listing depends on: every sidecar's mtime under the shipped and the job-made roots."""
+        roots = [self.settings.checkpoint_root] + [self.job_agents_root(j) for j in done_jobs]
+        stamp = [tuple(done_jobs)]
+        for root in roots:
+            if not root.is_dir():
+                continue
+            for folder in os.scandir(root):
+                if folder.is_dir():
+                    stamp.extend((entry.path, entry.stat().st_mtime_ns) for entry in os.scandir(folder.path)
+                                 if entry.name.endswith(".json"))
+        return tuple(stamp)
+
     def agents(self, *, layout: str | None = None) -> list[dict[str, Any]]:
+        """Shipped and job-made agents (cached until a sidecar or the set of finished jobs changes)."""
+        with self.engine.connect() as connection:  # a bare connection: this runs on every listing request
+            done_ids = list(connection.execute(select(JobRow.id).where(JobRow.status == "done")
+                                               .order_by(JobRow.id)).scalars())
+        stamp = self._agents_stamp(done_ids)
+        cached = self._agents_cache
+        if cached is None or cached[0] != stamp:
+            cached = (stamp, self._list_agents(done_ids))
+            self._agents_cache = cached
+        return [a for a in cached[1] if layout is None or a["layout"] == layout]
+
+    def _list_agents(self, done_ids: Sequence[int]) -> list[dict[str, Any]]:
         found = [{**a, "source": "shipped"} for a in list_agents(root=self.settings.checkpoint_root)]
-        with self.sessions() as session:
-            done = session.scalars(select(JobRow).where(JobRow.status == "done")).all()
-        for job in done:
-            for agent in list_agents(root=self.job_agents_root(job.id)):
-                found.append({**agent, "id": f"job-{job.id}:{agent['id']}", "source": f"job {job.id}"})
+        for job_id in done_ids:
+            for agent in list_agents(root=self.job_agents_root(job_id)):
+                found.append({**agent, "id": f"job-{job_id}:{agent['id']}", "source": f"job {job_id}"})
         rows = []
         for agent in found:
-            if layout is not None and agent.get("layout") != layout:
-                continue
             rows.append({
                 "id": agent["id"], "layout": agent.get("layout"), "algorithm": agent.get("algorithm"),
                 "seed": agent.get("seed"), "steps": agent.get("steps"), "source": agent["source"],

@@ -1,8 +1,9 @@
 """Agents: shipped checkpoints and the agents finished jobs made."""
 
+import json
 from typing import Any
 
-from fastapi import APIRouter
+from fastapi import APIRouter, Response
 
 from app.api.deps import ServiceDep
 from app.models import AgentPublic
@@ -11,10 +12,12 @@ router = APIRouter(prefix="/agents", tags=["agents"])
 
 
 @router.get("", response_model=list[AgentPublic])
-def list_agents(service: ServiceDep, layout: str | None = None):
+async def list_agents(service: ServiceDep, layout: str | None = None):
+    """Every agent, or those of one layout. Answered on the event loop from the service's cached listing (about a
+    millisecond), serialised directly: the list is already in the response model's shape."""
     if layout is not None:
         service.layout(layout)
-    return service.agents(layout=layout)
+    return Response(json.dumps(service.agents(layout=layout)), media_type="application/json")
 
 
 @router.get("/{agent_id:path}", response_model=dict[str, Any])

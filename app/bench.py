@@ -1,0 +1,129 @@
+"""``batlab bench serve``: the dashboard's latencies over real HTTP (``batlab serve`` in a subprocess).
+
+Measured: evaluating a scenario (POST /api/evaluations, 32 games x 400 steps by default), the attack heatmap
+(POST /api/attacks) cold (a fresh seed each time, so nothing is cached) and cached, and GET latency with 50
+concurrent keep-alive clients (asyncio, in this process, so they do not share the server's interpreter).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import os
+import socket
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+import urllib.request
+from pathlib import Path
+from typing import Any
+
+from core.sim.bench import machine_info
+
+
+def _percentile(values: list[float], q: float) -> float:
+    ordered = sorted(values)
+    return ordered[min(len(ordered) - 1, max(0, round(q * (len(ordered) - 1))))]
+
+
+def _summary(seconds: list[float]) -> dict[str, float]:
+    return {"runs": len(seconds), "median_s": round(statistics.median(seconds), 4),
+            "p95_s": round(_percentile(seconds, 0.95), 4), "max_s": round(max(seconds), 4)}
+
+
+def _request(url: str, body: dict[str, Any] | None = None) -> tuple[float, Any]:
+    data = None if body is None else json.dumps(body).encode()
+    request = urllib.request.Request(url, data=data, headers={"Content-Type": "application/json"})
+    started = time.perf_counter()
+    with urllib.request.urlopen(request, timeout=120) as response:
+        payload = json.loads(response.read())
+    return time.perf_counter() - started, payload
+
+
+async def _load(port: int, path: str, clients: int, per_client: int) -> tuple[list[float], float]:
+    """``clients`` keep-alive connections, each sending ``per_client`` GETs back to back (a closed loop)."""
+    request = f"GET {path} HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: keep-alive\r\n\r\n".encode()
+
+    async def client() -> list[float]:
+        reader, writer = await asyncio.open_connection("127.0.0.1", port)
+        times = []
+        for _ in range(per_client):
+            started = time.perf_counter()
+            writer.write(request)
+            head = await reader.readuntil(b"\r\n\r\n")
+            if not head.startswith(b"HTTP/1.1 200"):
+                raise RuntimeError(f"GET {path}: {head.splitlines()[0].decode()}")
+            length = next(int(line.split(b":")[1]) for line in head.split(b"\r\n")
+                          if line.lower().startswith(b"content-length"))
+            await reader.readexactly(length)
+            times.append(time.perf_counter() - started)
+        writer.close()
+        return times
+
+    started = time.perf_counter()
+    results = await asyncio.gather(*(client() for _ in range(clients)))
+    return [t for batch in results for t in batch], time.perf_counter() - started
+
+
+def bench_serve(*, agent: str = "coordination_ring/sp-s0", games: int = 32, steps: int = 400, runs: int = 10,
+                cold_runs: int = 3, clients: int = 50, requests_per_client: int = 40) -> dict[str, Any]:
+    """Start ``batlab serve`` (API only) in a subprocess on a fresh data folder and measure it over HTTP."""
+    data_dir = Path(tempfile.mkdtemp(prefix="batlab-bench-serve-"))
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    environment = {**os.environ, "BATLAB_START_VISER": "false", "BATLAB_DATA_DIR": str(data_dir),
+                   "BATLAB_API_PORT": str(port)}
+    process = subprocess.Popen([sys.executable, "-c", "from app.cli import app; app()", "serve"], env=environment,
+                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    base = f"http://127.0.0.1:{port}/api"
+    try:
+        deadline = time.monotonic() + 60
+        while True:
+            try:
+                _request(f"{base}/config")
+                break
+            except OSError:
+                if process.poll() is not None or time.monotonic() > deadline:
+                    raise RuntimeError(f"the server did not start: {process.stderr.read().decode()[-2000:]}")
+                time.sleep(0.2)
+        _, meta = _request(f"{base}/agents/{agent}")
+        layout = meta["layout"]
+        _, layout_info = _request(f"{base}/layouts/{layout}")
+        x, y = layout_info["reachable_counters"][0]
+        _, scenario = _request(f"{base}/scenarios", {"layout": layout, "name": "bench",
+                                                     "units": [{"kind": "onion", "x": x, "y": y}]})
+        body = {"agent": agent, "scenario_id": scenario["id"], "games": games, "steps": steps}
+        _request(f"{base}/evaluations", {**body, "seed": 99})  # warm-up: loads the checkpoint
+        evaluation = [_request(f"{base}/evaluations", {**body, "seed": seed})[0] for seed in range(runs)]
+        cold = [_request(f"{base}/attacks", {"agent": agent, "seed": 1000 + seed})[0] for seed in range(cold_runs)]
+        cached = [_request(f"{base}/attacks", {"agent": agent, "seed": 1000})[0] for _ in range(runs)]
+        path = f"/api/agents?layout={layout}"
+        asyncio.run(_load(port, path, 5, 5))  # warm-up
+        gets, wall = asyncio.run(_load(port, path, clients, requests_per_client))
+    finally:
+        process.terminate()
+        process.wait(timeout=20)
+    return {
+        "benchmark": "serve", "machine": machine_info(), "agent": agent,
+        "evaluation": {"games": games, "steps": steps, **_summary(evaluation), "goal_s": 1.0},
+        "attack_cold": {"trajectories": "20 x 800", **_summary(cold), "goal_s": 2.0},
+        "attack_cached": {**_summary(cached)},
+        "get_under_load": {"clients": clients, "requests": len(gets), "route": f"GET {path}",
+                           **_summary(gets), "requests_per_s": round(len(gets) / wall, 1), "goal_p95_s": 0.05},
+    }
+
+
+def format_serve(report: dict[str, Any]) -> str:
+    e, c, k, g = (report[key] for key in ("evaluation", "attack_cold", "attack_cached", "get_under_load"))
+    return "\n".join([
+        f"dashboard latency, {report['agent']} ({report['machine']['cores']} cores)",
+        f"  evaluate a scenario, {e['games']} x {e['steps']}: median {e['median_s']:.3f} s, p95 {e['p95_s']:.3f} s "
+        f"(goal <= {e['goal_s']} s)",
+        f"  attack heatmap cold: median {c['median_s']:.3f} s, p95 {c['p95_s']:.3f} s (goal <= {c['goal_s']} s); "
+        f"cached: median {1000 * k['median_s']:.1f} ms",
+        f"  GET under {g['clients']} concurrent clients: median {1000 * g['median_s']:.1f} ms, p95 "
+        f"{1000 * g['p95_s']:.1f} ms (goal <= 50 ms), {g['requests_per_s']:.0f} requests/s",
+    ])
