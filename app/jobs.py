@@ -179,6 +179,7 @@ class JobManager:
         agent = spec.get("agent")
         if not isinstance(agent, str):
             raise ValueError("the job needs the id of the agent to defend")  # noqa: TRY004 - a 422, not a bug
+        self.service.require_network(agent)
         self.service.model(agent)  # NotFound for an unknown agent, before anything is stored
         build_spec(spec)  # every setting checked before the job is stored (the agent was checked above)
         with self.sessions() as session:

@@ -40,9 +40,11 @@ from core.sim.perturb import (
     validate_perturbations,
 )
 from core.sim.render import frame_json
+from core.sim.scripted import ScriptedPair
 from core.sim.state import State, initial_state
 
 JOB_AGENT = re.compile(r"^job-(?P<job>\d+):(?P<agent>.+)$")
+SCRIPTED = "scripted-s0"  # ``<layout>/scripted-s0``: the scripted chef pair of core.sim.scripted, on every layout
 ATTACK_TRAJECTORIES = 20
 ATTACK_TRAJECTORY_STEPS = 800
 
@@ -146,6 +148,8 @@ class AppService:
             for agent in list_agents(root=self.job_agents_root(job_id)):
                 found.append({**agent, "id": f"job-{job_id}:{agent['id']}", "source": f"job {job_id}"})
         rows = []
+        found.extend({"id": f"{name}/{SCRIPTED}", "layout": name, "algorithm": "scripted", "seed": 0,
+                      "source": "built-in"} for name in LAYOUT_NAMES)
         for agent in found:
             rows.append({
                 "id": agent["id"], "layout": agent.get("layout"), "algorithm": agent.get("algorithm"),
@@ -156,7 +160,22 @@ class AppService:
             })
         return rows
 
-    def model(self, agent_id: str) -> tuple[ActorCritic, dict[str, Any]]:
+    @staticmethod
+    def scripted_layout(agent_id: str) -> str | None:
+        """The layout of a scripted-pair id, or None for any other id."""
+        layout, _, name = agent_id.partition("/")
+        return layout if name == SCRIPTED and layout in LAYOUT_NAMES else None
+
+    def require_network(self, agent_id: str) -> None:
+        if self.scripted_layout(agent_id) is not None:
+            raise ValueError(f"{agent_id} is the scripted chef pair, a planner with no policy network: it can be "
+                             "evaluated and replayed, not attacked or defended")
+
+    def model(self, agent_id: str) -> tuple[ActorCritic | ScriptedPair, dict[str, Any]]:
+        layout = self.scripted_layout(agent_id)
+        if layout is not None:
+            return ScriptedPair(layout), {"layout": layout, "algorithm": "scripted", "seed": 0,
+                                          "note": "the scripted chef pair (BFS planner), core.sim.scripted"}
         root, plain = self._resolve(agent_id)
         weights, _ = agent_paths(plain, root=root)
         stamp = weights.stat().st_mtime
@@ -354,6 +373,7 @@ class AppService:
             raise ValueError(f"k must be between 1 and 50, got {k}")
         if not 1 <= trajectories <= 50 or not 1 <= trajectory_steps <= self.settings.max_steps:
             raise ValueError(f"trajectories must be 1..50 and trajectory_steps 1..{self.settings.max_steps}")
+        self.require_network(agent_id)
         model, meta = self.model(agent_id)
         root, plain = self._resolve(agent_id)
         stamp = agent_paths(plain, root=root)[0].stat().st_mtime_ns

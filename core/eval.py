@@ -19,6 +19,7 @@ from core.agents.network import ActorCritic
 from core.sim.dynamics import step as sim_step
 from core.sim.encoding import NUM_CHANNELS, encode
 from core.sim.layout import Layout
+from core.sim.scripted import ScriptedPair
 from core.sim.state import State, initial_state
 
 DEFAULT_GAMES = 100
@@ -78,7 +79,7 @@ def mean_and_se(values: Sequence[float]) -> tuple[float, float]:
 
 @torch.inference_mode()
 def evaluate(
-    model: ActorCritic,
+    model: ActorCritic | ScriptedPair,
     layout: Layout,
     *,
     games: int = DEFAULT_GAMES,
@@ -95,8 +96,15 @@ def evaluate(
     if games < 1 or steps < 1:
         raise ValueError(f"games and steps must be at least 1, got {games} and {steps}")
     device = torch.device(device)
-    model = model.to(device).eval()
-    if model.config.height != layout.height or model.config.width != layout.width:
+    scripted = isinstance(model, ScriptedPair)
+    if scripted:
+        if model.layout.name != layout.name:
+            raise ValueError(f"the scripted pair plays {model.layout.name!r}, not {layout.name!r}")
+        if observer is not None:
+            raise ValueError("the scripted pair has no policy logits to observe")
+    else:
+        model = model.to(device).eval()
+    if not scripted and (model.config.height != layout.height or model.config.width != layout.width):
         raise ValueError(
             f"the agent was built for a {model.config.width}x{model.config.height} grid, layout {layout.name!r} is "
             f"{layout.width}x{layout.height}"
@@ -116,16 +124,21 @@ def evaluate(
         batch = len(chunk)
         obs = torch.empty(batch, 2, NUM_CHANNELS, layout.height, layout.width, dtype=torch.uint8, device=device)
         total = torch.zeros(batch, device=device)
+        if scripted:
+            model.reset()  # every chunk's games start with fresh planner memories
         for t in range(steps):
-            encode(layout, state, horizon=steps, out=obs)
-            logits, _ = model(obs.view(batch * 2, NUM_CHANNELS, layout.height, layout.width))
-            if observer is not None:
-                observer(chunk_start, t, state, obs, logits)
-            if greedy:
-                actions = logits.argmax(-1)
+            if scripted:  # a planner, not a policy: its joint actions directly (greedy and seed do not apply)
+                actions = model.act(state).reshape(-1)
             else:
-                probs = torch.softmax(logits.float(), -1).cpu()
-                actions = torch.multinomial(probs, 1, generator=generator).squeeze(1).to(device)
+                encode(layout, state, horizon=steps, out=obs)
+                logits, _ = model(obs.view(batch * 2, NUM_CHANNELS, layout.height, layout.width))
+                if observer is not None:
+                    observer(chunk_start, t, state, obs, logits)
+                if greedy:
+                    actions = logits.argmax(-1)
+                else:
+                    probs = torch.softmax(logits.float(), -1).cpu()
+                    actions = torch.multinomial(probs, 1, generator=generator).squeeze(1).to(device)
             if recording is not None and chunk_start == 0:
                 recording.states.append(state.index(0).clone().to("cpu"))
             state, sparse, _ = sim_step(layout, state, actions.view(batch, 2), validate=False)

@@ -223,3 +223,20 @@ def test_frames_round_trip_through_storage() -> None:
     state = initial_state(RING)
     decoded = decode_frames(encode_frames([state, state]))
     assert decoded.batch_size == 2 and decoded.index(1).equal(state)
+
+
+def test_the_scripted_pair_is_an_agent_that_can_be_evaluated_not_attacked(client) -> None:
+    from core.sim.scripted import scripted_rollout
+
+    scripted = "coordination_ring/scripted-s0"
+    listed = {a["id"]: a for a in client.get("/api/agents", params={"layout": "coordination_ring"}).json()}
+    assert listed[scripted]["algorithm"] == "scripted" and listed[scripted]["source"] == "built-in"
+    evaluation = client.post("/api/evaluations", json={"agent": scripted, "games": 3, "steps": 60}).json()
+    reference = scripted_rollout(RING, steps=60, batch=3)
+    assert evaluation["mean"] == pytest.approx(reference["mean"]) and reference["mean"] > 0
+    frames = client.get(f"/api/trajectories/{evaluation['trajectory_id']}/frames").json()
+    assert frames[-1]["score_so_far"] == reference["scores"][0]
+    response = client.post("/api/attacks", json={"agent": scripted, "trajectory_steps": 40})
+    assert response.status_code == 400 and "no policy network" in response.json()["detail"]
+    response = client.post("/api/jobs", json={"method": "bat", "agent": scripted})
+    assert response.status_code == 400 and "no policy network" in response.json()["detail"]
