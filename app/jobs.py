@@ -22,6 +22,7 @@ from typing import Any
 from sqlalchemy import select
 
 from app.db import JobRow, make_engine, make_sessionmaker, utcnow
+from app.service import get_row
 
 ACTIVE = ("queued", "running", "cancelling")
 RESUMABLE = ("cancelled", "interrupted", "failed")
@@ -192,11 +193,7 @@ class JobManager:
 
     def get(self, job_id: int) -> dict[str, Any]:
         with self.sessions() as session:
-            row = session.get(JobRow, job_id)
-            if row is None:
-                from app.service import NotFound
-
-                raise NotFound(f"unknown job {job_id}")
+            row = get_row(session, JobRow, job_id, "job")
             return self._public(row)
 
     def list(self) -> list[dict[str, Any]]:
@@ -205,11 +202,7 @@ class JobManager:
 
     def cancel(self, job_id: int) -> dict[str, Any]:
         with self.sessions() as session:
-            row = session.get(JobRow, job_id)
-            if row is None:
-                from app.service import NotFound
-
-                raise NotFound(f"unknown job {job_id}")
+            row = get_row(session, JobRow, job_id, "job")
             if row.status == "queued":
                 row.status, row.finished = "cancelled", utcnow()
             elif row.status == "running":
@@ -221,11 +214,7 @@ class JobManager:
 
     def resume(self, job_id: int) -> dict[str, Any]:
         with self.sessions() as session:
-            row = session.get(JobRow, job_id)
-            if row is None:
-                from app.service import NotFound
-
-                raise NotFound(f"unknown job {job_id}")
+            row = get_row(session, JobRow, job_id, "job")
             if row.status not in RESUMABLE:
                 raise ValueError(f"job {job_id} is {row.status}; only {list(RESUMABLE)} jobs can be resumed")
             row.status, row.error, row.finished = "queued", None, None

@@ -53,6 +53,14 @@ class NotFound(LookupError):
     """An id that names nothing (agent, layout, scenario, trajectory, job)."""
 
 
+def get_row(session, table, row_id: int, what: str):
+    """The row ``row_id`` of ``table``, or ``NotFound`` naming it."""
+    row = session.get(table, row_id)
+    if row is None:
+        raise NotFound(f"unknown {what} {row_id}")
+    return row
+
+
 def encode_frames(states: Sequence[State]) -> bytes:
     """The states of one game, compressed: zlib of ``{field: nested lists}`` of the concatenated batch."""
     batch = State.cat(list(states))
@@ -216,9 +224,7 @@ class AppService:
 
     def update_scenario(self, scenario_id: int, units: Any, *, name: str | None = None) -> dict[str, Any]:
         with self.sessions() as session:
-            row = session.get(ScenarioRow, scenario_id)
-            if row is None:
-                raise NotFound(f"unknown scenario {scenario_id}")
+            row = get_row(session, ScenarioRow, scenario_id, "scenario")
             parsed = self.check_units(row.layout, units)
             row.units = [u.to_dict() for u in parsed]
             if name is not None:
@@ -235,9 +241,7 @@ class AppService:
 
     def scenario(self, scenario_id: int) -> dict[str, Any]:
         with self.sessions() as session:
-            row = session.get(ScenarioRow, scenario_id)
-            if row is None:
-                raise NotFound(f"unknown scenario {scenario_id}")
+            row = get_row(session, ScenarioRow, scenario_id, "scenario")
             return self._scenario_public(row)
 
     def scenarios(self, *, layout: str | None = None) -> list[dict[str, Any]]:
@@ -249,9 +253,7 @@ class AppService:
 
     def delete_scenario(self, scenario_id: int) -> None:
         with self.sessions() as session:
-            row = session.get(ScenarioRow, scenario_id)
-            if row is None:
-                raise NotFound(f"unknown scenario {scenario_id}")
+            row = get_row(session, ScenarioRow, scenario_id, "scenario")
             session.delete(row)
             session.commit()
 
@@ -309,9 +311,7 @@ class AppService:
 
     def evaluation(self, evaluation_id: int) -> dict[str, Any]:
         with self.sessions() as session:
-            row = session.get(EvaluationRow, evaluation_id)
-            if row is None:
-                raise NotFound(f"unknown evaluation {evaluation_id}")
+            row = get_row(session, EvaluationRow, evaluation_id, "evaluation")
             return self._evaluation_public(row)
 
     def evaluations(self, *, scenario_id: int | None = None, agent: str | None = None) -> list[dict[str, Any]]:
@@ -325,9 +325,7 @@ class AppService:
 
     def trajectory(self, trajectory_id: int) -> dict[str, Any]:
         with self.sessions() as session:
-            row = session.get(TrajectoryRow, trajectory_id)
-            if row is None:
-                raise NotFound(f"unknown trajectory {trajectory_id}")
+            row = get_row(session, TrajectoryRow, trajectory_id, "trajectory")
             cumulative, total = [], 0
             for reward in row.rewards:
                 total += reward
@@ -338,9 +336,7 @@ class AppService:
     def frames(self, trajectory_id: int, *, start: int = 0, stop: int | None = None) -> list[dict[str, Any]]:
         """Frames ``start..stop-1`` (frame t is the state before step t; frame ``steps`` is the end)."""
         with self.sessions() as session:
-            row = session.get(TrajectoryRow, trajectory_id)
-            if row is None:
-                raise NotFound(f"unknown trajectory {trajectory_id}")
+            row = get_row(session, TrajectoryRow, trajectory_id, "trajectory")
             blob, layout_name, steps, rewards = row.frames, row.layout, row.steps, row.rewards
         stop = steps + 1 if stop is None else stop
         if not 0 <= start < stop <= steps + 1:
