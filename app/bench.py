@@ -118,12 +118,13 @@ def bench_serve(*, agent: str = "coordination_ring/sp-s0", games: int = 32, step
 
 def format_serve(report: dict[str, Any]) -> str:
     e, c, k, g = (report[key] for key in ("evaluation", "attack_cold", "attack_cached", "get_under_load"))
-    return "\n".join([
+    lines = [
         f"dashboard latency, {report['agent']} ({report['machine']['cores']} cores)",
-        f"  evaluate a scenario, {e['games']} x {e['steps']}: median {e['median_s']:.3f} s, p95 {e['p95_s']:.3f} s "
-        f"(goal <= {e['goal_s']} s)",
-        f"  attack heatmap cold: median {c['median_s']:.3f} s, p95 {c['p95_s']:.3f} s (goal <= {c['goal_s']} s); "
-        f"cached: median {1000 * k['median_s']:.1f} ms",
-        f"  GET under {g['clients']} concurrent clients: median {1000 * g['median_s']:.1f} ms, p95 "
-        f"{1000 * g['p95_s']:.1f} ms (goal <= 50 ms), {g['requests_per_s']:.0f} requests/s",
-    ])
+        (f"  evaluate a scenario, {e['games']} x {e['steps']}: median {e['median_s']:.3f} s, p95 {e['p95_s']:.3f} s "
+         f"(goal <= {e['goal_s']} s)"),
+        (f"  attack heatmap cold: median {c['median_s']:.3f} s, p95 {c['p95_s']:.3f} s (goal <= {c['goal_s']} s); "
+         f"cached: median {1000 * k['median_s']:.1f} ms"),
+        (f"  GET under {g['clients']} concurrent clients: median {1000 * g['median_s']:.1f} ms, p95 "
+         f"{1000 * g['p95_s']:.1f} ms (goal <= 50 ms), {g['requests_per_s']:.0f} requests/s"),
+    ]
+    return "\n".join(lines)

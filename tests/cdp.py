@@ -100,7 +100,7 @@ def png_colours(png: bytes) -> int:
         length, kind = struct.unpack(">I4s", png[position:position + 8])
         data = png[position + 8:position + 8 + length]
         if kind == b"IHDR":
-            width, height, depth, colour_type = struct.unpack(">IIBB", data[:10])
+            width, height, _depth, colour_type = struct.unpack(">IIBB", data[:10])
             channels = {2: 3, 6: 4}[colour_type]
         elif kind == b"IDAT":
             idat += data
