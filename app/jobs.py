@@ -23,11 +23,13 @@ from sqlalchemy import select
 
 from app.db import JobRow, make_engine, make_sessionmaker, utcnow
 from app.service import get_row
+from app.settings import Settings
 
 ACTIVE = ("queued", "running", "cancelling")
 RESUMABLE = ("cancelled", "interrupted", "failed")
 METRIC_KEYS = ("update", "global_step", "charts/episode_score", "losses/value", "losses/entropy", "epoch",
-               "train_loss", "val_loss")
+               "train_loss", "val_loss", "scenario_id", "evaluation_id", "mean", "se", "done", "total")
+EVALUATE = "evaluate"  # the job kind of long evaluations; every other kind is a defense method
 
 
 def build_spec(data: dict[str, Any]):
@@ -68,65 +70,115 @@ def _progress_fraction(event: dict[str, Any], spec) -> float:
     return -1.0
 
 
-def worker_main(job_id: int, database_url: str, data_dir: str, checkpoint_root: str) -> None:
+def _defense_parent_root(spec_data: dict[str, Any], settings: Settings) -> tuple[dict[str, Any], Path]:
+    """A job-made parent lives in its own job's folder: (spec with the plain id, its checkpoint root)."""
+    parent = spec_data["agent"]
+    if parent.startswith("job-"):
+        parent_job, plain = parent[4:].split(":", 1)
+        return {**spec_data, "agent": plain}, job_dir(settings.data_dir, int(parent_job)) / "agents"
+    return spec_data, Path(settings.checkpoint_root)
+
+
+def _run_defense(job_id: int, spec_data: dict[str, Any], settings: Settings, progress, cancel) -> dict[str, Any]:
+    from core.defense.jobs import run
+
+    spec_data, root = _defense_parent_root(spec_data, settings)
+    spec = build_spec(spec_data)
+    progress.fraction = lambda event: _progress_fraction(event, spec)
+    folder = job_dir(settings.data_dir, job_id)
+    new_id = run(spec, progress, cancel, job_dir=folder / "work", root=root, out_root=folder / "agents")
+    sidecar = json.loads((folder / "agents" / f"{new_id}.json").read_text())
+    return {"agent": f"job-{job_id}:{new_id}", "evaluation": sidecar.get("evaluation")}
+
+
+def _run_evaluation(job_id: int, spec: dict[str, Any], settings: Settings, progress, cancel,
+                    done: dict[Any, int]) -> dict[str, Any]:
+    """A long evaluation: the agent on each scenario in turn (the clean start when none), each stored as an
+    evaluation with its replay; a resumed job skips the scenarios it already evaluated."""
+    from app.service import AppService
+    from core.defense.jobs import JobCancelled
+
+    service = AppService(settings)
+    targets = spec["scenario_ids"] or [None]
+    results = []
+    for index, scenario_id in enumerate(targets):
+        if scenario_id in done:
+            results.append(service.evaluation(done[scenario_id]))
+            continue
+        if cancel.is_set():
+            raise JobCancelled(f"cancelled after {index} of {len(targets)} scenarios")
+        evaluation = service.evaluate(spec["agent"], scenario_id=scenario_id, games=spec["games"],
+                                      steps=spec["steps"], seed=spec["seed"], max_games=settings.max_job_games)
+        results.append(evaluation)
+        progress({"stage": "evaluate", "scenario_id": scenario_id, "evaluation_id": evaluation["id"],
+                  "mean": evaluation["mean"], "se": evaluation["se"], "done": index + 1, "total": len(targets)})
+    return {"evaluations": [{k: e[k] for k in ("id", "scenario_id", "mean", "se", "games", "steps",
+                                               "trajectory_id")} for e in results]}
+
+
+class _Progress:
+    """The worker's progress callback: buffers metrics and writes them, the stage and the overall fraction into the
+    job row at most every half second; reads the row's status to honour a cancel."""
+
+    def __init__(self, sessions, job_id: int, cancel):
+        self.sessions, self.job_id, self.cancel = sessions, job_id, cancel
+        self.pending: list[dict[str, Any]] = []
+        self.stage, self.progress, self.last_write = "", 0.0, 0.0
+        self.fraction = lambda event: event["done"] / event["total"] if event.get("stage") == "evaluate" else -1.0
+
+    def flush(self, *, force: bool = False) -> None:
+        if not force and time.monotonic() - self.last_write < 0.5:
+            return
+        self.last_write = time.monotonic()
+        with self.sessions() as session:
+            row = get_row(session, JobRow, self.job_id, "job")
+            row.metrics = [*row.metrics, *self.pending]
+            row.stage, row.progress = self.stage, self.progress
+            if row.status == "cancelling":
+                self.cancel.cancel()
+            session.commit()
+        self.pending.clear()
+
+    def __call__(self, event: dict[str, Any]) -> None:
+        self.stage = event.get("stage", self.stage)
+        fraction = self.fraction(event)
+        if fraction >= 0:
+            self.progress = fraction
+        if event.get("stage") in ("kickstart", "finetune", "evaluate"):
+            self.pending.append({"stage": event["stage"], **{k: event[k] for k in METRIC_KEYS
+                                                             if isinstance(event.get(k), (int, float))}})
+        self.flush(force=event.get("stage") in ("done", "evaluate"))
+
+
+def worker_main(job_id: int, settings_json: str) -> None:
     """Entry point of a worker process: run job ``job_id`` to its end, cancellation or failure."""
     import torch
 
-    from core.defense.jobs import CancelToken, JobCancelled, run
+    from core.defense.jobs import CancelToken, JobCancelled
 
     torch.set_num_threads(1)
-    sessions = make_sessionmaker(make_engine(database_url))
+    settings = Settings.model_validate_json(settings_json)
+    sessions = make_sessionmaker(make_engine(settings.resolved_database_url))
     with sessions() as session:
-        spec_data = session.get(JobRow, job_id).spec
-        parent = spec_data["agent"]
-    root = Path(checkpoint_root)
-    if parent.startswith("job-"):  # a job-made parent lives in its own job's folder
-        parent_job, plain = parent[4:].split(":", 1)
-        root = job_dir(Path(data_dir), int(parent_job)) / "agents"
-        spec_data = {**spec_data, "agent": plain}
-    spec = build_spec(spec_data)
+        row = get_row(session, JobRow, job_id, "job")
+        kind, spec_data, metrics = row.kind, row.spec, row.metrics or []
     cancel = CancelToken()
-    folder = job_dir(Path(data_dir), job_id)
-    last_write = [0.0]
-    pending: list[dict[str, Any]] = []
-    state = {"stage": "", "progress": 0.0}
-
-    def flush(force: bool = False) -> None:
-        if not force and time.monotonic() - last_write[0] < 0.5:
-            return
-        last_write[0] = time.monotonic()
-        with sessions() as session:
-            row = session.get(JobRow, job_id)
-            row.metrics = [*row.metrics, *pending]
-            row.stage, row.progress = state["stage"], state["progress"]
-            if row.status == "cancelling":
-                cancel.cancel()
-            session.commit()
-        pending.clear()
-
-    def progress(event: dict[str, Any]) -> None:
-        state["stage"] = event.get("stage", state["stage"])
-        fraction = _progress_fraction(event, spec)
-        if fraction >= 0:
-            state["progress"] = fraction
-        if event.get("stage") in ("kickstart", "finetune"):
-            pending.append({"stage": event["stage"],
-                            **{k: event[k] for k in METRIC_KEYS if isinstance(event.get(k), (int, float))}})
-        flush(force=event.get("stage") == "done")
-
+    progress = _Progress(sessions, job_id, cancel)
     try:
-        new_id = run(spec, progress, cancel, job_dir=folder / "work", root=root, out_root=folder / "agents")
+        if kind == EVALUATE:
+            done = {m.get("scenario_id"): m["evaluation_id"] for m in metrics if m.get("stage") == "evaluate"}
+            result = _run_evaluation(job_id, spec_data, settings, progress, cancel, done)
+        else:
+            result = _run_defense(job_id, spec_data, settings, progress, cancel)
     except JobCancelled as stopped:
-        flush(force=True)
+        progress.flush(force=True)
         _finish(sessions, job_id, "cancelled", log=str(stopped))
     except Exception as error:  # noqa: BLE001 - a failed job records why, whatever it was
-        flush(force=True)
+        progress.flush(force=True)
         _finish(sessions, job_id, "failed", error=f"{type(error).__name__}: {error}", log=traceback.format_exc())
     else:
-        flush(force=True)
-        sidecar = json.loads((folder / "agents" / f"{new_id}.json").read_text())
-        _finish(sessions, job_id, "done", agent=f"job-{job_id}:{new_id}",
-                result={"agent": f"job-{job_id}:{new_id}", "evaluation": sidecar.get("evaluation")})
+        progress.flush(force=True)
+        _finish(sessions, job_id, "done", agent=result.get("agent"), result=result)
 
 
 def _finish(sessions, job_id: int, status: str, *, log: str = "", error: str | None = None,
@@ -137,7 +189,7 @@ def _finish(sessions, job_id: int, status: str, *, log: str = "", error: str | N
         row.log = (row.log + "\n" + log).strip()
         if error is not None:
             row.error = error
-        if agent is not None:
+        if result is not None:
             row.result_agent, row.result, row.progress = agent, result, 1.0
         session.commit()
 
@@ -154,6 +206,10 @@ class JobManager:
         self._wake = threading.Event()
         self._lock = threading.Lock()
         self._context = multiprocessing.get_context("spawn")
+        # Workers get these settings with absolute paths, whatever their working directory.
+        self._worker_settings = self.settings.model_copy(update={
+            "data_dir": self.settings.data_dir.resolve(), "checkpoint_root": Path(self.settings.checkpoint_root).resolve(),
+            "database_url": self.settings.resolved_database_url}).model_dump_json()
         self.mark_interrupted()
         service.jobs = self
         self._thread: threading.Thread | None = None
@@ -183,8 +239,26 @@ class JobManager:
         self.service.require_network(agent)
         self.service.model(agent)  # NotFound for an unknown agent, before anything is stored
         build_spec(spec)  # every setting checked before the job is stored (the agent was checked above)
+        return self._insert(spec["method"], spec)
+
+    def create_evaluation(self, spec: dict[str, Any]) -> dict[str, Any]:
+        """Queue a long evaluation: ``agent`` on each of ``scenario_ids`` (the clean start when empty)."""
+        limit = self.settings.max_job_games
+        if not 1 <= spec["games"] <= limit:
+            raise ValueError(f"games must be between 1 and {limit} in an evaluation job, got {spec['games']}")
+        if not 1 <= spec["steps"] <= self.settings.max_steps:
+            raise ValueError(f"steps must be between 1 and {self.settings.max_steps}, got {spec['steps']}")
+        _, meta = self.service.model(spec["agent"])
+        for scenario_id in spec["scenario_ids"]:
+            scenario = self.service.scenario(scenario_id)
+            if scenario["layout"] != meta["layout"]:
+                raise ValueError(f"scenario {scenario_id} is on {scenario['layout']!r}; agent {spec['agent']} plays "
+                                 f"{meta['layout']!r}")
+        return self._insert(EVALUATE, spec)
+
+    def _insert(self, kind: str, spec: dict[str, Any]) -> dict[str, Any]:
         with self.sessions() as session:
-            row = JobRow(kind=spec["method"], spec=spec, status="queued", metrics=[])
+            row = JobRow(kind=kind, spec=spec, status="queued", metrics=[])
             session.add(row)
             session.commit()
             job_id = row.id
@@ -266,8 +340,7 @@ class JobManager:
                 for row in queued:
                     process = self._context.Process(
                         target=worker_main, name=f"batlab-job-{row.id}", daemon=True,
-                        args=(row.id, self.settings.resolved_database_url, str(self.settings.data_dir.resolve()),
-                              str(Path(self.settings.checkpoint_root).resolve())))
+                        args=(row.id, self._worker_settings))
                     row.status, row.started = "running", utcnow()
                     session.commit()
                     process.start()

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -162,6 +162,16 @@ class JobCreate(Strict):
     ppo: dict[str, Any] = Field(default_factory=dict, description="PPOConfig overrides")
     eval_games: int = Field(100, ge=1, le=1000)
     eval_steps: int = Field(800, ge=1, le=10_000)
+    seed: int = Field(0, ge=0, le=2**31 - 1)
+
+
+class EvaluationJobCreate(Strict):
+    """A long evaluation run as a job: the agent on each scenario (the clean start when none)."""
+
+    agent: str = Field(max_length=200)
+    scenario_ids: list[Annotated[int, Field(ge=1, le=2**62)]] = Field(default_factory=list, max_length=100)
+    games: int = Field(100, ge=1, le=100_000)
+    steps: int = Field(800, ge=1, le=100_000)
     seed: int = Field(0, ge=0, le=2**31 - 1)
 
 

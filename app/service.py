@@ -259,17 +259,19 @@ class AppService:
 
     # ------------------------------------------------------------------ evaluations and trajectories
 
-    def _bounds(self, games: int, steps: int) -> None:
-        if not 1 <= games <= self.settings.max_games:
-            raise ValueError(f"games must be between 1 and {self.settings.max_games}, got {games}")
+    def _bounds(self, games: int, steps: int, max_games: int | None = None) -> None:
+        max_games = max_games or self.settings.max_games
+        if not 1 <= games <= max_games:
+            raise ValueError(f"games must be between 1 and {max_games}, got {games}")
         if not 1 <= steps <= self.settings.max_steps:
             raise ValueError(f"steps must be between 1 and {self.settings.max_steps}, got {steps}")
 
     def evaluate(self, agent_id: str, *, scenario_id: int | None = None, units: Any = None, games: int = 32,
-                 steps: int = 400, seed: int = 0, greedy: bool = False) -> dict[str, Any]:
+                 steps: int = 400, seed: int = 0, greedy: bool = False, max_games: int | None = None
+                 ) -> dict[str, Any]:
         """Evaluate an agent from a scenario (or from explicit units, or the clean start), record game 0 as a
-        trajectory, store both, and return the evaluation."""
-        self._bounds(games, steps)
+        trajectory, store both, and return the evaluation. ``max_games`` raises the bound for evaluation jobs."""
+        self._bounds(games, steps, max_games)
         model, meta = self.model(agent_id)
         layout_name = meta["layout"]
         if scenario_id is not None and units is not None:

@@ -31,6 +31,8 @@ class Settings(BaseSettings):
     """Largest ``games`` an evaluation may ask for."""
     max_steps: int = Field(800, ge=1)
     """Largest ``steps`` an evaluation may ask for."""
+    max_job_games: int = Field(1000, ge=1)
+    """Largest ``games`` per scenario of an evaluation job (a worker process runs it, not a web thread)."""
     budget: int = Field(3, ge=1)
     """epsilon: the most unit perturbations a scenario may hold (the paper's default)."""
     max_concurrent_jobs: int = Field(1, ge=1)

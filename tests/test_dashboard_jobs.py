@@ -70,3 +70,30 @@ def test_bat_job_lifecycle_with_cancel_resume_and_restart(tmp_path) -> None:
         evaluation = client.post("/api/evaluations", json={"agent": done["result_agent"], "games": 2,
                                                            "steps": 20}).json()
         assert evaluation["agent"] == done["result_agent"]
+
+
+def test_evaluation_job_runs_in_a_worker_and_stores_each_scenario(tmp_path) -> None:
+    from core.sim.layouts import load_layout
+
+    counter = load_layout("coordination_ring").reachable_counters[0]
+    settings = Settings(data_dir=tmp_path, job_poll_s=0.1, start_viser=False, max_games=4, max_job_games=12,
+                        max_steps=40)
+    with TestClient(create_app(settings)) as client:
+        scenario = client.post("/api/scenarios", json={
+            "layout": "coordination_ring", "units": [{"kind": "onion", "x": counter[0], "y": counter[1]}]}).json()
+        body = {"agent": "coordination_ring/sp-s0", "scenario_ids": [scenario["id"]], "games": 12, "steps": 40}
+        for bad, status, message in (({"games": 13}, 400, "between 1 and 12"), ({"steps": 41}, 400, "between 1 and 40"),
+                                     ({"scenario_ids": [999]}, 404, "unknown scenario"),
+                                     ({"agent": "cross/sp-s0"}, 400, "is on 'coordination_ring'")):
+            response = client.post("/api/jobs/evaluations", json={**body, **bad})
+            assert response.status_code == status and message in response.json()["detail"], bad
+        assert client.get("/api/jobs").json() == []
+        job = client.post("/api/jobs/evaluations", json=body).json()
+        assert job["kind"] == "evaluate" and job["status"] == "queued"
+        done = _wait(client, job["id"], lambda j: j["status"] in ("done", "failed"))
+        assert done["status"] == "done", done["error"]
+        (result,) = done["result"]["evaluations"]
+        assert result["games"] == 12 and result["scenario_id"] == scenario["id"]  # above the web route's limit of 4
+        stored = client.get("/api/evaluations", params={"scenario_id": scenario["id"]}).json()
+        assert [e["id"] for e in stored] == [result["id"]] and stored[0]["mean"] == result["mean"]
+        assert client.get(f"/api/trajectories/{result['trajectory_id']}").json()["steps"] == 40

@@ -1,9 +1,10 @@
-"""Jobs: defense runs (BAT and the baselines) in worker processes; create, list, get, cancel, resume."""
+"""Jobs: defense runs (BAT and the baselines) and long evaluations in worker processes; create, list, get, cancel,
+resume."""
 
 from fastapi import APIRouter, HTTPException
 
 from app.api.deps import RowId, ServiceDep
-from app.models import ErrorPublic, JobCreate, JobPublic
+from app.models import ErrorPublic, EvaluationJobCreate, JobCreate, JobPublic
 
 router = APIRouter(prefix="/jobs", tags=["jobs"],
                    responses={503: {"model": ErrorPublic, "description": "no job manager runs"}})
@@ -18,6 +19,13 @@ def _manager(service):
 @router.post("", response_model=JobPublic, status_code=201)
 def create_job(body: JobCreate, service: ServiceDep):
     return _manager(service).create(body.model_dump())
+
+
+@router.post("/evaluations", response_model=JobPublic, status_code=201)
+def create_evaluation_job(body: EvaluationJobCreate, service: ServiceDep):
+    """A long evaluation (up to ``max_job_games`` games per scenario); each scenario's result is stored as an
+    evaluation with its replay, and listed in the job's metrics as it finishes."""
+    return _manager(service).create_evaluation(body.model_dump())
 
 
 @router.get("", response_model=list[JobPublic])
