@@ -376,6 +376,8 @@ def train_fcp_command(
     device: DeviceOpt = "cpu", bf16: Bf16Opt = False, threads: ThreadsOpt = 2, resume: ResumeOpt = False,
     run_dir: RunDirOpt = None, out: OutOpt = None, eval_games: EvalGamesOpt = 100, eval_steps: EvalStepsOpt = 800,
     partner_root: Annotated[Path | None, typer.Option(help="Where the partners live (default: checkpoints/).")] = None,
+    self_play_share: Annotated[float, typer.Option(
+        help="Share of games the learner plays on both chefs (0 = pure FCP; a batlab variant, see fcp.py).")] = 0.0,
 ):
     """Train an FCP agent against SP partners (each brings its init, mid and final checkpoints)."""
     from core.agents.checkpoint import CHECKPOINT_ROOT
@@ -394,7 +396,7 @@ def train_fcp_command(
         weights = train_fcp(
             layout_name, partner_list, config, resume=resume, run_dir=run_dir, out_dir=out or CHECKPOINT_ROOT,
             checkpoint_root=partner_root or out or CHECKPOINT_ROOT, progress=_report, eval_games=eval_games,
-            eval_steps=eval_steps,
+            eval_steps=eval_steps, self_play_share=self_play_share,
         )
     except ValueError as error:
         _fail(str(error))

@@ -297,6 +297,19 @@ def test_fcp_trains_against_a_pool_of_partner_levels(tmp_path) -> None:
     with pytest.raises(ValueError, match="no file"):
         train_fcp("cramped_room", ["cramped_room/sp-s9"], _tiny_config(), run_dir=tmp_path / "x",
                   out_dir=tmp_path, checkpoint_root=tmp_path)
+    with pytest.raises(ValueError, match="self_play_share"):
+        train_fcp("cramped_room", ["cramped_room/sp-s0"], _tiny_config(), run_dir=tmp_path / "y",
+                  out_dir=tmp_path, checkpoint_root=tmp_path, self_play_share=1.0)
+
+
+def test_fcp_learner_masks_one_side_per_game_or_both_in_the_self_play_share() -> None:
+    from core.training.fcp import learner_masks
+
+    pure = learner_masks(4000, torch.Generator().manual_seed(0))
+    assert (pure.sum(1) == 1).all() and 0.45 < pure[:, 0].float().mean() < 0.55
+    mixed = learner_masks(4000, torch.Generator().manual_seed(0), 0.25)
+    both = mixed.all(1).float().mean()
+    assert (mixed.sum(1) >= 1).all() and 0.22 < both < 0.28
 
 
 def _shipped_agents():

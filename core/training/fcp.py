@@ -4,6 +4,11 @@ The pool holds, for each partner seed, three checkpoints: ``init`` (update 0), `
 score is closest to half the final score) and ``final`` (the shipped agent). In every episode of every game the FCP
 learner plays one chef, chosen at random, and a partner drawn uniformly from the pool plays the other (frozen, actions
 sampled). Like SP agents, FCP agents are evaluated in self-play mode. The paper used 4 partners x 3 checkpoints.
+
+``self_play_share`` (default 0: pure FCP, as Strouse et al. and the paper) is batlab's option for a variant: that
+share of the games is played by the learner on both chefs instead. Measured on coordination_ring (checkpoints/README):
+pure FCP learned to complement its partners (75-96 points per 400 steps with a trained SP partner) but never to play
+the whole task itself (0 with a random partner and 0 in self-play, where it is evaluated).
 """
 
 from __future__ import annotations
@@ -55,6 +60,17 @@ class PartnerPool:
         return actions
 
 
+def learner_masks(num_games: int, rng: torch.Generator, self_play_share: float = 0.0) -> torch.Tensor:
+    """(num_games, 2) learner slots for new episodes: one random side per game, both sides in a
+    ``self_play_share`` of the games (drawn independently per game)."""
+    side = torch.randint(2, (num_games,), generator=rng)
+    mask = torch.zeros(num_games, 2, dtype=torch.bool)
+    mask[torch.arange(num_games), side] = True
+    if self_play_share > 0:
+        mask[torch.rand(num_games, generator=rng) < self_play_share] = True
+    return mask
+
+
 def train_fcp(
     layout_name: str,
     partners: list[str],
@@ -67,8 +83,11 @@ def train_fcp(
     eval_games: int = 100,
     eval_steps: int = 800,
     progress: Callable[[dict[str, Any]], None] | None = None,
+    self_play_share: float = 0.0,
 ) -> Path:
     """Train an FCP agent against ``partners`` (SP agent ids; each brings its init, mid and final checkpoints)."""
+    if not 0.0 <= self_play_share < 1.0:
+        raise ValueError(f"self_play_share must be in [0, 1), got {self_play_share}")
     layout = load_layout(layout_name)
     device = torch.device(config.device)
     members, models = [], []
@@ -86,10 +105,7 @@ def train_fcp(
 
     def episode_setup(num_games: int, rng: torch.Generator) -> torch.Tensor:
         pool.assign(num_games)
-        side = torch.randint(2, (num_games,), generator=rng)
-        mask = torch.zeros(num_games, 2, dtype=torch.bool)
-        mask[torch.arange(num_games), side] = True
-        return mask
+        return learner_masks(num_games, rng, self_play_share)
 
     run_dir = run_dir or RUNS_ROOT / layout_name / f"fcp-s{config.seed}"
     trainer = PPOTrainer(layout, learner, config, run_dir=run_dir, learner_mask_fn=episode_setup,
@@ -101,6 +117,6 @@ def train_fcp(
         raise ValueError(f"{run_dir} already holds a training state: pass --resume to continue it or remove it")
     trainer.train()
     weights = out_dir / layout_name / f"fcp-s{config.seed}.safetensors"
-    evaluate_and_save(trainer, weights, {"algorithm": "fcp", "partners": members},
+    evaluate_and_save(trainer, weights, {"algorithm": "fcp", "partners": members, "self_play_share": self_play_share},
                       eval_games=eval_games, eval_steps=eval_steps)
     return weights
