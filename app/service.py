@@ -47,6 +47,7 @@ JOB_AGENT = re.compile(r"^job-(?P<job>\d+):(?P<agent>.+)$")
 SCRIPTED = "scripted-s0"  # ``<layout>/scripted-s0``: the scripted chef pair of core.sim.scripted, on every layout
 ATTACK_TRAJECTORIES = 20
 ATTACK_TRAJECTORY_STEPS = 800
+AGENT_LISTING_RECHECK_S = 0.25
 
 
 class NotFound(LookupError):
@@ -95,6 +96,9 @@ class AppService:
         self.lock = threading.RLock()
         self._models: dict[str, tuple[ActorCritic, dict[str, Any], float]] = {}
         self._agents_cache: tuple[tuple, list[dict[str, Any]]] | None = None
+        self._agents_checked = 0.0
+        self._agents_lock = threading.Lock()
+        self._agents_json: dict[str | None, bytes] = {}
         self.jobs = None  # set by app.jobs.JobManager when the service runs jobs
 
     # ------------------------------------------------------------------ layouts
@@ -139,16 +143,34 @@ class AppService:
         return tuple(stamp)
 
     def agents(self, *, layout: str | None = None) -> list[dict[str, Any]]:
-        """Shipped and job-made agents (cached until a sidecar or the set of finished jobs changes)."""
-        with self.engine.connect() as connection:  # a bare connection: this runs on every listing request
-            done_ids = list(connection.execute(select(JobRow.id).where(JobRow.status == "done")
-                                               .order_by(JobRow.id)).scalars())
-        stamp = self._agents_stamp(done_ids)
+        """Shipped and job-made agents. Cached until a sidecar or the set of finished jobs changes; that is looked
+        at (0.3 ms) at most every ``AGENT_LISTING_RECHECK_S``, so a new agent shows up within that time."""
+        with self._agents_lock:
+            return self._agents_locked(layout)
+
+    def _agents_locked(self, layout: str | None) -> list[dict[str, Any]]:
+        now = time.monotonic()
         cached = self._agents_cache
-        if cached is None or cached[0] != stamp:
-            cached = (stamp, self._list_agents(done_ids))
-            self._agents_cache = cached
+        if cached is None or now - self._agents_checked >= AGENT_LISTING_RECHECK_S:
+            with self.engine.connect() as connection:  # a bare connection: cheaper than an ORM session
+                done_ids = list(connection.execute(select(JobRow.id).where(JobRow.status == "done")
+                                                   .order_by(JobRow.id)).scalars())
+            stamp = self._agents_stamp(done_ids)
+            if cached is None or cached[0] != stamp:
+                cached = (stamp, self._list_agents(done_ids))
+                self._agents_cache = cached
+                self._agents_json.clear()
+            self._agents_checked = now
         return [a for a in cached[1] if layout is None or a["layout"] == layout]
+
+    def agents_json(self, *, layout: str | None = None) -> bytes:
+        """``agents(layout=...)`` serialised, cached with it (the REST listing answers with these bytes)."""
+        with self._agents_lock:
+            rows = self._agents_locked(layout)
+            data = self._agents_json.get(layout)
+            if data is None:
+                data = self._agents_json[layout] = json.dumps(rows).encode()
+            return data
 
     def _list_agents(self, done_ids: Sequence[int]) -> list[dict[str, Any]]:
         found = [{**a, "source": "shipped"} for a in list_agents(root=self.settings.checkpoint_root)]

@@ -1,6 +1,5 @@
 """Agents: shipped checkpoints and the agents finished jobs made."""
 
-import json
 from typing import Any
 
 from fastapi import APIRouter, Response
@@ -17,7 +16,7 @@ async def list_agents(service: ServiceDep, layout: str | None = None):
     millisecond), serialised directly: the list is already in the response model's shape."""
     if layout is not None:
         service.layout(layout)
-    return Response(json.dumps(service.agents(layout=layout)), media_type="application/json")
+    return Response(service.agents_json(layout=layout), media_type="application/json")
 
 
 @router.get("/{agent_id:path}", response_model=dict[str, Any])
