@@ -16,7 +16,7 @@ bench_app = typer.Typer(help="Benchmarks (they measure and print).", no_args_is_
 train_app = typer.Typer(help="Train agents: PPO self-play (sp) and Fictitious Co-Play (fcp).", no_args_is_help=True)
 app.add_typer(layouts_app, name="layouts")
 app.add_typer(bench_app, name="bench")
-reproduce_app = typer.Typer(help="Reproduce the paper's results on the shipped agents.", no_args_is_help=True)
+reproduce_app = typer.Typer(help="Reproduce the paper's results: a whole experiment grid (--spec) or Table I alone.")
 app.add_typer(reproduce_app, name="reproduce")
 app.add_typer(train_app, name="train")
 
@@ -532,6 +532,64 @@ def attack_report(
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(text)
     typer.echo(text)
+
+
+@reproduce_app.callback(invoke_without_command=True)
+def reproduce_grid(
+    ctx: typer.Context,
+    spec: Annotated[str | None, typer.Option(help="laptop, paper, or a TOML file (see core/experiments/specs/).")]
+    = None,
+    ray: Annotated[str | None, typer.Option(help="Run on Ray: 'local' or a cluster address (default: local "
+                                                  "process pool).")] = None,
+    workers: Annotated[int, typer.Option(help="Local worker processes.")] = 1,
+    threads: Annotated[int, typer.Option(help="torch threads per task.")] = 2,
+    out: Annotated[Path | None, typer.Option(help="Report folder (default docs/results/<spec>).")] = None,
+    agents_root: Annotated[Path | None, typer.Option(help="Agents read and written (default checkpoints/).")] = None,
+    work_dir: Annotated[Path, typer.Option(help="Training runs, job folders, the results database.")] = Path(
+        "runs/experiments"),
+):
+    """Run an experiment grid (train what is missing, attack, defend, measure) and write its report."""
+    if ctx.invoked_subcommand is not None:
+        return
+    if spec is None:
+        typer.echo(ctx.get_help())
+        raise typer.Exit(code=0)
+    import time
+
+    from core.agents.checkpoint import CHECKPOINT_ROOT
+    from core.experiments.backends import LocalBackend, RayBackend
+    from core.experiments.report import write_report
+    from core.experiments.runner import run_grid
+    from core.experiments.spec import load_spec
+    from core.experiments.store import ResultStore
+
+    try:
+        grid = load_spec(spec)
+        backend = RayBackend(ray) if ray else LocalBackend(workers)
+    except ValueError as error:
+        _fail(str(error))
+    work = work_dir / grid.name
+    work.mkdir(parents=True, exist_ok=True)
+    store = ResultStore(f"sqlite:///{(work / 'results.db').resolve()}")
+    context = {"agents_root": str((agents_root or CHECKPOINT_ROOT).resolve()), "work_dir": str(work.resolve()),
+               "out_dir": str((out or Path("docs/results") / grid.name).resolve()), "threads": str(threads)}
+
+    def show(p: dict) -> None:
+        eta = "?" if p["eta_s"] is None else f"{p['eta_s'] / 60:.0f} min"
+        typer.echo(f"[{p['elapsed_s']:>7.0f} s] done {p['done']}/{p['total']}  running {p['running']}  failed "
+                   f"{p['failed']}  blocked {p['blocked']}  ETA {eta}  {' '.join(p['running_ids'])}")
+
+    started = time.monotonic()
+    try:
+        results = run_grid(grid, backend, store, context, progress=show)
+    finally:
+        backend.close()
+    command = f"batlab reproduce --spec {spec}" + (f" --ray {ray}" if ray else "")
+    for path in write_report(grid, results, Path(context["out_dir"]), command=command,
+                             wall_clock_s=time.monotonic() - started, backend=backend.name):
+        typer.echo(f"wrote {path}")
+    if any(e["status"] != "done" for e in results.values()):
+        _fail("some tasks failed or were blocked; see the report, and rerun to retry them")
 
 
 @reproduce_app.command("defense")

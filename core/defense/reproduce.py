@@ -81,10 +81,9 @@ def collect(
     reused, keyed by agent id, weights digest and attack settings.
     """
     store = json.loads(cache.read_text()) if cache is not None and cache.exists() else {}
-    by_algorithm = {v: k for k, v in METHOD_ALGORITHMS.items()}
     measured: dict[str, dict[str, list[tuple[str, dict[str, dict[str, float]]]]]] = {}
     for agent in sorted(list_agents(root=root), key=lambda a: a["id"]):
-        method = by_algorithm.get(agent.get("algorithm"))
+        method = table_method(agent.get("algorithm"))
         layout = agent.get("layout")
         if method is None or layout not in layouts:
             continue
@@ -97,6 +96,17 @@ def collect(
                 cache.parent.mkdir(parents=True, exist_ok=True)
                 cache.write_text(json.dumps(store, indent=1))
         measured.setdefault(method, {}).setdefault(layout, []).append((agent["id"], store[key]))
+    return pool(measured)
+
+
+def table_method(algorithm: str | None) -> str | None:
+    """The Table-I row of an agent's sidecar algorithm (``bat_sp`` -> ``BAT+SP``), None when it has none."""
+    return {v: k for k, v in METHOD_ALGORITHMS.items()}.get(algorithm)
+
+
+def pool(measured: dict[str, dict[str, list[tuple[str, dict[str, dict[str, float]]]]]]
+         ) -> dict[str, dict[str, dict[str, Any]]]:
+    """measured[method][layout] = [(agent id, measure(...)), ...] -> results[method][layout], agents pooled."""
     results: dict[str, dict[str, dict[str, Any]]] = {}
     for method, per_layout in measured.items():
         for layout, entries in per_layout.items():

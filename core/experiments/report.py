@@ -1,0 +1,102 @@
+"""The grid's report under ``docs/results/<spec>/``: the attack figure (Figure 4) and Table I as markdown and plotly
+HTML, built only from the stored task results and the attack documents they point to."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+from core.attack.results import markdown_report
+from core.defense import reproduce
+from core.experiments.spec import ExperimentSpec
+from core.sim.bench import machine_info
+
+FIGURE_METHODS = (("No attack", None), ("Random", "random"), ("Random_F", "random-f"), ("Transfer", "transfer"),
+                  ("Our attack", "first-order"))
+
+
+def _attack_cells(result: dict[str, Any]) -> dict[str, dict[str, float] | None]:
+    return {name: (result["no_attack"] if method is None else result["methods"].get(method))
+            for name, method in FIGURE_METHODS}
+
+
+def attack_figure(results: dict[str, dict[str, Any]]):
+    """One panel per (layout, algorithm): bars with s.e. for each attack, agents pooled as the paper does."""
+    import plotly.graph_objects as go
+    from plotly.subplots import make_subplots
+
+    groups: dict[tuple[str, str], list[dict[str, Any]]] = {}
+    for task_id, entry in sorted(results.items()):
+        if task_id.startswith("attack:") and entry["status"] == "done":
+            layout, name = task_id.removeprefix("attack:").split("/")
+            groups.setdefault((layout, name.split("-s")[0]), []).append(_attack_cells(entry["result"]))
+    if not groups:
+        return None
+    keys = sorted(groups)
+    figure = make_subplots(rows=1, cols=len(keys), subplot_titles=[f"{a} {b.upper()}" for a, b in keys],
+                           shared_yaxes=True)
+    for column, key in enumerate(keys, start=1):
+        cells = groups[key]
+        means, errors = [], []
+        for name, _ in FIGURE_METHODS:
+            present = [c[name] for c in cells if c[name]]
+            n = len(present) or 1
+            means.append(sum(p["mean"] for p in present) / n if present else None)
+            errors.append(sum(p["se"] ** 2 for p in present) ** 0.5 / n if present else None)
+        figure.add_trace(go.Bar(x=[n for n, _ in FIGURE_METHODS], y=means, error_y={"type": "data", "array": errors},
+                                showlegend=False), row=1, col=column)
+    figure.update_layout(title="Attack results (mean +- s.e. across agents), 100 games x 800 steps per state",
+                         height=380, width=max(420, 320 * len(keys)))
+    return figure
+
+
+def write_report(spec: ExperimentSpec, results: dict[str, dict[str, Any]], out_dir: Path, *, command: str,
+                 wall_clock_s: float, backend: str) -> list[Path]:
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    written = []
+    documents = [json.loads(Path(e["result"]["document"]).read_text()) for t, e in sorted(results.items())
+                 if t.startswith("attack:") and e["status"] == "done"]
+    if documents:
+        path = out_dir / "attack.md"
+        path.write_text(markdown_report(documents, command=command))
+        written.append(path)
+        figure = attack_figure(results)
+        figure.write_html(out_dir / "attack.html", include_plotlyjs=True)
+        written.append(out_dir / "attack.html")
+    measured: dict[str, dict[str, list]] = {}
+    for task_id, entry in sorted(results.items()):
+        if task_id.startswith("measure:") and entry["status"] == "done":
+            agent = entry["result"]["agent"]
+            layout, name = agent.split("/")
+            method = reproduce.table_method(name.rsplit("-s", 1)[0])
+            if method is not None:
+                measured.setdefault(method, {}).setdefault(layout, []).append((agent, entry["result"]["cells"]))
+    if measured:
+        table = reproduce.pool(measured)
+        path = out_dir / "defense.md"
+        path.write_text(reproduce.markdown(table, layouts=spec.layouts, command=command))
+        reproduce.figure(table, layouts=spec.layouts).write_html(out_dir / "defense.html", include_plotlyjs=True)
+        written += [path, out_dir / "defense.html"]
+    failed = {t: e for t, e in results.items() if e["status"] in ("failed", "blocked")}
+    machine = machine_info()
+    lines = [f"# Experiment grid `{spec.name}`", "", f"Regenerate: `{command}`", "",
+             f"Machine: {machine.get('cpu')}, {machine.get('cores')} cores, torch {machine.get('torch')}; "
+             f"backend {backend}; date {machine.get('date')}; wall-clock of this run {wall_clock_s:.0f} s "
+             "(tasks whose results were already stored were not rerun).", "",
+             f"Tasks: {len(results)}; done {sum(e['status'] == 'done' for e in results.values())} "
+             f"({sum(bool(e.get('skipped')) for e in results.values())} from earlier runs), failed "
+             f"{sum(e['status'] == 'failed' for e in results.values())}, blocked "
+             f"{sum(e['status'] == 'blocked' for e in results.values())}.", "",
+             "| task | status | seconds | note |", "|---|---|---|---|"]
+    for task_id, entry in results.items():
+        note = entry.get("error") or ("reused" if (entry.get("result") or {}).get("reused") else "")
+        lines.append(f"| {task_id} | {entry['status']} | {(entry.get('result') or {}).get('seconds', '-')} | "
+                     f"{note} |")
+    if failed:
+        lines += ["", "Failed or blocked tasks are retried by running the same command again."]
+    path = out_dir / "README.md"
+    path.write_text("\n".join(lines) + "\n")
+    written.append(path)
+    return written
