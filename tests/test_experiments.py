@@ -133,7 +133,7 @@ def test_tiny_grid_end_to_end_skips_what_is_done_and_ray_agrees(tmp_path) -> Non
         assert {k: e["key"] for k, e in again.items()} == {k: e["key"] for k, e in results.items()}
     finally:
         backend.close()
-    ray = pytest.importorskip("ray")
+    pytest.importorskip("ray")
     from core.experiments.backends import RayBackend
 
     ray_backend = RayBackend("local", num_cpus=2)

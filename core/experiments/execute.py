@@ -37,8 +37,8 @@ def _train(params: dict[str, Any], context: dict[str, str]) -> dict[str, Any]:
                           "device": context.get("device", "cpu"), **params["ppo"]})
     run_dir = Path(context["work_dir"]) / "runs" / params["agent"].replace("/", "__")
     resume = (run_dir / "train_state.safetensors").exists()
-    common = dict(run_dir=run_dir, resume=resume, out_dir=root, eval_games=params["eval_games"],
-                  eval_steps=params["eval_steps"])
+    common = {"run_dir": run_dir, "resume": resume, "out_dir": root, "eval_games": params["eval_games"],
+              "eval_steps": params["eval_steps"]}
     if params["algorithm"] == "fcp":
         train_fcp(params["layout"], params["partners"], config, checkpoint_root=root,
                   self_play_share=params["self_play_share"], **common)

@@ -82,13 +82,13 @@ def write_report(spec: ExperimentSpec, results: dict[str, dict[str, Any]], out_d
     failed = {t: e for t, e in results.items() if e["status"] in ("failed", "blocked")}
     machine = machine_info()
     lines = [f"# Experiment grid `{spec.name}`", "", f"Regenerate: `{command}`", "",
-             f"Machine: {machine.get('cpu')}, {machine.get('cores')} cores, torch {machine.get('torch')}; "
-             f"backend {backend}; date {machine.get('date')}; wall-clock of this run {wall_clock_s:.0f} s "
-             "(tasks whose results were already stored were not rerun).", "",
-             f"Tasks: {len(results)}; done {sum(e['status'] == 'done' for e in results.values())} "
-             f"({sum(bool(e.get('skipped')) for e in results.values())} from earlier runs), failed "
-             f"{sum(e['status'] == 'failed' for e in results.values())}, blocked "
-             f"{sum(e['status'] == 'blocked' for e in results.values())}.", "",
+             (f"Machine: {machine.get('cpu')}, {machine.get('cores')} cores, torch {machine.get('torch')}; "
+              f"backend {backend}; date {machine.get('date')}; wall-clock of this run {wall_clock_s:.0f} s "
+              "(tasks whose results were already stored were not rerun)."), "",
+             (f"Tasks: {len(results)}; done {sum(e['status'] == 'done' for e in results.values())} "
+              f"({sum(bool(e.get('skipped')) for e in results.values())} from earlier runs or reused agents), failed "
+              f"{sum(e['status'] == 'failed' for e in results.values())}, blocked "
+              f"{sum(e['status'] == 'blocked' for e in results.values())}."), "",
              "| task | status | seconds | note |", "|---|---|---|---|"]
     for task_id, entry in results.items():
         note = entry.get("error") or ("reused" if (entry.get("result") or {}).get("reused") else "")

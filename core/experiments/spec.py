@@ -84,7 +84,7 @@ class ExperimentSpec:
 
 def _check_keys(where: str, data: dict[str, Any], cls) -> None:
     if not isinstance(data, dict):
-        raise ValueError(f"spec: [{where}] must be a table, got {type(data).__name__}")
+        raise ValueError(f"spec: [{where}] must be a table, got {type(data).__name__}")  # noqa: TRY004 - a spec error
     unknown = set(data) - {f.name for f in fields(cls)}
     if unknown:
         raise ValueError(f"spec: unknown key(s) {sorted(unknown)} in [{where}]; allowed: "

@@ -46,7 +46,7 @@ class ResultStore:
             row.spec, row.task_id, row.kind, row.params, row.status = spec, task_id, kind, params, status
             row.attempts, row.result, row.error = attempts, result, error
             row.seconds = float((result or {}).get("seconds", 0.0))
-            row.updated = dt.datetime.now(dt.timezone.utc).replace(tzinfo=None)
+            row.updated = dt.datetime.now(dt.UTC).replace(tzinfo=None)
             session.merge(row)
             session.commit()
 
