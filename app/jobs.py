@@ -28,8 +28,10 @@ from app.settings import Settings
 ACTIVE = ("queued", "running", "cancelling")
 RESUMABLE = ("cancelled", "interrupted", "failed")
 METRIC_KEYS = ("update", "global_step", "charts/episode_score", "losses/value", "losses/entropy", "epoch",
-               "train_loss", "val_loss", "scenario_id", "evaluation_id", "mean", "se", "done", "total")
-EVALUATE = "evaluate"  # the job kind of long evaluations; every other kind is a defense method
+               "train_loss", "val_loss", "scenario_id", "evaluation_id", "mean", "se", "done", "total", "failed",
+               "blocked", "running", "eta_s", "elapsed_s")
+EVALUATE = "evaluate"  # the job kind of long evaluations
+GRID = "grid"  # an experiment grid (core.experiments) of a shipped spec; every other kind is a defense method
 
 
 def build_spec(data: dict[str, Any]):
@@ -116,6 +118,44 @@ def _run_evaluation(job_id: int, spec: dict[str, Any], settings: Settings, progr
                                                "trajectory_id")} for e in results]}
 
 
+def grid_spec_path(name: str, settings: Settings) -> Path | None:
+    """The operator's spec file ``<spec_dir>/<name>.toml`` when there is one (it wins over a shipped name)."""
+    if settings.spec_dir is not None and (settings.spec_dir / f"{name}.toml").is_file():
+        return settings.spec_dir / f"{name}.toml"
+    return None
+
+
+def _run_grid(job_id: int, spec_data: dict[str, Any], settings: Settings, progress, cancel) -> dict[str, Any]:
+    """An experiment spec run by the grid runner, its tasks one after another in this worker; results are
+    content-addressed in one database shared by every grid job, so a resumed or repeated grid skips what is done."""
+    from core.defense.jobs import JobCancelled
+    from core.experiments.backends import InlineBackend
+    from core.experiments.report import write_report
+    from core.experiments.runner import run_grid
+    from core.experiments.spec import load_spec
+    from core.experiments.store import ResultStore
+
+    spec = load_spec(grid_spec_path(spec_data["spec"], settings) or spec_data["spec"])
+    folder = job_dir(settings.data_dir, job_id)
+    context = {"agents_root": str(settings.checkpoint_root), "work_dir": str(settings.data_dir / "experiments"),
+               "out_dir": str(folder / "report"), "threads": "1"}
+    store = ResultStore(f"sqlite:///{(settings.data_dir / 'experiments.db').resolve()}")
+    progress.fraction = lambda event: event["done"] / max(event["total"], 1) if event.get("stage") == "grid" else -1
+    backend = InlineBackend()  # this job is a worker process already: its tasks run here, one at a time
+    started = time.monotonic()
+    try:
+        results = run_grid(spec, backend, store, context, should_stop=cancel.is_set,
+                           progress=lambda event: progress({"stage": "grid", **event}))
+    finally:
+        backend.close()
+    if cancel.is_set():
+        raise JobCancelled(f"cancelled with {sum(e['status'] == 'done' for e in results.values())} tasks done")
+    paths = write_report(spec, results, folder / "report", command=f"batlab reproduce --spec {spec_data['spec']}",
+                         wall_clock_s=time.monotonic() - started, backend="inline (dashboard job)")
+    counts = {s: sum(e["status"] == s for e in results.values()) for s in ("done", "failed", "blocked")}
+    return {"report": [str(p) for p in paths], "tasks": counts}
+
+
 class _Progress:
     """The worker's progress callback: buffers metrics and writes them, the stage and the overall fraction into the
     job row at most every half second; reads the row's status to honour a cancel."""
@@ -144,10 +184,10 @@ class _Progress:
         fraction = self.fraction(event)
         if fraction >= 0:
             self.progress = fraction
-        if event.get("stage") in ("kickstart", "finetune", "evaluate"):
+        if event.get("stage") in ("kickstart", "finetune", "evaluate", "grid"):
             self.pending.append({"stage": event["stage"], **{k: event[k] for k in METRIC_KEYS
                                                              if isinstance(event.get(k), (int, float))}})
-        self.flush(force=event.get("stage") in ("done", "evaluate"))
+        self.flush(force=event.get("stage") in ("done", "evaluate", "grid"))
 
 
 def worker_main(job_id: int, settings_json: str) -> None:
@@ -165,7 +205,9 @@ def worker_main(job_id: int, settings_json: str) -> None:
     cancel = CancelToken()
     progress = _Progress(sessions, job_id, cancel)
     try:
-        if kind == EVALUATE:
+        if kind == GRID:
+            result = _run_grid(job_id, spec_data, settings, progress, cancel)
+        elif kind == EVALUATE:
             done = {m.get("scenario_id"): m["evaluation_id"] for m in metrics if m.get("stage") == "evaluate"}
             result = _run_evaluation(job_id, spec_data, settings, progress, cancel, done)
         else:
@@ -209,7 +251,8 @@ class JobManager:
         # Workers get these settings with absolute paths, whatever their working directory.
         self._worker_settings = self.settings.model_copy(update={
             "data_dir": self.settings.data_dir.resolve(), "checkpoint_root": Path(self.settings.checkpoint_root).resolve(),
-            "database_url": self.settings.resolved_database_url}).model_dump_json()
+            "database_url": self.settings.resolved_database_url,
+            "spec_dir": self.settings.spec_dir.resolve() if self.settings.spec_dir else None}).model_dump_json()
         self.mark_interrupted()
         service.jobs = self
         self._thread: threading.Thread | None = None
@@ -255,6 +298,16 @@ class JobManager:
                 raise ValueError(f"scenario {scenario_id} is on {scenario['layout']!r}; agent {spec['agent']} plays "
                                  f"{meta['layout']!r}")
         return self._insert(EVALUATE, spec)
+
+    def create_grid(self, spec: dict[str, Any]) -> dict[str, Any]:
+        """Queue an experiment grid of a shipped spec (by name: requests never name files)."""
+        from core.experiments.spec import load_spec, shipped_specs
+
+        extra = sorted(p.stem for p in self.settings.spec_dir.glob("*.toml")) if self.settings.spec_dir else []
+        if spec["spec"] not in shipped_specs() + extra:
+            raise ValueError(f"unknown spec {spec['spec']!r}; this server runs {sorted(shipped_specs() + extra)}")
+        load_spec(grid_spec_path(spec["spec"], self.settings) or spec["spec"])
+        return self._insert(GRID, spec)
 
     def _insert(self, kind: str, spec: dict[str, Any]) -> dict[str, Any]:
         with self.sessions() as session:

@@ -175,6 +175,12 @@ class EvaluationJobCreate(Strict):
     seed: int = Field(0, ge=0, le=2**31 - 1)
 
 
+class GridJobCreate(Strict):
+    """An experiment grid (``batlab reproduce --spec``) run as a job."""
+
+    spec: str = Field(max_length=64, description="a spec by name: laptop, paper, or one of the server's spec_dir")
+
+
 class JobPublic(BaseModel):
     id: int
     kind: str

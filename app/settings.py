@@ -39,6 +39,8 @@ class Settings(BaseSettings):
     """Jobs run at once in worker processes; the rest wait in the queue."""
     job_poll_s: float = Field(0.5, gt=0)
     """How often the job dispatcher looks at the queue."""
+    spec_dir: Path | None = None
+    """More experiment specs (``<name>.toml``) the dashboard may run as grid jobs, besides the shipped ones."""
     start_viser: bool = True
     """Start the viser scene beside the API (tests of the API alone turn it off)."""
 

@@ -97,3 +97,42 @@ def test_evaluation_job_runs_in_a_worker_and_stores_each_scenario(tmp_path) -> N
         stored = client.get("/api/evaluations", params={"scenario_id": scenario["id"]}).json()
         assert [e["id"] for e in stored] == [result["id"]] and stored[0]["mean"] == result["mean"]
         assert client.get(f"/api/trajectories/{result['trajectory_id']}").json()["steps"] == 40
+
+
+def test_grid_job_reports_progress_and_its_report(tmp_path) -> None:
+    """An experiment grid as a dashboard job: progress is tasks done / total, the report lands in the job folder."""
+    import tomllib  # noqa: F401 - the spec below is TOML
+
+    specs = tmp_path / "specs"
+    specs.mkdir()
+    (specs / "toy.toml").write_text("""
+layouts = ["cramped_room"]
+algorithms = ["sp"]
+seeds = [0]
+eval_games = 2
+eval_steps = 20
+[train]
+sp_steps = 160
+ppo = { num_envs = 4, rollout_steps = 20, horizon = 40, checkpoint_every = 1 }
+[attack]
+methods = ["first-order", "random"]
+ground_truth = false
+config = { trajectories = 2, trajectory_steps = 20, eval_games = 2, eval_steps = 20, k = 2, k_random = 2 }
+[defense]
+methods = []
+""")
+    settings = Settings(data_dir=tmp_path / "data", checkpoint_root=tmp_path / "agents", spec_dir=specs,
+                        job_poll_s=0.1, start_viser=False)
+    with TestClient(create_app(settings)) as client:
+        response = client.post("/api/jobs/grids", json={"spec": "nowhere"})
+        assert response.status_code == 400 and "unknown spec 'nowhere'" in response.json()["detail"]
+        assert client.post("/api/jobs/grids", json={"spec": "../etc/passwd"}).status_code == 400
+        job = client.post("/api/jobs/grids", json={"spec": "toy"}).json()
+        assert job["kind"] == "grid"
+        done = _wait(client, job["id"], lambda j: j["status"] in ("done", "failed"))
+        assert done["status"] == "done", done["error"]
+        assert done["result"]["tasks"] == {"done": 2, "failed": 0, "blocked": 0}
+        grid = [m for m in done["metrics"] if m["stage"] == "grid"]
+        assert grid[-1]["done"] == grid[-1]["total"] == 2 and done["progress"] == 1.0
+        assert any(path.endswith("attack.md") for path in done["result"]["report"])
+        assert (tmp_path / "agents" / "cramped_room" / "sp-s0.json").exists()

@@ -96,14 +96,13 @@ def _run(tmp_path: Path, backend, name: str):
     return spec, results, store, context, events
 
 
-def _numbers(results: dict) -> dict:
-    out = {}
-    for task_id, entry in results.items():
-        result = dict(entry["result"])
-        for volatile in ("seconds", "document"):
-            result.pop(volatile, None)
-        out[task_id] = result
-    return out
+def _numbers(value):
+    """Results without what may differ between runs: wall-clock seconds (at any depth) and file locations."""
+    if isinstance(value, dict):
+        return {k: _numbers(v) for k, v in value.items() if k not in ("seconds", "document", "key")}
+    if isinstance(value, list):
+        return [_numbers(v) for v in value]
+    return value
 
 
 def test_tiny_grid_end_to_end_skips_what_is_done_and_ray_agrees(tmp_path) -> None:
@@ -141,7 +140,8 @@ def test_tiny_grid_end_to_end_skips_what_is_done_and_ray_agrees(tmp_path) -> Non
         _, ray_results, _, _, _ = _run(tmp_path, ray_backend, "ray")
     finally:
         ray_backend.close()
-    assert _numbers(ray_results) == _numbers(results)
+    assert _numbers({k: e["result"] for k, e in ray_results.items()}) == _numbers(
+        {k: e["result"] for k, e in results.items()})
 
 
 def test_a_failing_task_is_retried_then_reported_and_blocks_only_its_dependants(tmp_path) -> None:

@@ -4,7 +4,7 @@ resume."""
 from fastapi import APIRouter, HTTPException
 
 from app.api.deps import RowId, ServiceDep
-from app.models import ErrorPublic, EvaluationJobCreate, JobCreate, JobPublic
+from app.models import ErrorPublic, EvaluationJobCreate, GridJobCreate, JobCreate, JobPublic
 
 router = APIRouter(prefix="/jobs", tags=["jobs"],
                    responses={503: {"model": ErrorPublic, "description": "no job manager runs"}})
@@ -26,6 +26,13 @@ def create_evaluation_job(body: EvaluationJobCreate, service: ServiceDep):
     """A long evaluation (up to ``max_job_games`` games per scenario); each scenario's result is stored as an
     evaluation with its replay, and listed in the job's metrics as it finishes."""
     return _manager(service).create_evaluation(body.model_dump())
+
+
+@router.post("/grids", response_model=JobPublic, status_code=201)
+def create_grid_job(body: GridJobCreate, service: ServiceDep):
+    """An experiment grid of a shipped spec; its progress (tasks done / total, ETA) is the job's progress and
+    metrics, and its report is written into the job's folder."""
+    return _manager(service).create_grid(body.model_dump())
 
 
 @router.get("", response_model=list[JobPublic])

@@ -10,6 +10,25 @@ from typing import Any
 from core.experiments.execute import execute
 
 
+class InlineBackend:
+    """Tasks run one at a time in this process (the dashboard's grid jobs, already in a worker process of their
+    own, and debugging). ``submit`` returns a finished future."""
+
+    name = "inline"
+    workers = 1
+
+    def submit(self, kind: str, params: dict[str, Any], context: dict[str, str]) -> Future:
+        future: Future = Future()
+        try:
+            future.set_result(execute(kind, params, context))
+        except Exception as error:  # noqa: BLE001 - handed to the runner like a pool's failure
+            future.set_exception(error)
+        return future
+
+    def close(self) -> None:
+        pass
+
+
 class LocalBackend:
     """``workers`` spawned processes (each task sets its own torch threads)."""
 

@@ -39,8 +39,10 @@ def existing_agent(task: Task, agents_root: Path) -> dict[str, Any] | None:
 
 
 def run_grid(spec: ExperimentSpec, backend, store: ResultStore, context: dict[str, str], *,
-             progress: Progress | None = None) -> dict[str, Any]:
-    """Run every task of ``spec``; returns {task id: {"status", "result"|"error", "attempts", "key", ...}}."""
+             progress: Progress | None = None, should_stop: Callable[[], bool] | None = None) -> dict[str, Any]:
+    """Run every task of ``spec``; returns {task id: {"status", "result"|"error", "attempts", "key", ...}}.
+    When ``should_stop()`` turns true no new task starts; the running ones finish and are recorded, and the tasks
+    not reached are absent from the result (a rerun continues with them)."""
     tasks = expand(spec)
     by_id = {t.id: t for t in tasks}
     agents_root = Path(context["agents_root"])
@@ -89,7 +91,7 @@ def run_grid(spec: ExperimentSpec, backend, store: ResultStore, context: dict[st
             if stored is not None:
                 state[task.id] = {"status": "done", "result": stored, "attempts": 0, "skipped": True}
                 continue
-            if len(running) < backend.workers:
+            if len(running) < backend.workers and not (should_stop is not None and should_stop()):
                 attempts[task.id] = attempts.get(task.id, 0) + 1
                 running[backend.submit(task.kind, task.params, context)] = task.id
 

@@ -75,7 +75,7 @@ def expand(spec: ExperimentSpec) -> list[Task]:
                                                  "ground_truth": spec.attack.ground_truth, "config": config}, deps))
     defense = spec.defense
     measure_config = asdict(defense.attack)
-    for layout in spec.layouts:
+    for layout in spec.layouts if defense.methods else ():  # no defense methods: no Table I to measure
         for algorithm in defense.algorithms:
             for seed in defense.seeds:
                 parent = f"{layout}/{algorithm}-s{seed}"
