@@ -140,6 +140,18 @@ class AttackPublic(BaseModel):
     cached: bool
 
 
+class AttackCached(BaseModel):
+    agent: str
+    layout: str
+    budget: int
+    k: int
+    seed: int
+    trajectories: int
+    trajectory_steps: int
+    seconds: float
+    created: str
+
+
 class TrajectoryPublic(BaseModel):
     id: int
     agent: str

@@ -386,13 +386,13 @@ class _Gui:
             self.attack_button = gui.add_button("Compute attack heatmap")
             self.heat = gui.add_dropdown("Overlay", HEAT_KINDS, initial_value="off")
             self.apply = gui.add_button("Apply the attack's top state")
-            self.heatmap = gui.add_plotly(go.Figure(), aspect=2.6, visible=False)
+            self.heatmap = gui.add_plotly(go.Figure(), aspect=1.1, visible=False, config={"displayModeBar": False})
         with gui.add_folder("Compare"):
             limits = service.settings
             self.games = gui.add_number("Games", min(32, limits.max_games), min=1, max=limits.max_games, step=1)
             self.steps = gui.add_number("Steps", min(400, limits.max_steps), min=1, max=limits.max_steps, step=1)
             self.compare = gui.add_button("Compare yours with the attack")
-            self.bars = gui.add_plotly(go.Figure(), aspect=1.4, visible=False)
+            self.bars = gui.add_plotly(go.Figure(), aspect=1.4, visible=False, config={"displayModeBar": False})
         with gui.add_folder("Replay"):
             self.replay_choice = gui.add_dropdown("Game", ("yours", "attack", "clean"), initial_value="yours")
             self.time = gui.add_slider("Timestep", min=0, max=1, step=1, initial_value=0, disabled=True)
@@ -403,7 +403,7 @@ class _Gui:
             self.bat_steps = gui.add_number("Fine-tune steps", 1_000_000, min=1_000, max=20_000_000, step=1_000)
             self.bat = gui.add_button("Start BAT job for this agent")
             self.progress = gui.add_progress_bar(0.0, visible=False)
-            self.curve = gui.add_plotly(go.Figure(), aspect=1.6, visible=False)
+            self.curve = gui.add_plotly(go.Figure(), aspect=1.6, visible=False, config={"displayModeBar": False})
             self.job_text = gui.add_markdown("")
             self.before_after = gui.add_button("Before / after on this kitchen")
         with gui.add_folder("Gallery"):
@@ -458,6 +458,7 @@ class _Gui:
                 return
             scene.heat_kind = self.heat.value
             scene._colour_tiles()
+            self.refresh()
 
         @self.apply.on_click
         def _(event) -> None:
@@ -531,8 +532,9 @@ class _Gui:
         self.status.content = text
         self.heat.value = scene.heat_kind
         if scene.attack is not None:
-            figure = heatmap_figure(scene.layout, scene.attack)
-            figure.update_layout(width=None, height=300, title=None, margin={"l": 10, "r": 10, "t": 30, "b": 10})
+            kind = scene.heat_kind if scene.heat_kind != "off" else "onion"
+            figure = heatmap_figure(scene.layout, scene.attack, kinds=[kind])
+            figure.update_layout(width=None, height=280, title=None, margin={"l": 10, "r": 10, "t": 30, "b": 10})
             self.heatmap.figure = figure
             self.heatmap.visible = True
         else:

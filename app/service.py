@@ -379,6 +379,17 @@ class AppService:
 
     # ------------------------------------------------------------------ attacks
 
+    def cached_attacks(self, *, agent: str | None = None) -> list[dict[str, Any]]:
+        """The stored attack results (the cache): which agent, settings and when; no unit lists."""
+        with self.sessions() as session:
+            query = select(AttackRow).order_by(AttackRow.id)
+            if agent is not None:
+                query = query.where(AttackRow.agent == agent)
+            return [{"agent": r.agent, "layout": r.document["layout"], "budget": r.document["budget"],
+                     "k": r.document["k"], "seed": r.document["seed"], "trajectories": r.document["trajectories"],
+                     "trajectory_steps": r.document["trajectory_steps"], "seconds": r.document["seconds"],
+                     "created": r.created.isoformat() + "Z"} for r in session.scalars(query).all()]
+
     def attack(self, agent_id: str, *, budget: int | None = None, k: int = 10, seed: int = 0,
                trajectories: int = ATTACK_TRAJECTORIES, trajectory_steps: int | None = None) -> dict[str, Any]:
         """Every unit's first-order J, frequency and filter flag, and the k strongest states within the budget;

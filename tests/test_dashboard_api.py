@@ -170,6 +170,8 @@ def test_attack_scores_every_unit_and_is_cached(client) -> None:
         best["summed_j"])
     second = client.post("/api/attacks", json=body).json()
     assert second["cached"] is True and second["units"] == first["units"]
+    listed = client.get("/api/attacks", params={"agent": AGENT}).json()
+    assert [(a["budget"], a["k"], a["trajectory_steps"]) for a in listed] == [(2, 3, 40)]
     for bad, message in (({"budget": 4}, "budget must be between 1 and 3"),
                          ({"trajectory_steps": 61}, "trajectory_steps 1..60")):
         response = client.post("/api/attacks", json={**body, **bad})

@@ -82,6 +82,17 @@ def test_click_a_counter_in_the_browser_changes_the_scenario(server) -> None:
             if placed:
                 break
         assert len(placed) == 1 and placed[0]["kind"] == "onion"  # the GUI's default click mode
+        # The GUI's "Compute attack heatmap" button (a DOM click on viser's panel) runs the attack in the server,
+        # which then lists it among its cached attacks (GET never computes one).
+        assert _get(f"{base}/api/attacks") == []
+        clicked = browser.evaluate("""(() => { const b = [...document.querySelectorAll('button')]
+            .find(e => e.textContent.includes('Compute attack heatmap')); if (b) b.click(); return !!b; })()""")
+        assert clicked
+        deadline = time.monotonic() + 120
+        while not _get(f"{base}/api/attacks") and time.monotonic() < deadline:
+            time.sleep(1)
+        assert [a["agent"] for a in _get(f"{base}/api/attacks")] == ["coordination_ring/sp-s0"]
+        time.sleep(2)  # the overlay and the GUI heatmap reach the browser
         browser.navigate(base + "/", settle_s=8)
         assert browser.evaluate("document.getElementById('viser').src").startswith(viser_url)
         assert browser.evaluate("!!document.querySelector('#agent-chart .main-svg')")  # plotly drew the chart

@@ -11,6 +11,7 @@ import csv
 import json
 import math
 from pathlib import Path
+from collections.abc import Sequence
 from typing import Any
 
 from core.sim.layout import Layout
@@ -43,22 +44,24 @@ def _panel_grid(layout: Layout, units: list[dict[str, Any]], kind: str) -> tuple
     return values, hover, marks
 
 
-def heatmap_figure(layout: Layout, document: dict[str, Any]):
-    """A plotly figure: J per cell, one panel per unit kind (rows top to bottom as in the grid)."""
+def heatmap_figure(layout: Layout, document: dict[str, Any], *, kinds: Sequence[str] | None = None):
+    """A plotly figure: J per cell, one panel per unit kind (all three, or ``kinds``), rows top to bottom as in the
+    grid."""
     from plotly.subplots import make_subplots
     import plotly.graph_objects as go
 
+    panels = [p for p in PANELS if kinds is None or p[0] in kinds]
     units = document["units"]
     finite = [u["j"] for u in units if math.isfinite(u["j"])]
     bound = max((abs(v) for v in finite), default=1.0) or 1.0
-    figure = make_subplots(rows=1, cols=len(PANELS), subplot_titles=[title for _, title in PANELS],
+    figure = make_subplots(rows=1, cols=len(panels), subplot_titles=[title for _, title in panels],
                            horizontal_spacing=0.06)
-    for column, (kind, _) in enumerate(PANELS, start=1):
+    for column, (kind, _) in enumerate(panels, start=1):
         values, hover, marks = _panel_grid(layout, units, kind)
         figure.add_trace(
             go.Heatmap(z=values, text=marks, texttemplate="%{text}", customdata=hover,
                        hovertemplate="%{customdata}<extra></extra>", colorscale="RdBu_r", zmin=-bound, zmax=bound,
-                       showscale=column == len(PANELS), colorbar={"title": "J"}),
+                       showscale=column == len(panels), colorbar={"title": "J"}),
             row=1, col=column,
         )
         for y, row in enumerate(layout.terrain):
@@ -69,7 +72,7 @@ def heatmap_figure(layout: Layout, document: dict[str, Any]):
         figure.update_yaxes(autorange="reversed", scaleanchor=f"x{column}" if column > 1 else "x", row=1, col=column)
     figure.update_layout(
         title=f"first-order attack scores J, {document['agent']} ({document['layout']}); F = frequency-filtered",
-        height=360, width=360 * len(PANELS),
+        height=360, width=360 * len(panels),
     )
     return figure
 
