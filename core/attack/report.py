@@ -10,8 +10,8 @@ from __future__ import annotations
 import csv
 import json
 import math
-from pathlib import Path
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 from core.sim.layout import Layout
@@ -47,8 +47,8 @@ def _panel_grid(layout: Layout, units: list[dict[str, Any]], kind: str) -> tuple
 def heatmap_figure(layout: Layout, document: dict[str, Any], *, kinds: Sequence[str] | None = None):
     """A plotly figure: J per cell, one panel per unit kind (all three, or ``kinds``), rows top to bottom as in the
     grid."""
-    from plotly.subplots import make_subplots
     import plotly.graph_objects as go
+    from plotly.subplots import make_subplots
 
     panels = [p for p in PANELS if kinds is None or p[0] in kinds]
     units = document["units"]
@@ -109,7 +109,7 @@ def summary_lines(document: dict[str, Any]) -> list[str]:
             lines.append(f"  {method:<12} {len(entry['states'])} states (not evaluated)")
     if "ground_truth" in document:
         g = document["ground_truth"]
-        fmt = lambda v: "n/a" if v is None else f"{v:.3f}"  # noqa: E731
+        fmt = lambda v: "n/a" if v is None else f"{v:.3f}"
         lines.append(f"  Spearman(J, true drop): all units {fmt(g['spearman_all'])}, "
                      f"kept units {fmt(g['spearman_kept'])}"
                      + (f"; Spearman(J_exact, true drop) {fmt(g['spearman_exact_all'])}"
