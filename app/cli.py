@@ -706,9 +706,6 @@ def agents(as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] 
         typer.echo(f"{row['id']:<32} {row.get('steps', '?'):>10} steps  {score}")
 
 
-if __name__ == "__main__":  # pragma: no cover
-    app()
-
 
 @app.command()
 def serve(
@@ -731,3 +728,7 @@ def serve(
     except ValidationError as error:
         _fail(f"bad setting: {error.errors()[0]['loc'][0]}: {error.errors()[0]['msg']}")
     run_server(settings)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    app()

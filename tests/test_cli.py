@@ -13,6 +13,7 @@ COMMANDS = [
     [], ["layouts"], ["layouts", "list"], ["layouts", "show"], ["play"], ["bench"], ["bench", "sim"],
     ["bench", "train"], ["bench", "eval"], ["train"], ["train", "sp"], ["evaluate"], ["agents"], ["attack"],
     ["bench", "attack"], ["attack-report"], ["defend"], ["reproduce"], ["reproduce", "defense"], ["train", "fcp"],
+    ["serve"], ["bench", "serve"],
 ]
 
 
@@ -172,3 +173,16 @@ def test_defend_refuses_bad_input(tmp_path) -> None:
                         check=False)
         assert result.returncode == 2 and message in result.stderr, (args, result.stderr)
         assert not (tmp_path / "job").exists() and not (tmp_path / "out").exists()
+
+
+def test_reproduce_and_bench_serve_refuse_bad_input(tmp_path) -> None:
+    result = batlab("reproduce", "--spec", "nowhere", "--work-dir", str(tmp_path), check=False)
+    assert result.returncode == 2 and "no spec 'nowhere'" in result.stderr
+    bad = tmp_path / "bad.toml"
+    bad.write_text('layouts = ["atlantis"]\n')
+    result = batlab("reproduce", "--spec", str(bad), "--work-dir", str(tmp_path), check=False)
+    assert result.returncode == 2 and "unknown layout 'atlantis'" in result.stderr
+    result = batlab("bench", "serve", "--runs", "0", check=False)
+    assert result.returncode == 2 and "at least 1" in result.stderr
+    result = batlab("serve", "--port", "70000", check=False)
+    assert result.returncode == 2 and "api_port" in result.stderr
