@@ -1,8 +1,10 @@
-"""Background jobs: defense runs (BAT, Extra, Diversified Start, RADIAL) in worker processes, never in web threads.
+"""Background jobs in worker processes, never in web threads: defense runs (BAT, Extra, Diversified Start, RADIAL),
+long evaluations, and experiment grids.
 
 The web process inserts a job row (``queued``); a dispatcher thread starts at most ``max_concurrent_jobs`` worker
-processes (``spawn``), each running ``core.defense.jobs.run`` in the job's own folder and writing its progress,
-metrics and log into the job row. Cancelling sets ``cancelling``; the worker polls its row and stops at the next
+processes (``spawn``), each running its job (``core.defense.jobs.run`` in the job's own folder, evaluations through
+the application service, grids through ``core.experiments``) and writing its progress, metrics and log into the job
+row. Cancelling sets ``cancelling``; the worker polls its row and stops at the next
 update, leaving a resumable folder (``cancelled``). A service restart marks the jobs that were running as
 ``interrupted``; ``resume`` queues them again and ``run`` continues from their last checkpoint. A finished job's agent
 is ``job-<id>:<layout>/<name>`` everywhere agents are listed.
@@ -25,13 +27,12 @@ from app.db import JobRow, make_engine, make_sessionmaker, utcnow
 from app.service import get_row
 from app.settings import Settings
 
-ACTIVE = ("queued", "running", "cancelling")
 RESUMABLE = ("cancelled", "interrupted", "failed")
 METRIC_KEYS = ("update", "global_step", "charts/episode_score", "losses/value", "losses/entropy", "epoch",
                "train_loss", "val_loss", "scenario_id", "evaluation_id", "mean", "se", "done", "total", "failed",
                "blocked", "running", "eta_s", "elapsed_s")
 EVALUATE = "evaluate"  # the job kind of long evaluations
-GRID = "grid"  # an experiment grid (core.experiments) of a shipped spec; every other kind is a defense method
+GRID = "grid"  # an experiment grid (core.experiments); every other kind is a defense method
 
 
 def build_spec(data: dict[str, Any]):
@@ -278,7 +279,7 @@ class JobManager:
     def create(self, spec: dict[str, Any]) -> dict[str, Any]:
         agent = spec.get("agent")
         if not isinstance(agent, str):
-            raise ValueError("the job needs the id of the agent to defend")  # noqa: TRY004 - a 422, not a bug
+            raise ValueError("the job needs the id of the agent to defend")  # noqa: TRY004 - a 400 for the client
         self.service.require_network(agent)
         self.service.model(agent)  # NotFound for an unknown agent, before anything is stored
         build_spec(spec)  # every setting checked before the job is stored (the agent was checked above)
