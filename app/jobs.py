@@ -24,7 +24,7 @@ from typing import Any
 from sqlalchemy import select
 
 from app.db import JobRow, make_engine, make_sessionmaker, utcnow
-from app.service import get_row
+from app.service import AppService, get_row, job_dir
 from app.settings import Settings
 
 RESUMABLE = ("cancelled", "interrupted", "failed")
@@ -57,10 +57,6 @@ def build_spec(data: dict[str, Any]):
     return spec
 
 
-def job_dir(data_dir: Path, job_id: int) -> Path:
-    return data_dir / "jobs" / str(job_id)
-
-
 def _progress_fraction(event: dict[str, Any], spec) -> float:
     """Overall progress: for BAT the kick-start is the first 30%, the fine-tune the rest."""
     kick = 0.3 if spec.method == "bat" else 0.0
@@ -73,20 +69,11 @@ def _progress_fraction(event: dict[str, Any], spec) -> float:
     return -1.0
 
 
-def _defense_parent_root(spec_data: dict[str, Any], settings: Settings) -> tuple[dict[str, Any], Path]:
-    """A job-made parent lives in its own job's folder: (spec with the plain id, its checkpoint root)."""
-    parent = spec_data["agent"]
-    if parent.startswith("job-"):
-        parent_job, plain = parent[4:].split(":", 1)
-        return {**spec_data, "agent": plain}, job_dir(settings.data_dir, int(parent_job)) / "agents"
-    return spec_data, Path(settings.checkpoint_root)
-
-
 def _run_defense(job_id: int, spec_data: dict[str, Any], settings: Settings, progress, cancel) -> dict[str, Any]:
     from core.defense.jobs import run
 
-    spec_data, root = _defense_parent_root(spec_data, settings)
-    spec = build_spec(spec_data)
+    root, plain = AppService(settings).resolve_agent(spec_data["agent"])  # a job-made parent: its job's folder
+    spec = build_spec({**spec_data, "agent": plain})
     progress.fraction = lambda event: _progress_fraction(event, spec)
     folder = job_dir(settings.data_dir, job_id)
     new_id = run(spec, progress, cancel, job_dir=folder / "work", root=root, out_root=folder / "agents")
@@ -98,7 +85,6 @@ def _run_evaluation(job_id: int, spec: dict[str, Any], settings: Settings, progr
                     done: dict[Any, int]) -> dict[str, Any]:
     """A long evaluation: the agent on each scenario in turn (the clean start when none), each stored as an
     evaluation with its replay; a resumed job skips the scenarios it already evaluated."""
-    from app.service import AppService
     from core.defense.jobs import JobCancelled
 
     service = AppService(settings)

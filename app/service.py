@@ -62,6 +62,11 @@ def get_row(session, table, row_id: int, what: str):
     return row
 
 
+def job_dir(data_dir: Path, job_id: int) -> Path:
+    """A job's folder: its work (``work/``), the agent it made (``agents/``), its report."""
+    return data_dir / "jobs" / str(job_id)
+
+
 def encode_frames(states: Sequence[State]) -> bytes:
     """The states of one game, compressed: zlib of ``{field: nested lists}`` of the concatenated batch."""
     batch = State.cat(list(states))
@@ -114,9 +119,9 @@ class AppService:
     # ------------------------------------------------------------------ agents
 
     def job_agents_root(self, job_id: int) -> Path:
-        return self.settings.data_dir / "jobs" / str(job_id) / "agents"
+        return job_dir(self.settings.data_dir, job_id) / "agents"
 
-    def _resolve(self, agent_id: str) -> tuple[Path, str]:
+    def resolve_agent(self, agent_id: str) -> tuple[Path, str]:
         """(checkpoint root, plain id) of a shipped agent ``<layout>/<name>`` or a job's ``job-<n>:<layout>/<name>``.
         Agents are named by id only: nothing in a request becomes a filesystem path unchecked."""
         match = JOB_AGENT.match(agent_id)
@@ -206,7 +211,7 @@ class AppService:
         if layout is not None:
             return ScriptedPair(layout), {"layout": layout, "algorithm": "scripted", "seed": 0,
                                           "note": "the scripted chef pair (BFS planner), core.sim.scripted"}
-        root, plain = self._resolve(agent_id)
+        root, plain = self.resolve_agent(agent_id)
         weights, _ = agent_paths(plain, root=root)
         stamp = weights.stat().st_mtime
         with self.lock:
@@ -406,7 +411,7 @@ class AppService:
             raise ValueError(f"trajectories must be 1..50 and trajectory_steps 1..{self.settings.max_steps}")
         self.require_network(agent_id)
         model, meta = self.model(agent_id)
-        root, plain = self._resolve(agent_id)
+        root, plain = self.resolve_agent(agent_id)
         stamp = agent_paths(plain, root=root)[0].stat().st_mtime_ns
         key = f"{agent_id}|{stamp}|b{budget}|k{k}|s{seed}|n{trajectories}x{trajectory_steps}"
         with self.sessions() as session:
