@@ -1,30 +1,32 @@
 #!/usr/bin/env bash
 # Train the shipped agents one after another (2 cores: never two at once), skipping finished ones and resuming
-# interrupted ones. Usage: nohup scripts/train_queue.sh > runs/queue.log 2>&1 &
+# interrupted ones. SP agents first (they are the FCP partners and the transfer attack's sources), then FCP.
+# Usage: nohup scripts/train_queue.sh > runs/queue.log 2>&1 &   (WAIT_PID=N waits for that process to end first)
 # Each entry is "<layout> <algo> <seed> [partner seeds]"; FCP entries train against the SP agents of those seeds of
 # the same layout (default 0,1,2; coordination_ring uses 0,1,3 because seed 2 collapsed, see checkpoints/README.md).
 set -uo pipefail
 cd "$(dirname "$0")/.."
 command -v batlab > /dev/null || { echo "batlab is not on PATH: activate the virtual environment first" >&2; exit 2; }
+if [ -n "${WAIT_PID:-}" ]; then while kill -0 "$WAIT_PID" 2> /dev/null; do sleep 20; done; fi
 QUEUE=${QUEUE:-"
-coordination_ring fcp 0 0,1,3
 cross sp 1
 cross sp 2
-cross fcp 0
 double_rings sp 1
 double_rings sp 2
-double_rings fcp 0
 double_counters sp 0
 double_counters sp 1
 double_counters sp 2
-double_counters fcp 0
 matrix sp 0
 matrix sp 1
 matrix sp 2
-matrix fcp 0
 clear_divider sp 0
 clear_divider sp 1
 clear_divider sp 2
+coordination_ring fcp 0 0,1,3
+cross fcp 0
+double_rings fcp 0
+double_counters fcp 0
+matrix fcp 0
 clear_divider fcp 0
 "}
 # Per-layout recipe changes (see checkpoints/README.md): with the default entropy bonus 0.01, PPO on double_rings
@@ -36,11 +38,12 @@ layout_args() {
     *) echo "" ;;
   esac
 }
-# FCP: the first 4M-step run (coordination_ring) scored 0 in self-play with entropy still at 1.34; the learner sees half
-# of SP's samples per env step, so FCP gets twice the steps and an entropy bonus that falls to 0.
+# FCP: pure FCP on coordination_ring scored 0 in self-play at 4M and again at 8M steps (it complements trained
+# partners but never plays the whole task; checkpoints/README.md). The queue uses batlab's variant with a quarter of
+# the games in self-play (--self-play-share 0.25), 6M steps, entropy bonus falling to 0.
 algo_args() {
   case "$1" in
-    fcp) echo "--steps 8000000 --shaping-horizon 6000000 --ent-end 0" ;;
+    fcp) echo "--steps 6000000 --shaping-horizon 4500000 --ent-end 0 --self-play-share 0.25" ;;
     *) echo "" ;;
   esac
 }
