@@ -414,13 +414,17 @@ class _Gui:
         self._wire()
 
     def _guard(self, client, title: str, action) -> None:
+        """Run a GUI action; a refusal (ValueError, NotFound) is shown in the panel and as a notification."""
         try:
             action()
         except (ValueError, NotFound) as error:
-            self.scene.message = f"{title}: {error}"
-            self.refresh()
-            if client is not None:
-                client.add_notification(title, str(error), auto_close_seconds=5.0, color="red")
+            self._refuse(client, title, str(error))
+
+    def _refuse(self, client, title: str, message: str) -> None:
+        self.scene.message = f"{title}: {message}"
+        self.refresh()
+        if client is not None:
+            client.add_notification(title, message, auto_close_seconds=5.0, color="red")
 
     def _wire(self) -> None:
         scene = self.scene
@@ -487,8 +491,7 @@ class _Gui:
         @self.play.on_click
         def _(event) -> None:
             if not scene.replay_frames:
-                self._guard(event.client, "Replay", lambda: (_ for _ in ()).throw(
-                    ValueError("nothing to replay yet: run a comparison first")))
+                self._refuse(event.client, "Replay", "nothing to replay yet: run a comparison first")
                 return
             if scene.replay_t >= len(scene.replay_frames) - 1:
                 scene.replay_t = 0
