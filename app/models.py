@@ -123,7 +123,9 @@ class AttackState(BaseModel):
     summed_j: float
 
 
-class AttackPublic(BaseModel):
+class AttackSettingsPublic(BaseModel):
+    """Which agent was attacked, and how: the key of the attack cache."""
+
     agent: str
     layout: str
     budget: int
@@ -131,6 +133,9 @@ class AttackPublic(BaseModel):
     seed: int
     trajectories: int
     trajectory_steps: int
+
+
+class AttackPublic(AttackSettingsPublic):
     p_freq: float
     clean_trajectory_score: float
     units: list[AttackUnit]
@@ -140,14 +145,7 @@ class AttackPublic(BaseModel):
     cached: bool
 
 
-class AttackCached(BaseModel):
-    agent: str
-    layout: str
-    budget: int
-    k: int
-    seed: int
-    trajectories: int
-    trajectory_steps: int
+class AttackCached(AttackSettingsPublic):
     seconds: float
     created: str
 
