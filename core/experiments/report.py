@@ -63,7 +63,7 @@ def write_report(spec: ExperimentSpec, results: dict[str, dict[str, Any]], out_d
         path.write_text(markdown_report(documents, command=command))
         written.append(path)
         figure = attack_figure(results)
-        figure.write_html(out_dir / "attack.html", include_plotlyjs=True)
+        figure.write_html(out_dir / "attack.html", include_plotlyjs="directory")  # one plotly.min.js beside
         written.append(out_dir / "attack.html")
     measured: dict[str, dict[str, list]] = {}
     for task_id, entry in sorted(results.items()):
@@ -77,7 +77,7 @@ def write_report(spec: ExperimentSpec, results: dict[str, dict[str, Any]], out_d
         table = reproduce.pool(measured)
         path = out_dir / "defense.md"
         path.write_text(reproduce.markdown(table, layouts=spec.layouts, command=command))
-        reproduce.figure(table, layouts=spec.layouts).write_html(out_dir / "defense.html", include_plotlyjs=True)
+        reproduce.figure(table, layouts=spec.layouts).write_html(out_dir / "defense.html", include_plotlyjs="directory")
         written += [path, out_dir / "defense.html"]
     failed = {t: e for t, e in results.items() if e["status"] in ("failed", "blocked")}
     machine = machine_info()
