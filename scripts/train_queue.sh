@@ -3,14 +3,15 @@
 # interrupted ones. SP agents first (they are the FCP partners and the transfer attack's sources), then FCP.
 # Usage: nohup scripts/train_queue.sh > runs/queue.log 2>&1 &   (WAIT_PID=N waits for that process to end first)
 # Each entry is "<layout> <algo> <seed> [partner seeds]"; FCP entries train against the SP agents of those seeds of
-# the same layout (default 0,1,2; coordination_ring uses 0,1,3 because seed 2 collapsed, see checkpoints/README.md).
+# the same layout (default 0,1,2; coordination_ring uses 0,1,3 and cross 0,2,3 because a seed collapsed there, see
+# checkpoints/README.md).
 set -uo pipefail
 cd "$(dirname "$0")/.."
 command -v batlab > /dev/null || { echo "batlab is not on PATH: activate the virtual environment first" >&2; exit 2; }
 if [ -n "${WAIT_PID:-}" ]; then while kill -0 "$WAIT_PID" 2> /dev/null; do sleep 20; done; fi
 QUEUE=${QUEUE:-"
-cross sp 1
 cross sp 2
+cross sp 3
 double_rings sp 1
 double_rings sp 2
 double_counters sp 0
@@ -23,7 +24,7 @@ clear_divider sp 0
 clear_divider sp 1
 clear_divider sp 2
 coordination_ring fcp 0 0,1,3
-cross fcp 0
+cross fcp 0 0,2,3
 double_rings fcp 0
 double_counters fcp 0
 matrix fcp 0
