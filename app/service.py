@@ -68,15 +68,17 @@ def job_dir(data_dir: Path, job_id: int) -> Path:
 
 
 def encode_frames(states: Sequence[State]) -> bytes:
-    """The states of one game, compressed: zlib of ``{field: nested lists}`` of the concatenated batch."""
+    """The states of one game, compressed: zlib of ``{field: {dtype, nested lists}}`` of the concatenated batch."""
     batch = State.cat(list(states))
-    return zlib.compress(json.dumps({f.name: getattr(batch, f.name).tolist() for f in fields(State)}).encode(), 6)
+    data = {f.name: {"dtype": str(getattr(batch, f.name).dtype).removeprefix("torch."),
+                     "values": getattr(batch, f.name).tolist()} for f in fields(State)}
+    return zlib.compress(json.dumps(data).encode(), 6)
 
 
 def decode_frames(blob: bytes) -> State:
     data = json.loads(zlib.decompress(blob))
-    template = initial_state(load_layout("cramped_room"))  # only for the field dtypes
-    return State(**{f.name: torch.tensor(data[f.name], dtype=getattr(template, f.name).dtype) for f in fields(State)})
+    return State(**{name: torch.tensor(field["values"], dtype=getattr(torch, field["dtype"]))
+                    for name, field in data.items()})
 
 
 def layout_summary(name: str) -> dict[str, Any]:

@@ -101,8 +101,6 @@ def test_evaluation_job_runs_in_a_worker_and_stores_each_scenario(tmp_path) -> N
 
 def test_grid_job_reports_progress_and_its_report(tmp_path) -> None:
     """An experiment grid as a dashboard job: progress is tasks done / total, the report lands in the job folder."""
-    import tomllib  # noqa: F401 - the spec below is TOML
-
     specs = tmp_path / "specs"
     specs.mkdir()
     (specs / "toy.toml").write_text("""
