@@ -333,6 +333,8 @@ DeviceOpt = Annotated[str, typer.Option(help="torch device.")]
 Bf16Opt = Annotated[bool, typer.Option(help="bfloat16 autocast for the network.")]
 ThreadsOpt = Annotated[int, typer.Option(min=1, help="torch CPU threads.")]
 ResumeOpt = Annotated[bool, typer.Option(help="Continue the run in its run directory.")]
+GuardOpt = Annotated[bool, typer.Option(
+    help="Roll back to the last healthy weights if the training score collapses (batlab's; see core/training/ppo.py).")]
 RunDirOpt = Annotated[Path | None, typer.Option(help="Run directory (default runs/<layout>/<algo>-s<seed>).")]
 OutOpt = Annotated[Path | None, typer.Option(help="Checkpoint root to write to (default: checkpoints/).")]
 EvalGamesOpt = Annotated[int, typer.Option(min=1, help="Games of the final evaluation.")]
@@ -346,23 +348,25 @@ def train_sp(
     lr: LrOpt = 5e-4, ent_start: EntStartOpt = 0.01, ent_end: EntEndOpt = 0.01, shaping_horizon: ShapingOpt = 3_000_000,
     device: DeviceOpt = "cpu", bf16: Bf16Opt = False, threads: ThreadsOpt = 2, resume: ResumeOpt = False,
     run_dir: RunDirOpt = None, out: OutOpt = None, eval_games: EvalGamesOpt = 100, eval_steps: EvalStepsOpt = 800,
+    collapse_guard: GuardOpt = True,
 ):
     """Train a PPO self-play agent: checkpoints/<layout>/sp-s<seed> (+ its -init and -mid partner checkpoints)."""
     from core.agents.checkpoint import CHECKPOINT_ROOT
+    from core.training.ppo import TrainingCollapsed
     from core.training.selfplay import train_selfplay
 
     _layout(layout_name)
     config = _ppo_config(
         total_steps=steps, num_envs=num_envs, rollout_steps=rollout_steps, epochs=epochs, minibatches=minibatches,
         learning_rate=lr, ent_coef_start=ent_start, ent_coef_end=ent_end, shaping_horizon=shaping_horizon,
-        seed=seed, device=device, bf16=bf16, threads=threads,
+        seed=seed, device=device, bf16=bf16, threads=threads, collapse_guard=collapse_guard,
     )
     try:
         weights = train_selfplay(
             layout_name, config, resume=resume, run_dir=run_dir, out_dir=out or CHECKPOINT_ROOT, progress=_report,
             eval_games=eval_games, eval_steps=eval_steps,
         )
-    except ValueError as error:
+    except (ValueError, TrainingCollapsed) as error:
         _fail(str(error))
     typer.echo(f"wrote {weights}")
 
@@ -375,6 +379,7 @@ def train_fcp_command(
     lr: LrOpt = 5e-4, ent_start: EntStartOpt = 0.01, ent_end: EntEndOpt = 0.01, shaping_horizon: ShapingOpt = 3_000_000,
     device: DeviceOpt = "cpu", bf16: Bf16Opt = False, threads: ThreadsOpt = 2, resume: ResumeOpt = False,
     run_dir: RunDirOpt = None, out: OutOpt = None, eval_games: EvalGamesOpt = 100, eval_steps: EvalStepsOpt = 800,
+    collapse_guard: GuardOpt = True,
     partner_root: Annotated[Path | None, typer.Option(help="Where the partners live (default: checkpoints/).")] = None,
     self_play_share: Annotated[float, typer.Option(
         help="Share of games the learner plays on both chefs (0 = pure FCP; a batlab variant, see fcp.py).")] = 0.0,
@@ -382,6 +387,7 @@ def train_fcp_command(
     """Train an FCP agent against SP partners (each brings its init, mid and final checkpoints)."""
     from core.agents.checkpoint import CHECKPOINT_ROOT
     from core.training.fcp import train_fcp
+    from core.training.ppo import TrainingCollapsed
 
     _layout(layout_name)
     partner_list = [p.strip() for p in partners.split(",") if p.strip()]
@@ -390,7 +396,7 @@ def train_fcp_command(
     config = _ppo_config(
         total_steps=steps, num_envs=num_envs, rollout_steps=rollout_steps, epochs=epochs, minibatches=minibatches,
         learning_rate=lr, ent_coef_start=ent_start, ent_coef_end=ent_end, shaping_horizon=shaping_horizon,
-        seed=seed, device=device, bf16=bf16, threads=threads,
+        seed=seed, device=device, bf16=bf16, threads=threads, collapse_guard=collapse_guard,
     )
     try:
         weights = train_fcp(
@@ -398,7 +404,7 @@ def train_fcp_command(
             checkpoint_root=partner_root or out or CHECKPOINT_ROOT, progress=_report, eval_games=eval_games,
             eval_steps=eval_steps, self_play_share=self_play_share,
         )
-    except ValueError as error:
+    except (ValueError, TrainingCollapsed) as error:
         _fail(str(error))
     typer.echo(f"wrote {weights}")
 

@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Train the shipped agents one after another (2 cores: never two at once), skipping finished ones and resuming
-# interrupted ones. SP agents first (they are the FCP partners and the transfer attack's sources), then FCP.
+# interrupted ones. SP agents first (they are the FCP partners and the transfer attack's sources), one seed of every
+# layout before the second and third seeds (so attacks and defenses can run on every layout early), then FCP.
 # Usage: nohup scripts/train_queue.sh > runs/queue.log 2>&1 &   (WAIT_PID=N waits for that process to end first)
 # Each entry is "<layout> <algo> <seed> [partner seeds]"; FCP entries train against the SP agents of those seeds of
 # the same layout (default 0,1,2; coordination_ring uses 0,1,3 and cross 0,2,3 because a seed collapsed there, see
@@ -11,17 +12,17 @@ command -v batlab > /dev/null || { echo "batlab is not on PATH: activate the vir
 if [ -n "${WAIT_PID:-}" ]; then while kill -0 "$WAIT_PID" 2> /dev/null; do sleep 20; done; fi
 QUEUE=${QUEUE:-"
 cross sp 2
+double_counters sp 0
+matrix sp 0
+clear_divider sp 0
 cross sp 3
 double_rings sp 1
-double_rings sp 2
-double_counters sp 0
 double_counters sp 1
-double_counters sp 2
-matrix sp 0
 matrix sp 1
-matrix sp 2
-clear_divider sp 0
 clear_divider sp 1
+double_rings sp 2
+double_counters sp 2
+matrix sp 2
 clear_divider sp 2
 coordination_ring fcp 0 0,1,3
 cross fcp 0 0,2,3

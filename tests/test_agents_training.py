@@ -235,6 +235,82 @@ def test_resume_refuses_a_changed_configuration(tmp_path) -> None:
         changed.load_state()
 
 
+def _scripted_trainer(run_dir, scores, *, guard=True, max_rollbacks=3):
+    """A tiny run whose batches of finished episodes report ``scores`` (one per batch, every second update)."""
+    from core.training.ppo import PPOTrainer
+
+    class Scripted(PPOTrainer):
+        def collect(self):
+            rollout = super().collect()
+            if rollout.episode_scores:
+                rollout.episode_scores = [scores[self.update // 2]] * len(rollout.episode_scores)
+            return rollout
+
+    cramped = load_layout("cramped_room")
+    torch.manual_seed(0)
+    model = ActorCritic(NetworkConfig(cramped.height, cramped.width))
+    config = PPOConfig(total_steps=20 * 2 * len(scores), num_envs=2, horizon=20, rollout_steps=10, epochs=1,
+                       minibatches=2, checkpoint_every=1, collapse_guard=guard, collapse_max_rollbacks=max_rollbacks)
+    weights: dict[int, dict[str, torch.Tensor]] = {}
+
+    def keep(record):
+        weights[record["update"]] = {k: v.clone() for k, v in trainer.model.state_dict().items()}
+
+    trainer = Scripted(cramped, model, config, run_dir=run_dir, progress=keep)
+    return trainer, weights
+
+
+def _same_weights(a, b) -> bool:
+    return all(torch.equal(a[name], b[name]) for name in a)
+
+
+COLLAPSE = [50.0, 60.0, 60.0, 5.0, 5.0, 5.0, 40.0]  # healthy, then three batches below 0.2 x 60
+
+
+def test_collapse_guard_is_inert_on_a_healthy_run(tmp_path) -> None:
+    with_guard, _ = _scripted_trainer(tmp_path / "a", [50.0, 60.0, 30.0])
+    without, _ = _scripted_trainer(tmp_path / "b", [50.0, 60.0, 30.0], guard=False)
+    with_guard.train()
+    without.train()
+    assert _same_weights(with_guard.model.state_dict(), without.model.state_dict())
+    assert with_guard.history[-1]["guard/rollbacks"] == 0 and "guard/rollbacks" not in without.history[-1]
+
+
+def test_collapse_guard_rolls_back_to_the_last_validated_weights(tmp_path) -> None:
+    trainer, weights = _scripted_trainer(tmp_path / "run", COLLAPSE)
+    trainer.train()
+    rolled = [r for r in trainer.history if "guard/rolled_back_to_update" in r]
+    # Batch 2 (update 6) was healthy, so the weights of update 4 that played it are the last validated ones; the
+    # third collapsed batch in a row ends at update 12.
+    assert [(r["update"], r["guard/rolled_back_to_update"]) for r in rolled] == [(12, 4)]
+    assert _same_weights(weights[12], weights[4]) and not _same_weights(weights[11], weights[4])
+    assert trainer.history[-1]["guard/rollbacks"] == 1
+    # Without the guard the same run keeps the weights it collapsed with.
+    unguarded, kept = _scripted_trainer(tmp_path / "off", COLLAPSE, guard=False)
+    unguarded.train()
+    assert not _same_weights(kept[12], kept[4])
+
+
+def test_collapse_guard_stops_a_run_that_keeps_collapsing(tmp_path) -> None:
+    from core.training.ppo import TrainingCollapsed
+
+    trainer, _ = _scripted_trainer(tmp_path / "run", COLLAPSE, max_rollbacks=0)
+    with pytest.raises(TrainingCollapsed, match="collapsed .* after 0 rollbacks at update 12"):
+        trainer.train()
+
+
+def test_collapse_guard_state_survives_a_resume(tmp_path) -> None:
+    straight, _ = _scripted_trainer(tmp_path / "a", COLLAPSE)
+    straight.train()
+    interrupted, _ = _scripted_trainer(tmp_path / "b", COLLAPSE)
+    interrupted.train(should_stop=lambda: interrupted.update >= 9)
+    resumed, _ = _scripted_trainer(tmp_path / "b", COLLAPSE)
+    assert resumed.load_state() and resumed.guard["good_update"] == 4 and resumed.guard["low"] == 1
+    resumed.train()
+    assert _same_weights(straight.model.state_dict(), resumed.model.state_dict())
+    assert [r.get("guard/rolled_back_to_update") for r in resumed.history if r["update"] == 12] == [4]
+
+
 def _tiny_config(seed: int = 0) -> PPOConfig:
     return PPOConfig(total_steps=40, num_envs=2, horizon=20, rollout_steps=10, epochs=1, minibatches=2, seed=seed)
 

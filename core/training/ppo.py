@@ -7,6 +7,15 @@ chef's reward is the team's sparse reward plus its own shaped reward. Episodes e
 where nothing is bootstrapped; a rollout is ``rollout_steps`` steps of every game (a divisor of the horizon), cut
 episodes are bootstrapped with the value of the state after the cut, and the games carry over to the next rollout.
 The resumable training state holds the games too, so a resumed run continues exactly where it stopped.
+
+The collapse guard (batlab's, beyond the paper; ``collapse_guard``): two of our first nine self-play runs fell, within a
+few updates, from a healthy training score to 0 for good (entropy dropped to 0.1 in one update and the value loss to
+nearly 0: the policy stopped cooking). The guard watches the mean team score of each batch of finished episodes; once
+the best batch reached ``collapse_min_score``, ``collapse_patience`` batches in a row below ``collapse_fraction`` x
+best roll the model and optimizer back to the last weights whose next batch was healthy (the schedules and the random
+generators run on), and a run that collapses more than ``collapse_max_rollbacks`` times stops with an error instead of
+shipping a broken agent. It only copies tensors and draws nothing from the generators, so a run that never triggers
+it is bit-identical to one without it.
 """
 
 from __future__ import annotations
@@ -79,6 +88,16 @@ class PPOConfig:
     snapshot_every: int = 0
     """Also keep the policy weights every N updates, and at update 0, in run_dir/snapshots (0: never); FCP
     chooses its partners' init/mid/final checkpoints among them."""
+    collapse_guard: bool = True
+    """Roll back to the last healthy weights when the training score collapses (module docstring)."""
+    collapse_min_score: float = 40.0
+    """The guard arms once a batch of finished episodes averaged at least this team score (two soups)."""
+    collapse_fraction: float = 0.2
+    """A batch below this fraction of the best batch's mean score counts as collapsed."""
+    collapse_patience: int = 3
+    """Collapsed batches in a row that trigger a rollback."""
+    collapse_max_rollbacks: int = 3
+    """Rollbacks allowed in one run; one more collapse stops the run with TrainingCollapsed."""
 
     @property
     def steps_per_update(self) -> int:
@@ -102,6 +121,14 @@ class PPOConfig:
             raise ValueError(f"rollout_steps must divide the horizon {self.horizon}, got {self.rollout_steps}")
         if (self.num_envs * self.rollout_steps * 2) % self.minibatches:
             raise ValueError("num_envs * rollout_steps * 2 samples must split evenly into minibatches")
+        if not 0.0 < self.collapse_fraction < 1.0:
+            raise ValueError(f"collapse_fraction must be in (0, 1), got {self.collapse_fraction}")
+        if self.collapse_patience < 1 or self.collapse_max_rollbacks < 0:
+            raise ValueError("collapse_patience must be at least 1 and collapse_max_rollbacks at least 0")
+
+
+class TrainingCollapsed(RuntimeError):
+    """The training score collapsed again after the collapse guard's last allowed rollback."""
 
 
 def compute_gae(
@@ -156,6 +183,40 @@ StartStateFn = Callable[[int, torch.Generator], State]
 # old_logprobs, advantages (normalised), returns and the run's progress fraction; stats may be extended for logging.
 # RADIAL-PPO mixes its adversarial loss in through it.
 LossHook = Callable[[ActorCritic, dict[str, Any], torch.Tensor, dict[str, float]], torch.Tensor]
+# A copy of the model's and the optimizer's tensors: {"model": {name: tensor}, "optim": {param index: {name: tensor}}}.
+Snapshot = dict[str, dict]
+
+
+def _clone(snapshot: Snapshot) -> Snapshot:
+    return {
+        "model": {k: v.detach().clone() for k, v in snapshot["model"].items()},
+        "optim": {i: {k: torch.as_tensor(v).detach().clone() for k, v in s.items()} for i, s in snapshot["optim"].items()},
+    }
+
+
+def _copy_snapshot(model: nn.Module, optimizer: torch.optim.Optimizer) -> Snapshot:
+    return _clone({"model": model.state_dict(), "optim": optimizer.state_dict()["state"]})
+
+
+def _pack(prefix: str, snapshot: Snapshot) -> dict[str, torch.Tensor]:
+    """Flatten a snapshot into safetensors entries ``<prefix>model.<name>`` and ``<prefix>optim.<index>.<name>``."""
+    tensors = {f"{prefix}model.{k}": v.detach().cpu().contiguous() for k, v in snapshot["model"].items()}
+    for index, param_state in snapshot["optim"].items():
+        for key, value in param_state.items():
+            tensors[f"{prefix}optim.{index}.{key}"] = torch.as_tensor(value).detach().cpu().contiguous()
+    return tensors
+
+
+def _unpack(prefix: str, tensors: dict[str, torch.Tensor], device: torch.device) -> Snapshot | None:
+    model = {k[len(prefix) + 6:]: v for k, v in tensors.items() if k.startswith(prefix + "model.")}
+    if not model:
+        return None
+    optim: dict[int, dict[str, torch.Tensor]] = {}
+    for key, value in tensors.items():
+        if key.startswith(prefix + "optim."):
+            index, name = key[len(prefix) + 6:].split(".", 1)
+            optim.setdefault(int(index), {})[name] = value.to(device)
+    return {"model": model, "optim": optim}
 
 
 @dataclass
@@ -218,6 +279,12 @@ class PPOTrainer:
         self.learner_mask: torch.Tensor | None = None
         self.team_score: torch.Tensor | None = None
         self.last_scores = (float("nan"), float("nan"))  # mean and max team score of the last finished episodes
+        # The collapse guard's state: best batch score, collapsed batches in a row, rollbacks so far, and the
+        # update of the weights it would roll back to; "good" is those weights, "candidate" the weights that the
+        # next healthy batch of episodes validates.
+        self.guard: dict[str, float] = {"best": 0.0, "low": 0, "rollbacks": 0, "good_update": -1, "candidate_update": -1}
+        self.guard_good: Snapshot | None = None
+        self.guard_candidate: Snapshot | None = None
 
     # ------------------------------------------------------------------ rollout
 
@@ -362,9 +429,12 @@ class PPOTrainer:
                 stats = self.learn(rollout)
                 elapsed = time.perf_counter() - start
                 self.wall_clock_s += elapsed
+                rolled_back = None
                 if rollout.episode_scores:
                     scores = torch.tensor(rollout.episode_scores)
                     self.last_scores = (float(scores.mean()), float(scores.max()))
+                    if cfg.collapse_guard:
+                        rolled_back = self._watch_for_collapse(self.last_scores[0])
                 record = {
                     "update": self.update,
                     "global_step": self.global_step,
@@ -376,6 +446,10 @@ class PPOTrainer:
                     "total_steps": cfg.num_updates * cfg.steps_per_update,
                     **stats,
                 }
+                if cfg.collapse_guard:
+                    record["guard/rollbacks"] = self.guard["rollbacks"]
+                if rolled_back is not None:
+                    record["guard/rolled_back_to_update"] = rolled_back
                 self.history.append(record)
                 if log_file is not None:
                     log_file.write(json.dumps(record) + "\n")
@@ -390,6 +464,36 @@ class PPOTrainer:
             if log_file is not None:
                 log_file.close()
         return self.history
+
+    def _watch_for_collapse(self, batch_score: float) -> int | None:
+        """The collapse guard, after each batch of finished episodes; the update rolled back to, or None."""
+        cfg, guard = self.config, self.guard
+        guard["best"] = max(guard["best"], batch_score)
+        if guard["best"] >= cfg.collapse_min_score and batch_score < cfg.collapse_fraction * guard["best"]:
+            guard["low"] += 1
+            self.guard_candidate = None  # the weights that played this batch are no longer trusted
+            if guard["low"] < cfg.collapse_patience or self.guard_good is None:
+                return None
+            if guard["rollbacks"] >= cfg.collapse_max_rollbacks:
+                raise TrainingCollapsed(
+                    f"the training score collapsed (batch mean {batch_score:.1f}, best {guard['best']:.1f}) after "
+                    f"{guard['rollbacks']} rollbacks at update {self.update}; the run is kept in {self.run_dir}"
+                )
+            restored = _clone(self.guard_good)  # the optimizer steps its state in place: keep the snapshot intact
+            self.model.load_state_dict(restored["model"])
+            self.optimizer.load_state_dict(
+                {"state": restored["optim"], "param_groups": self.optimizer.state_dict()["param_groups"]}
+            )
+            guard["rollbacks"] += 1
+            guard["low"] = 0
+            self.games = None  # start fresh episodes with the restored weights
+            return int(guard["good_update"])
+        guard["low"] = 0
+        if self.guard_candidate is not None:
+            self.guard_good, guard["good_update"] = self.guard_candidate, guard["candidate_update"]
+        self.guard_candidate = _copy_snapshot(self.model, self.optimizer)
+        guard["candidate_update"] = self.update
+        return None
 
     def save_snapshot(self) -> Path:
         """Keep the current policy as run_dir/snapshots/update-NNNNNN.safetensors, with the training score then."""
@@ -408,11 +512,11 @@ class PPOTrainer:
         from safetensors.torch import save_file
 
         assert self.run_dir is not None
-        tensors = {f"model.{k}": v.detach().cpu().contiguous() for k, v in self.model.state_dict().items()}
         optim = self.optimizer.state_dict()
-        for index, param_state in optim["state"].items():
-            for key, value in param_state.items():
-                tensors[f"optim.{index}.{key}"] = torch.as_tensor(value).detach().cpu().contiguous()
+        tensors = _pack("", {"model": self.model.state_dict(), "optim": optim["state"]})
+        for prefix, snapshot in (("guard.good.", self.guard_good), ("guard.candidate.", self.guard_candidate)):
+            if snapshot is not None:
+                tensors.update(_pack(prefix, snapshot))
         tensors["rng"] = self.generator.get_state()
         if self.sampler is not self.generator:
             tensors["rng_device"] = self.sampler.get_state()
@@ -426,7 +530,7 @@ class PPOTrainer:
         save_file(tensors, str(tmp))
         meta = {
             "update": self.update, "global_step": self.global_step, "wall_clock_s": self.wall_clock_s,
-            "last_scores": list(self.last_scores),
+            "last_scores": list(self.last_scores), "guard": self.guard,
             "param_groups": optim["param_groups"], "config": asdict(self.config),
         }
         (self.run_dir / "train_state.json").write_text(json.dumps(meta, indent=2))
@@ -447,13 +551,12 @@ class PPOTrainer:
             changed = sorted(k for k in saved if saved[k] != current.get(k))
             raise ValueError(f"cannot resume {self.run_dir}: the configuration changed ({', '.join(changed)})")
         tensors = load_file(str(self.run_dir / "train_state.safetensors"))
-        self.model.load_state_dict({k[len("model."):]: v for k, v in tensors.items() if k.startswith("model.")})
-        state: dict[int, dict[str, torch.Tensor]] = {}
-        for key, value in tensors.items():
-            if key.startswith("optim."):
-                _, index, name = key.split(".", 2)
-                state.setdefault(int(index), {})[name] = value.to(self.device)
-        self.optimizer.load_state_dict({"state": state, "param_groups": meta["param_groups"]})
+        main = _unpack("", tensors, self.device)
+        self.model.load_state_dict(main["model"])
+        self.optimizer.load_state_dict({"state": main["optim"], "param_groups": meta["param_groups"]})
+        self.guard_good = _unpack("guard.good.", tensors, self.device)
+        self.guard_candidate = _unpack("guard.candidate.", tensors, self.device)
+        self.guard.update(meta.get("guard", {}))
         self.generator.set_state(tensors["rng"])
         if self.sampler is not self.generator and "rng_device" in tensors:
             self.sampler.set_state(tensors["rng_device"])

@@ -74,6 +74,7 @@ def evaluate_and_save(
         **extra,
         "training_args": asdict(config),
         "wall_clock_s": round(trainer.wall_clock_s, 1),
+        "collapse_rollbacks": trainer.guard["rollbacks"] if config.collapse_guard else None,
         "hardware": hardware(),
         "evaluation": {
             "protocol": f"{eval_games} games x {eval_steps} steps, self-play, sampled actions, seed {config.seed}",
