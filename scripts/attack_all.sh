@@ -2,7 +2,8 @@
 # Attack every shipped SP and FCP agent with the paper's methods (Random, Random_F, Transfer, ours) plus the ground
 # truth, then tabulate (the paper's Figure 4). Usage: scripts/attack_all.sh [agent ids...]  (default: all shipped)
 # Documents go to docs/results/attacks/<layout>__<name>/ (attack.json, units.csv, heatmap.html); the table to
-# docs/results/attack.md. An agent whose document exists is skipped (delete the folder to redo it).
+# docs/results/attack.md. An agent whose document exists is skipped (delete the folder to redo it). ATTACK_ARGS adds
+# options to every `batlab attack` (e.g. ATTACK_ARGS="--threads 1" while a trainer runs).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 agents=("$@")
@@ -19,7 +20,7 @@ for agent in "${agents[@]}"; do
   if [ ! -f "$out/attack.json" ]; then
     echo "$(date -u +%FT%TZ) attacking $agent"
     batlab attack --agent "$agent" --out "$out" --method first-order --method random --method random-f \
-      --method transfer --ground-truth
+      --method transfer --ground-truth ${ATTACK_ARGS:-}
   fi
   docs+=("$out/attack.json")
 done
