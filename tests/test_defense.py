@@ -156,6 +156,15 @@ def test_baseline_jobs_write_agents(tmp_path, method: str) -> None:
         assert any("losses/radial_adv" in e for e in events if e["stage"] == "finetune")
 
 
+def test_radial_trains_with_the_entropy_schedule_of_the_agent_it_is_compared_with(tmp_path) -> None:
+    spec = _tiny_spec("radial", agent="double_rings/sp-s0")
+    run(spec, job_dir=tmp_path / "job", out_root=tmp_path / "agents")
+    used = json.loads((tmp_path / "job" / "finetune" / "train_state.json").read_text())["config"]
+    parent = json.loads((CHECKPOINT_ROOT / "double_rings" / "sp-s0.json").read_text())["training_args"]
+    assert (used["ent_coef_start"], used["ent_coef_end"]) == (parent["ent_coef_start"], parent["ent_coef_end"]) == (
+        0.1, 0.01)
+
+
 def test_defense_refuses_bad_input(tmp_path) -> None:
     for spec, message in [
         (_tiny_spec("magic"), "unknown defense method"),

@@ -218,7 +218,11 @@ def run(
         model = teacher
 
     if spec.method == "radial":
-        defaults = {"shaping_horizon": max(1, spec.steps * 3 // 4)}
+        # From scratch with the entropy schedule of the SP agent it is compared with (the larger layouts need
+        # 0.1 -> 0.01 to learn at all; checkpoints/README.md), shaping over the first three quarters as for SP.
+        parent_args = meta.get("training_args", {})
+        defaults = {"shaping_horizon": max(1, spec.steps * 3 // 4),
+                    **{k: parent_args[k] for k in ("ent_coef_start", "ent_coef_end") if k in parent_args}}
     else:
         defaults = {"shaping_start": 0.0}
     config = PPOConfig(**{**defaults, "total_steps": spec.steps, "seed": spec.seed, "device": device, **spec.ppo})
