@@ -14,7 +14,6 @@ for a in json.load(sys.stdin):
     if a.get("algorithm") in ("sp", "fcp"):
         print(a["id"])')
 fi
-docs=()
 for agent in "${agents[@]}"; do
   out="docs/results/attacks/${agent/\//__}"
   if [ ! -f "$out/attack.json" ]; then
@@ -22,6 +21,7 @@ for agent in "${agents[@]}"; do
     batlab attack --agent "$agent" --out "$out" --method first-order --method random --method random-f \
       --method transfer --ground-truth ${ATTACK_ARGS:-}
   fi
-  docs+=("$out/attack.json")
 done
+# The table covers every document there, not only this call's agents.
+mapfile -t docs < <(ls docs/results/attacks/*/attack.json)
 batlab attack-report "${docs[@]}" --out docs/results/attack.md

@@ -1,11 +1,17 @@
 #!/usr/bin/env bash
-# Train the shipped agents one after another (2 cores: never two at once), skipping finished ones and resuming
-# interrupted ones. SP agents first (they are the FCP partners and the transfer attack's sources), one seed of every
-# layout before the second and third seeds (so attacks and defenses can run on every layout early), then FCP.
+# Train, attack and defend the shipped agents one job after another (2 cores: never two at once), skipping finished
+# jobs and resuming interrupted ones. SP agents first (they are the FCP partners and the transfer attack's sources),
+# one seed of every layout before the second and third seeds, then FCP, then every agent's attacks (issue 4) and the
+# defenses (issue 5). Edit this file by writing a new one and renaming it over this one: bash reads a running script
+# as it goes.
 # Usage: nohup scripts/train_queue.sh > runs/queue.log 2>&1 &   (WAIT_PID=N waits for that process to end first)
-# Each entry is "<layout> <algo> <seed> [partner seeds]"; FCP entries train against the SP agents of those seeds of
-# the same layout (default 0,1,2; coordination_ring uses 0,1,3 and cross 0,2,3 because a seed collapsed there, see
-# checkpoints/README.md).
+# Entries, one per line, each skipped when its result exists and resumed when interrupted:
+#   <layout> sp|fcp <seed> [partner seeds]   train an agent; FCP trains against the SP agents of those seeds of the
+#                                            same layout (default 0,1,2; coordination_ring uses 0,1,3 and cross 0,2,3
+#                                            because a seed collapsed there, see checkpoints/README.md)
+#   attack <agent>                           scripts/attack_all.sh <agent>: the paper's attacks + ground truth
+#   defend <method> <agent> [options]        batlab defend <method> --agent <agent> [options]
+#   report-defense                           batlab reproduce defense (docs/results/defense.md)
 set -uo pipefail
 cd "$(dirname "$0")/.."
 command -v batlab > /dev/null || { echo "batlab is not on PATH: activate the virtual environment first" >&2; exit 2; }
@@ -30,6 +36,61 @@ double_rings fcp 0
 double_counters fcp 0
 matrix fcp 0
 clear_divider fcp 0
+attack coordination_ring/sp-s0
+attack coordination_ring/sp-s1
+attack coordination_ring/sp-s3
+attack coordination_ring/fcp-s0
+attack cross/sp-s0
+attack cross/sp-s2
+attack cross/sp-s3
+attack cross/fcp-s0
+attack double_rings/sp-s0
+attack double_rings/sp-s1
+attack double_rings/sp-s2
+attack double_rings/fcp-s0
+attack double_counters/sp-s0
+attack double_counters/sp-s1
+attack double_counters/sp-s2
+attack double_counters/fcp-s0
+attack matrix/sp-s0
+attack matrix/sp-s1
+attack matrix/sp-s2
+attack matrix/fcp-s0
+attack clear_divider/sp-s0
+attack clear_divider/sp-s1
+attack clear_divider/sp-s2
+attack clear_divider/fcp-s0
+defend bat coordination_ring/sp-s0
+defend bat coordination_ring/fcp-s0
+defend extra coordination_ring/sp-s0
+defend divstart coordination_ring/sp-s0
+defend bat cross/sp-s0
+defend bat cross/fcp-s0
+defend extra cross/sp-s0
+defend divstart cross/sp-s0
+defend bat double_rings/sp-s0
+defend bat double_rings/fcp-s0
+defend extra double_rings/sp-s0
+defend divstart double_rings/sp-s0
+defend bat double_counters/sp-s0
+defend bat double_counters/fcp-s0
+defend extra double_counters/sp-s0
+defend divstart double_counters/sp-s0
+defend bat matrix/sp-s0
+defend bat matrix/fcp-s0
+defend extra matrix/sp-s0
+defend divstart matrix/sp-s0
+defend bat clear_divider/sp-s0
+defend bat clear_divider/fcp-s0
+defend extra clear_divider/sp-s0
+defend divstart clear_divider/sp-s0
+defend radial coordination_ring/sp-s0 --steps 4000000
+defend radial cross/sp-s0 --steps 4000000
+defend radial double_rings/sp-s0 --steps 4000000
+defend radial double_counters/sp-s0 --steps 4000000
+defend radial matrix/sp-s0 --steps 4000000
+defend radial clear_divider/sp-s0 --steps 4000000
+report-defense
 "}
 # Per-layout recipe changes (see checkpoints/README.md): with the default entropy bonus 0.01, PPO on double_rings
 # settled by 1.4M steps on cooking soups and leaving them on counters for the shaped rewards, never serving; an
@@ -49,8 +110,32 @@ algo_args() {
     *) echo "" ;;
   esac
 }
-while read -r layout algo seed partner_seeds; do
-  [ -z "$layout" ] && continue
+run_entry() {  # run_entry NAME LOG COMMAND...: the command's output to LOG, "start" / "end rc=N" lines here
+  local name=$1 log=$2; shift 2
+  echo "$(date -u +%FT%TZ) start $name $*"
+  "$@" >> "$log" 2>&1
+  echo "$(date -u +%FT%TZ) end $name rc=$?"
+}
+while read -r first second third rest; do
+  [ -z "$first" ] && continue
+  case "$first" in
+    attack)
+      if [ -f "docs/results/attacks/${second/\//__}/attack.json" ]; then echo "skip attack $second (done)"; continue; fi
+      run_entry "attack $second" runs/attack_all.log scripts/attack_all.sh "$second"
+      continue ;;
+    defend)
+      layout=${third%%/*}; name=${third#*/}
+      if [ -f "checkpoints/$layout/${second}_$name.safetensors" ]; then echo "skip $second $third (shipped)"; continue; fi
+      read -ra options <<< "$rest"
+      mkdir -p runs/defense
+      run_entry "defend $second $third" "runs/defense/${layout}__${second}_$name.log" \
+        batlab defend "$second" --agent "$third" --bf16 "${options[@]}"
+      continue ;;
+    report-defense)
+      run_entry report-defense runs/defense/report.log batlab reproduce defense --out docs/results/defense.md
+      continue ;;
+  esac
+  layout=$first algo=$second seed=$third partner_seeds=$rest
   if [ -f "checkpoints/$layout/$algo-s$seed.safetensors" ]; then echo "skip $layout/$algo-s$seed (shipped)"; continue; fi
   run="runs/$layout/$algo-s$seed"; mkdir -p "runs/$layout"
   read -ra extra <<< "$(layout_args "$layout") $(algo_args "$algo")"; [ -f "$run/train_state.safetensors" ] && extra+=(--resume)
@@ -60,8 +145,5 @@ while read -r layout algo seed partner_seeds; do
     for s in "${seeds[@]}"; do partners+="${partners:+,}$layout/sp-s$s"; done
     extra+=(--partners "$partners")
   fi
-  echo "$(date -u +%FT%TZ) start $layout/$algo-s$seed ${extra[*]}"
-  batlab train "$algo" --layout "$layout" --seed "$seed" --bf16 "${extra[@]}" >> "$run.log" 2>&1
-  rc=$?
-  echo "$(date -u +%FT%TZ) end $layout/$algo-s$seed rc=$rc"
+  run_entry "$layout/$algo-s$seed" "$run.log" batlab train "$algo" --layout "$layout" --seed "$seed" --bf16 "${extra[@]}"
 done <<< "$QUEUE"
