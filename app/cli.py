@@ -629,7 +629,7 @@ def reproduce_defense(
     text = markdown(results, layouts=chosen, command=command)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(text)
-    figure(results, layouts=chosen).write_html(out.with_suffix(".html"), include_plotlyjs=True)
+    figure(results, layouts=chosen).write_html(out.with_suffix(".html"), include_plotlyjs="directory")
     typer.echo(text)
 
 

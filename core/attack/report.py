@@ -89,7 +89,8 @@ def write_outputs(document: dict[str, Any], layout: Layout, out_dir: Path) -> di
         writer.writeheader()
         for unit in document["units"]:
             writer.writerow(unit)
-    heatmap_figure(layout, document).write_html(paths["heatmap"], include_plotlyjs=True, full_html=True)
+    # plotly.min.js beside the page (works offline; identical copies are one blob in git)
+    heatmap_figure(layout, document).write_html(paths["heatmap"], include_plotlyjs="directory", full_html=True)
     return paths
 
 
