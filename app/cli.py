@@ -534,7 +534,14 @@ def attack_report(
         loaded = load_documents(documents)
     except ValueError as error:
         _fail(str(error))
-    text = markdown_report(loaded, command="batlab attack-report " + " ".join(str(d) for d in documents))
+    # Name the documents by their glob when they are every <folder>/*/<name> of one folder (scripts/attack_all.sh).
+    parents = {(d.parent.parent, d.name) for d in documents}
+    named = " ".join(str(d) for d in documents)
+    if len(parents) == 1:
+        root, name = parents.pop()
+        if sorted(root.glob(f"*/{name}")) == sorted(documents):
+            named = str(root / "*" / name)
+    text = markdown_report(loaded, command=f"batlab attack-report {named} --out {out}")
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(text)
     typer.echo(text)

@@ -158,6 +158,8 @@ def test_attack_writes_its_outputs_and_evaluate_reads_them(tmp_path) -> None:
     batlab("attack-report", str(out / "attack.json"), "--out", str(report))
     row = next(line for line in report.read_text().splitlines() if line.startswith("| coordination_ring/sp-s0"))
     assert row.count("+-") == 7  # no attack and the six methods
+    # The regenerate line names the documents by their glob when they are all of one folder's */attack.json.
+    assert f"`batlab attack-report {out.parent}/*/attack.json --out {report}`" in report.read_text()
     result = batlab("attack-report", str(report), check=False)
     assert result.returncode == 2 and "not a readable attack document" in result.stderr
 
