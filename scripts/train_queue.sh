@@ -114,7 +114,8 @@ run_entry() {  # run_entry NAME LOG COMMAND...: the command's output to LOG, "st
   local name=$1 log=$2; shift 2
   echo "$(date -u +%FT%TZ) start $name $*"
   "$@" >> "$log" 2>&1
-  echo "$(date -u +%FT%TZ) end $name rc=$?"
+  local rc=$?  # before any other expansion: $(date) would reset it
+  echo "$(date -u +%FT%TZ) end $name rc=$rc"
 }
 while read -r first second third rest; do
   [ -z "$first" ] && continue
