@@ -226,6 +226,18 @@ def test_training_is_reproducible_and_resumes_exactly(tmp_path) -> None:
     assert {"charts/episode_score", "losses/value", "losses/entropy", "perf/steps_per_s"} <= set(json.loads(lines[0]))
 
 
+def test_resume_drops_log_records_written_after_the_saved_state(tmp_path) -> None:
+    interrupted = _tiny_trainer(tmp_path / "run", 80)
+    interrupted.config.checkpoint_every = 2  # killed at update 3: the saved state is update 2's
+    interrupted.train(should_stop=lambda: interrupted.update >= 3)
+    log = tmp_path / "run" / "metrics.jsonl"
+    assert [json.loads(line)["update"] for line in log.read_text().splitlines()] == [1, 2, 3]
+    resumed = _tiny_trainer(tmp_path / "run", 80)
+    assert resumed.load_state() and resumed.update == 2
+    resumed.train()
+    assert [json.loads(line)["update"] for line in log.read_text().splitlines()] == [1, 2, 3, 4]
+
+
 def test_resume_refuses_a_changed_configuration(tmp_path) -> None:
     first = _tiny_trainer(tmp_path / "run", 40)
     first.train()

@@ -537,6 +537,19 @@ class PPOTrainer:
         tmp.replace(path)
         return path
 
+    def _truncate_log(self) -> None:
+        """Drop the metrics records written after the saved state (an interrupted run logs up to checkpoint_every - 1
+        updates past its last state), so the resumed log holds each update once."""
+        log = self.run_dir / "metrics.jsonl"
+        if not log.is_file():
+            return
+        lines = log.read_text().splitlines(keepends=True)
+        kept = [line for line in lines if line.strip() and json.loads(line)["update"] <= self.update]
+        if len(kept) != len(lines):
+            tmp = log.with_suffix(".tmp")
+            tmp.write_text("".join(kept))
+            tmp.replace(log)
+
     def load_state(self) -> bool:
         """Resume from ``run_dir`` if it holds a training state; True when something was loaded."""
         from safetensors.torch import load_file
@@ -561,6 +574,7 @@ class PPOTrainer:
         if self.sampler is not self.generator and "rng_device" in tensors:
             self.sampler.set_state(tensors["rng_device"])
         self.update, self.global_step = meta["update"], meta["global_step"]
+        self._truncate_log()
         self.wall_clock_s = meta["wall_clock_s"]
         self.last_scores = tuple(meta.get("last_scores", self.last_scores))
         if "games.pos" in tensors:
