@@ -95,8 +95,8 @@ report-defense
 # Per-layout recipe changes (see checkpoints/README.md): with the default entropy bonus 0.01, PPO on double_rings
 # settled by 1.4M steps on cooking soups and leaving them on counters for the shaped rewards, never serving; an
 # entropy bonus annealed from 0.1 to 0.01 learned to serve. The larger reconstructed layouts get the same schedule.
-# double_counters gets 6M steps: its random policy earns a shaped reward in 5% of games (double_rings 16%,
-# coordination_ring 77%), seed 0 first scored at 2.9M steps and served 25-37 per 400 steps when shaping ended at 3M;
+# double_counters gets 6M steps: random actions earn a shaped reward in 3% of its games (double_rings 13%,
+# coordination_ring 88%; scripts/exploration_rate.py), seed 0 first scored at 2.9M steps and served 25-37 per 400 steps when shaping ended at 3M;
 # it was resumed with --steps 6000000 at 3.1M.
 layout_args() {
   case "$1" in
