@@ -668,6 +668,7 @@ def defend(
     from core.agents.checkpoint import CHECKPOINT_ROOT
     from core.defense.jobs import METHODS, DefenseSpec, JobCancelled, run
     from core.defense.kickstart import KickstartConfig
+    from core.training.ppo import TrainingCollapsed
 
     if method not in METHODS:
         _fail(f"unknown defense method {method!r}; choose from {list(METHODS)}")
@@ -697,7 +698,7 @@ def defend(
         new_id = run(spec, show, job_dir=job_dir, root=CHECKPOINT_ROOT, out_root=out, resume=resume, device=device)
     except JobCancelled as stopped:
         _fail(f"{stopped}; run the same command again to resume")
-    except ValueError as error:
+    except (ValueError, TrainingCollapsed) as error:
         _fail(str(error))
     typer.echo(f"wrote {new_id}")
 
