@@ -59,5 +59,6 @@ def test_queue_refuses_to_run_without_batlab_on_path(tmp_path) -> None:
     root = tmp_path / "repo"
     shutil.copytree(REPO / "scripts", root / "scripts")
     result = subprocess.run(["bash", str(root / "scripts" / "train_queue.sh")],
-                            env={"PATH": "/usr/bin:/bin", "QUEUE": "cross sp 0"}, capture_output=True, text=True)
+                            env={"PATH": "/usr/bin:/bin", "QUEUE": "cross sp 0"}, capture_output=True, text=True,
+                            check=False)
     assert result.returncode == 2 and "batlab is not on PATH" in result.stderr

@@ -208,13 +208,15 @@ def _pack(prefix: str, snapshot: Snapshot) -> dict[str, torch.Tensor]:
 
 
 def _unpack(prefix: str, tensors: dict[str, torch.Tensor], device: torch.device) -> Snapshot | None:
-    model = {k[len(prefix) + 6:]: v for k, v in tensors.items() if k.startswith(prefix + "model.")}
+    """The inverse of ``_pack`` (None when the file holds no ``<prefix>model.*`` entries)."""
+    model_key, optim_key = prefix + "model.", prefix + "optim."
+    model = {k.removeprefix(model_key): v for k, v in tensors.items() if k.startswith(model_key)}
     if not model:
         return None
     optim: dict[int, dict[str, torch.Tensor]] = {}
     for key, value in tensors.items():
-        if key.startswith(prefix + "optim."):
-            index, name = key[len(prefix) + 6:].split(".", 1)
+        if key.startswith(optim_key):
+            index, name = key.removeprefix(optim_key).split(".", 1)
             optim.setdefault(int(index), {})[name] = value.to(device)
     return {"model": model, "optim": optim}
 
@@ -282,7 +284,9 @@ class PPOTrainer:
         # The collapse guard's state: best batch score, collapsed batches in a row, rollbacks so far, and the
         # update of the weights it would roll back to; "good" is those weights, "candidate" the weights that the
         # next healthy batch of episodes validates.
-        self.guard: dict[str, float] = {"best": 0.0, "low": 0, "rollbacks": 0, "good_update": -1, "candidate_update": -1}
+        self.guard: dict[str, float | int] = {
+            "best": 0.0, "low": 0, "rollbacks": 0, "good_update": -1, "candidate_update": -1,
+        }
         self.guard_good: Snapshot | None = None
         self.guard_candidate: Snapshot | None = None
 
