@@ -318,6 +318,31 @@ def _report(record) -> None:
     )
 
 
+def _train(trainer, options: dict, **trainer_options) -> None:
+    """What `train sp` and `train fcp` share: the layout check, one PPOConfig from the common options, the run, the
+    errors. `options` is the command's locals() (the option names of both commands are the same)."""
+    from core.agents.checkpoint import CHECKPOINT_ROOT
+    from core.training.ppo import TrainingCollapsed
+
+    _layout(options["layout_name"])
+    config = _ppo_config(
+        total_steps=options["steps"], num_envs=options["num_envs"], rollout_steps=options["rollout_steps"],
+        epochs=options["epochs"], minibatches=options["minibatches"], learning_rate=options["lr"],
+        ent_coef_start=options["ent_start"], ent_coef_end=options["ent_end"],
+        shaping_horizon=options["shaping_horizon"], seed=options["seed"], device=options["device"],
+        bf16=options["bf16"], threads=options["threads"], collapse_guard=options["collapse_guard"],
+    )
+    try:
+        weights = trainer(
+            options["layout_name"], config=config, resume=options["resume"], run_dir=options["run_dir"],
+            out_dir=options["out"] or CHECKPOINT_ROOT, progress=_report, eval_games=options["eval_games"],
+            eval_steps=options["eval_steps"], **trainer_options,
+        )
+    except (ValueError, TrainingCollapsed) as error:
+        _fail(str(error))
+    typer.echo(f"wrote {weights}")
+
+
 LayoutOpt = Annotated[str, typer.Option("--layout", help="Layout name.")]
 SeedOpt = Annotated[int, typer.Option(help="Seed of initialisation, sampling and minibatch order.")]
 StepsOpt = Annotated[int, typer.Option(min=1, help="Environment steps to train for.")]
@@ -351,24 +376,9 @@ def train_sp(
     collapse_guard: GuardOpt = True,
 ):
     """Train a PPO self-play agent: checkpoints/<layout>/sp-s<seed> (+ its -init and -mid partner checkpoints)."""
-    from core.agents.checkpoint import CHECKPOINT_ROOT
-    from core.training.ppo import TrainingCollapsed
     from core.training.selfplay import train_selfplay
 
-    _layout(layout_name)
-    config = _ppo_config(
-        total_steps=steps, num_envs=num_envs, rollout_steps=rollout_steps, epochs=epochs, minibatches=minibatches,
-        learning_rate=lr, ent_coef_start=ent_start, ent_coef_end=ent_end, shaping_horizon=shaping_horizon,
-        seed=seed, device=device, bf16=bf16, threads=threads, collapse_guard=collapse_guard,
-    )
-    try:
-        weights = train_selfplay(
-            layout_name, config, resume=resume, run_dir=run_dir, out_dir=out or CHECKPOINT_ROOT, progress=_report,
-            eval_games=eval_games, eval_steps=eval_steps,
-        )
-    except (ValueError, TrainingCollapsed) as error:
-        _fail(str(error))
-    typer.echo(f"wrote {weights}")
+    _train(train_selfplay, locals())
 
 
 @train_app.command("fcp")
@@ -387,26 +397,14 @@ def train_fcp_command(
     """Train an FCP agent against SP partners (each brings its init, mid and final checkpoints)."""
     from core.agents.checkpoint import CHECKPOINT_ROOT
     from core.training.fcp import train_fcp
-    from core.training.ppo import TrainingCollapsed
 
-    _layout(layout_name)
     partner_list = [p.strip() for p in partners.split(",") if p.strip()]
     if not partner_list:
         _fail("--partners needs at least one SP agent id")
-    config = _ppo_config(
-        total_steps=steps, num_envs=num_envs, rollout_steps=rollout_steps, epochs=epochs, minibatches=minibatches,
-        learning_rate=lr, ent_coef_start=ent_start, ent_coef_end=ent_end, shaping_horizon=shaping_horizon,
-        seed=seed, device=device, bf16=bf16, threads=threads, collapse_guard=collapse_guard,
+    _train(
+        train_fcp, locals(), partners=partner_list, checkpoint_root=partner_root or out or CHECKPOINT_ROOT,
+        self_play_share=self_play_share,
     )
-    try:
-        weights = train_fcp(
-            layout_name, partner_list, config, resume=resume, run_dir=run_dir, out_dir=out or CHECKPOINT_ROOT,
-            checkpoint_root=partner_root or out or CHECKPOINT_ROOT, progress=_report, eval_games=eval_games,
-            eval_steps=eval_steps, self_play_share=self_play_share,
-        )
-    except (ValueError, TrainingCollapsed) as error:
-        _fail(str(error))
-    typer.echo(f"wrote {weights}")
 
 
 @app.command()

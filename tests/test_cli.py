@@ -118,6 +118,16 @@ def test_train_evaluate_agents_round_trip(tmp_path) -> None:
     sidecar = json.loads((tmp_path / "cramped_room" / "sp-s0.json").read_text())
     assert sidecar["algorithm"] == "sp" and sidecar["steps"] == 2 * 100
     assert {"mean", "se", "protocol"} <= set(sidecar["evaluation"])
+    tiny = ["--layout", "cramped_room", "--steps", "40", "--num-envs", "2", "--epochs", "1", "--minibatches", "2",
+            "--out", str(tmp_path), "--eval-games", "2", "--eval-steps", "50"]
+    out = batlab("train", "fcp", *tiny, "--partners", "cramped_room/sp-s0", "--run-dir", str(tmp_path / "fcp"),
+                 "--self-play-share", "0.5").stdout
+    sidecar = json.loads((tmp_path / "cramped_room" / "fcp-s0.json").read_text())
+    assert "wrote" in out and sidecar["algorithm"] == "fcp" and sidecar["steps"] == 2 * 100
+    for partners, message in ((" , ", "--partners needs at least one SP agent id"), ("nowhere/sp-s0", "nowhere")):
+        result = batlab("train", "fcp", *tiny, "--seed", "1", "--partners", partners, check=False)
+        assert result.returncode == 2 and message in result.stderr, result.stderr
+    assert not (tmp_path / "cramped_room" / "fcp-s1.json").exists()
     result = batlab("evaluate", "--agent", "nowhere/sp-s0", check=False)
     assert result.returncode == 2 and "unknown agent" in result.stderr
     result = batlab("evaluate", "--agent", "not an id", check=False)
