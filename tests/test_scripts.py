@@ -1,64 +1,108 @@
-"""scripts/train_queue.sh, the queue that runs the remaining compute, against a stand-in `batlab` that only logs."""
+"""scripts/train_queue.py, the queue that runs the remaining compute, against a stand-in `batlab` that only logs."""
 
 from __future__ import annotations
 
 import os
 import shutil
 import subprocess
+import sys
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
 
+# The stand-in logs its arguments; `train` writes the checkpoint it was asked for (so FCP and attack jobs waiting on
+# it can start), `defend radial` fails with status 3, and every job records when it ran, to check the overlap.
+FAKE = """#!/usr/bin/env bash
+echo "batlab $*"
+echo "$1 $(date +%s.%N) start" >> "$TRACE"; sleep 0.3; echo "$1 $(date +%s.%N) end" >> "$TRACE"
+[ "$1" != defend ] || [ "$2" != radial ] || exit 3
+if [ "$1" = train ]; then
+  a=$2
+  while [ $# -gt 0 ]; do case $1 in --layout) l=$2;; --seed) s=$2;; esac; shift; done
+  mkdir -p "checkpoints/$l"; touch "checkpoints/$l/$a-s$s.safetensors"
+fi
+"""
 
-def _queue(tmp_path: Path, queue: str) -> tuple[str, Path]:
+
+def _repo(tmp_path: Path) -> tuple[Path, dict[str, str]]:
     root = tmp_path / "repo"
     shutil.copytree(REPO / "scripts", root / "scripts")
     bin_dir = tmp_path / "bin"
     bin_dir.mkdir()
     fake = bin_dir / "batlab"
-    fake.write_text('#!/usr/bin/env bash\necho "batlab $*"\n[ "$1" != defend ] || [ "$2" != radial ] || exit 3\n')
+    fake.write_text(FAKE)
     fake.chmod(0o755)
     (root / "checkpoints" / "cross").mkdir(parents=True)
-    (root / "checkpoints" / "cross" / "sp-s0.safetensors").touch()
-    (root / "checkpoints" / "cross" / "bat_sp-s0.safetensors").touch()
+    for name in ("sp-s0", "bat_sp-s0"):
+        (root / "checkpoints" / "cross" / f"{name}.safetensors").touch()
     (root / "runs" / "matrix" / "sp-s1").mkdir(parents=True)
     (root / "runs" / "matrix" / "sp-s1" / "train_state.safetensors").touch()
     (root / "docs" / "results" / "attacks" / "cross__sp-s2").mkdir(parents=True)
     (root / "docs" / "results" / "attacks" / "cross__sp-s2" / "attack.json").touch()
-    env = {**os.environ, "PATH": f"{bin_dir}:{os.environ['PATH']}", "QUEUE": queue}
-    result = subprocess.run(["bash", str(root / "scripts" / "train_queue.sh")], env=env, capture_output=True,
-                            text=True, timeout=60, check=True)
-    return result.stdout, root
+    env = {**os.environ, "PATH": f"{bin_dir}:{os.environ['PATH']}", "TRACE": str(tmp_path / "trace")}
+    return root, env
+
+
+def _queue(root: Path, env: dict[str, str], queue: str, *options: str) -> subprocess.CompletedProcess:
+    (root / "scripts" / "queue.txt").write_text(queue)
+    return subprocess.run([sys.executable, str(root / "scripts" / "train_queue.py"), "--poll", "0.05", *options],
+                          env=env, capture_output=True, text=True, timeout=60, check=False)
 
 
 def test_queue_skips_done_work_resumes_runs_and_routes_each_job(tmp_path) -> None:
-    out, root = _queue(tmp_path, """
-cross sp 0
+    root, env = _repo(tmp_path)
+    (root / "scripts" / "attack_all.sh").write_text('#!/usr/bin/env bash\necho "attack $* $ATTACK_ARGS"\n')
+    result = _queue(root, env, """
+cross sp 0     # shipped
 matrix sp 1
-coordination_ring fcp 0 0,1,3
+attack matrix/sp-s1   # waits for matrix/sp-s1
 attack cross/sp-s2
 defend bat cross/sp-s0
 defend radial matrix/sp-s0 --steps 4000000
 report-defense
-""")
-    assert "skip cross/sp-s0 (shipped)" in out and "skip attack cross/sp-s2 (done)" in out
-    assert "skip bat cross/sp-s0 (shipped)" in out
+""", "--threads", "1")
+    out = result.stdout
+    assert result.returncode == 0, result.stderr
+    assert "skip cross/sp-s0 (done)" in out and "skip attack cross/sp-s2 (done)" in out
+    assert "skip defend bat cross/sp-s0 (done)" in out
     matrix = (root / "runs" / "matrix" / "sp-s1.log").read_text()
-    assert "train sp --layout matrix --seed 1 --bf16 --ent-start 0.1 --ent-end 0.01 --resume" in matrix
-    fcp = (root / "runs" / "coordination_ring" / "fcp-s0.log").read_text()
-    assert "--self-play-share 0.25" in fcp
-    assert "--partners coordination_ring/sp-s0,coordination_ring/sp-s1,coordination_ring/sp-s3" in fcp
-    radial = (root / "runs" / "defense" / "matrix__radial_sp-s0.log").read_text()
-    assert "defend radial --agent matrix/sp-s0 --bf16 --steps 4000000" in radial
-    assert "end defend radial matrix/sp-s0 rc=3" in out  # a failed job is logged with its status, the queue goes on
-    assert "end report-defense rc=0" in out
-    assert "reproduce defense --out docs/results/defense.md" in (root / "runs" / "defense" / "report.log").read_text()
+    assert "train sp --layout matrix --seed 1 --bf16 --threads 1 --ent-start 0.1 --ent-end 0.01 --resume" in matrix
+    assert "attack matrix/sp-s1 --threads 1" in (root / "runs" / "attack_all.log").read_text()
+    assert out.index("end matrix/sp-s1") < out.index("start attack matrix/sp-s1")
+    # radial waits for matrix/sp-s0, which the list does not train; so the defense table waits too
+    assert "not started defend radial matrix/sp-s0: missing checkpoints/matrix/sp-s0.safetensors" in out
+    assert "not started report-defense" in out and "queue finished" in out
 
 
-def test_queue_refuses_to_run_without_batlab_on_path(tmp_path) -> None:
-    root = tmp_path / "repo"
-    shutil.copytree(REPO / "scripts", root / "scripts")
-    result = subprocess.run(["bash", str(root / "scripts" / "train_queue.sh")],
-                            env={"PATH": "/usr/bin:/bin", "QUEUE": "cross sp 0"}, capture_output=True, text=True,
-                            check=False)
+def test_queue_runs_two_jobs_at_once_and_fcp_waits_for_its_partners(tmp_path) -> None:
+    root, env = _repo(tmp_path)
+    result = _queue(root, env, """
+cross fcp 0 0,2
+cross sp 2
+matrix sp 0
+defend radial cross/sp-s0
+defend extra cross/sp-s0
+""")
+    out = result.stdout
+    assert result.returncode == 0, result.stderr
+    assert out.index("end cross/sp-s2") < out.index("start cross/fcp-s0")
+    fcp = (root / "runs" / "cross" / "fcp-s0.log").read_text()
+    assert "--self-play-share 0.25" in fcp and "--partners cross/sp-s0,cross/sp-s2" in fcp
+    assert "end defend radial cross/sp-s0 rc=3" in out  # a failed job is logged with its status, the queue goes on
+    assert "start defend extra cross/sp-s0" in out
+    events = sorted((float(t), kind) for _, t, kind in (line.split() for line in (tmp_path / "trace").open()))
+    depth = peak = 0
+    for _, kind in events:
+        depth += 1 if kind == "start" else -1
+        peak = max(peak, depth)
+    assert peak == 2  # --workers defaults to 2, and never more
+
+
+def test_queue_refuses_bad_lists_and_a_missing_batlab(tmp_path) -> None:
+    root, env = _repo(tmp_path)
+    result = _queue(root, env, "cross sp zero\n")
+    assert result.returncode == 2 and "queue line 1 (cross sp zero)" in result.stderr
+    result = _queue(root, env, "defend bat crosssp-s0\n")
+    assert result.returncode == 2 and "agent id must look like" in result.stderr
+    result = _queue(root, {**env, "PATH": "/usr/bin:/bin"}, "cross sp 0\n")
     assert result.returncode == 2 and "batlab is not on PATH" in result.stderr

@@ -1,0 +1,203 @@
+#!/usr/bin/env python3
+"""Run the remaining compute (agents, attacks, defenses, the defense table) from the list in scripts/queue.txt.
+
+Two jobs at a time with one torch thread each by default: on this 2-core machine two 1-thread PPO runs make
+1,707 + 1,674 env-steps/s together where one 2-thread run makes 2,352 (`batlab bench train --layout cross
+--threads 1|2`, 2026-12-13), so the pair does about 44% more work per hour. Jobs start in the list's order as soon as
+what they need exists (an FCP agent waits for its SP partners, an attack for every agent of its layout so that its
+Transfer baseline sees them all, a defense for its agent, the defense table for every defense); a job whose result
+exists is skipped and an interrupted one resumes. The list is read again before every start, so it can be edited
+while the queue runs. A job that fails is logged with its exit status and not retried until the queue is restarted.
+
+Usage (virtual environment active):  nohup python scripts/train_queue.py >> runs/queue.log 2>&1 &
+
+List entries, one per line (# starts a comment):
+  <layout> sp|fcp <seed> [partner seeds]   train an agent; FCP trains against the SP agents of those seeds of the
+                                           same layout (default 0,1,2)
+  attack <agent>                           scripts/attack_all.sh <agent>: the paper's attacks + ground truth
+  defend <method> <agent> [options]        batlab defend <method> --agent <agent> [options]
+  report-defense                           batlab reproduce defense (docs/results/defense.md), once every defense
+                                           of the list exists
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+# Per-layout recipe changes (see checkpoints/README.md): with the default entropy bonus 0.01, PPO on double_rings
+# settled by 1.4M steps on cooking soups and leaving them on counters for the shaped rewards, never serving; an entropy
+# bonus annealed from 0.1 to 0.01 learned to serve. The larger reconstructed layouts get the same schedule.
+# double_counters gets 6M steps: random actions earn a shaped reward in 3% of its games (double_rings 13%,
+# coordination_ring 88%; scripts/exploration_rate.py); seed 0 first scored at 2.9M steps and served 25-37 per 400 steps
+# when shaping ended at 3M; it was resumed with --steps 6000000 at 3.1M.
+LAYOUT_ARGS = {
+    "double_counters": ["--ent-start", "0.1", "--ent-end", "0.01", "--steps", "6000000"],
+    "double_rings": ["--ent-start", "0.1", "--ent-end", "0.01"],
+    "matrix": ["--ent-start", "0.1", "--ent-end", "0.01"],
+    "clear_divider": ["--ent-start", "0.1", "--ent-end", "0.01"],
+}
+# FCP: pure FCP on coordination_ring scored 0 in self-play at 4M and again at 8M steps (it complements trained partners
+# but never plays the whole task; checkpoints/README.md). The queue uses batlab's variant with a quarter of the games in
+# self-play (--self-play-share 0.25), 6M steps, entropy bonus falling to 0.
+ALGO_ARGS = {"fcp": ["--steps", "6000000", "--shaping-horizon", "4500000", "--ent-end", "0", "--self-play-share", "0.25"]}
+
+
+@dataclass
+class Job:
+    name: str
+    command: list[str]
+    log: Path
+    result: Path | None
+    """The file whose existence means the job is done (None: run once per queue process)."""
+    needs: list[Path] = field(default_factory=list)
+    env: dict[str, str] = field(default_factory=dict)
+
+
+def _agent_paths(root: Path, agent: str) -> tuple[str, str, Path]:
+    layout, _, name = agent.partition("/")
+    if not layout or not name:
+        raise ValueError(f"agent id must look like <layout>/<name>, got {agent!r}")
+    return layout, name, root / "checkpoints" / layout / f"{name}.safetensors"
+
+
+def parse(text: str, root: Path, threads: int) -> list[Job]:
+    """The list's jobs in order. A malformed line raises ValueError naming it."""
+    rows = []
+    for number, line in enumerate(text.splitlines(), 1):
+        words = line.split("#", 1)[0].split()
+        if words:
+            rows.append((number, words))
+    trained = {}  # layout -> the checkpoints of the list's training jobs there
+    for _, words in rows:
+        if words[0] not in ("attack", "defend", "report-defense") and len(words) >= 3:
+            trained.setdefault(words[0], []).append(root / "checkpoints" / words[0] / f"{words[1]}-s{words[2]}.safetensors")
+    jobs: list[Job] = []
+    thread_args = ["--threads", str(threads)]
+    for number, words in rows:
+        kind = words[0]
+        try:
+            if kind == "attack":
+                (agent,) = words[1:]
+                layout, name, weights = _agent_paths(root, agent)
+                jobs.append(Job(f"attack {agent}", [str(root / "scripts" / "attack_all.sh"), agent],
+                                root / "runs" / "attack_all.log",
+                                root / "docs" / "results" / "attacks" / f"{layout}__{name}" / "attack.json",
+                                needs=[weights, *trained.get(layout, [])], env={"ATTACK_ARGS": " ".join(thread_args)}))
+            elif kind == "defend":
+                method, agent, *options = words[1:]
+                layout, name, weights = _agent_paths(root, agent)
+                jobs.append(Job(f"defend {method} {agent}",
+                                ["batlab", "defend", method, "--agent", agent, "--bf16", *thread_args, *options],
+                                root / "runs" / "defense" / f"{layout}__{method}_{name}.log",
+                                root / "checkpoints" / layout / f"{method}_{name}.safetensors", needs=[weights]))
+            elif kind == "report-defense":
+                if len(words) != 1:
+                    raise ValueError("report-defense takes no arguments")
+                defenses = [j.result for j in jobs if j.name.startswith("defend ")]
+                jobs.append(Job("report-defense",
+                                ["batlab", "reproduce", "defense", "--out", "docs/results/defense.md", *thread_args],
+                                root / "runs" / "defense" / "report.log", None, needs=defenses))
+            else:
+                layout, algo, seed, *rest = words
+                if algo not in ("sp", "fcp") or not seed.isdigit() or len(rest) > 1:
+                    raise ValueError("expected <layout> sp|fcp <seed> [partner seeds]")
+                run = root / "runs" / layout / f"{algo}-s{seed}"
+                command = ["batlab", "train", algo, "--layout", layout, "--seed", seed, "--bf16", *thread_args,
+                           *LAYOUT_ARGS.get(layout, []), *ALGO_ARGS.get(algo, [])]
+                needs = []
+                if algo == "fcp":
+                    partners = [f"{layout}/sp-s{s}" for s in (rest[0] if rest else "0,1,2").split(",")]
+                    needs = [_agent_paths(root, p)[2] for p in partners]
+                    command += ["--partners", ",".join(partners)]
+                jobs.append(Job(f"{layout}/{algo}-s{seed}", command, run.with_suffix(".log"),
+                                root / "checkpoints" / layout / f"{algo}-s{seed}.safetensors", needs=needs))
+        except ValueError as error:
+            raise ValueError(f"queue line {number} ({' '.join(words)}): {error}") from None
+    return jobs
+
+
+def _log(message: str) -> None:
+    print(f"{datetime.now(UTC):%Y-%m-%dT%H:%M:%SZ} {message}", flush=True)
+
+
+def _start(job: Job, root: Path) -> subprocess.Popen:
+    command = list(job.command)
+    if command[:2] == ["batlab", "train"]:
+        run = job.log.with_suffix("")
+        if (run / "train_state.safetensors").exists():
+            command.append("--resume")
+    job.log.parent.mkdir(parents=True, exist_ok=True)
+    _log(f"start {job.name} {' '.join(command)}")
+    with job.log.open("a") as log:
+        return subprocess.Popen(command, cwd=root, stdout=log, stderr=subprocess.STDOUT, env={**os.environ, **job.env})
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--queue", type=Path, default=ROOT / "scripts" / "queue.txt", help="the list of jobs")
+    parser.add_argument("--workers", type=int, default=2, help="jobs at once (default 2)")
+    parser.add_argument("--threads", type=int, default=None, help="torch threads per job (default cores / workers)")
+    parser.add_argument("--poll", type=float, default=10.0, help="seconds between checks")
+    parser.add_argument("--wait-pid", type=int, default=None, help="wait for this process to end first")
+    args = parser.parse_args(argv)
+    if args.workers < 1:
+        parser.error("--workers must be at least 1")
+    if shutil.which("batlab") is None:
+        print("batlab is not on PATH: activate the virtual environment first", file=sys.stderr)
+        return 2
+    threads = args.threads or max(1, (os.cpu_count() or 2) // args.workers)
+    root = args.queue.resolve().parent.parent
+    try:
+        jobs = parse(args.queue.read_text(), root, threads)
+    except (OSError, ValueError) as error:
+        print(f"cannot read the queue: {error}", file=sys.stderr)
+        return 2
+    while args.wait_pid is not None and Path(f"/proc/{args.wait_pid}").exists():
+        time.sleep(args.poll)
+    running: dict[str, tuple[Job, subprocess.Popen]] = {}
+    ended: set[str] = set()  # started and ended in this process, whatever their status
+    skipped: set[str] = set()
+    while True:
+        for name, (job, process) in list(running.items()):
+            if process.poll() is not None:
+                _log(f"end {name} rc={process.returncode}")
+                ended.add(name)
+                del running[name]
+        try:
+            jobs = parse(args.queue.read_text(), root, threads)
+        except (OSError, ValueError) as error:
+            _log(f"queue not re-read, keeping the last good one: {error}")
+        waiting = []
+        for job in jobs:
+            if job.name in running or job.name in ended:
+                continue
+            if job.result is not None and job.result.exists():
+                if job.name not in skipped:
+                    _log(f"skip {job.name} (done)")
+                    skipped.add(job.name)
+                continue
+            missing = [p for p in job.needs if not p.exists()]
+            if missing:
+                waiting.append((job, missing))
+            elif len(running) < args.workers:
+                running[job.name] = (job, _start(job, root))
+        if not running:
+            for job, missing in waiting:
+                _log(f"not started {job.name}: missing {', '.join(str(p.relative_to(root)) for p in missing)}")
+            _log("queue finished")
+            return 0
+        time.sleep(args.poll)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
