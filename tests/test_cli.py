@@ -147,6 +147,7 @@ def test_attack_writes_its_outputs_and_evaluate_reads_them(tmp_path) -> None:
     assert (out / "units.csv").read_text().startswith("kind,x,y,count,j,frequency,filtered,true_drop")
     assert 'src="plotly.min.js"' in (out / "heatmap.html").read_text()  # the library beside the page
     assert (out / "plotly.min.js").stat().st_size > 1_000_000
+    assert not (out / "attack.json.tmp").exists()
     result = json.loads(batlab("evaluate", "--agent", "coordination_ring/sp-s0", "--states", str(out / "attack.json"),
                                "--method", "first-order", "--games", "2", "--steps", "20", "--json").stdout)
     assert result["states"] == 2 and result["games"] == 2

@@ -78,11 +78,10 @@ def heatmap_figure(layout: Layout, document: dict[str, Any], *, kinds: Sequence[
 
 
 def write_outputs(document: dict[str, Any], layout: Layout, out_dir: Path) -> dict[str, Path]:
-    """``attack.json``, ``units.csv`` and ``heatmap.html`` under ``out_dir``; returns their paths."""
+    """``units.csv``, ``heatmap.html`` and ``attack.json`` under ``out_dir``; returns their paths."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = {"json": out_dir / "attack.json", "csv": out_dir / "units.csv", "heatmap": out_dir / "heatmap.html"}
-    paths["json"].write_text(json.dumps(document, indent=1, allow_nan=False) + "\n")
     columns = ["kind", "x", "y", "count", "j", "frequency", "filtered", "true_drop", "true_drop_se", "j_exact"]
     with open(paths["csv"], "w", newline="") as handle:
         writer = csv.DictWriter(handle, fieldnames=columns, extrasaction="ignore")
@@ -91,6 +90,11 @@ def write_outputs(document: dict[str, Any], layout: Layout, out_dir: Path) -> di
             writer.writerow(unit)
     # plotly.min.js beside the page (works offline; identical copies are one blob in git)
     heatmap_figure(layout, document).write_html(paths["heatmap"], include_plotlyjs="directory", full_html=True)
+    # attack.json last and whole (temporary file, then rename): its presence means the document is complete, for
+    # the queue that skips attacked agents and for an attack-report running beside another attack
+    tmp = paths["json"].with_name("attack.json.tmp")
+    tmp.write_text(json.dumps(document, indent=1, allow_nan=False) + "\n")
+    tmp.replace(paths["json"])
     return paths
 
 
