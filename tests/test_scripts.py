@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import subprocess
@@ -106,3 +107,15 @@ def test_queue_refuses_bad_lists_and_a_missing_batlab(tmp_path) -> None:
     assert result.returncode == 2 and "agent id must look like" in result.stderr
     result = _queue(root, {**env, "PATH": "/usr/bin:/bin"}, "cross sp 0\n")
     assert result.returncode == 2 and "batlab is not on PATH" in result.stderr
+
+
+def test_agent_rows_prints_a_shipped_agents_rows_and_refuses_unknown_ones() -> None:
+    script = str(REPO / "scripts" / "agent_rows.py")
+    out = subprocess.run([sys.executable, script, "coordination_ring/sp-s0"], capture_output=True, text=True,
+                         check=True).stdout.splitlines()
+    sidecar = json.loads((REPO / "checkpoints" / "coordination_ring" / "sp-s0.json").read_text())
+    score = f"**{sidecar['evaluation']['mean']:.1f} +- {sidecar['evaluation']['se']:.1f}**"
+    assert out[0].startswith("| coordination_ring/sp-s0 | PPO self-play |") and score in out[0]
+    assert [row.split(" | ")[0] for row in out[1:]] == ["| coordination_ring/sp-s0-init", "| coordination_ring/sp-s0-mid"]
+    result = subprocess.run([sys.executable, script, "nowhere/sp-s0"], capture_output=True, text=True, check=False)
+    assert result.returncode == 2 and "no shipped agent 'nowhere/sp-s0'" in result.stderr

@@ -1,0 +1,87 @@
+#!/usr/bin/env python3
+"""Print the checkpoints/README.md rows of shipped agents, measured from their sidecars and training logs.
+
+Usage: python scripts/agent_rows.py cross/sp-s3 [more agent ids]   (run directories default to runs/<layout>/<name>)
+
+For each agent: its row of the agent table (budget, wall-clock, hardware, score) and, for SP agents, the rows of its
+-init and -mid partner checkpoints. The wall-clock is the sidecar's; beside it, the time with every update capped at
+twice the median update (3,200 env steps / its logged steps/s), which removes the time a run spent paused by tests
+or slowed by a job beside it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import statistics
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def capped_seconds(metrics: Path) -> float | None:
+    """Training time with every update's duration capped at twice the median update."""
+    if not metrics.exists():
+        return None
+    times = []
+    for line in metrics.read_text().splitlines():
+        record = json.loads(line)
+        speed = record.get("perf/steps_per_s")
+        if speed and speed > 0 and math.isfinite(speed):
+            times.append(3200 / speed)
+    if not times:
+        return None
+    cap = 2 * statistics.median(times)
+    return sum(min(t, cap) for t in times)
+
+
+def rows(agent: str, root: Path, runs: Path) -> list[str]:
+    layout, _, name = agent.partition("/")
+    sidecar_path = root / layout / f"{name}.json"
+    if not sidecar_path.exists():
+        raise ValueError(f"no shipped agent {agent!r} ({sidecar_path} is missing)")
+    sidecar = json.loads(sidecar_path.read_text())
+    args = sidecar.get("training_args", {})
+    evaluation = sidecar["evaluation"]
+    recipe = "PPO self-play" if sidecar["algorithm"] == "sp" else sidecar["algorithm"].upper()
+    if args.get("ent_coef_start") != args.get("ent_coef_end"):
+        recipe += f", entropy {args['ent_coef_start']:g} -> {args['ent_coef_end']:g}"
+    wall = sidecar.get("wall_clock_s")
+    capped = capped_seconds(runs / layout / name / "metrics.jsonl")
+    clock = f"{wall:,.0f} s" if wall is not None else "-"
+    if capped is not None and wall is not None and wall - capped > 0.05 * wall:
+        clock += f" measured, {capped:,.0f} s with per-update times capped at twice the median"
+    row = (f"| {agent} | {recipe} | {sidecar['steps']:,} env steps | {clock} | {sidecar.get('hardware', '-')} | "
+           f"**{evaluation['mean']:.1f} +- {evaluation['se']:.1f}** | |")
+    out = [row]
+    for level in ("init", "mid"):
+        partner = root / layout / f"{name}-{level}.json"
+        if partner.exists():
+            meta = json.loads(partner.read_text())
+            what = ("the SP run at update 0 (random initialisation)" if level == "init" else
+                    "the SP snapshot whose training score is closest to half the final")
+            score = meta.get("training_score")
+            score_text = "-" if score is None or level == "init" else f"{score:.1f}"
+            out.append(f"| {agent}-{level} | {what} | {meta['steps']:,} | {score_text} |")
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("agents", nargs="+", help="agent ids, e.g. cross/sp-s3")
+    parser.add_argument("--root", type=Path, default=ROOT / "checkpoints", help="checkpoint root")
+    parser.add_argument("--runs", type=Path, default=ROOT / "runs", help="run directories")
+    args = parser.parse_args(argv)
+    try:
+        for agent in args.agents:
+            print("\n".join(rows(agent, args.root, args.runs)))
+    except ValueError as error:
+        print(error, file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
