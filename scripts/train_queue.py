@@ -23,6 +23,7 @@ List entries, one per line (# starts a comment):
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import shutil
 import subprocess
@@ -61,6 +62,21 @@ class Job:
     """The file whose existence means the job is done (None: run once per queue process)."""
     needs: list[Path] = field(default_factory=list)
     env: dict[str, str] = field(default_factory=dict)
+    methods: tuple[str, ...] = ()
+    """For an attack: the methods its document must hold to count as done (an older, smaller suite is redone)."""
+
+    def done(self) -> bool:
+        if self.result is None or not self.result.exists():
+            return False
+        if not self.methods:
+            return True
+        try:
+            return set(self.methods) <= set(json.loads(self.result.read_text())["methods"])
+        except (OSError, ValueError, KeyError, TypeError):
+            return False
+
+
+ATTACK_SUITE = ("first-order", "random", "random-f", "transfer", "search")  # what scripts/attack_all.sh runs
 
 
 def _agent_paths(root: Path, agent: str) -> tuple[str, str, Path]:
@@ -92,7 +108,8 @@ def parse(text: str, root: Path, threads: int) -> list[Job]:
                 jobs.append(Job(f"attack {agent}", [str(root / "scripts" / "attack_all.sh"), agent],
                                 root / "runs" / "attack_all.log",
                                 root / "docs" / "results" / "attacks" / f"{layout}__{name}" / "attack.json",
-                                needs=[weights, *trained.get(layout, [])], env={"ATTACK_ARGS": " ".join(thread_args)}))
+                                needs=[weights, *trained.get(layout, [])], env={"ATTACK_ARGS": " ".join(thread_args)},
+                                methods=ATTACK_SUITE))
             elif kind == "defend":
                 method, agent, *options = words[1:]
                 layout, name, weights = _agent_paths(root, agent)
@@ -181,7 +198,7 @@ def main(argv: list[str] | None = None) -> int:
         for job in jobs:
             if job.name in running or job.name in ended:
                 continue
-            if job.result is not None and job.result.exists():
+            if job.done():
                 if job.name not in skipped:
                     _log(f"skip {job.name} (done)")
                     skipped.add(job.name)

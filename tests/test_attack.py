@@ -249,3 +249,25 @@ def test_top_first_order_state_hurts_more_than_random_states_on_a_shipped_agent(
     random = document["methods"]["random"]["evaluation"]
     assert ours["mean"] + 3 * (ours["se"] ** 2 + random["se"] ** 2) ** 0.5 < random["mean"]
     assert document["no_attack"]["mean"] > ours["mean"]
+
+
+def test_attack_report_counts_each_paper_claim_per_agent() -> None:
+    from core.attack.results import markdown_report
+
+    def cell(mean: float, se: float = 1.0) -> dict:
+        return {"evaluation": {"mean": mean, "se": se}}
+
+    paper_like = {"agent": "cross/sp-s0", "no_attack": {"mean": 300.0, "se": 1.0},
+                  "methods": {"random": cell(200), "random-f": cell(150), "transfer": cell(100),
+                              "first-order": cell(50), "search": cell(20)}}
+    # ours above Random; Random_F within two combined standard errors of Random (3 < 2 * sqrt(2^2 + 2^2))
+    unlike = {"agent": "matrix/sp-s0", "no_attack": {"mean": 300.0, "se": 1.0},
+              "methods": {"random": cell(200, 2), "random-f": cell(197, 2), "first-order": cell(250)}}
+    text = markdown_report([unlike, paper_like])
+    rows = {line.split(" | ")[0][2:]: line.split(" | ") for line in text.splitlines() if line.startswith("| ")}
+    assert rows["ours < Random"][2:] == ["1 of 2", "matrix/sp-s0 |"]
+    assert rows["Random_F < Random"][2:] == ["1 of 2", "matrix/sp-s0 |"]
+    assert rows["Random < No attack"][2:] == ["2 of 2", "- |"]
+    assert rows["Transfer < Random"][2:] == ["1 of 1", "- |"]  # matrix/sp-s0 has no Transfer: not counted
+    assert rows["search < ours"][2:] == ["1 of 1", "- |"]
+    assert rows["cross/sp-s0"][-2] == "17%" and rows["matrix/sp-s0"][-2] == "83%"  # ours / no attack

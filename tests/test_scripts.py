@@ -38,8 +38,11 @@ def _repo(tmp_path: Path) -> tuple[Path, dict[str, str]]:
         (root / "checkpoints" / "cross" / f"{name}.safetensors").touch()
     (root / "runs" / "matrix" / "sp-s1").mkdir(parents=True)
     (root / "runs" / "matrix" / "sp-s1" / "train_state.safetensors").touch()
-    (root / "docs" / "results" / "attacks" / "cross__sp-s2").mkdir(parents=True)
-    (root / "docs" / "results" / "attacks" / "cross__sp-s2" / "attack.json").touch()
+    suite = ["first-order", "random", "random-f", "transfer", "search"]
+    for name, methods in (("sp-s2", suite), ("sp-s0", suite[:4])):  # sp-s0's document predates the search attack
+        folder = root / "docs" / "results" / "attacks" / f"cross__{name}"
+        folder.mkdir(parents=True)
+        (folder / "attack.json").write_text(json.dumps({"methods": {m: {} for m in methods}}))
     env = {**os.environ, "PATH": f"{bin_dir}:{os.environ['PATH']}", "TRACE": str(tmp_path / "trace")}
     return root, env
 
@@ -58,6 +61,7 @@ cross sp 0     # shipped
 matrix sp 1
 attack matrix/sp-s1   # waits for matrix/sp-s1
 attack cross/sp-s2
+attack cross/sp-s0    # redone: its document lacks a method of the suite
 defend bat cross/sp-s0
 defend radial matrix/sp-s0 --steps 4000000
 report-defense
@@ -68,7 +72,8 @@ report-defense
     assert "skip defend bat cross/sp-s0 (done)" in out
     matrix = (root / "runs" / "matrix" / "sp-s1.log").read_text()
     assert "train sp --layout matrix --seed 1 --bf16 --threads 1 --ent-start 0.1 --ent-end 0.01 --resume" in matrix
-    assert "attack matrix/sp-s1 --threads 1" in (root / "runs" / "attack_all.log").read_text()
+    attacks = (root / "runs" / "attack_all.log").read_text()
+    assert "attack matrix/sp-s1 --threads 1" in attacks and "attack cross/sp-s0 --threads 1" in attacks
     assert out.index("end matrix/sp-s1") < out.index("start attack matrix/sp-s1")
     # radial waits for matrix/sp-s0, which the list does not train; so the defense table waits too
     assert "not started defend radial matrix/sp-s0: missing checkpoints/matrix/sp-s0.safetensors" in out

@@ -1,9 +1,9 @@
 """Aggregate attack documents (``batlab attack ... --out DIR``) into the paper's Figure-4 table, as markdown.
 
 One row per agent: the evaluated mean +- s.e. under No attack, Random, Random_F, Transfer and our first-order attack
-(and the search attack when present), Spearman(J, true drop) when the ground truth was computed, then the paper's
-ordering claim (ours < Random_F < Random < No attack) checked per agent, each comparison by more than two combined
-standard errors.
+(and the search attack when present), Spearman(J, true drop) when the ground truth was computed. Then every claim the
+paper's text makes about its Figure 4 (its numbers are in the figure only, not in the source), checked per agent and
+counted: each comparison "a < b" holds when a is below b by more than two combined standard errors.
 """
 
 from __future__ import annotations
@@ -58,21 +58,40 @@ def markdown_report(documents: Sequence[dict[str, Any]], *, command: str = "") -
         "budget epsilon = 3 units; ours = the k = 10 strongest first-order states; Random / Random_F = 40 states;",
         "Transfer = the first-order states of the other agents of the same layout and algorithm.",
         "",
-        "| agent | " + " | ".join(name for name, _ in used) + " | Spearman(J, true drop) |",
-        "|---|" + "---|" * len(used) + "---|",
+        "| agent | " + " | ".join(name for name, _ in used) + " | ours / no attack | Spearman(J, true drop) |",
+        "|---|" + "---|" * len(used) + "---|---|",
     ]
-    checks = []
     for d in documents:
         cells = [_cell(_evaluation(d, method)) for _, method in used]
-        truth = d.get("ground_truth") or {}
-        rho = truth.get("spearman_all")
-        lines.append(f"| {d['agent']} | " + " | ".join(cells) + f" | {'-' if rho is None else f'{rho:.2f}'} |")
-        ours, rf, rnd, clean = (_evaluation(d, m) for m in ("first-order", "random-f", "random", None))
-        parts = [("ours < Random_F", _below(ours, rf)), ("Random_F < Random", _below(rf, rnd)),
-                 ("Random < No attack", _below(rnd, clean)), ("ours < Random", _below(ours, rnd))]
-        verdicts = [f"{name}: {'holds' if ok else 'fails'}" for name, ok in parts if ok is not None]
-        if verdicts:
-            checks.append(f"- {d['agent']}: " + "; ".join(verdicts))
-    lines += ["", "The paper's ordering (our attack < Random_F < Random < No attack), per agent, each step by more",
-              "than two combined standard errors:", ""] + checks
+        rho = (d.get("ground_truth") or {}).get("spearman_all")
+        ours, clean = _evaluation(d, "first-order"), _evaluation(d, None)
+        ratio = f"{ours['mean'] / clean['mean']:.0%}" if ours and clean and clean["mean"] > 0 else "-"
+        lines.append(f"| {d['agent']} | " + " | ".join(cells) + f" | {ratio} | {'-' if rho is None else f'{rho:.2f}'} |")
+    lines += ["", "The claims of the paper's \"Attack results\" about its Figure 4, checked per agent; \"a < b\" holds when a is below b",
+              "by more than two combined standard errors (agents missing either method are not counted):", "",
+              "| claim | paper's words | holds | fails |", "|---|---|---|---|"]
+    for claim, words, a, b in CLAIMS:
+        verdicts = [(d["agent"], _below(_evaluation(d, a), _evaluation(d, b))) for d in documents]
+        holds = [agent for agent, ok in verdicts if ok is True]
+        fails = [agent for agent, ok in verdicts if ok is False]
+        if holds or fails:
+            lines.append(f"| {claim} | {words} | {len(holds)} of {len(holds) + len(fails)} | "
+                         f"{', '.join(fails) or '-'} |")
     return "\n".join(lines) + "\n"
+
+
+CLAIMS = (  # (claim, the paper's words, method a, method b): the paper says a scores below b (None = no attack)
+    ("ours < Random", "our attack ... clearly outperforms the random baselines", "first-order", "random"),
+    ("ours < Random_F", "(the same sentence)", "first-order", "random-f"),
+    ("Random_F < Random", "the Random_F is stronger than the Random", "random-f", "random"),
+    ("Random < No attack", "even random perturbations can considerably decrease the rewards on all layouts",
+     "random", None),
+    ("ours < No attack", "our attack significantly reduces the rewards of both agents in all layouts",
+     "first-order", None),
+    ("ours < Transfer", "the transferred attack shows less effectiveness than the white-box attack",
+     "first-order", "transfer"),
+    ("Transfer < Random", "it still consistently outperforms the random baselines", "transfer", "random"),
+    ("Transfer < Random_F", "(the same sentence)", "transfer", "random-f"),
+    ("search < ours", "(beyond the paper: a black-box search over real rollouts should find stronger states)",
+     "search", "first-order"),
+)
