@@ -8,6 +8,9 @@ what they need exists (an FCP agent waits for its SP partners, an attack for eve
 Transfer baseline sees them all, a defense for its agent, the defense table for every defense); a job whose result
 exists is skipped and an interrupted one resumes. The list is read again before every start, so it can be edited
 while the queue runs. A job that fails is logged with its exit status and not retried until the queue is restarted.
+Jobs run in their own sessions and leave their pid in runs/queue/: a restarted queue (say, to load a new version of
+this script) adopts the jobs still running instead of starting them twice. To stop everything, stop the queue
+(`pkill -f train_queue.py`) and then its jobs (`pkill -f "batlab "`); interrupted jobs resume on the next start.
 
 Usage (virtual environment active):  nohup python scripts/train_queue.py >> runs/queue.log 2>&1 &
 
@@ -18,6 +21,8 @@ List entries, one per line (# starts a comment):
   defend <method> <agent> [options]        batlab defend <method> --agent <agent> [options]
   report-defense                           batlab reproduce defense (docs/results/defense.md), once every defense
                                            of the list exists
+  reproduce <spec>                         batlab reproduce --spec <spec> (docs/results/<spec>/), alone on the
+                                           machine with every core, since its wall-clock is part of its report
 """
 
 from __future__ import annotations
@@ -64,6 +69,8 @@ class Job:
     env: dict[str, str] = field(default_factory=dict)
     methods: tuple[str, ...] = ()
     """For an attack: the methods its document must hold to count as done (an older, smaller suite is redone)."""
+    exclusive: bool = False
+    """Runs alone with every core (its wall-clock is a result): nothing starts beside it, nor after it is due."""
 
     def done(self) -> bool:
         if self.result is None or not self.result.exists():
@@ -117,6 +124,12 @@ def parse(text: str, root: Path, threads: int) -> list[Job]:
                                 ["batlab", "defend", method, "--agent", agent, "--bf16", *thread_args, *options],
                                 root / "runs" / "defense" / f"{layout}__{method}_{name}.log",
                                 root / "checkpoints" / layout / f"{method}_{name}.safetensors", needs=[weights]))
+            elif kind == "reproduce":
+                (spec,) = words[1:]
+                jobs.append(Job(f"reproduce {spec}",
+                                ["batlab", "reproduce", "--spec", spec, "--threads", str(os.cpu_count() or 2)],
+                                root / "runs" / "experiments" / f"{spec}.log",
+                                root / "docs" / "results" / spec / "README.md", exclusive=True))
             elif kind == "report-defense":
                 if len(words) != 1:
                     raise ValueError("report-defense takes no arguments")
@@ -147,6 +160,33 @@ def _log(message: str) -> None:
     print(f"{datetime.now(UTC):%Y-%m-%dT%H:%M:%SZ} {message}", flush=True)
 
 
+def _pid_file(root: Path, job: Job) -> Path:
+    return root / "runs" / "queue" / (job.name.replace("/", "__").replace(" ", "_") + ".pid")
+
+
+class _Adopted:
+    """A job that an earlier queue process started and that still runs (its pid file names it): restarting the queue,
+    e.g. to load a new version of this script, never starts a second copy of a running job."""
+
+    def __init__(self, pid: int) -> None:
+        self.pid, self.returncode = pid, None
+
+    def poll(self) -> str | None:
+        if _alive(self.pid):
+            return None
+        self.returncode = "? (not this process's child: see its log)"
+        return self.returncode
+
+
+def _alive(pid: int, program: str | None = None) -> bool:
+    try:
+        cmdline = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (OSError, IndexError):
+        return False
+    return state != "Z" and (program is None or program in cmdline)
+
+
 def _start(job: Job, root: Path) -> subprocess.Popen:
     command = list(job.command)
     if command[:2] == ["batlab", "train"]:
@@ -156,7 +196,12 @@ def _start(job: Job, root: Path) -> subprocess.Popen:
     job.log.parent.mkdir(parents=True, exist_ok=True)
     _log(f"start {job.name} {' '.join(command)}")
     with job.log.open("a") as log:
-        return subprocess.Popen(command, cwd=root, stdout=log, stderr=subprocess.STDOUT, env={**os.environ, **job.env})
+        process = subprocess.Popen(command, cwd=root, stdout=log, stderr=subprocess.STDOUT,
+                                   env={**os.environ, **job.env}, start_new_session=True)
+    pid_file = _pid_file(root, job)
+    pid_file.parent.mkdir(parents=True, exist_ok=True)
+    pid_file.write_text(f"{process.pid}\n")
+    return process
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -181,13 +226,14 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     while args.wait_pid is not None and Path(f"/proc/{args.wait_pid}").exists():
         time.sleep(args.poll)
-    running: dict[str, tuple[Job, subprocess.Popen]] = {}
+    running: dict[str, tuple[Job, subprocess.Popen | _Adopted]] = {}
     ended: set[str] = set()  # started and ended in this process, whatever their status
     skipped: set[str] = set()
     while True:
         for name, (job, process) in list(running.items()):
             if process.poll() is not None:
                 _log(f"end {name} rc={process.returncode}")
+                _pid_file(root, job).unlink(missing_ok=True)
                 ended.add(name)
                 del running[name]
         try:
@@ -195,9 +241,18 @@ def main(argv: list[str] | None = None) -> int:
         except (OSError, ValueError) as error:
             _log(f"queue not re-read, keeping the last good one: {error}")
         waiting = []
+        blocked = any(job.exclusive for job, _ in running.values())  # nothing starts beside an exclusive job
         for job in jobs:
             if job.name in running or job.name in ended:
                 continue
+            pid_file = _pid_file(root, job)
+            if pid_file.exists():
+                pid = int(pid_file.read_text().split()[0])
+                if _alive(pid, Path(job.command[0]).name):
+                    _log(f"adopt {job.name} (pid {pid}, started by an earlier queue process)")
+                    running[job.name] = (job, _Adopted(pid))
+                    continue
+                pid_file.unlink()
             if job.done():
                 if job.name not in skipped:
                     _log(f"skip {job.name} (done)")
@@ -206,7 +261,11 @@ def main(argv: list[str] | None = None) -> int:
             missing = [p for p in job.needs if not p.exists()]
             if missing:
                 waiting.append((job, missing))
-            elif len(running) < args.workers:
+            elif job.exclusive and not blocked:
+                blocked = True  # due: what comes after it waits, and it starts once the machine is free
+                if not running:
+                    running[job.name] = (job, _start(job, root))
+            elif len(running) < args.workers and not blocked:
                 running[job.name] = (job, _start(job, root))
         if not running:
             for job, missing in waiting:

@@ -15,7 +15,7 @@ REPO = Path(__file__).resolve().parent.parent
 # it can start), `defend radial` fails with status 3, and every job records when it ran, to check the overlap.
 FAKE = """#!/usr/bin/env bash
 echo "batlab $*"
-echo "$1 $(date +%s.%N) start" >> "$TRACE"; sleep 0.3; echo "$1 $(date +%s.%N) end" >> "$TRACE"
+echo "$1 $(date +%s.%N) start" >> "$TRACE"; sleep ${SLEEP:-0.3}; echo "$1 $(date +%s.%N) end" >> "$TRACE"
 [ "$1" != defend ] || [ "$2" != radial ] || exit 3
 if [ "$1" = train ]; then
   a=$2
@@ -102,6 +102,33 @@ defend extra cross/sp-s0
         depth += 1 if kind == "start" else -1
         peak = max(peak, depth)
     assert peak == 2  # --workers defaults to 2, and never more
+
+
+def test_queue_runs_a_reproduce_job_alone_with_every_core(tmp_path) -> None:
+    root, env = _repo(tmp_path)
+    result = _queue(root, env, "cross sp 2\nreproduce laptop\nmatrix sp 0\nmatrix sp 1\n")
+    out = result.stdout
+    assert result.returncode == 0, result.stderr
+    assert out.index("end cross/sp-s2") < out.index("start reproduce laptop") < out.index("end reproduce laptop")
+    assert out.index("end reproduce laptop") < out.index("start matrix/sp-s0")
+    log = (root / "runs" / "experiments" / "laptop.log").read_text()
+    assert f"reproduce --spec laptop --threads {os.cpu_count()}" in log
+
+
+def test_a_restarted_queue_adopts_the_jobs_still_running(tmp_path) -> None:
+    root, env = _repo(tmp_path)
+    job = subprocess.Popen([str(tmp_path / "bin" / "batlab"), "train", "sp", "--layout", "cross", "--seed", "2"],
+                           cwd=root, env={**env, "SLEEP": "1.5"}, stdout=subprocess.DEVNULL)
+    (root / "runs" / "queue").mkdir(parents=True)
+    (root / "runs" / "queue" / "cross__sp-s2.pid").write_text(f"{job.pid}\n")
+    (root / "runs" / "queue" / "matrix__sp-s0.pid").write_text("999999999\n")  # stale: no such process
+    result = _queue(root, env, "cross sp 2\nmatrix sp 0\n")
+    job.wait()
+    out = result.stdout
+    assert result.returncode == 0, result.stderr
+    assert f"adopt cross/sp-s2 (pid {job.pid}" in out and "start cross/sp-s2" not in out
+    assert "end cross/sp-s2 rc=?" in out and "start matrix/sp-s0" in out
+    assert not any((root / "runs" / "queue").iterdir())  # every pid file removed when its job ended
 
 
 def test_queue_refuses_bad_lists_and_a_missing_batlab(tmp_path) -> None:
