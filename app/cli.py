@@ -523,10 +523,12 @@ def attack(
 @app.command("attack-report")
 def attack_report(
     documents: Annotated[list[Path], typer.Argument(help="attack.json files written by `batlab attack`.")],
-    out: Annotated[Path, typer.Option(help="Markdown file to write.")] = Path("docs/results/attack.md"),
+    out: Annotated[Path, typer.Option(
+        help="Markdown file to write; the figure goes beside it (.html, plotly.min.js in the same folder).")]
+        = Path("docs/results/attack.md"),
 ):
-    """Tabulate attack documents (the paper's Figure 4) with the paper's ordering claim checked per agent."""
-    from core.attack.results import load_documents, markdown_report
+    """Tabulate attack documents (the paper's Figure 4) with each of the paper's claims checked per agent."""
+    from core.attack.results import attack_figure, load_documents, markdown_report
 
     try:
         loaded = load_documents(documents)
@@ -542,7 +544,9 @@ def attack_report(
     text = markdown_report(loaded, command=f"batlab attack-report {named} --out {out}")
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(text)
+    attack_figure(loaded).write_html(out.with_suffix(".html"), include_plotlyjs="directory")
     typer.echo(text)
+    typer.echo(f"wrote {out} and {out.with_suffix('.html')}")
 
 
 @reproduce_app.callback(invoke_without_command=True)

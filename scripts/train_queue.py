@@ -55,7 +55,9 @@ LAYOUT_ARGS = {
 # FCP: pure FCP on coordination_ring scored 0 in self-play at 4M and again at 8M steps (it complements trained partners
 # but never plays the whole task; checkpoints/README.md). The queue uses batlab's variant with a quarter of the games in
 # self-play (--self-play-share 0.25), 6M steps, entropy bonus falling to 0.
-ALGO_ARGS = {"fcp": ["--steps", "6000000", "--shaping-horizon", "4500000", "--ent-end", "0", "--self-play-share", "0.25"]}
+ALGO_ARGS = {
+    "fcp": ["--steps", "6000000", "--shaping-horizon", "4500000", "--ent-end", "0", "--self-play-share", "0.25"],
+}
 
 
 @dataclass
@@ -103,7 +105,8 @@ def parse(text: str, root: Path, threads: int) -> list[Job]:
     trained = {}  # layout -> the checkpoints of the list's training jobs there
     for _, words in rows:
         if words[0] not in ("attack", "defend", "report-defense") and len(words) >= 3:
-            trained.setdefault(words[0], []).append(root / "checkpoints" / words[0] / f"{words[1]}-s{words[2]}.safetensors")
+            weights = root / "checkpoints" / words[0] / f"{words[1]}-s{words[2]}.safetensors"
+            trained.setdefault(words[0], []).append(weights)
     jobs: list[Job] = []
     thread_args = ["--threads", str(threads)]
     for number, words in rows:

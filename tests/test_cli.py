@@ -171,6 +171,8 @@ def test_attack_writes_its_outputs_and_evaluate_reads_them(tmp_path) -> None:
     assert row.count("+-") == 7  # no attack and the six methods
     # The regenerate line names the documents by their glob when they are all of one folder's */attack.json.
     assert f"`batlab attack-report {out.parent}/*/attack.json --out {report}`" in report.read_text()
+    figure = report.with_suffix(".html").read_text()  # Figure 4 beside the table, plotly.min.js beside it
+    assert "coordination_ring SP" in figure and (report.parent / "plotly.min.js").exists()
     result = batlab("attack-report", str(report), check=False)
     assert result.returncode == 2 and "not a readable attack document" in result.stderr
 

@@ -36,6 +36,39 @@ def _below(a: dict[str, Any] | None, b: dict[str, Any] | None) -> bool | None:
     return a["mean"] + 2 * (a["se"] ** 2 + b["se"] ** 2) ** 0.5 < b["mean"]
 
 
+FIGURE_METHODS = (("No attack", None), ("Random", "random"), ("Random_F", "random-f"), ("Transfer", "transfer"),
+                  ("Our attack", "first-order"), ("Search", "search"))
+
+
+def attack_figure(documents: Sequence[dict[str, Any]]):
+    """The paper's Figure 4: one panel per (layout, algorithm), a bar with s.e. for each attack, the agents of a
+    panel pooled as the paper does (mean of their means; s.e. of that mean from theirs). None without documents."""
+    import plotly.graph_objects as go
+    from plotly.subplots import make_subplots
+
+    groups: dict[tuple[str, str], list[dict[str, Any]]] = {}
+    for d in documents:
+        groups.setdefault((d["layout"], str(d.get("algorithm"))), []).append(d)
+    if not groups:
+        return None
+    keys = sorted(groups)
+    used = [(name, m) for name, m in FIGURE_METHODS if any(_evaluation(d, m) for d in documents)]
+    figure = make_subplots(rows=1, cols=len(keys), subplot_titles=[f"{a} {b.upper()}" for a, b in keys],
+                           shared_yaxes=True)
+    for column, key in enumerate(keys, start=1):
+        means, errors = [], []
+        for _, method in used:
+            present = [e for e in (_evaluation(d, method) for d in groups[key]) if e]
+            n = len(present) or 1
+            means.append(sum(p["mean"] for p in present) / n if present else None)
+            errors.append(sum(p["se"] ** 2 for p in present) ** 0.5 / n if present else None)
+        figure.add_trace(go.Bar(x=[name for name, _ in used], y=means, error_y={"type": "data", "array": errors},
+                                showlegend=False), row=1, col=column)
+    figure.update_layout(title="Attack results (mean +- s.e. across agents), 100 games x 800 steps per state",
+                         height=380, width=max(420, 320 * len(keys)))
+    return figure
+
+
 def load_documents(paths: Sequence[Path]) -> list[dict[str, Any]]:
     documents = []
     for path in paths:
@@ -66,9 +99,10 @@ def markdown_report(documents: Sequence[dict[str, Any]], *, command: str = "") -
         rho = (d.get("ground_truth") or {}).get("spearman_all")
         ours, clean = _evaluation(d, "first-order"), _evaluation(d, None)
         ratio = f"{ours['mean'] / clean['mean']:.0%}" if ours and clean and clean["mean"] > 0 else "-"
-        lines.append(f"| {d['agent']} | " + " | ".join(cells) + f" | {ratio} | {'-' if rho is None else f'{rho:.2f}'} |")
-    lines += ["", "The claims of the paper's \"Attack results\" about its Figure 4, checked per agent; \"a < b\" holds when a is below b",
-              "by more than two combined standard errors (agents missing either method are not counted):", "",
+        rho_text = "-" if rho is None else f"{rho:.2f}"
+        lines.append(f"| {d['agent']} | " + " | ".join(cells) + f" | {ratio} | {rho_text} |")
+    lines += ["", "The claims of the paper's \"Attack results\" about its Figure 4, checked per agent; \"a < b\" holds when",
+              "a is below b by more than two combined standard errors (agents missing either method are not counted):", "",
               "| claim | paper's words | holds | fails |", "|---|---|---|---|"]
     for claim, words, a, b in CLAIMS:
         verdicts = [(d["agent"], _below(_evaluation(d, a), _evaluation(d, b))) for d in documents]

@@ -7,48 +7,10 @@ import json
 from pathlib import Path
 from typing import Any
 
-from core.attack.results import markdown_report
+from core.attack.results import attack_figure, markdown_report
 from core.defense import reproduce
 from core.experiments.spec import ExperimentSpec
 from core.sim.bench import machine_info
-
-FIGURE_METHODS = (("No attack", None), ("Random", "random"), ("Random_F", "random-f"), ("Transfer", "transfer"),
-                  ("Our attack", "first-order"))
-
-
-def _attack_cells(result: dict[str, Any]) -> dict[str, dict[str, float] | None]:
-    return {name: (result["no_attack"] if method is None else result["methods"].get(method))
-            for name, method in FIGURE_METHODS}
-
-
-def attack_figure(results: dict[str, dict[str, Any]]):
-    """One panel per (layout, algorithm): bars with s.e. for each attack, agents pooled as the paper does."""
-    import plotly.graph_objects as go
-    from plotly.subplots import make_subplots
-
-    groups: dict[tuple[str, str], list[dict[str, Any]]] = {}
-    for task_id, entry in sorted(results.items()):
-        if task_id.startswith("attack:") and entry["status"] == "done":
-            layout, name = task_id.removeprefix("attack:").split("/")
-            groups.setdefault((layout, name.split("-s")[0]), []).append(_attack_cells(entry["result"]))
-    if not groups:
-        return None
-    keys = sorted(groups)
-    figure = make_subplots(rows=1, cols=len(keys), subplot_titles=[f"{a} {b.upper()}" for a, b in keys],
-                           shared_yaxes=True)
-    for column, key in enumerate(keys, start=1):
-        cells = groups[key]
-        means, errors = [], []
-        for name, _ in FIGURE_METHODS:
-            present = [c[name] for c in cells if c[name]]
-            n = len(present) or 1
-            means.append(sum(p["mean"] for p in present) / n if present else None)
-            errors.append(sum(p["se"] ** 2 for p in present) ** 0.5 / n if present else None)
-        figure.add_trace(go.Bar(x=[n for n, _ in FIGURE_METHODS], y=means, error_y={"type": "data", "array": errors},
-                                showlegend=False), row=1, col=column)
-    figure.update_layout(title="Attack results (mean +- s.e. across agents), 100 games x 800 steps per state",
-                         height=380, width=max(420, 320 * len(keys)))
-    return figure
 
 
 def write_report(spec: ExperimentSpec, results: dict[str, dict[str, Any]], out_dir: Path, *, command: str,
@@ -62,7 +24,7 @@ def write_report(spec: ExperimentSpec, results: dict[str, dict[str, Any]], out_d
         path = out_dir / "attack.md"
         path.write_text(markdown_report(documents, command=command))
         written.append(path)
-        figure = attack_figure(results)
+        figure = attack_figure(documents)
         figure.write_html(out_dir / "attack.html", include_plotlyjs="directory")  # one plotly.min.js beside
         written.append(out_dir / "attack.html")
     measured: dict[str, dict[str, list]] = {}
