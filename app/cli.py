@@ -211,18 +211,24 @@ def bench_train_command(
     warmup: Annotated[int, typer.Option(min=0, help="Untimed updates first.")] = 2,
     bf16: Annotated[bool, typer.Option(help="bfloat16 autocast for the network (the shipped recipe).")] = True,
     device: Annotated[str, typer.Option(help="torch device, e.g. cpu or cuda.")] = "cpu",
-    threads: Annotated[int, typer.Option(min=1, help="torch CPU threads.")] = 2,
+    threads: Annotated[int, typer.Option(min=1, help="torch CPU threads (per trainer with --jobs).")] = 2,
+    jobs: Annotated[int, typer.Option(
+        min=1, help="Trainers at once, in separate processes: the total throughput of several runs.")] = 1,
     output: Annotated[Path | None, typer.Option(help="Also write the JSON report to this file.")] = None,
 ):
     """Measure end-to-end PPO env-steps/s (rollout + update) with the paper network."""
     import torch
 
-    from core.training.bench import bench_train, format_train
+    from core.training.bench import bench_train, bench_train_jobs, format_train
 
     _layout(layout_name)
     _check_device(device)
-    torch.set_num_threads(threads)
-    report = bench_train(layout_name, updates=updates, warmup=warmup, bf16=bf16, device=device)
+    options = {"updates": updates, "warmup": warmup, "bf16": bf16, "device": device}
+    if jobs > 1:
+        report = bench_train_jobs(layout_name, jobs=jobs, threads=threads, **options)
+    else:
+        torch.set_num_threads(threads)
+        report = bench_train(layout_name, **options)
     _emit(report, format_train(report), as_json, output)
 
 

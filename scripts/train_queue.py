@@ -1,9 +1,10 @@
 #!/usr/bin/env python3
 """Run the remaining compute (agents, attacks, defenses, the defense table) from the list in scripts/queue.txt.
 
-Two jobs at a time with one torch thread each by default: on this 2-core machine two 1-thread PPO runs make
-1,707 + 1,674 env-steps/s together where one 2-thread run makes 2,352 (`batlab bench train --layout cross
---threads 1|2`, 2026-12-13), so the pair does about 44% more work per hour. Jobs start in the list's order as soon as
+Two jobs at a time with one torch thread each by default: on this 2-core machine two 1-thread PPO trainers make
+4,970-5,762 env-steps/s together on coordination_ring where one 2-thread trainer makes 3,215-3,789, and 3,109-3,162
+vs 2,064-2,474 on cross (`batlab bench train --jobs 2 --threads 1 [--layout cross]` against `--threads 2`, two runs
+each on 2026-12-13). Jobs start in the list's order as soon as
 what they need exists (an FCP agent waits for its SP partners, an attack for every agent of its layout so that its
 Transfer baseline sees them all, a defense for its agent, the defense table for every defense); a job whose result
 exists is skipped and an interrupted one resumes. The list is read again before every start, so it can be edited

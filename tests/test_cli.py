@@ -89,6 +89,13 @@ def test_bench_train_and_eval_json(tmp_path) -> None:
                                "--warmup", "0").stdout)
     assert report["env_steps"] == 3200 and report["env_steps_per_s"] > 0 and report["layout"] == "cramped_room"
     assert report["rollout_s_per_update"] > 0 and report["update_s_per_update"] > 0
+    report = json.loads(batlab("bench", "train", "--json", "--layout", "cramped_room", "--updates", "1",
+                               "--warmup", "0", "--jobs", "2", "--threads", "1").stdout)
+    assert report["jobs"] == 2 and len(report["per_job"]) == 2 and report["machine"]["torch_threads"] == 1
+    assert report["env_steps_per_s"] == sum(j["env_steps_per_s"] for j in report["per_job"]) > 0
+    text = batlab("bench", "train", "--layout", "cramped_room", "--updates", "1", "--warmup", "0", "--jobs", "2",
+                  "--threads", "1").stdout
+    assert "2 trainers at once with 1 torch threads each" in text and "env-steps/s in total" in text
     output = tmp_path / "eval.json"
     report = json.loads(batlab("bench", "eval", "--json", "--layout", "cramped_room", "--games", "2", "--steps", "20",
                                "--repeats", "1", "--output", str(output)).stdout)

@@ -65,6 +65,46 @@ def bench_train(
     }
 
 
+def _bench_train_job(arguments: tuple[str, dict[str, Any], int]) -> dict[str, Any]:
+    layout_name, options, threads = arguments
+    torch.set_num_threads(threads)
+    return bench_train(layout_name, **options)
+
+
+def bench_train_jobs(
+    layout_name: str = "coordination_ring",
+    *,
+    jobs: int = 2,
+    threads: int = 1,
+    updates: int = 8,
+    warmup: int = 2,
+    bf16: bool = True,
+    device: str = "cpu",
+    seed: int = 0,
+) -> dict[str, Any]:
+    """``jobs`` copies of ``bench_train`` at once in separate processes (``threads`` torch threads each, seeds
+    ``seed``, ``seed + 1``, ...): the machine's total training throughput when it runs several trainers, as
+    scripts/train_queue.py does. The copies do the same work and start together, so their timed windows overlap."""
+    import multiprocessing
+
+    if jobs < 1 or threads < 1:
+        raise ValueError(f"jobs and threads must be at least 1, got {jobs} and {threads}")
+    options = {"updates": updates, "warmup": warmup, "bf16": bf16, "device": device}
+    with multiprocessing.get_context("spawn").Pool(jobs) as pool:
+        reports = pool.map(_bench_train_job, [(layout_name, {**options, "seed": seed + i}, threads)
+                                              for i in range(jobs)])
+    first = reports[0]
+    return {
+        **{k: first[k] for k in ("benchmark", "device", "layout", "bf16", "recipe", "updates_timed")},
+        "machine": {**machine_info(), "torch_threads": threads},
+        "jobs": jobs,
+        "threads_per_job": threads,
+        "env_steps_per_s": sum(r["env_steps_per_s"] for r in reports),
+        "per_job": [{k: r[k] for k in ("env_steps_per_s", "rollout_s_per_update", "update_s_per_update")}
+                    for r in reports],
+    }
+
+
 def bench_eval(
     agent: str | None = "coordination_ring/sp-s0",
     *,
@@ -114,6 +154,16 @@ def bench_eval(
 
 def format_train(report: dict[str, Any]) -> str:
     m, r = report["machine"], report["recipe"]
+    if "jobs" in report:
+        each = ", ".join(f"{j['env_steps_per_s']:,}" for j in report["per_job"])
+        return (
+            f"batlab PPO training benchmark, {m['date']}, {m['cpu']} ({m['cores']} cores, torch {m['torch']}), "
+            f"{report['jobs']} trainers at once with {report['threads_per_job']} torch threads each, device "
+            f"{report['device']}, bf16 {report['bf16']}\n"
+            f"{report['layout']}: {r['num_envs']} games x {r['rollout_steps']} steps per update, {r['epochs']} epochs "
+            f"x {r['minibatches']} minibatches\n"
+            f"{report['env_steps_per_s']:,} env-steps/s in total over {report['updates_timed']} updates ({each})"
+        )
     return (
         f"batlab PPO training benchmark, {m['date']}, {m['cpu']} ({m['cores']} cores, torch {m['torch']}, "
         f"{m['torch_threads']} threads), device {report['device']}, bf16 {report['bf16']}\n"
