@@ -204,3 +204,42 @@ def test_reproduce_defense_tabulates_and_checks_claims(tmp_path) -> None:
                     progress=lambda m: pytest.fail(f"re-measured despite the cache: {m}"))
     assert again == results
     figure(results, layouts=("coordination_ring",)).to_html()
+
+
+def test_table_one_reads_an_agent_from_its_attack_document_when_settings_match(tmp_path) -> None:
+    import shutil
+    from dataclasses import asdict
+
+    from core.agents.checkpoint import list_agents
+    from core.defense.reproduce import collect, from_attack_document
+
+    root = tmp_path / "agents"
+    (root / "coordination_ring").mkdir(parents=True)
+    for suffix in (".safetensors", ".json"):
+        shutil.copy(CHECKPOINT_ROOT / "coordination_ring" / f"sp-s0{suffix}", root / "coordination_ring" / f"sp-s0{suffix}")
+    (agent,) = list_agents(root=root)
+    config = AttackConfig(trajectories=2, trajectory_steps=40, eval_games=2, eval_steps=20, k=2, k_random=2)
+
+    def cell(mean: float) -> dict:
+        return {"mean": mean, "se": 1.0, "games": 2}
+
+    document = {"agent": agent["id"], "agent_sha256": agent["weights_sha256"],
+                "config": {**asdict(config), "search_games": 7},  # the search attack's settings do not matter here
+                "no_attack": cell(300.0), "methods": {"random": {"evaluation": cell(200.0)},
+                                                      "first-order": {"evaluation": cell(50.0)}}}
+    folder = tmp_path / "attacks" / "coordination_ring__sp-s0"
+    folder.mkdir(parents=True)
+    (folder / "attack.json").write_text(json.dumps(document))
+    found = from_attack_document(agent, config, tmp_path / "attacks")
+    assert found["Our attack"] == {"mean": 50.0, "se": 1.0} and found["No attack"]["mean"] == 300.0
+    messages: list[str] = []
+    results = collect(config, root=root, layouts=("coordination_ring",), documents=tmp_path / "attacks",
+                      progress=messages.append)
+    assert messages == [f"reading coordination_ring/sp-s0 from {folder / 'attack.json'}"]
+    assert results["SP (original)"]["coordination_ring"]["Random"] == {"mean": 200.0, "se": 1.0}
+    for change in ({"k": 3}, {"eval_games": 100}, {"seed": 1}):  # other settings: not the same measurement
+        assert from_attack_document(agent, AttackConfig(**{**asdict(config), **change}), tmp_path / "attacks") is None
+    assert from_attack_document({**agent, "weights_sha256": "0" * 64}, config, tmp_path / "attacks") is None
+    del document["methods"]["random"]
+    (folder / "attack.json").write_text(json.dumps(document))
+    assert from_attack_document(agent, config, tmp_path / "attacks") is None  # Random was not evaluated there

@@ -5,13 +5,18 @@ and random methods, each state evaluated with the protocol. Rows are grouped as 
 with the layouts as columns, our mean +- s.e. beside the paper's. The claims the paper makes are checked and
 written as pass / fail lines: BAT beats every baseline under our attack on every layout; BAT's clean score is at
 least its original agent's; Diversified Start is the strongest baseline under our attack.
+
+An agent that ``scripts/attack_all.sh`` has already attacked (docs/results/attacks/<layout>__<name>/attack.json, the
+same weights and the same attack and evaluation settings) is read from that document instead of attacked again: the
+same computation (the Random states are drawn first from the same seed in both), so Table I's original-agent rows
+and Figure 4 agree, and the table does not redo hours of work.
 """
 
 from __future__ import annotations
 
 import json
-from dataclasses import asdict
 from collections.abc import Callable, Sequence
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
@@ -59,26 +64,55 @@ METHOD_ALGORITHMS = {
     "RADIAL": "radial_sp", "Div. Start": "divstart_sp", "BAT+SP": "bat_sp", "BAT+FCP": "bat_fcp",
 }
 BASELINES = ("Extra SP", "Extra FCP", "RADIAL", "Div. Start")
+ATTACK_DOCUMENTS = Path(__file__).resolve().parents[2] / "docs" / "results" / "attacks"
+# Settings that change nothing in No attack, Random and Our attack (only the ground truth and the search attack).
+_IRRELEVANT = ("ground_truth_games", "search_games", "search_beam")
 
 
-def measure(agent_id: str, config: AttackConfig, *, root: Path = CHECKPOINT_ROOT) -> dict[str, dict[str, float]]:
-    """No attack, Random and Our attack (white-box first-order on this agent) for one agent."""
-    document = run_attack(agent_id, config, methods=("first-order", "random"), root=root)
-    pick = lambda e: {"mean": e["mean"], "se": e["se"]}  # noqa: E731
+def _cells(document: dict[str, Any]) -> dict[str, dict[str, float]]:
+    def pick(e: dict[str, Any]) -> dict[str, float]:
+        return {"mean": e["mean"], "se": e["se"]}
+
     return {"No attack": pick(document["no_attack"]),
             "Random": pick(document["methods"]["random"]["evaluation"]),
             "Our attack": pick(document["methods"]["first-order"]["evaluation"])}
 
 
+def measure(agent_id: str, config: AttackConfig, *, root: Path = CHECKPOINT_ROOT) -> dict[str, dict[str, float]]:
+    """No attack, Random and Our attack (white-box first-order on this agent) for one agent."""
+    return _cells(run_attack(agent_id, config, methods=("first-order", "random"), root=root))
+
+
+def from_attack_document(agent: dict[str, Any], config: AttackConfig, documents: Path) -> dict[str, Any] | None:
+    """The three cells of ``agent`` (a ``list_agents`` entry) from its attack document, when there is one for the
+    same weights with the same settings (``_IRRELEVANT`` aside) and it evaluated both methods; else None."""
+    path = documents / agent["id"].replace("/", "__") / "attack.json"
+    try:
+        document = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    wanted = {k: v for k, v in asdict(config).items() if k not in _IRRELEVANT}
+    given = {k: v for k, v in (document.get("config") or {}).items() if k not in _IRRELEVANT}
+    if (document.get("agent") != agent["id"] or document.get("agent_sha256") != agent.get("weights_sha256")
+            or given != wanted):
+        return None
+    try:
+        return {**_cells(document), "source": str(path)}
+    except (KeyError, TypeError):
+        return None
+
+
 def collect(
     config: AttackConfig, *, root: Path = CHECKPOINT_ROOT, layouts: Sequence[str] = PAPER_LAYOUTS,
     progress: Callable[[str], None] | None = None, cache: Path | None = None,
+    documents: Path | None = ATTACK_DOCUMENTS,
 ) -> dict[str, dict[str, dict[str, Any]]]:
     """results[method][layout] = {attack: {mean, se}, "agents": [...]} over every shipped agent of that method.
 
     Several agents (seeds) of one method and layout are pooled as the paper does (it averages over agents): the
     mean of their means, with s.e. sqrt(sum se^2) / n. With ``cache`` (a JSON file) measured agents are stored and
-    reused, keyed by agent id, weights digest and attack settings.
+    reused, keyed by agent id, weights digest and attack settings. With ``documents`` (a folder of attack documents),
+    an agent attacked there with the same weights and settings is read from its document (``from_attack_document``).
     """
     store = json.loads(cache.read_text()) if cache is not None and cache.exists() else {}
     measured: dict[str, dict[str, list[tuple[str, dict[str, dict[str, float]]]]]] = {}
@@ -89,9 +123,10 @@ def collect(
             continue
         key = f"{agent['id']}@{agent.get('weights_sha256')}@{json.dumps(asdict(config), sort_keys=True)}"
         if key not in store:
+            found = from_attack_document(agent, config, documents) if documents is not None else None
             if progress is not None:
-                progress(f"measuring {agent['id']}")
-            store[key] = measure(agent["id"], config, root=root)
+                progress(f"reading {agent['id']} from {found['source']}" if found else f"measuring {agent['id']}")
+            store[key] = found or measure(agent["id"], config, root=root)
             if cache is not None:
                 cache.parent.mkdir(parents=True, exist_ok=True)
                 cache.write_text(json.dumps(store, indent=1))
