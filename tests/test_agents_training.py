@@ -390,6 +390,24 @@ def test_fcp_trains_against_a_pool_of_partner_levels(tmp_path) -> None:
                   out_dir=tmp_path, checkpoint_root=tmp_path, self_play_share=1.0)
 
 
+def test_partner_pool_runs_every_partner_in_one_pass_with_each_partners_own_logits() -> None:
+    from core.training.fcp import PartnerPool
+
+    layout = load_layout("coordination_ring")
+    torch.manual_seed(0)
+    models = [ActorCritic(NetworkConfig(layout.height, layout.width)) for _ in range(5)]
+    pool = PartnerPool(models, device=torch.device("cpu"), generator=torch.Generator().manual_seed(0))
+    obs = encode(layout, initial_state(layout, 12), horizon=400).flatten(0, 1)  # 24 rows, both chefs
+    obs = obs ^ (torch.rand(obs.shape, generator=torch.Generator().manual_seed(1)) < 0.1).to(obs.dtype)
+    who = torch.tensor([0, 0, 0, 2, 2, 4] * 4)  # partners 1 and 3 have no rows, partner 0 the most
+    with torch.inference_mode():
+        separate = torch.stack([models[int(p)](obs[i:i + 1])[0][0] for i, p in enumerate(who)])
+        torch.testing.assert_close(pool.logits(obs, who), separate, rtol=1e-5, atol=1e-5)
+    with pytest.raises(ValueError, match="share a network configuration"):
+        PartnerPool([models[0], ActorCritic(NetworkConfig(4, 5))], device=torch.device("cpu"),
+                    generator=torch.Generator())
+
+
 def test_fcp_learner_masks_one_side_per_game_or_both_in_the_self_play_share() -> None:
     from core.training.fcp import learner_masks
 

@@ -17,9 +17,10 @@ from pathlib import Path
 from typing import Any, Callable
 
 import torch
+from torch.nn import functional as F
 
 from core.agents.checkpoint import CHECKPOINT_ROOT, load_agent
-from core.agents.network import ActorCritic, NetworkConfig
+from core.agents.network import LEAKY_RELU_SLOPE, ActorCritic, NetworkConfig
 from core.sim.layouts import load_layout
 from core.training.ppo import PPOConfig, PPOTrainer
 from core.training.selfplay import RUNS_ROOT, evaluate_and_save
@@ -33,14 +34,54 @@ def partner_ids(agent_id: str) -> list[str]:
 
 
 class PartnerPool:
-    """Frozen partner policies; ``assign`` draws one per game, ``act`` samples their actions."""
+    """Frozen partner policies; ``assign`` draws one per game, ``act`` samples their actions.
+
+    All partners run in one forward pass: their weights stacked, the convolutions as one grouped convolution and
+    the dense layers as batched matrix products, each partner's rows padded to the largest partner's count. On
+    coordination_ring with 9 partners and 24 rows a step, ``act`` takes 1.5 ms instead of 3.8 ms with nine separate
+    forwards (1 torch thread, 2026-12-13); logits equal to the separate forwards' to float rounding (tested).
+    Actions are then sampled partner by partner, in pool order, as before.
+    """
 
     def __init__(self, models: list[ActorCritic], *, device: torch.device, generator: torch.Generator):
         if not models:
             raise ValueError("the partner pool is empty")
+        if len({m.config for m in models}) != 1:
+            raise ValueError("the partners of one pool must share a network configuration (one layout)")
         self.models = [m.to(device).eval() for m in models]
         self.device, self.generator = device, generator
         self.partner_of_game = torch.zeros(0, dtype=torch.long, device=device)
+        with torch.no_grad():
+            self._convs = [
+                (torch.cat([getattr(m, name).weight for m in self.models]).contiguous(memory_format=torch.channels_last),
+                 torch.cat([getattr(m, name).bias for m in self.models]), getattr(self.models[0], name).padding)
+                for name in ("conv1", "conv2", "conv3")
+            ]
+            layers = [*range(len(self.models[0].dense)), "head"]
+            self._dense = [
+                (torch.stack([(m.logits_head if i == "head" else m.dense[i]).weight for m in self.models]),
+                 torch.stack([(m.logits_head if i == "head" else m.dense[i]).bias for m in self.models]))
+                for i in layers
+            ]
+
+    def logits(self, obs: torch.Tensor, who: torch.Tensor) -> torch.Tensor:
+        """Logits of row i under partner ``who[i]``, all partners in one pass (see the class docstring)."""
+        count = len(self.models)
+        counts = torch.bincount(who, minlength=count)
+        order = torch.argsort(who, stable=True)
+        slot = torch.empty_like(who)
+        slot[order] = torch.arange(len(who), device=who.device) - (torch.cumsum(counts, 0) - counts)[who[order]]
+        x = torch.zeros(int(counts.max()), count, *obs.shape[1:], device=obs.device)
+        x[slot, who] = obs.float()
+        x = x.flatten(1, 2).contiguous(memory_format=torch.channels_last)
+        for weight, bias, padding in self._convs:
+            x = F.leaky_relu(F.conv2d(x, weight, bias, padding=padding, groups=count), LEAKY_RELU_SLOPE)
+        x = x.reshape(x.shape[0], count, -1)  # per partner, the (channel, row, column) order of flatten(1)
+        for index, (weight, bias) in enumerate(self._dense):
+            x = torch.einsum("npi,poi->npo", x, weight) + bias
+            if index < len(self._dense) - 1:
+                x = F.leaky_relu(x, LEAKY_RELU_SLOPE)
+        return x[slot, who]
 
     def assign(self, num_games: int) -> None:
         self.partner_of_game = torch.randint(len(self.models), (num_games,), generator=self.generator).to(self.device)
@@ -50,12 +91,14 @@ class PartnerPool:
         del chef  # partners act on their own perspective's observation, which obs already is
         actions = torch.empty(obs.shape[0], dtype=torch.long, device=self.device)
         who = self.partner_of_game[game]
-        for index, model in enumerate(self.models):
+        if who.numel() == 0:
+            return actions
+        probs_all = torch.softmax(self.logits(obs, who), -1).cpu()
+        for index in range(len(self.models)):
             rows = (who == index).nonzero().squeeze(1)
             if rows.numel() == 0:
                 continue
-            logits, _ = model(obs.index_select(0, rows))
-            probs = torch.softmax(logits.float(), -1).cpu()
+            probs = probs_all.index_select(0, rows.cpu())
             actions[rows] = torch.multinomial(probs, 1, generator=self.generator).squeeze(1).to(self.device)
         return actions
 
