@@ -624,7 +624,8 @@ def reproduce_defense(
     cache: Annotated[Path | None, typer.Option(help="JSON cache of measured agents.")] = Path(
         "docs/results/defense-measurements.json"),
     root: Annotated[Path | None, typer.Option(help="Checkpoint root (default checkpoints/).")] = None,
-    threads: ThreadsOpt = 2,
+    threads: Annotated[int, typer.Option(min=1, help="torch CPU threads (per worker with --workers).")] = 2,
+    workers: Annotated[int, typer.Option(min=1, help="Agents measured at once, in separate processes.")] = 1,
 ):
     """Table I: every defended agent and its original under No attack, Random and Our attack."""
     import torch
@@ -639,7 +640,8 @@ def reproduce_defense(
     torch.set_num_threads(threads)
     chosen = tuple(layouts or PAPER_LAYOUTS)
     results = collect(AttackConfig(eval_games=games, eval_steps=steps), root=root or CHECKPOINT_ROOT,
-                      layouts=chosen, cache=cache, progress=lambda m: typer.echo(m, err=True))
+                      layouts=chosen, cache=cache, progress=lambda m: typer.echo(m, err=True), workers=workers,
+                      threads=threads)
     command = "batlab reproduce defense" + "".join(f" --layout {name}" for name in layouts or ())
     text = markdown(results, layouts=chosen, command=command)
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -21,7 +21,7 @@ List entries, one per line (# starts a comment):
   attack <agent>                           scripts/attack_all.sh <agent>: the paper's attacks + ground truth
   defend <method> <agent> [options]        batlab defend <method> --agent <agent> [options]
   report-defense                           batlab reproduce defense (docs/results/defense.md), once every defense
-                                           of the list exists
+                                           of the list exists; alone, one agent per core
   reproduce <spec>                         batlab reproduce --spec <spec> (docs/results/<spec>/), alone on the
                                            machine with every core, since its wall-clock is part of its report
 """
@@ -73,7 +73,7 @@ class Job:
     methods: tuple[str, ...] = ()
     """For an attack: the methods its document must hold to count as done (an older, smaller suite is redone)."""
     exclusive: bool = False
-    """Runs alone with every core (its wall-clock is a result): nothing starts beside it, nor after it is due."""
+    """Runs alone, using every core itself: nothing starts beside it, nor after it once it is due."""
 
     def done(self) -> bool:
         if self.result is None or not self.result.exists():
@@ -139,8 +139,9 @@ def parse(text: str, root: Path, threads: int) -> list[Job]:
                     raise ValueError("report-defense takes no arguments")
                 defenses = [j.result for j in jobs if j.name.startswith("defend ")]
                 jobs.append(Job("report-defense",
-                                ["batlab", "reproduce", "defense", "--out", "docs/results/defense.md", *thread_args],
-                                root / "runs" / "defense" / "report.log", None, needs=defenses))
+                                ["batlab", "reproduce", "defense", "--out", "docs/results/defense.md",
+                                 "--workers", str(os.cpu_count() or 2), "--threads", "1"],
+                                root / "runs" / "defense" / "report.log", None, needs=defenses, exclusive=True))
             else:
                 layout, algo, seed, *rest = words
                 if algo not in ("sp", "fcp") or not seed.isdigit() or len(rest) > 1:

@@ -203,6 +203,17 @@ def test_reproduce_defense_tabulates_and_checks_claims(tmp_path) -> None:
     again = collect(tiny, root=root, layouts=("coordination_ring",), cache=cache,
                     progress=lambda m: pytest.fail(f"re-measured despite the cache: {m}"))
     assert again == results
+    threads = torch.get_num_threads()
+    try:  # two agents at a time in worker processes: the same table as one process with the same thread count
+        torch.set_num_threads(1)
+        alone = collect(tiny, root=root, layouts=("coordination_ring",), documents=None)
+        messages: list[str] = []
+        parallel = collect(tiny, root=root, layouts=("coordination_ring",), documents=None, workers=2, threads=1,
+                           cache=tmp_path / "parallel.json", progress=messages.append)
+    finally:
+        torch.set_num_threads(threads)
+    assert parallel == alone and len(json.loads((tmp_path / "parallel.json").read_text())) == 3
+    assert messages[0].startswith("measuring 3 agents, 2 at a time") and len(messages) == 4
     figure(results, layouts=("coordination_ring",)).to_html()
 
 

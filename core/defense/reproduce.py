@@ -105,7 +105,7 @@ def from_attack_document(agent: dict[str, Any], config: AttackConfig, documents:
 def collect(
     config: AttackConfig, *, root: Path = CHECKPOINT_ROOT, layouts: Sequence[str] = PAPER_LAYOUTS,
     progress: Callable[[str], None] | None = None, cache: Path | None = None,
-    documents: Path | None = ATTACK_DOCUMENTS,
+    documents: Path | None = ATTACK_DOCUMENTS, workers: int = 1, threads: int = 1,
 ) -> dict[str, dict[str, dict[str, Any]]]:
     """results[method][layout] = {attack: {mean, se}, "agents": [...]} over every shipped agent of that method.
 
@@ -113,25 +113,60 @@ def collect(
     mean of their means, with s.e. sqrt(sum se^2) / n. With ``cache`` (a JSON file) measured agents are stored and
     reused, keyed by agent id, weights digest and attack settings. With ``documents`` (a folder of attack documents),
     an agent attacked there with the same weights and settings is read from its document (``from_attack_document``).
+    With ``workers`` > 1 the agents left to measure are measured that many at a time in separate processes of
+    ``threads`` torch threads each (the cache is written by this process, after each agent).
     """
+    if workers < 1 or threads < 1:
+        raise ValueError(f"workers and threads must be at least 1, got {workers} and {threads}")
     store = json.loads(cache.read_text()) if cache is not None and cache.exists() else {}
-    measured: dict[str, dict[str, list[tuple[str, dict[str, dict[str, float]]]]]] = {}
+    say = progress or (lambda _message: None)
+
+    def keep(key: str, cells: dict[str, Any]) -> None:
+        store[key] = cells
+        if cache is not None:
+            cache.parent.mkdir(parents=True, exist_ok=True)
+            cache.write_text(json.dumps(store, indent=1))
+
+    rows, todo = [], []
     for agent in sorted(list_agents(root=root), key=lambda a: a["id"]):
         method = table_method(agent.get("algorithm"))
         layout = agent.get("layout")
         if method is None or layout not in layouts:
             continue
         key = f"{agent['id']}@{agent.get('weights_sha256')}@{json.dumps(asdict(config), sort_keys=True)}"
+        rows.append((method, layout, agent["id"], key))
         if key not in store:
             found = from_attack_document(agent, config, documents) if documents is not None else None
-            if progress is not None:
-                progress(f"reading {agent['id']} from {found['source']}" if found else f"measuring {agent['id']}")
-            store[key] = found or measure(agent["id"], config, root=root)
-            if cache is not None:
-                cache.parent.mkdir(parents=True, exist_ok=True)
-                cache.write_text(json.dumps(store, indent=1))
-        measured.setdefault(method, {}).setdefault(layout, []).append((agent["id"], store[key]))
+            if found:
+                say(f"reading {agent['id']} from {found['source']}")
+                keep(key, found)
+            else:
+                todo.append((agent["id"], key))
+    if workers == 1:
+        for agent_id, key in todo:
+            say(f"measuring {agent_id}")
+            keep(key, measure(agent_id, config, root=root))
+    elif todo:
+        import multiprocessing
+
+        say(f"measuring {len(todo)} agents, {workers} at a time: {', '.join(a for a, _ in todo)}")
+        with multiprocessing.get_context("spawn").Pool(workers) as workers_pool:
+            jobs = [(agent_id, key, config, str(root), threads) for agent_id, key in todo]
+            for agent_id, key, cells in workers_pool.imap_unordered(_measure_job, jobs):
+                say(f"measured {agent_id}")
+                keep(key, cells)
+    measured: dict[str, dict[str, list[tuple[str, dict[str, dict[str, float]]]]]] = {}
+    for method, layout, agent_id, key in rows:
+        measured.setdefault(method, {}).setdefault(layout, []).append((agent_id, store[key]))
     return pool(measured)
+
+
+def _measure_job(job: tuple[str, str, AttackConfig, str, int]) -> tuple[str, str, dict[str, dict[str, float]]]:
+    import torch
+
+    agent_id, key, config, root, threads = job
+    torch.set_num_threads(threads)
+    return agent_id, key, measure(agent_id, config, root=Path(root))
 
 
 def table_method(algorithm: str | None) -> str | None:
