@@ -72,24 +72,16 @@ def _bench_train_job(arguments: tuple[str, dict[str, Any], int]) -> dict[str, An
 
 
 def bench_train_jobs(
-    layout_name: str = "coordination_ring",
-    *,
-    jobs: int = 2,
-    threads: int = 1,
-    updates: int = 8,
-    warmup: int = 2,
-    bf16: bool = True,
-    device: str = "cpu",
-    seed: int = 0,
+    layout_name: str = "coordination_ring", *, jobs: int = 2, threads: int = 1, seed: int = 0, **options: Any
 ) -> dict[str, Any]:
-    """``jobs`` copies of ``bench_train`` at once in separate processes (``threads`` torch threads each, seeds
-    ``seed``, ``seed + 1``, ...): the machine's total training throughput when it runs several trainers, as
-    scripts/train_queue.py does. The copies do the same work and start together, so their timed windows overlap."""
+    """``jobs`` copies of ``bench_train`` (``options``: its keyword arguments) at once in separate processes,
+    ``threads`` torch threads each, seeds ``seed``, ``seed + 1``, ...: the machine's total training throughput when
+    it runs several trainers, as scripts/train_queue.py does. The copies do the same work and start together, so
+    their timed windows overlap."""
     import multiprocessing
 
     if jobs < 1 or threads < 1:
         raise ValueError(f"jobs and threads must be at least 1, got {jobs} and {threads}")
-    options = {"updates": updates, "warmup": warmup, "bf16": bf16, "device": device}
     with multiprocessing.get_context("spawn").Pool(jobs) as pool:
         reports = pool.map(_bench_train_job, [(layout_name, {**options, "seed": seed + i}, threads)
                                               for i in range(jobs)])
