@@ -1,12 +1,13 @@
 #!/usr/bin/env python3
 """Print the checkpoints/README.md rows of shipped agents, measured from their sidecars and training logs.
 
-Usage: python scripts/agent_rows.py cross/sp-s3 [more agent ids]   (run directories default to runs/<layout>/<name>)
+Usage: python scripts/agent_rows.py cross/sp-s3 [more agent ids]   (virtual environment active; run directories
+default to runs/<layout>/<name>)
 
-For each agent: its row of the agent table (budget, wall-clock, hardware, score) and, for SP agents, the rows of its
--init and -mid partner checkpoints. The wall-clock is the sidecar's; beside it, the time with every update capped at
-twice the median update (3,200 env steps / its logged steps/s), which removes the time a run spent paused by tests
-or slowed by a job beside it.
+For each agent: its row of the agent table (budget, wall-clock, hardware, score, the paper's figure) and, for SP
+agents, the rows of its -init and -mid partner checkpoints. The wall-clock is the sidecar's; beside it ("capped"), the
+time with every update capped at twice the median update (3,200 env steps / its logged steps/s), which removes the
+time a run spent paused by tests. Notes on a run (a pause, a resume) are for the writer to add.
 """
 
 from __future__ import annotations
@@ -18,7 +19,27 @@ import statistics
 import sys
 from pathlib import Path
 
+from core.defense.reproduce import PAPER_TABLE
+from core.sim.layouts import PAPER_LAYOUTS, RECONSTRUCTED_LAYOUTS
+
 ROOT = Path(__file__).resolve().parent.parent
+
+PAPER_ROWS = {"sp": "Extra SP", "fcp": "Extra FCP"}  # the paper's figure each algorithm is compared with
+
+
+def paper_cell(layout: str, algorithm: str) -> str:
+    """The paper's "<Extra SP|FCP>, No attack" score for the layout, marked when our grid is a reconstruction."""
+    row = PAPER_ROWS.get(algorithm)
+    if row is None or layout not in PAPER_LAYOUTS:
+        return "-"
+    mean, _ = PAPER_TABLE[row]["No attack"][PAPER_LAYOUTS.index(layout)]
+    return f"{mean:.0f}" + (" (reconstructed grid)" if layout in RECONSTRUCTED_LAYOUTS else "")
+
+
+def trained_on(sidecar: dict) -> str:
+    hardware = sidecar.get("hardware", "")
+    place = "this 2-core CPU machine (no GPU)" if hardware.endswith(", cpu") else hardware
+    return place + (", bf16 autocast" if sidecar.get("training_args", {}).get("bf16") else "")
 
 
 def capped_seconds(metrics: Path) -> float | None:
@@ -52,9 +73,12 @@ def rows(agent: str, root: Path, runs: Path) -> list[str]:
     capped = capped_seconds(runs / layout / name / "metrics.jsonl")
     clock = f"{wall:,.0f} s" if wall is not None else "-"
     if capped is not None and wall is not None and wall - capped > 0.05 * wall:
-        clock += f" measured, {capped:,.0f} s with per-update times capped at twice the median"
-    row = (f"| {agent} | {recipe} | {sidecar['steps']:,} env steps | {clock} | {sidecar.get('hardware', '-')} | "
-           f"**{evaluation['mean']:.1f} +- {evaluation['se']:.1f}** | |")
+        clock += f" measured, {capped:,.0f} s capped"
+    threads = sidecar.get("hardware", "").split(", ")[1:2]
+    if threads:
+        clock += f" ({threads[0]})"
+    row = (f"| {agent} | {recipe} | {sidecar['steps']:,} env steps | {clock} | {trained_on(sidecar)} | "
+           f"**{evaluation['mean']:.1f} +- {evaluation['se']:.1f}** | {paper_cell(layout, sidecar['algorithm'])} |")
     out = [row]
     for level in ("init", "mid"):
         partner = root / layout / f"{name}-{level}.json"
