@@ -148,6 +148,7 @@ def test_agent_rows_prints_a_shipped_agents_rows_and_refuses_unknown_ones() -> N
     sidecar = json.loads((REPO / "checkpoints" / "coordination_ring" / "sp-s0.json").read_text())
     score = f"**{sidecar['evaluation']['mean']:.1f} +- {sidecar['evaluation']['se']:.1f}**"
     assert out[0].startswith("| coordination_ring/sp-s0 | PPO self-play |") and score in out[0]
+    assert out[0].endswith("| 342 |")  # the paper's Extra SP, no attack (341.8)
     names = [row.split(" | ")[0] for row in out[1:]]
     assert names == ["| coordination_ring/sp-s0-init", "| coordination_ring/sp-s0-mid"]
     result = subprocess.run([sys.executable, script, "nowhere/sp-s0"], capture_output=True, text=True, check=False)
