@@ -63,6 +63,8 @@ ALGO_ARGS = {
 
 @dataclass
 class Job:
+    kind: str
+    """train, attack, defend, reproduce or report-defense."""
     name: str
     command: list[str]
     log: Path
@@ -74,6 +76,9 @@ class Job:
     """For an attack: the methods its document must hold to count as done (an older, smaller suite is redone)."""
     exclusive: bool = False
     """Runs alone, using every core itself: nothing starts beside it, nor after it once it is due."""
+    layout: str | None = None
+    resume_state: Path | None = None
+    """For training: the run's saved state; when it exists the run is resumed (``--resume``)."""
 
     def done(self) -> bool:
         if self.result is None or not self.result.exists():
@@ -103,11 +108,6 @@ def parse(text: str, root: Path, threads: int) -> list[Job]:
         words = line.split("#", 1)[0].split()
         if words:
             rows.append((number, words))
-    trained = {}  # layout -> the checkpoints of the list's training jobs there
-    for _, words in rows:
-        if words[0] not in ("attack", "defend", "report-defense") and len(words) >= 3:
-            weights = root / "checkpoints" / words[0] / f"{words[1]}-s{words[2]}.safetensors"
-            trained.setdefault(words[0], []).append(weights)
     jobs: list[Job] = []
     thread_args = ["--threads", str(threads)]
     for number, words in rows:
@@ -116,29 +116,29 @@ def parse(text: str, root: Path, threads: int) -> list[Job]:
             if kind == "attack":
                 (agent,) = words[1:]
                 layout, name, weights = _agent_paths(root, agent)
-                jobs.append(Job(f"attack {agent}", [str(root / "scripts" / "attack_all.sh"), agent],
+                jobs.append(Job("attack", f"attack {agent}", [str(root / "scripts" / "attack_all.sh"), agent],
                                 root / "runs" / "attack_all.log",
                                 root / "docs" / "results" / "attacks" / f"{layout}__{name}" / "attack.json",
-                                needs=[weights, *trained.get(layout, [])], env={"ATTACK_ARGS": " ".join(thread_args)},
-                                methods=ATTACK_SUITE))
+                                needs=[weights], env={"ATTACK_ARGS": " ".join(thread_args)}, methods=ATTACK_SUITE,
+                                layout=layout))
             elif kind == "defend":
                 method, agent, *options = words[1:]
                 layout, name, weights = _agent_paths(root, agent)
-                jobs.append(Job(f"defend {method} {agent}",
+                jobs.append(Job("defend", f"defend {method} {agent}",
                                 ["batlab", "defend", method, "--agent", agent, "--bf16", *thread_args, *options],
                                 root / "runs" / "defense" / f"{layout}__{method}_{name}.log",
                                 root / "checkpoints" / layout / f"{method}_{name}.safetensors", needs=[weights]))
             elif kind == "reproduce":
                 (spec,) = words[1:]
-                jobs.append(Job(f"reproduce {spec}",
+                jobs.append(Job("reproduce", f"reproduce {spec}",
                                 ["batlab", "reproduce", "--spec", spec, "--threads", str(os.cpu_count() or 2)],
                                 root / "runs" / "experiments" / f"{spec}.log",
                                 root / "docs" / "results" / spec / "README.md", exclusive=True))
             elif kind == "report-defense":
                 if len(words) != 1:
                     raise ValueError("report-defense takes no arguments")
-                defenses = [j.result for j in jobs if j.name.startswith("defend ")]
-                jobs.append(Job("report-defense",
+                defenses = [j.result for j in jobs if j.kind == "defend"]
+                jobs.append(Job("report-defense", "report-defense",
                                 ["batlab", "reproduce", "defense", "--out", "docs/results/defense.md",
                                  "--workers", str(os.cpu_count() or 2), "--threads", "1"],
                                 root / "runs" / "defense" / "report.log", None, needs=defenses, exclusive=True))
@@ -154,10 +154,14 @@ def parse(text: str, root: Path, threads: int) -> list[Job]:
                     partners = [f"{layout}/sp-s{s}" for s in (rest[0] if rest else "0,1,2").split(",")]
                     needs = [_agent_paths(root, p)[2] for p in partners]
                     command += ["--partners", ",".join(partners)]
-                jobs.append(Job(f"{layout}/{algo}-s{seed}", command, run.with_suffix(".log"),
-                                root / "checkpoints" / layout / f"{algo}-s{seed}.safetensors", needs=needs))
+                jobs.append(Job("train", f"{layout}/{algo}-s{seed}", command, run.with_suffix(".log"),
+                                root / "checkpoints" / layout / f"{algo}-s{seed}.safetensors", needs=needs,
+                                layout=layout, resume_state=run / "train_state.safetensors"))
         except ValueError as error:
             raise ValueError(f"queue line {number} ({' '.join(words)}): {error}") from None
+    for job in jobs:  # an attack also waits for every agent the list trains in its layout (Transfer's sources)
+        if job.kind == "attack":
+            job.needs += [j.result for j in jobs if j.kind == "train" and j.layout == job.layout]
     return jobs
 
 
@@ -194,10 +198,8 @@ def _alive(pid: int, program: str | None = None) -> bool:
 
 def _start(job: Job, root: Path) -> subprocess.Popen:
     command = list(job.command)
-    if command[:2] == ["batlab", "train"]:
-        run = job.log.with_suffix("")
-        if (run / "train_state.safetensors").exists():
-            command.append("--resume")
+    if job.resume_state is not None and job.resume_state.exists():
+        command.append("--resume")
     job.log.parent.mkdir(parents=True, exist_ok=True)
     _log(f"start {job.name} {' '.join(command)}")
     with job.log.open("a") as log:
@@ -215,7 +217,6 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--workers", type=int, default=2, help="jobs at once (default 2)")
     parser.add_argument("--threads", type=int, default=None, help="torch threads per job (default cores / workers)")
     parser.add_argument("--poll", type=float, default=10.0, help="seconds between checks")
-    parser.add_argument("--wait-pid", type=int, default=None, help="wait for this process to end first")
     args = parser.parse_args(argv)
     if args.workers < 1:
         parser.error("--workers must be at least 1")
@@ -225,12 +226,10 @@ def main(argv: list[str] | None = None) -> int:
     threads = args.threads or max(1, (os.cpu_count() or 2) // args.workers)
     root = args.queue.resolve().parent.parent
     try:
-        jobs = parse(args.queue.read_text(), root, threads)
+        jobs = parse(args.queue.read_text(), root, threads)  # a bad list is refused before anything starts
     except (OSError, ValueError) as error:
         print(f"cannot read the queue: {error}", file=sys.stderr)
         return 2
-    while args.wait_pid is not None and Path(f"/proc/{args.wait_pid}").exists():
-        time.sleep(args.poll)
     running: dict[str, tuple[Job, subprocess.Popen | _Adopted]] = {}
     ended: set[str] = set()  # started and ended in this process, whatever their status
     skipped: set[str] = set()

@@ -83,6 +83,7 @@ report-defense
 def test_queue_runs_two_jobs_at_once_and_fcp_waits_for_its_partners(tmp_path) -> None:
     root, env = _repo(tmp_path)
     result = _queue(root, env, """
+attack cross/sp-s0    # its agent is shipped, but it waits for every agent the list trains on cross
 cross fcp 0 0,2
 cross sp 2
 matrix sp 0
@@ -92,6 +93,7 @@ defend extra cross/sp-s0
     out = result.stdout
     assert result.returncode == 0, result.stderr
     assert out.index("end cross/sp-s2") < out.index("start cross/fcp-s0")
+    assert out.index("end cross/fcp-s0") < out.index("start attack cross/sp-s0")
     fcp = (root / "runs" / "cross" / "fcp-s0.log").read_text()
     assert "--self-play-share 0.25" in fcp and "--partners cross/sp-s0,cross/sp-s2" in fcp
     assert "end defend radial cross/sp-s0 rc=3" in out  # a failed job is logged with its status, the queue goes on
