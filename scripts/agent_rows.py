@@ -6,7 +6,7 @@ default to runs/<layout>/<name>)
 
 For each agent: its row of the agent table (budget, wall-clock, hardware, score, the paper's figure) and, for SP
 agents, the rows of its -init and -mid partner checkpoints. The wall-clock is the sidecar's; beside it ("capped"), the
-time with every update capped at twice the median update (3,200 env steps / its logged steps/s), which removes the
+time with every update capped at twice the median update (its env steps / its logged steps/s), which removes the
 time a run spent paused by tests. Notes on a run (a pause, a resume) are for the writer to add.
 """
 
@@ -42,7 +42,7 @@ def trained_on(sidecar: dict) -> str:
     return place + (", bf16 autocast" if sidecar.get("training_args", {}).get("bf16") else "")
 
 
-def capped_seconds(metrics: Path) -> float | None:
+def capped_seconds(metrics: Path, steps_per_update: int) -> float | None:
     """Training time with every update's duration capped at twice the median update."""
     if not metrics.exists():
         return None
@@ -51,7 +51,7 @@ def capped_seconds(metrics: Path) -> float | None:
         record = json.loads(line)
         speed = record.get("perf/steps_per_s")
         if speed and speed > 0 and math.isfinite(speed):
-            times.append(3200 / speed)
+            times.append(steps_per_update / speed)
     if not times:
         return None
     cap = 2 * statistics.median(times)
@@ -70,7 +70,8 @@ def rows(agent: str, root: Path, runs: Path) -> list[str]:
     if args.get("ent_coef_start") != args.get("ent_coef_end"):
         recipe += f", entropy {args['ent_coef_start']:g} -> {args['ent_coef_end']:g}"
     wall = sidecar.get("wall_clock_s")
-    capped = capped_seconds(runs / layout / name / "metrics.jsonl")
+    capped = capped_seconds(runs / layout / name / "metrics.jsonl",
+                            args["num_envs"] * args["rollout_steps"])
     clock = f"{wall:,.0f} s" if wall is not None else "-"
     if capped is not None and wall is not None and wall - capped > 0.05 * wall:
         clock += f" measured, {capped:,.0f} s capped"
