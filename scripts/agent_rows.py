@@ -77,7 +77,7 @@ def rows(agent: str, root: Path, runs: Path) -> list[str]:
         clock += f" measured, {capped:,.0f} s capped"
     threads = sidecar.get("hardware", "").split(", ")[1:2]
     if threads:
-        clock += f" ({threads[0]})"
+        clock += f" ({threads[0].replace('1 torch threads', '1 torch thread')})"  # the sidecar's plural
     row = (f"| {agent} | {recipe} | {sidecar['steps']:,} env steps | {clock} | {trained_on(sidecar)} | "
            f"**{evaluation['mean']:.1f} +- {evaluation['se']:.1f}** | {paper_cell(layout, sidecar['algorithm'])} |")
     out = [row]
