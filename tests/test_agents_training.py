@@ -31,6 +31,38 @@ def test_network_shapes_and_any_dtype_input() -> None:
     assert model.dense[0].in_features == 25 * (ring.height - 2) * (ring.width - 2)
 
 
+@pytest.mark.parametrize(("height", "width"), [(5, 5), (7, 9), (5, 9), (3, 3), (4, 6)])
+def test_sparse_first_convolution_equals_the_convolution(height: int, width: int) -> None:
+    torch.manual_seed(height * 10 + width)
+    model = ActorCritic(NetworkConfig(height, width))
+    counts = torch.randint(1, 20, (64, 26, height, width), dtype=torch.uint8)
+    obs = (torch.rand(64, 26, height, width) < 0.05).to(torch.uint8) * counts
+    obs[3] = 0  # an observation with no non-zero entry at all
+    with torch.no_grad():
+        sparse, dense = model(obs), model(obs.float())  # integer input takes the sparse product, float the Conv2d
+    assert model._conv1_cache is not None
+    for a, b in zip(sparse, dense):
+        assert torch.allclose(a, b, atol=1e-5, rtol=1e-5)
+    # The cached matrix follows the weights: after an optimizer step and after loading other weights.
+    optimizer = torch.optim.SGD(model.parameters(), lr=0.5)
+    model(obs)[0].square().sum().backward()  # with gradients: the Conv2d path
+    optimizer.step()
+    other = ActorCritic(NetworkConfig(height, width))
+    for step in ("optimizer step", "load_state_dict"):
+        if step == "load_state_dict":
+            model.load_state_dict(other.state_dict())
+        with torch.inference_mode():
+            sparse = model(obs)[0]
+        with torch.no_grad():
+            dense = model(obs.float())[0]
+        assert torch.allclose(sparse, dense, atol=1e-5, rtol=1e-5), step
+    ring = load_layout("coordination_ring")
+    ring_model = ActorCritic(NetworkConfig(ring.height, ring.width))
+    encoded = encode(ring, initial_state(ring, 2), horizon=400).flatten(0, 1)
+    with torch.no_grad():
+        assert torch.allclose(ring_model(encoded)[0], ring_model(encoded.float())[0], atol=1e-5, rtol=1e-5)
+
+
 def test_temperature_softmax_and_argmax() -> None:
     logits = torch.tensor([[0.0, math.log(2.0)]])
     assert torch.allclose(policy_probs(logits), torch.tensor([[1 / 3, 2 / 3]]))

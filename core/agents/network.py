@@ -5,6 +5,17 @@ layer; a shared trunk with a 6-way logits head and a scalar value head. Input: o
 ``(26, H, W)`` lossless encoding (any numeric dtype; converted to float here). One policy controls both chefs in
 self-play mode: each chef acts on its own observation.
 
+How the first convolution is computed when no gradient is needed (same maths, faster on CPU): an observation has
+23-40 non-zero entries of its 650-1,638 (the encoding is one-hot positions and small counts), and the 5x5 "same"
+convolution is linear, so on CPU integer observations (what the simulator's ``encode`` produces) go through it as a
+sparse product: the convolution written as its matrix ``M`` (``C*H*W`` rows, ``F*H*W`` columns, each entry one kernel
+weight or 0; cached until the weights change) and, for each observation, the sum of the rows of its non-zero entries
+weighted by their values (``F.embedding_bag``). Training (gradients to the weights), float observations (the
+attack's input gradients) and CUDA take ``nn.Conv2d`` itself. The two agree to float rounding (tested). Measured
+with 1 torch thread, 2026-12-13, 200 observations: 0.33 ms instead of 1.51 ms on coordination_ring, 1.16 ms instead
+of 3.87 ms on matrix. For PPO's minibatches it was no faster than bf16 ``nn.Conv2d`` with its backward, so training
+keeps the convolution.
+
 Choice where the sources are silent: the leaky ReLU slope is 0.2 (TensorFlow's ``tf.nn.leaky_relu`` default, which
 human_aware_rl's PPO model used).
 """
@@ -54,6 +65,21 @@ class NetworkConfig:
         return cls(**{k: int(v) for k, v in data.items()})
 
 
+def _conv_matrix_index(conv: nn.Conv2d, height: int, width: int) -> torch.Tensor:
+    """The convolution ``conv`` (stride 1, "same" padding) on an ``height x width`` grid as a matrix: for each input
+    entry (``C*H*W`` rows) and output entry (``F*H*W`` columns), the index of the kernel weight that links them in the
+    flattened weight, or ``F*C*k*k`` (an appended 0) where none does."""
+    filters, channels, k, _ = conv.weight.shape
+    pad = conv.padding[0]
+    c, y, x, o, yo, xo = torch.meshgrid(
+        *(torch.arange(n) for n in (channels, height, width, filters, height, width)), indexing="ij"
+    )
+    ky, kx = y - yo + pad, x - xo + pad  # output (yo, xo) reads input (y, x) through tap (ky, kx)
+    inside = (ky >= 0) & (ky < k) & (kx >= 0) & (kx < k)
+    flat = ((o * channels + c) * k + ky.clamp(0, k - 1)) * k + kx.clamp(0, k - 1)
+    return torch.where(inside, flat, filters * channels * k * k).reshape(channels * height * width, -1)
+
+
 class ActorCritic(nn.Module):
     """Shared-trunk policy and value network (see the module docstring)."""
 
@@ -74,11 +100,40 @@ class ActorCritic(nn.Module):
         # Channels-last convolution weights: measured 1.2-1.4x faster training on this CPU (oneDNN's NHWC kernels;
         # `batlab bench train`). Only the memory layout changes: the maths and the saved tensors are the same.
         self.to(memory_format=torch.channels_last)
+        # The first convolution as a sparse product (module docstring). Not in the state dict: derived from shapes.
+        self.register_buffer("_conv1_index", _conv_matrix_index(self.conv1, config.height, config.width),
+                             persistent=False)  # derived from the shapes, so not in the state dict
+        self._conv1_cache: tuple[tuple, torch.Tensor] | None = None
+
+    def _conv1_matrix(self) -> torch.Tensor:
+        """The first convolution's matrix ``M``, rebuilt only when the weights changed since the last call."""
+        weight = self.conv1.weight
+        # _version moves with every in-place change (optimizer steps, load_state_dict), data_ptr with a move.
+        key = (weight._version, weight.data_ptr(), weight.dtype, weight.device)
+        if self._conv1_cache is None or self._conv1_cache[0] != key:
+            with torch.inference_mode(False), torch.no_grad():  # a normal tensor, usable outside inference mode
+                matrix = torch.cat([weight.reshape(-1), weight.new_zeros(1)])[self._conv1_index]
+            self._conv1_cache = (key, matrix)
+        return self._conv1_cache[1]
+
+    def _sparse_conv1(self, obs: torch.Tensor) -> torch.Tensor:
+        n = obs.shape[0]
+        flat = obs.reshape(n, -1)
+        rows, cols = flat.nonzero(as_tuple=True)  # row-major: each observation's entries are contiguous
+        weight = self.conv1.weight
+        values = flat[rows, cols].to(weight.dtype)
+        offsets = torch.searchsorted(rows, torch.arange(n, device=obs.device))
+        out = F.embedding_bag(cols, self._conv1_matrix(), offsets, mode="sum", per_sample_weights=values)
+        return out.view(n, weight.shape[0], *obs.shape[2:]) + self.conv1.bias.view(1, -1, 1, 1)
 
     def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``obs`` (N, 26, H, W) -> (logits (N, 6), value (N,))."""
-        x = obs.to(self.conv1.weight.dtype)
-        for conv in (self.conv1, self.conv2, self.conv3):
+        needs_grad = torch.is_grad_enabled() and self.conv1.weight.requires_grad
+        if not obs.is_floating_point() and obs.device.type == "cpu" and not needs_grad:
+            x = F.leaky_relu(self._sparse_conv1(obs), LEAKY_RELU_SLOPE)
+        else:
+            x = F.leaky_relu(self.conv1(obs.to(self.conv1.weight.dtype)), LEAKY_RELU_SLOPE)
+        for conv in (self.conv2, self.conv3):
             x = F.leaky_relu(conv(x), LEAKY_RELU_SLOPE)
         x = x.flatten(1)
         for layer in self.dense:
