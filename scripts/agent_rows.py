@@ -67,6 +67,12 @@ def rows(agent: str, root: Path, runs: Path) -> list[str]:
     args = sidecar.get("training_args", {})
     evaluation = sidecar["evaluation"]
     recipe = "PPO self-play" if sidecar["algorithm"] == "sp" else sidecar["algorithm"].upper()
+    if sidecar.get("partners"):  # FCP: its pool's SP runs (each at init / mid / final) and its self-play share
+        runs_of_pool = dict.fromkeys(p.split("/")[-1].removesuffix("-init").removesuffix("-mid")
+                                     for p in sidecar["partners"])
+        recipe += f", partners {' / '.join(runs_of_pool)} (init, mid, final)"
+        if sidecar.get("self_play_share"):
+            recipe += f", {sidecar['self_play_share']:g} of the games in self-play (`--self-play-share`)"
     if args.get("ent_coef_start") != args.get("ent_coef_end"):
         recipe += f", entropy {args['ent_coef_start']:g} -> {args['ent_coef_end']:g}"
     wall = sidecar.get("wall_clock_s")

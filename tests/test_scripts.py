@@ -153,5 +153,9 @@ def test_agent_rows_prints_a_shipped_agents_rows_and_refuses_unknown_ones() -> N
     assert out[0].endswith("| 342 |")  # the paper's Extra SP, no attack (341.8)
     names = [row.split(" | ")[0] for row in out[1:]]
     assert names == ["| coordination_ring/sp-s0-init", "| coordination_ring/sp-s0-mid"]
+    fcp = subprocess.run([sys.executable, script, "coordination_ring/fcp-s0"], capture_output=True, text=True,
+                         check=True).stdout.splitlines()
+    assert len(fcp) == 1 and "| FCP, partners sp-s0 / sp-s1 / sp-s3 (init, mid, final), 0.25 of the games" in fcp[0]
+    assert fcp[0].endswith("| 366 |")  # the paper's Extra FCP, no attack
     result = subprocess.run([sys.executable, script, "nowhere/sp-s0"], capture_output=True, text=True, check=False)
     assert result.returncode == 2 and "no shipped agent 'nowhere/sp-s0'" in result.stderr
