@@ -46,9 +46,12 @@ ROOT = Path(__file__).resolve().parent.parent
 # bonus annealed from 0.1 to 0.01 learned to serve. The larger reconstructed layouts get the same schedule.
 # double_counters gets 6M steps: random actions earn a shaped reward in 3% of its games (double_rings 13%,
 # coordination_ring 88%; scripts/exploration_rate.py); seed 0 first scored at 2.9M steps and served 25-37 per 400 steps
-# when shaping ended at 3M; it was resumed with --steps 6000000 at 3.1M.
+# when shaping ended at 3M; it was resumed with --steps 6000000 at 3.1M. Of the seeds then trained for 6M with shaping
+# over the first 3M, seed 1 learned (first soup at 2.7M), seed 2 never served (4.1M steps) and seed 3 found no
+# reward of any kind in 2.1M; later seeds keep the shaped rewards for 4.5M of the 6M steps.
 LAYOUT_ARGS = {
-    "double_counters": ["--ent-start", "0.1", "--ent-end", "0.01", "--steps", "6000000"],
+    "double_counters": ["--ent-start", "0.1", "--ent-end", "0.01", "--steps", "6000000",
+                        "--shaping-horizon", "4500000"],
     "double_rings": ["--ent-start", "0.1", "--ent-end", "0.01"],
     "matrix": ["--ent-start", "0.1", "--ent-end", "0.01"],
     "clear_divider": ["--ent-start", "0.1", "--ent-end", "0.01"],
