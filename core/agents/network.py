@@ -100,9 +100,10 @@ class ActorCritic(nn.Module):
         # Channels-last convolution weights: measured 1.2-1.4x faster training on this CPU (oneDNN's NHWC kernels;
         # `batlab bench train`). Only the memory layout changes: the maths and the saved tensors are the same.
         self.to(memory_format=torch.channels_last)
-        # The first convolution as a sparse product (module docstring). Not in the state dict: derived from shapes.
+        # The first convolution as a sparse product (module docstring); its index is derived from the shapes, so it is
+        # not in the state dict.
         self.register_buffer("_conv1_index", _conv_matrix_index(self.conv1, config.height, config.width),
-                             persistent=False)  # derived from the shapes, so not in the state dict
+                             persistent=False)
         self._conv1_cache: tuple[tuple, torch.Tensor] | None = None
 
     def _conv1_matrix(self) -> torch.Tensor:
