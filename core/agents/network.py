@@ -22,6 +22,7 @@ human_aware_rl's PPO model used).
 
 from __future__ import annotations
 
+import functools
 from dataclasses import asdict, dataclass
 
 import torch
@@ -65,12 +66,12 @@ class NetworkConfig:
         return cls(**{k: int(v) for k, v in data.items()})
 
 
-def _conv_matrix_index(conv: nn.Conv2d, height: int, width: int) -> torch.Tensor:
-    """The convolution ``conv`` (stride 1, "same" padding) on an ``height x width`` grid as a matrix: for each input
-    entry (``C*H*W`` rows) and output entry (``F*H*W`` columns), the index of the kernel weight that links them in the
-    flattened weight, or ``F*C*k*k`` (an appended 0) where none does."""
-    filters, channels, k, _ = conv.weight.shape
-    pad = conv.padding[0]
+@functools.cache
+def _conv_matrix_index(filters: int, channels: int, k: int, pad: int, height: int, width: int) -> torch.Tensor:
+    """A stride-1, "same"-padded ``k x k`` convolution on an ``height x width`` grid as a matrix: for each input entry
+    (``C*H*W`` rows) and output entry (``F*H*W`` columns), the index of the kernel weight that links them in the
+    flattened weight, or ``F*C*k*k`` (an appended 0) where none does. Built once per shape, on first use, and shared
+    by every network of that shape (20 MB and about 0.25 s on matrix: not a per-model cost)."""
     c, y, x, o, yo, xo = torch.meshgrid(
         *(torch.arange(n) for n in (channels, height, width, filters, height, width)), indexing="ij"
     )
@@ -100,10 +101,7 @@ class ActorCritic(nn.Module):
         # Channels-last convolution weights: measured 1.2-1.4x faster training on this CPU (oneDNN's NHWC kernels;
         # `batlab bench train`). Only the memory layout changes: the maths and the saved tensors are the same.
         self.to(memory_format=torch.channels_last)
-        # The first convolution as a sparse product (module docstring); its index is derived from the shapes, so it is
-        # not in the state dict.
-        self.register_buffer("_conv1_index", _conv_matrix_index(self.conv1, config.height, config.width),
-                             persistent=False)
+        # The first convolution as a sparse product (module docstring): its matrix, built on first use.
         self._conv1_cache: tuple[tuple, torch.Tensor] | None = None
 
     def _conv1_matrix(self) -> torch.Tensor:
@@ -112,8 +110,10 @@ class ActorCritic(nn.Module):
         # _version moves with every in-place change (optimizer steps, load_state_dict), data_ptr with a move.
         key = (weight._version, weight.data_ptr(), weight.dtype, weight.device)
         if self._conv1_cache is None or self._conv1_cache[0] != key:
-            with torch.inference_mode(False), torch.no_grad():  # a normal tensor, usable outside inference mode
-                matrix = torch.cat([weight.reshape(-1), weight.new_zeros(1)])[self._conv1_index]
+            filters, channels, k, _ = weight.shape
+            with torch.inference_mode(False), torch.no_grad():  # normal tensors, usable outside inference mode
+                index = _conv_matrix_index(filters, channels, k, self.conv1.padding[0], self.config.height, self.config.width)
+                matrix = torch.cat([weight.reshape(-1), weight.new_zeros(1)])[index]
             self._conv1_cache = (key, matrix)
         return self._conv1_cache[1]
 
