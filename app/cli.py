@@ -424,10 +424,13 @@ def evaluate(
     steps: Annotated[int, typer.Option(min=1, help="Steps per game.")] = 800,
     greedy: Annotated[bool, typer.Option(help="Argmax actions instead of sampling.")] = False,
     seed: Annotated[int, typer.Option(help="Sampling seed.")] = 0,
+    partner: Annotated[str | None, typer.Option(
+        help="Cross-play: this agent plays the other chef (the agent takes chef 0 in even games, chef 1 in odd).")] = None,
     device: Annotated[str, typer.Option(help="torch device.")] = "cpu",
     as_json: Annotated[bool, typer.Option("--json", help="Print the result as JSON.")] = False,
 ):
-    """Evaluate an agent (mean +- standard error of the team score over all games of all start states)."""
+    """Evaluate an agent (mean +- standard error of the team score over all games of all start states), in self-play
+    or with --partner in cross-play."""
     from core.agents.checkpoint import load_agent
     from core.attack.engine import states_from_document
     from core.eval import evaluate as run_evaluation
@@ -440,8 +443,11 @@ def evaluate(
         _fail("--method needs --states")
     try:
         model, meta = load_agent(agent, device=device)
+        partner_model, partner_meta = load_agent(partner, device=device) if partner is not None else (None, meta)
     except ValueError as error:
         _fail(str(error))
+    if partner_meta["layout"] != meta["layout"]:
+        _fail(f"the partner {partner} plays {partner_meta['layout']!r}, the agent {agent} plays {meta['layout']!r}")
     layout = _layout(meta["layout"])
     starts = [initial_state(layout, device=device)]
     if perturb is not None:
@@ -456,13 +462,14 @@ def evaluate(
         except (OSError, ValueError, KeyError, TypeError) as error:
             _fail(f"{states}: {error}")
     result = run_evaluation(model, layout, games=games, steps=steps, start_states=starts, greedy=greedy, seed=seed,
-                            device=device)
-    payload = {"agent": agent, **{k: v for k, v in result.to_dict().items() if k != "scores"}}
+                            device=device, partner=partner_model)
+    payload = {"agent": agent, "partner": partner, **{k: v for k, v in result.to_dict().items() if k != "scores"}}
     if as_json:
         typer.echo(json.dumps(payload, indent=2))
     else:
-        typer.echo(f"{agent}: {result.mean:.1f} +- {result.se:.1f} over {len(starts)} start state(s) x {games} games"
-                   f" x {steps} steps")
+        mode = f" with partner {partner}" if partner is not None else ""
+        typer.echo(f"{agent}{mode}: {result.mean:.1f} +- {result.se:.1f} over {len(starts)} start state(s) x {games}"
+                   f" games x {steps} steps")
 
 
 @app.command()

@@ -5,6 +5,11 @@ in self-play mode, actions sampled from the policy (or greedy). The team score o
 rewards (20 a soup). Results are the mean and standard error over every game of every start state, and per state.
 Deterministic given ``seed``. Observations are encoded with ``horizon = steps`` (the urgency channel switches on in
 the last 40 steps of the game being played).
+
+Cross-play (``partner=``): the agent plays one chef and the partner the other, the agent on chef 0 in the even games
+of each start state and on chef 1 in the odd ones (so both sides count equally). This is how an FCP agent's reason to
+exist, coordinating with agents it was not trained with, is measured (Strouse et al. 2021); the paper's protocol, and
+every score in checkpoints/README.md unless it says otherwise, is self-play.
 """
 
 from __future__ import annotations
@@ -77,6 +82,13 @@ def mean_and_se(values: Sequence[float]) -> tuple[float, float]:
     return mean, math.sqrt(variance / n)
 
 
+def cross_play_rows(games: Sequence[int]) -> torch.Tensor:
+    """Cross-play's (len(games) * 2,) row mask, chef-major per game: True where the agent plays, i.e. chef 0 of the
+    even games and chef 1 of the odd ones (game indices count within a start state)."""
+    side = torch.tensor([g % 2 for g in games], dtype=torch.long)
+    return (torch.arange(2) == side[:, None]).reshape(-1)
+
+
 @torch.inference_mode()
 def evaluate(
     model: ActorCritic | ScriptedPair,
@@ -91,12 +103,25 @@ def evaluate(
     max_batch: int = 4096,
     observer: StepObserver | None = None,
     record: bool = False,
+    partner: ActorCritic | None = None,
 ) -> EvalResult:
-    """Play ``games`` x ``steps`` from each start state (one-game ``State``s; default the standard start)."""
+    """Play ``games`` x ``steps`` from each start state (one-game ``State``s; default the standard start), in self-play
+    or, with ``partner``, in cross-play (see the module docstring)."""
     if games < 1 or steps < 1:
         raise ValueError(f"games and steps must be at least 1, got {games} and {steps}")
     device = torch.device(device)
     scripted = isinstance(model, ScriptedPair)
+    if partner is not None:
+        if scripted or isinstance(partner, ScriptedPair):
+            raise ValueError("cross-play pairs two policies; the scripted pair plays both chefs itself")
+        if observer is not None:
+            raise ValueError("an observer sees one policy's logits; it cannot be combined with a partner")
+        if (partner.config.height, partner.config.width) != (layout.height, layout.width):
+            raise ValueError(
+                f"the partner was built for a {partner.config.width}x{partner.config.height} grid, layout "
+                f"{layout.name!r} is {layout.width}x{layout.height}"
+            )
+        partner = partner.to(device).eval()
     if scripted:
         if model.layout.name != layout.name:
             raise ValueError(f"the scripted pair plays {model.layout.name!r}, not {layout.name!r}")
@@ -126,12 +151,17 @@ def evaluate(
         total = torch.zeros(batch, device=device)
         if scripted:
             model.reset()  # every chunk's games start with fresh planner memories
+        if partner is not None:
+            agent_rows = cross_play_rows([g for _, g in chunk]).to(device)
         for t in range(steps):
             if scripted:  # a planner, not a policy: its joint actions directly (greedy and seed do not apply)
                 actions = model.act(state).reshape(-1)
             else:
                 encode(layout, state, horizon=steps, out=obs)
-                logits, _ = model(obs.view(batch * 2, NUM_CHANNELS, layout.height, layout.width))
+                flat = obs.view(batch * 2, NUM_CHANNELS, layout.height, layout.width)
+                logits, _ = model(flat)
+                if partner is not None:
+                    logits = torch.where(agent_rows[:, None], logits, partner(flat)[0].to(logits.dtype))
                 if observer is not None:
                     observer(chunk_start, t, state, obs, logits)
                 if greedy:

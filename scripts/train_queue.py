@@ -57,10 +57,12 @@ LAYOUT_ARGS = {
     "clear_divider": ["--ent-start", "0.1", "--ent-end", "0.01"],
 }
 # FCP: pure FCP on coordination_ring scored 0 in self-play at 4M and again at 8M steps (it complements trained partners
-# but never plays the whole task; checkpoints/README.md). The queue uses batlab's variant with a quarter of the games in
-# self-play (--self-play-share 0.25), 6M steps, entropy bonus falling to 0.
+# but never plays the whole task; checkpoints/README.md). coordination_ring/fcp-s0 shipped with batlab's variant at a
+# quarter of the games in self-play (--self-play-share 0.25), 6M steps, entropy bonus falling to 0; at that share cross
+# scored 0.0 in self-play after 6M steps and double_rings 0.0 after 3M (both complemented trained partners, 73-275
+# and 109-171 points), so the later layouts get half of the games in self-play.
 ALGO_ARGS = {
-    "fcp": ["--steps", "6000000", "--shaping-horizon", "4500000", "--ent-end", "0", "--self-play-share", "0.25"],
+    "fcp": ["--steps", "6000000", "--shaping-horizon", "4500000", "--ent-end", "0", "--self-play-share", "0.5"],
 }
 
 

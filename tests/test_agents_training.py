@@ -10,7 +10,8 @@ import torch
 
 from core.agents.checkpoint import agent_paths, load_checkpoint, save_checkpoint
 from core.agents.network import ActorCritic, NetworkConfig, greedy_actions, policy_probs
-from core.eval import evaluate, mean_and_se
+from core.eval import cross_play_rows, evaluate, mean_and_se
+from core.sim.constants import Action
 from core.sim.encoding import encode
 from core.sim.layouts import load_layout
 from core.sim.state import initial_state
@@ -201,6 +202,35 @@ def test_evaluation_is_deterministic_and_batched() -> None:
     assert other.states == 2 and len(other.per_state) == 2
     with pytest.raises(ValueError, match="built for a 5x5 grid"):
         evaluate(model, load_layout("cross"), games=1, steps=1)
+
+
+def _constant_policy(layout, action: int) -> ActorCritic:
+    """A policy that takes ``action`` with probability ~1 in every state."""
+    model = ActorCritic(NetworkConfig(layout.height, layout.width))
+    with torch.no_grad():
+        model.logits_head.weight.zero_()
+        model.logits_head.bias.fill_(-50.0)
+        model.logits_head.bias[action] = 50.0
+    return model
+
+
+def test_cross_play_puts_the_agent_on_chef_0_of_even_games_and_chef_1_of_odd_games() -> None:
+    assert cross_play_rows([0, 1, 2]).tolist() == [True, False, False, True, True, False]
+    ring = load_layout("coordination_ring")
+    start = initial_state(ring)
+    moves = {}
+    for action in (0, 1, 2, 3):  # a direction in which chef 0 can walk from the start
+        mover, stayer = _constant_policy(ring, action), _constant_policy(ring, Action.STAY)
+        played = evaluate(mover, ring, games=2, steps=3, seed=0, partner=stayer, record=True).recorded.states
+        moves[action] = [(s.pos[0, 0].tolist(), s.pos[0, 1].tolist()) for s in played]
+    chef0, chef1 = start.pos[0, 0].tolist(), start.pos[0, 1].tolist()
+    assert all(path[-1][1] == chef1 for path in moves.values())  # the partner (stay) holds chef 1 in game 0
+    assert any(path[-1][0] != chef0 for path in moves.values())  # and the agent moves chef 0
+    stayer = _constant_policy(ring, Action.STAY)
+    with pytest.raises(ValueError, match="observer"):
+        evaluate(stayer, ring, games=1, steps=1, partner=stayer, observer=lambda *a: None)
+    with pytest.raises(ValueError, match="partner was built for a 5x5 grid"):
+        evaluate(_constant_policy(load_layout("cross"), 4), load_layout("cross"), games=1, steps=1, partner=stayer)
 
 
 def test_tiny_training_beats_a_random_policy_on_cramped_room() -> None:
@@ -402,6 +432,8 @@ def test_fcp_trains_against_a_pool_of_partner_levels(tmp_path) -> None:
         "cramped_room/sp-s0-init", "cramped_room/sp-s0-mid", "cramped_room/sp-s0",
         "cramped_room/sp-s1-init", "cramped_room/sp-s1-mid", "cramped_room/sp-s1",
     ]
+    assert sorted(meta["cross_play"]) == ["cramped_room/sp-s0", "cramped_room/sp-s1"]  # with each final partner
+    assert meta["cross_play"]["cramped_room/sp-s0"]["protocol"] == "2 games x 20 steps, cross-play, sampled actions, seed 7"
     # The pool samples each game's partner and acts only through that partner's network.
     cramped = load_layout("cramped_room")
     silent, busy = ActorCritic(NetworkConfig(4, 5)), ActorCritic(NetworkConfig(4, 5))

@@ -141,6 +141,15 @@ def test_train_evaluate_agents_round_trip(tmp_path) -> None:
     assert result.returncode == 2 and "agent id must look like" in result.stderr
 
 
+def test_evaluate_cross_play_with_a_partner() -> None:
+    payload = json.loads(batlab("evaluate", "--agent", "coordination_ring/fcp-s0", "--partner",
+                                "coordination_ring/sp-s0", "--games", "2", "--steps", "30", "--json").stdout)
+    assert payload["partner"] == "coordination_ring/sp-s0" and payload["games"] == 2
+    for partner, message in (("cross/sp-s0", "plays 'cross'"), ("coordination_ring/sp-s9", "unknown agent")):
+        result = batlab("evaluate", "--agent", "coordination_ring/fcp-s0", "--partner", partner, check=False)
+        assert result.returncode == 2 and message in result.stderr, result.stderr
+
+
 def test_attack_writes_its_outputs_and_evaluate_reads_them(tmp_path) -> None:
     out = tmp_path / "attack"
     small = ["--trajectories", "2", "--trajectory-steps", "20", "--games", "2", "--steps", "20", "--k", "2",

@@ -21,6 +21,7 @@ from torch.nn import functional as F
 
 from core.agents.checkpoint import CHECKPOINT_ROOT, load_agent
 from core.agents.network import LEAKY_RELU_SLOPE, ActorCritic, NetworkConfig
+from core.eval import evaluate
 from core.sim.layouts import load_layout
 from core.training.ppo import PPOConfig, PPOTrainer
 from core.training.selfplay import RUNS_ROOT, evaluate_and_save
@@ -160,6 +161,21 @@ def train_fcp(
         raise ValueError(f"{run_dir} already holds a training state: pass --resume to continue it or remove it")
     trainer.train()
     weights = out_dir / layout_name / f"fcp-s{config.seed}.safetensors"
-    evaluate_and_save(trainer, weights, {"algorithm": "fcp", "partners": members, "self_play_share": self_play_share},
-                      eval_games=eval_games, eval_steps=eval_steps)
+    finals = {agent_id: models[members.index(agent_id)] for agent_id in partners}
+    cross_play = cross_play_scores(trainer.model, layout, finals, games=eval_games, steps=eval_steps, seed=config.seed,
+                                   device=config.device)
+    evaluate_and_save(trainer, weights, {"algorithm": "fcp", "partners": members, "self_play_share": self_play_share,
+                                         "cross_play": cross_play}, eval_games=eval_games, eval_steps=eval_steps)
     return weights
+
+
+def cross_play_scores(model: ActorCritic, layout, partners: dict[str, ActorCritic], *, games: int, steps: int,
+                      seed: int, device: str = "cpu") -> dict[str, dict[str, Any]]:
+    """The evaluation protocol in cross-play with each partner (``core.eval``: the agent on either chef in half the
+    games): how well the agent coordinates with them, recorded beside the self-play score an FCP agent ships with."""
+    scores = {}
+    for agent_id, partner in partners.items():
+        result = evaluate(model, layout, games=games, steps=steps, seed=seed, device=device, partner=partner)
+        scores[agent_id] = {"mean": result.mean, "se": result.se,
+                            "protocol": f"{games} games x {steps} steps, cross-play, sampled actions, seed {seed}"}
+    return scores
