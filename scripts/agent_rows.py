@@ -5,9 +5,10 @@ Usage: python scripts/agent_rows.py cross/sp-s3 [more agent ids]   (virtual envi
 default to runs/<layout>/<name>)
 
 For each agent: its row of the agent table (budget, wall-clock, hardware, score, the paper's figure) and, for SP
-agents, the rows of its -init and -mid partner checkpoints. The wall-clock is the sidecar's; beside it ("capped"), the
-time with every update capped at twice the median update (its env steps / its logged steps/s), which removes the
-time a run spent paused by tests. Notes on a run (a pause, a resume) are for the writer to add.
+agents, the rows of its -init and -mid partner checkpoints, for FCP agents a line of their cross-play scores. The
+wall-clock is the sidecar's; beside it ("capped"), the time with every update capped at twice the median update (its
+env steps / its logged steps/s), which removes the time a run spent paused by tests.
+Notes on a run (a pause, a resume) are for the writer to add.
 """
 
 from __future__ import annotations
@@ -87,6 +88,11 @@ def rows(agent: str, root: Path, runs: Path) -> list[str]:
     row = (f"| {agent} | {recipe} | {sidecar['steps']:,} env steps | {clock} | {trained_on(sidecar)} | "
            f"**{evaluation['mean']:.1f} +- {evaluation['se']:.1f}** | {paper_cell(layout, sidecar['algorithm'])} |")
     out = [row]
+    if sidecar.get("cross_play"):  # FCP: a sentence for the FCP paragraph, not a table row
+        first = next(iter(sidecar["cross_play"].values()))["protocol"]
+        scores = ", ".join(f"{partner.split('/')[-1]} {r['mean']:.1f} +- {r['se']:.1f}"
+                           for partner, r in sidecar["cross_play"].items())
+        out.append(f"cross-play with the final partners ({first}): {scores}")
     for level in ("init", "mid"):
         partner = root / layout / f"{name}-{level}.json"
         if partner.exists():

@@ -155,7 +155,17 @@ def test_agent_rows_prints_a_shipped_agents_rows_and_refuses_unknown_ones() -> N
     assert names == ["| coordination_ring/sp-s0-init", "| coordination_ring/sp-s0-mid"]
     fcp = subprocess.run([sys.executable, script, "coordination_ring/fcp-s0"], capture_output=True, text=True,
                          check=True).stdout.splitlines()
-    assert len(fcp) == 1 and "| FCP, partners sp-s0 / sp-s1 / sp-s3 (init, mid, final), 0.25 of the games" in fcp[0]
+    assert len(fcp) == 2 and "| FCP, partners sp-s0 / sp-s1 / sp-s3 (init, mid, final), 0.25 of the games" in fcp[0]
+    assert fcp[1].startswith("cross-play with the final partners (100 games x 800 steps, cross-play") and "sp-s3" in fcp[1]
     assert fcp[0].endswith("| 366 |")  # the paper's Extra FCP, no attack
     result = subprocess.run([sys.executable, script, "nowhere/sp-s0"], capture_output=True, text=True, check=False)
     assert result.returncode == 2 and "no shipped agent 'nowhere/sp-s0'" in result.stderr
+
+
+def test_fcp_cross_play_refuses_agents_without_a_partner_pool() -> None:
+    script = str(REPO / "scripts" / "fcp_cross_play.py")
+    before = (REPO / "checkpoints" / "coordination_ring" / "sp-s0.json").read_text()
+    for agent, message in (("coordination_ring/sp-s0", "is not an FCP agent"), ("nowhere/fcp-s0", "unknown agent")):
+        result = subprocess.run([sys.executable, script, agent], capture_output=True, text=True, check=False)
+        assert result.returncode == 2 and message in result.stderr, result.stderr
+    assert (REPO / "checkpoints" / "coordination_ring" / "sp-s0.json").read_text() == before
