@@ -8,7 +8,10 @@ sampled). Like SP agents, FCP agents are evaluated in self-play mode. The paper 
 ``self_play_share`` (default 0: pure FCP, as Strouse et al. and the paper) is batlab's option for a variant: that
 share of the games is played by the learner on both chefs instead. Measured on coordination_ring (checkpoints/README):
 pure FCP learned to complement its partners (75-96 points per 400 steps with a trained SP partner) but never to play
-the whole task itself (0 with a random partner and 0 in self-play, where it is evaluated).
+the whole task itself (0 with a random partner and 0 in self-play, where it is evaluated). A share of 0.25 fixed that
+there (214 in self-play) but not on cross (0 after 6M steps, 73-275 in cross-play with trained partners) nor
+double_rings (0 after 3M); the later layouts use 0.5. ``cross_play_scores`` measures the trained agent with each
+final partner (``core.eval``'s cross-play), recorded in its sidecar beside the self-play score.
 """
 
 from __future__ import annotations
