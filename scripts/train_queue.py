@@ -62,8 +62,8 @@ LAYOUT_ARGS = {
 # scored 0.0 in self-play after 6M steps and double_rings 0.0 after 3M (both complemented trained partners, 73-275
 # and 109-171 points), so the later layouts get half of the games in self-play. With that share and the larger
 # layouts' SP entropy schedule (0.1 -> 0), double_rings and double_counters kept their entropy at 1.77 (uniform: 1.79)
-# for 1.9M and 1.5M steps, where double_rings' SP agents fell to 1.2 by 0.9M: the partner games' advantages are mostly
-# the partner's doing, so after normalisation the entropy bonus outweighs the policy gradient. Every FCP agent
+# for 1.9M and 1.5M steps, where double_rings' SP agents fell to 1.2 by 0.9M (our reading: the partner games'
+# advantages are mostly the partner's doing, so after normalisation the entropy bonus outweighs the policy gradient). Every FCP agent
 # therefore uses coordination_ring's entropy schedule, 0.01 -> 0 (the trained partners supply the exploration that the
 # larger bonus supplies in SP).
 ALGO_ARGS = {
