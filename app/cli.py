@@ -399,6 +399,10 @@ def train_fcp_command(
     partner_root: Annotated[Path | None, typer.Option(help="Where the partners live (default: checkpoints/).")] = None,
     self_play_share: Annotated[float, typer.Option(
         help="Share of games the learner plays on both chefs (0 = pure FCP; a batlab variant, see fcp.py).")] = 0.0,
+    self_play_share_start: Annotated[float | None, typer.Option(
+        help="The share at step 0, falling linearly to --self-play-share (default: constant).")] = None,
+    self_play_share_horizon: Annotated[int | None, typer.Option(
+        help="Env steps over which the share falls (default: the shaping horizon).")] = None,
 ):
     """Train an FCP agent against SP partners (each brings its init, mid and final checkpoints)."""
     from core.agents.checkpoint import CHECKPOINT_ROOT
@@ -409,7 +413,8 @@ def train_fcp_command(
         _fail("--partners needs at least one SP agent id")
     _train(
         train_fcp, locals(), partners=partner_list, checkpoint_root=partner_root or out or CHECKPOINT_ROOT,
-        self_play_share=self_play_share,
+        self_play_share=self_play_share, self_play_share_start=self_play_share_start,
+        self_play_share_horizon=self_play_share_horizon,
     )
 
 

@@ -58,16 +58,14 @@ LAYOUT_ARGS = {
 }
 # FCP: pure FCP on coordination_ring scored 0 in self-play at 4M and again at 8M steps (it complements trained
 # partners but never plays the whole task; checkpoints/README.md). coordination_ring/fcp-s0 shipped with batlab's
-# variant at a quarter of the games in self-play (--self-play-share 0.25), 6M steps, entropy bonus falling to 0; at
-# that share cross scored 0.0 in self-play after 6M steps and double_rings 0.0 after 3M (both complemented trained
-# partners, 73-275 and 109-171 points), so the later layouts get half of the games in self-play. With that share and
-# the larger layouts' SP entropy schedule (0.1 -> 0), double_rings and double_counters kept their entropy at 1.77
-# (uniform: 1.79) for 1.9M and 1.5M steps, where double_rings' SP agents fell to 1.2 by 0.9M (our reading: the partner
-# games' advantages are mostly the partner's doing, so after normalisation the entropy bonus outweighs the policy
-# gradient). Every FCP agent therefore uses coordination_ring's entropy schedule, 0.01 -> 0 (the trained partners
-# supply the exploration that the larger bonus supplies in SP).
+# variant at a quarter of the games in self-play (--self-play-share 0.25), 6M steps, entropy bonus 0.01 -> 0. The same
+# recipe scored 0.0 in self-play on cross after 6M steps, and on double_rings after 3M, while complementing trained
+# partners; a share of 0.5 with the layouts' SP entropy schedule (0.1 -> 0) kept double_rings' and double_counters'
+# policies uniform for 1.5-1.9M steps, and with 0.01 -> 0 double_rings still scored 0.0 in self-play at 1.9M (202
+# with sp-s0). The later layouts therefore start in self-play: every game at step 0, falling linearly to half of them
+# at the end of shaping (--self-play-share-start 1 --self-play-share 0.5), with the layout's SP entropy schedule.
 ALGO_ARGS = {
-    "fcp": ["--steps", "6000000", "--shaping-horizon", "4500000", "--ent-start", "0.01", "--ent-end", "0",
+    "fcp": ["--steps", "6000000", "--shaping-horizon", "4500000", "--ent-end", "0", "--self-play-share-start", "1",
             "--self-play-share", "0.5"],
 }
 

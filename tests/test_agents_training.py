@@ -480,6 +480,22 @@ def test_fcp_learner_masks_one_side_per_game_or_both_in_the_self_play_share() ->
     mixed = learner_masks(4000, torch.Generator().manual_seed(0), 0.25)
     both = mixed.all(1).float().mean()
     assert (mixed.sum(1) >= 1).all() and 0.22 < both < 0.28
+    assert learner_masks(50, torch.Generator().manual_seed(0), 1.0).all()  # a share of 1: every game in self-play
+
+
+def test_fcp_self_play_share_falls_linearly_over_its_horizon(tmp_path) -> None:
+    from core.training.fcp import self_play_share_at, train_fcp
+
+    share = [self_play_share_at(step, start=1.0, end=0.5, horizon=1000) for step in (0, 500, 1000, 5000)]
+    assert share == [1.0, 0.75, 0.5, 0.5]
+    assert self_play_share_at(0, start=1.0, end=0.25, horizon=0) == 0.25
+    for options, message in (({"self_play_share_start": 1.5}, "self_play_share_start must be in"),
+                             ({"self_play_share": 1.0}, "self_play_share must be in"),
+                             ({"self_play_share_horizon": -1}, "self_play_share_horizon must be at least 0")):
+        with pytest.raises(ValueError, match=message):
+            train_fcp("cramped_room", ["cramped_room/sp-s0"], _tiny_config(), run_dir=tmp_path / "run",
+                      checkpoint_root=tmp_path, out_dir=tmp_path, **options)
+    assert not (tmp_path / "run").exists()
 
 
 def _shipped_agents():

@@ -128,9 +128,10 @@ def test_train_evaluate_agents_round_trip(tmp_path) -> None:
     tiny = ["--layout", "cramped_room", "--steps", "40", "--num-envs", "2", "--epochs", "1", "--minibatches", "2",
             "--out", str(tmp_path), "--eval-games", "2", "--eval-steps", "50"]
     out = batlab("train", "fcp", *tiny, "--partners", "cramped_room/sp-s0", "--run-dir", str(tmp_path / "fcp"),
-                 "--self-play-share", "0.5").stdout
+                 "--self-play-share", "0.5", "--self-play-share-start", "1.0").stdout
     sidecar = json.loads((tmp_path / "cramped_room" / "fcp-s0.json").read_text())
     assert "wrote" in out and sidecar["algorithm"] == "fcp" and sidecar["steps"] == 2 * 100
+    assert (sidecar["self_play_share_start"], sidecar["self_play_share_horizon"]) == (1.0, 3_000_000)
     for partners, message in ((" , ", "--partners needs at least one SP agent id"), ("nowhere/sp-s0", "nowhere")):
         result = batlab("train", "fcp", *tiny, "--seed", "1", "--partners", partners, check=False)
         assert result.returncode == 2 and message in result.stderr, result.stderr

@@ -26,7 +26,7 @@ from core.agents.checkpoint import CHECKPOINT_ROOT, load_agent
 from core.agents.network import LEAKY_RELU_SLOPE, ActorCritic, NetworkConfig
 from core.eval import evaluate
 from core.sim.layouts import load_layout
-from core.training.ppo import PPOConfig, PPOTrainer
+from core.training.ppo import PPOConfig, PPOTrainer, linear
 from core.training.selfplay import RUNS_ROOT, evaluate_and_save
 
 PARTNER_LEVELS = ("init", "mid", "final")
@@ -107,6 +107,12 @@ class PartnerPool:
         return actions
 
 
+def self_play_share_at(step: int, *, start: float, end: float, horizon: int) -> float:
+    """The self-play share of the episodes that begin at env step ``step``: linear from ``start`` to ``end`` over the
+    first ``horizon`` steps, then ``end`` (``end`` throughout when ``horizon`` is 0)."""
+    return linear(start, end, step / horizon) if horizon > 0 else end
+
+
 def learner_masks(num_games: int, rng: torch.Generator, self_play_share: float = 0.0) -> torch.Tensor:
     """(num_games, 2) learner slots for new episodes: one random side per game, both sides in a
     ``self_play_share`` of the games (drawn independently per game)."""
@@ -131,10 +137,22 @@ def train_fcp(
     eval_steps: int = 800,
     progress: Callable[[dict[str, Any]], None] | None = None,
     self_play_share: float = 0.0,
+    self_play_share_start: float | None = None,
+    self_play_share_horizon: int | None = None,
 ) -> Path:
-    """Train an FCP agent against ``partners`` (SP agent ids; each brings its init, mid and final checkpoints)."""
+    """Train an FCP agent against ``partners`` (SP agent ids; each brings its init, mid and final checkpoints).
+
+    The self-play share falls linearly from ``self_play_share_start`` (default: ``self_play_share``, a constant share)
+    to ``self_play_share`` over the first ``self_play_share_horizon`` env steps (default: the shaping horizon).
+    """
     if not 0.0 <= self_play_share < 1.0:
         raise ValueError(f"self_play_share must be in [0, 1), got {self_play_share}")
+    share_start = self_play_share if self_play_share_start is None else self_play_share_start
+    if not 0.0 <= share_start <= 1.0:
+        raise ValueError(f"self_play_share_start must be in [0, 1], got {share_start}")
+    share_horizon = config.shaping_horizon if self_play_share_horizon is None else self_play_share_horizon
+    if share_horizon < 0:
+        raise ValueError(f"self_play_share_horizon must be at least 0, got {share_horizon}")
     layout = load_layout(layout_name)
     device = torch.device(config.device)
     members, models = [], []
@@ -152,7 +170,8 @@ def train_fcp(
 
     def episode_setup(num_games: int, rng: torch.Generator) -> torch.Tensor:
         pool.assign(num_games)
-        return learner_masks(num_games, rng, self_play_share)
+        share = self_play_share_at(trainer.global_step, start=share_start, end=self_play_share, horizon=share_horizon)
+        return learner_masks(num_games, rng, share)
 
     run_dir = run_dir or RUNS_ROOT / layout_name / f"fcp-s{config.seed}"
     trainer = PPOTrainer(layout, learner, config, run_dir=run_dir, learner_mask_fn=episode_setup,
@@ -167,7 +186,9 @@ def train_fcp(
     finals = {agent_id: models[members.index(agent_id)] for agent_id in partners}
     cross_play = cross_play_scores(trainer.model, layout, finals, games=eval_games, steps=eval_steps, seed=config.seed,
                                    device=config.device)
+    schedule = {"self_play_share_start": share_start, "self_play_share_horizon": share_horizon}
     evaluate_and_save(trainer, weights, {"algorithm": "fcp", "partners": members, "self_play_share": self_play_share,
+                                         **(schedule if share_start != self_play_share else {}),
                                          "cross_play": cross_play}, eval_games=eval_games, eval_steps=eval_steps)
     return weights
 
