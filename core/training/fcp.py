@@ -10,7 +10,9 @@ share of the games is played by the learner on both chefs instead. Measured on c
 pure FCP learned to complement its partners (75-96 points per 400 steps with a trained SP partner) but never to play
 the whole task itself (0 with a random partner and 0 in self-play, where it is evaluated). A share of 0.25 fixed that
 there (214 in self-play) but not on cross (0 after 6M steps, 73-275 in cross-play with trained partners) nor
-double_rings (0 after 3M); the later layouts use 0.5. ``cross_play_scores`` measures the trained agent with each
+double_rings (0 after 3M), and a constant 0.5 did not either (double_rings 0 after 1.9M); the later layouts start with
+every game in self-play and fall linearly to half of them (``self_play_share_start``, ``self_play_share_horizon``),
+learning the task as SP agents do before partnering the pool. ``cross_play_scores`` measures the trained agent with each
 final partner (``core.eval``'s cross-play), recorded in its sidecar beside the self-play score.
 """
 
@@ -25,6 +27,7 @@ from torch.nn import functional as F
 from core.agents.checkpoint import CHECKPOINT_ROOT, load_agent
 from core.agents.network import LEAKY_RELU_SLOPE, ActorCritic, NetworkConfig
 from core.eval import evaluate
+from core.sim.layout import Layout
 from core.sim.layouts import load_layout
 from core.training.ppo import PPOConfig, PPOTrainer, linear
 from core.training.selfplay import RUNS_ROOT, evaluate_and_save
@@ -193,7 +196,7 @@ def train_fcp(
     return weights
 
 
-def cross_play_scores(model: ActorCritic, layout, partners: dict[str, ActorCritic], *, games: int, steps: int,
+def cross_play_scores(model: ActorCritic, layout: Layout, partners: dict[str, ActorCritic], *, games: int, steps: int,
                       seed: int, device: str = "cpu") -> dict[str, dict[str, Any]]:
     """The evaluation protocol in cross-play with each partner (``core.eval``: the agent on either chef in half the
     games): how well the agent coordinates with them, recorded beside the self-play score an FCP agent ships with."""
