@@ -430,7 +430,7 @@ def evaluate(
     greedy: Annotated[bool, typer.Option(help="Argmax actions instead of sampling.")] = False,
     seed: Annotated[int, typer.Option(help="Sampling seed.")] = 0,
     partner: Annotated[str | None, typer.Option(
-        help="Cross-play: this agent plays the other chef (the agent takes chef 0 in even games, chef 1 in odd).")] = None,
+        help="Cross-play: this agent plays the other chef (the agent: chef 0 in even games, chef 1 in odd).")] = None,
     device: Annotated[str, typer.Option(help="torch device.")] = "cpu",
     as_json: Annotated[bool, typer.Option("--json", help="Print the result as JSON.")] = False,
 ):

@@ -433,7 +433,8 @@ def test_fcp_trains_against_a_pool_of_partner_levels(tmp_path) -> None:
         "cramped_room/sp-s1-init", "cramped_room/sp-s1-mid", "cramped_room/sp-s1",
     ]
     assert sorted(meta["cross_play"]) == ["cramped_room/sp-s0", "cramped_room/sp-s1"]  # with each final partner
-    assert meta["cross_play"]["cramped_room/sp-s0"]["protocol"] == "2 games x 20 steps, cross-play, sampled actions, seed 7"
+    protocol = meta["cross_play"]["cramped_room/sp-s0"]["protocol"]
+    assert protocol == "2 games x 20 steps, cross-play, sampled actions, seed 7"
     # The pool samples each game's partner and acts only through that partner's network.
     cramped = load_layout("cramped_room")
     silent, busy = ActorCritic(NetworkConfig(4, 5)), ActorCritic(NetworkConfig(4, 5))

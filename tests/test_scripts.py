@@ -156,7 +156,8 @@ def test_agent_rows_prints_a_shipped_agents_rows_and_refuses_unknown_ones() -> N
     fcp = subprocess.run([sys.executable, script, "coordination_ring/fcp-s0"], capture_output=True, text=True,
                          check=True).stdout.splitlines()
     assert len(fcp) == 2 and "| FCP, partners sp-s0 / sp-s1 / sp-s3 (init, mid, final), 0.25 of the games" in fcp[0]
-    assert fcp[1].startswith("cross-play with the final partners (100 games x 800 steps, cross-play") and "sp-s3" in fcp[1]
+    assert fcp[1].startswith("cross-play with the final partners (100 games x 800 steps, cross-play")
+    assert "sp-s3" in fcp[1]
     assert fcp[0].endswith("| 366 |")  # the paper's Extra FCP, no attack
     result = subprocess.run([sys.executable, script, "nowhere/sp-s0"], capture_output=True, text=True, check=False)
     assert result.returncode == 2 and "no shipped agent 'nowhere/sp-s0'" in result.stderr

@@ -9,7 +9,7 @@ sampled). Like SP agents, FCP agents are evaluated in self-play mode. The paper 
 share of the games is played by the learner on both chefs instead. Measured on coordination_ring (checkpoints/README):
 pure FCP learned to complement its partners (75-96 points per 400 steps with a trained SP partner) but never to play
 the whole task itself (0 with a random partner and 0 in self-play, where it is evaluated). A share of 0.25 fixed that
-there (214 in self-play) but not on cross (0 after 6M steps, 73-275 in cross-play with trained partners) nor
+there (214 in self-play) but not on cross (0 after 6M steps, 73-270 in cross-play with trained partners) nor
 double_rings (0 after 3M), and a constant 0.5 did not either (double_rings 0 after 1.9M); the later layouts start with
 every game in self-play and fall linearly to half of them (``self_play_share_start``, ``self_play_share_horizon``),
 learning the task as SP agents do before partnering the pool. ``cross_play_scores`` measures the trained agent with each
