@@ -95,7 +95,7 @@ defend extra cross/sp-s0
     assert out.index("end cross/sp-s2") < out.index("start cross/fcp-s0")
     assert out.index("end cross/fcp-s0") < out.index("start attack cross/sp-s0")
     fcp = (root / "runs" / "cross" / "fcp-s0.log").read_text()
-    assert "--self-play-share 0.25" in fcp and "--partners cross/sp-s0,cross/sp-s2" in fcp
+    assert "--self-play-share-start 1 --self-play-share 0.5" in fcp and "--partners cross/sp-s0,cross/sp-s2" in fcp
     assert "end defend radial cross/sp-s0 rc=3" in out  # a failed job is logged with its status, the queue goes on
     assert "start defend extra cross/sp-s0" in out
     events = sorted((float(t), kind) for _, t, kind in (line.split() for line in (tmp_path / "trace").open()))
