@@ -72,7 +72,11 @@ def rows(agent: str, root: Path, runs: Path) -> list[str]:
         runs_of_pool = dict.fromkeys(p.split("/")[-1].removesuffix("-init").removesuffix("-mid")
                                      for p in sidecar["partners"])
         recipe += f", partners {' / '.join(runs_of_pool)} (init, mid, final)"
-        if sidecar.get("self_play_share"):
+        if "self_play_share_start" in sidecar:
+            recipe += (f", the share of games in self-play falling from {sidecar['self_play_share_start']:g} to "
+                       f"{sidecar['self_play_share']:g} over {sidecar['self_play_share_horizon']:,} steps "
+                       "(`--self-play-share-start`, `--self-play-share`)")
+        elif sidecar.get("self_play_share"):
             recipe += f", {sidecar['self_play_share']:g} of the games in self-play (`--self-play-share`)"
     if args.get("ent_coef_start") != args.get("ent_coef_end"):
         recipe += f", entropy {args['ent_coef_start']:g} -> {args['ent_coef_end']:g}"
