@@ -743,6 +743,48 @@ def agents(as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] 
 
 
 
+@app.command("cross-play")
+def cross_play(
+    layout_name: Annotated[str, typer.Option("--layout", help="Layout name.")],
+    agents: Annotated[str | None, typer.Option(
+        help="Comma-separated agent ids (default: every shipped SP and FCP agent of the layout).")] = None,
+    games: Annotated[int, typer.Option(min=1, help="Games per pair.")] = 100,
+    steps: Annotated[int, typer.Option(min=1, help="Steps per game.")] = 800,
+    seed: Annotated[int, typer.Option(help="Sampling seed.")] = 0,
+    as_json: Annotated[bool, typer.Option("--json", help="Print the table as JSON.")] = False,
+):
+    """Every pair of agents in cross-play and each in self-play (the diagonal): mean team score over the games."""
+    from core.agents.checkpoint import list_agents, load_agent
+    from core.eval import cross_play_table
+
+    layout = _layout(layout_name)
+    if agents is None:
+        ids = [a["id"] for a in list_agents() if a.get("layout") == layout_name and a.get("algorithm") in ("sp", "fcp")]
+    else:
+        ids = [a.strip() for a in agents.split(",") if a.strip()]
+    if not ids:
+        _fail(f"no agents to pair on {layout_name!r}")
+    models = {}
+    for agent_id in ids:
+        try:
+            model, meta = load_agent(agent_id)
+        except ValueError as error:
+            _fail(str(error))
+        if meta["layout"] != layout_name:
+            _fail(f"{agent_id} plays {meta['layout']!r}, not {layout_name!r}")
+        models[agent_id] = model
+    table = cross_play_table(models, layout, games=games, steps=steps, seed=seed)
+    if as_json:
+        typer.echo(json.dumps({a: {b: {"mean": r.mean, "se": r.se} for b, r in row.items()} for a, row in table.items()},
+                              indent=2))
+        return
+    names = [i.split("/")[-1] for i in ids]
+    typer.echo(f"{layout_name}, {games} games x {steps} steps per pair (diagonal: self-play)")
+    typer.echo(" " * 12 + "".join(f"{n:>14}" for n in names))
+    for agent_id, name in zip(ids, names, strict=True):
+        typer.echo(f"{name:<12}" + "".join(f"{table[agent_id][b].mean:>14.1f}" for b in ids))
+
+
 @app.command()
 def serve(
     host: Annotated[str | None, typer.Option(help="Interface to bind (default 127.0.0.1, or BATLAB_HOST).")] = None,

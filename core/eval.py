@@ -184,3 +184,25 @@ def evaluate(
         per_state.append({"mean": m, "se": se})
     mean, se = mean_and_se(scores.tolist())
     return EvalResult(mean, se, games, steps, len(states), greedy, seed, per_state, scores.tolist(), recording)
+
+
+def cross_play_table(
+    models: dict[str, ActorCritic], layout: Layout, *, games: int = DEFAULT_GAMES, steps: int = DEFAULT_STEPS,
+    seed: int = 0, device: str | torch.device = "cpu",
+) -> dict[str, dict[str, EvalResult]]:
+    """Every pair of ``models`` in cross-play and each in self-play (the diagonal): ``table[a][b]`` is a with b.
+
+    A pair is played once and entered both ways: with the agent on either chef in half the games, (a, b) and (b, a)
+    play the same matches. A model paired with itself is self-play.
+    """
+    if not models:
+        raise ValueError("no agents to pair")
+    names = list(models)
+    table: dict[str, dict[str, EvalResult]] = {name: {} for name in names}
+    for i, a in enumerate(names):
+        for b in names[i:]:
+            partner = None if a == b else models[b]
+            result = evaluate(models[a], layout, games=games, steps=steps, seed=seed, device=device, partner=partner)
+            table[a][b] = table[b][a] = result
+    return table
+

@@ -10,7 +10,7 @@ import torch
 
 from core.agents.checkpoint import agent_paths, load_checkpoint, save_checkpoint
 from core.agents.network import ActorCritic, NetworkConfig, greedy_actions, policy_probs
-from core.eval import cross_play_rows, evaluate, mean_and_se
+from core.eval import cross_play_rows, cross_play_table, evaluate, mean_and_se
 from core.sim.constants import Action
 from core.sim.encoding import encode
 from core.sim.layouts import load_layout
@@ -231,6 +231,19 @@ def test_cross_play_puts_the_agent_on_chef_0_of_even_games_and_chef_1_of_odd_gam
         evaluate(stayer, ring, games=1, steps=1, partner=stayer, observer=lambda *a: None)
     with pytest.raises(ValueError, match="partner was built for a 5x5 grid"):
         evaluate(_constant_policy(load_layout("cross"), 4), load_layout("cross"), games=1, steps=1, partner=stayer)
+
+
+def test_cross_play_with_itself_is_self_play_and_the_table_holds_every_pair() -> None:
+    ring = load_layout("coordination_ring")
+    torch.manual_seed(4)
+    first, second = (ActorCritic(NetworkConfig(ring.height, ring.width)) for _ in range(2))
+    alone = evaluate(first, ring, games=4, steps=40, seed=2)
+    assert evaluate(first, ring, games=4, steps=40, seed=2, partner=first).scores == alone.scores
+    table = cross_play_table({"a": first, "b": second}, ring, games=4, steps=40, seed=2)
+    assert table["a"]["a"].scores == alone.scores and table["a"]["b"] is table["b"]["a"]
+    assert table["a"]["b"].scores == evaluate(first, ring, games=4, steps=40, seed=2, partner=second).scores
+    with pytest.raises(ValueError, match="no agents to pair"):
+        cross_play_table({}, ring)
 
 
 def test_tiny_training_beats_a_random_policy_on_cramped_room() -> None:

@@ -13,7 +13,7 @@ COMMANDS = [
     [], ["layouts"], ["layouts", "list"], ["layouts", "show"], ["play"], ["bench"], ["bench", "sim"],
     ["bench", "train"], ["bench", "eval"], ["train"], ["train", "sp"], ["evaluate"], ["agents"], ["attack"],
     ["bench", "attack"], ["attack-report"], ["defend"], ["reproduce"], ["reproduce", "defense"], ["train", "fcp"],
-    ["serve"], ["bench", "serve"],
+    ["serve"], ["bench", "serve"], ["cross-play"],
 ]
 
 
@@ -148,6 +148,13 @@ def test_evaluate_cross_play_with_a_partner() -> None:
     assert payload["partner"] == "coordination_ring/sp-s0" and payload["games"] == 2
     for partner, message in (("cross/sp-s0", "plays 'cross'"), ("coordination_ring/sp-s9", "unknown agent")):
         result = batlab("evaluate", "--agent", "coordination_ring/fcp-s0", "--partner", partner, check=False)
+        assert result.returncode == 2 and message in result.stderr, result.stderr
+    pair = "coordination_ring/sp-s0,coordination_ring/fcp-s0"
+    table = json.loads(batlab("cross-play", "--layout", "coordination_ring", "--agents", pair, "--games", "2",
+                              "--steps", "30", "--json").stdout)
+    assert sorted(table) == sorted(pair.split(",")) and table["coordination_ring/sp-s0"]["coordination_ring/fcp-s0"]
+    for agents, message in (("cross/sp-s0", "plays 'cross', not 'coordination_ring'"), (" , ", "no agents to pair")):
+        result = batlab("cross-play", "--layout", "coordination_ring", "--agents", agents, check=False)
         assert result.returncode == 2 and message in result.stderr, result.stderr
 
 
