@@ -151,17 +151,22 @@ def evaluate(
         total = torch.zeros(batch, device=device)
         if scripted:
             model.reset()  # every chunk's games start with fresh planner memories
-        if partner is not None:
+        if partner is not None:  # each policy runs on the rows it plays
             agent_rows = cross_play_rows([g for _, g in chunk]).to(device)
+            agent_index, partner_index = agent_rows.nonzero().squeeze(1), (~agent_rows).nonzero().squeeze(1)
         for t in range(steps):
             if scripted:  # a planner, not a policy: its joint actions directly (greedy and seed do not apply)
                 actions = model.act(state).reshape(-1)
             else:
                 encode(layout, state, horizon=steps, out=obs)
                 flat = obs.view(batch * 2, NUM_CHANNELS, layout.height, layout.width)
-                logits, _ = model(flat)
-                if partner is not None:
-                    logits = torch.where(agent_rows[:, None], logits, partner(flat)[0].to(logits.dtype))
+                if partner is None:
+                    logits, _ = model(flat)
+                else:
+                    mine, _ = model(flat.index_select(0, agent_index))
+                    logits = mine.new_empty(batch * 2, mine.shape[1])
+                    logits[agent_index] = mine
+                    logits[partner_index] = partner(flat.index_select(0, partner_index))[0].to(mine.dtype)
                 if observer is not None:
                     observer(chunk_start, t, state, obs, logits)
                 if greedy:
@@ -193,7 +198,7 @@ def cross_play_table(
     """Every pair of ``models`` in cross-play and each in self-play (the diagonal): ``table[a][b]`` is a with b.
 
     A pair is played once and entered both ways: with the agent on either chef in half the games, (a, b) and (b, a)
-    play the same matches. A model paired with itself is self-play.
+    are the same match-up with the sides of every game swapped. A model paired with itself is self-play.
     """
     if not models:
         raise ValueError("no agents to pair")

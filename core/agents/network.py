@@ -112,7 +112,8 @@ class ActorCritic(nn.Module):
         if self._conv1_cache is None or self._conv1_cache[0] != key:
             filters, channels, k, _ = weight.shape
             with torch.inference_mode(False), torch.no_grad():  # normal tensors, usable outside inference mode
-                index = _conv_matrix_index(filters, channels, k, self.conv1.padding[0], self.config.height, self.config.width)
+                index = _conv_matrix_index(filters, channels, k, self.conv1.padding[0], self.config.height,
+                                           self.config.width)
                 matrix = torch.cat([weight.reshape(-1), weight.new_zeros(1)])[index]
             self._conv1_cache = (key, matrix)
         return self._conv1_cache[1]
