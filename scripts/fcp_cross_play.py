@@ -10,12 +10,11 @@ active). FCP agents trained since the cross-play evaluation existed record this 
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 
 import torch
 
-from core.agents.checkpoint import agent_paths, load_agent
+from core.agents.checkpoint import agent_paths, load_agent, write_sidecar
 from core.sim.layouts import load_layout
 from core.training.fcp import cross_play_scores
 
@@ -38,10 +37,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     meta["cross_play"] = cross_play_scores(model, load_layout(meta["layout"]), partners, games=args.games,
                                            steps=args.steps, seed=meta["seed"])
-    _, sidecar = agent_paths(args.agent)
-    tmp = sidecar.with_name(sidecar.name + ".tmp")
-    tmp.write_text(json.dumps(meta, indent=2, sort_keys=True) + "\n")
-    tmp.replace(sidecar)
+    write_sidecar(agent_paths(args.agent)[1], meta)
     for partner, result in meta["cross_play"].items():
         print(f"{args.agent} with {partner}: {result['mean']:.1f} +- {result['se']:.1f} ({result['protocol']})")
     return 0

@@ -71,10 +71,14 @@ def save_checkpoint(weights_path: Path, model: ActorCritic, metadata: dict[str, 
         "weights_file": weights_path.name,
         "weights_sha256": digest,
     }
-    sidecar_path = weights_path.with_suffix(".json")
+    tmp_weights.replace(weights_path)
+    return write_sidecar(weights_path.with_suffix(".json"), sidecar)
+
+
+def write_sidecar(sidecar_path: Path, sidecar: dict[str, Any]) -> Path:
+    """Write a sidecar to a temporary name and rename it into place (never a half-written sidecar)."""
     tmp_sidecar = sidecar_path.with_name(sidecar_path.name + ".tmp")
     tmp_sidecar.write_text(json.dumps(sidecar, indent=2, sort_keys=True) + "\n")
-    tmp_weights.replace(weights_path)
     tmp_sidecar.replace(sidecar_path)
     return sidecar_path
 
