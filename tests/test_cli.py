@@ -152,7 +152,9 @@ def test_evaluate_cross_play_with_a_partner() -> None:
     pair = "coordination_ring/sp-s0,coordination_ring/fcp-s0"
     table = json.loads(batlab("cross-play", "--layout", "coordination_ring", "--agents", pair, "--games", "2",
                               "--steps", "30", "--json").stdout)
-    assert sorted(table) == sorted(pair.split(",")) and table["coordination_ring/sp-s0"]["coordination_ring/fcp-s0"]
+    assert sorted(table) == sorted(pair.split(","))
+    cell = table["coordination_ring/sp-s0"]["coordination_ring/fcp-s0"]
+    assert set(cell) == {"mean", "se"} and cell == table["coordination_ring/fcp-s0"]["coordination_ring/sp-s0"]
     for agents, message in (("cross/sp-s0", "plays 'cross', not 'coordination_ring'"), (" , ", "no agents to pair")):
         result = batlab("cross-play", "--layout", "coordination_ring", "--agents", agents, check=False)
         assert result.returncode == 2 and message in result.stderr, result.stderr
