@@ -9,7 +9,20 @@ from __future__ import annotations
 import datetime as dt
 from typing import Any
 
-from sqlalchemy import JSON, DateTime, Float, ForeignKey, Integer, LargeBinary, String, Text, create_engine, event
+from sqlalchemy import (
+    JSON,
+    DateTime,
+    Float,
+    ForeignKey,
+    Integer,
+    LargeBinary,
+    String,
+    Text,
+    create_engine,
+    event,
+    inspect,
+    text,
+)
 from sqlalchemy.engine import Engine
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, sessionmaker
 
@@ -35,11 +48,13 @@ class ScenarioRow(Base):
 
 
 class TrajectoryRow(Base):
-    """One game as played: ``frames`` is zlib-compressed JSON of its states, ``rewards`` the team reward per step."""
+    """One game as played: ``frames`` is zlib-compressed JSON of its states, ``rewards`` the team reward per step.
+    With a ``partner`` the agent played chef 0 and the partner chef 1 (cross-play game 0, core.eval)."""
 
     __tablename__ = "trajectories"
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     agent: Mapped[str] = mapped_column(String(200))
+    partner: Mapped[str | None] = mapped_column(String(200), nullable=True)
     layout: Mapped[str] = mapped_column(String(64))
     units: Mapped[list[dict[str, Any]]] = mapped_column(JSON)
     seed: Mapped[int] = mapped_column(Integer)
@@ -50,11 +65,13 @@ class TrajectoryRow(Base):
 
 
 class EvaluationRow(Base):
-    """An agent evaluated on a scenario (or on the clean start when ``scenario_id`` is null)."""
+    """An agent evaluated on a scenario (or on the clean start when ``scenario_id`` is null), in self-play, or in
+    cross-play with ``partner`` (null: self-play)."""
 
     __tablename__ = "evaluations"
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     agent: Mapped[str] = mapped_column(String(200))
+    partner: Mapped[str | None] = mapped_column(String(200), nullable=True)
     layout: Mapped[str] = mapped_column(String(64))
     scenario_id: Mapped[int | None] = mapped_column(ForeignKey("scenarios.id", ondelete="SET NULL"), nullable=True)
     units: Mapped[list[dict[str, Any]]] = mapped_column(JSON)
@@ -116,7 +133,29 @@ def make_engine(url: str) -> Engine:
             cursor.execute("PRAGMA foreign_keys=ON")
             cursor.close()
     Base.metadata.create_all(engine)
+    add_missing_columns(engine)
     return engine
+
+
+def add_missing_columns(engine: Engine) -> list[str]:
+    """Bring a database made by an older batlab up to these tables: ``create_all`` makes missing tables but never
+    alters existing ones, so every column added since (all nullable, so old rows stay valid and read as null) is
+    added with ``ALTER TABLE ... ADD COLUMN``. Returns the ``table.column`` names it added."""
+    added = []
+    existing = inspect(engine)
+    for table in Base.metadata.sorted_tables:
+        present = {column["name"] for column in existing.get_columns(table.name)}
+        for column in table.columns:
+            if column.name in present:
+                continue
+            if not column.nullable:
+                raise RuntimeError(f"the database's table {table.name!r} lacks the column {column.name!r}, which "
+                                   "cannot be added to existing rows (it is not nullable); start a new database")
+            kind = column.type.compile(dialect=engine.dialect)
+            with engine.begin() as connection:
+                connection.execute(text(f'ALTER TABLE "{table.name}" ADD COLUMN "{column.name}" {kind}'))
+            added.append(f"{table.name}.{column.name}")
+    return added
 
 
 def make_sessionmaker(engine: Engine) -> sessionmaker:

@@ -97,7 +97,8 @@ def _run_evaluation(job_id: int, spec: dict[str, Any], settings: Settings, progr
         if cancel.is_set():
             raise JobCancelled(f"cancelled after {index} of {len(targets)} scenarios")
         evaluation = service.evaluate(spec["agent"], scenario_id=scenario_id, games=spec["games"],
-                                      steps=spec["steps"], seed=spec["seed"], max_games=settings.max_job_games)
+                                      steps=spec["steps"], seed=spec["seed"], max_games=settings.max_job_games,
+                                      partner=spec.get("partner"))
         results.append(evaluation)
         progress({"stage": "evaluate", "scenario_id": scenario_id, "evaluation_id": evaluation["id"],
                   "mean": evaluation["mean"], "se": evaluation["se"], "done": index + 1, "total": len(targets)})
@@ -272,13 +273,16 @@ class JobManager:
         return self._insert(spec["method"], spec)
 
     def create_evaluation(self, spec: dict[str, Any]) -> dict[str, Any]:
-        """Queue a long evaluation: ``agent`` on each of ``scenario_ids`` (the clean start when empty)."""
+        """Queue a long evaluation: ``agent`` on each of ``scenario_ids`` (the clean start when empty), in
+        cross-play with ``partner`` when given."""
         limit = self.settings.max_job_games
         if not 1 <= spec["games"] <= limit:
             raise ValueError(f"games must be between 1 and {limit} in an evaluation job, got {spec['games']}")
         if not 1 <= spec["steps"] <= self.settings.max_steps:
             raise ValueError(f"steps must be between 1 and {self.settings.max_steps}, got {spec['steps']}")
         _, meta = self.service.model(spec["agent"])
+        if spec.get("partner") is not None:
+            self.service.partner_model(spec["agent"], spec["partner"])
         for scenario_id in spec["scenario_ids"]:
             scenario = self.service.scenario(scenario_id)
             if scenario["layout"] != meta["layout"]:

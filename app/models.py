@@ -80,11 +80,15 @@ class EvaluationCreate(Strict):
     steps: int = Field(400, ge=1, le=100_000)
     seed: int = Field(0, ge=0, le=2**31 - 1)
     greedy: bool = False
+    partner: str | None = Field(None, max_length=200,
+                                description="an agent of the same layout: cross-play, the agent on chef 0 in even "
+                                            "games and chef 1 in odd ones (null: self-play)")
 
 
 class EvaluationPublic(BaseModel):
     id: int
     agent: str
+    partner: str | None
     layout: str
     scenario_id: int | None
     units: list[dict[str, Any]]
@@ -153,6 +157,7 @@ class AttackCached(AttackSettingsPublic):
 class TrajectoryPublic(BaseModel):
     id: int
     agent: str
+    partner: str | None = Field(description="chef 1's agent when the game was cross-play (the agent is chef 0)")
     layout: str
     units: list[dict[str, Any]]
     seed: int
@@ -183,6 +188,7 @@ class EvaluationJobCreate(Strict):
     games: int = Field(100, ge=1, le=100_000)
     steps: int = Field(800, ge=1, le=100_000)
     seed: int = Field(0, ge=0, le=2**31 - 1)
+    partner: str | None = Field(None, max_length=200, description="cross-play with this agent (null: self-play)")
 
 
 class GridJobCreate(Strict):

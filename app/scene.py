@@ -37,6 +37,7 @@ FACING = {"north": (0.0, 1.0), "south": (0.0, -1.0), "east": (1.0, 0.0), "west":
 MODES = ("onion", "dish", "remove", "pot 1", "pot 2", "pot 3")
 HEAT_KINDS = ("off", "onion", "dish", "pot_onions")
 SPEEDS = {"0.5x": 2.0, "1x": 5.0, "2x": 10.0, "4x": 20.0}  # frames per second
+SELF_PLAY = "(self-play)"  # the Partner dropdown's first choice: the agent plays both chefs
 
 
 def _heat_colour(value: float, bound: float) -> tuple[int, int, int]:
@@ -55,6 +56,7 @@ class KitchenScene:
         self.lock = threading.RLock()
         self.layout_name = layout
         self.agent_id: str | None = None
+        self.partner_id: str | None = None  # None: comparisons in self-play; else cross-play with this agent
         self.scenario_id: int | None = None
         self.mode = "onion"
         self.heat_kind = "off"
@@ -91,6 +93,7 @@ class KitchenScene:
             if preferred:
                 self.agent_id = preferred[0]
             self.attack, self.comparison, self.replay_frames, self.heat_kind = None, {}, [], "off"
+            self.partner_id = None
             self._draw_static()
             self.redraw()
             self.gui.refresh()
@@ -102,6 +105,20 @@ class KitchenScene:
                 raise ValueError(f"agent {agent_id} plays {meta['layout']!r}, not {self.layout_name!r}")
             self.agent_id, self.attack, self.comparison = agent_id, None, {}
             self.redraw()
+            self.gui.refresh()
+
+    def partners_for_layout(self) -> list[str]:
+        """The agents that can be a partner in cross-play: the layout's policy networks (not the scripted pair)."""
+        return [a for a in self.agents_for_layout() if self.service.scripted_layout(a) is None]
+
+    def set_partner(self, partner_id: str | None) -> None:
+        """Compare in cross-play with ``partner_id`` (None: self-play); checked against the current agent."""
+        with self.lock:
+            if partner_id is not None:
+                if self.agent_id is None:
+                    raise ValueError(f"no agent is shipped for {self.layout_name!r}")
+                self.service.partner_model(self.agent_id, partner_id)
+            self.partner_id, self.comparison = partner_id, {}
             self.gui.refresh()
 
     @property
@@ -170,15 +187,19 @@ class KitchenScene:
         return smaller["top_states"][0]["units"] if smaller["top_states"] else []
 
     def compare(self, *, games: int = 32, steps: int = 400) -> dict[str, dict[str, Any]]:
-        """Evaluate the clean start, the user's state and the attack's state of the same size on the agent."""
+        """Evaluate the clean start, the user's state and the attack's state of the same size on the agent (in
+        cross-play with the partner when one is chosen; the attack's state is always the agent's own)."""
         if self.agent_id is None:
             raise ValueError(f"no agent is shipped for {self.layout_name!r}")
+        if self.partner_id is not None:
+            self.service.partner_model(self.agent_id, self.partner_id)  # the agent may have changed since
         mine = self.units
         attack = self.attack or self.compute_attack()
         theirs = self._attack_state(attack, max(len(mine), 1))
         results = {}
         for name, units in (("clean", []), ("yours", mine), ("attack", theirs)):
-            results[name] = self.service.evaluate(self.agent_id, units=units, games=games, steps=steps)
+            results[name] = self.service.evaluate(self.agent_id, units=units, games=games, steps=steps,
+                                                  partner=self.partner_id)
         self.comparison = results
         self.load_replay(results["yours"]["trajectory_id"])
         self.gui.refresh()
@@ -391,6 +412,7 @@ class _Gui:
             limits = service.settings
             self.games = gui.add_number("Games", min(32, limits.max_games), min=1, max=limits.max_games, step=1)
             self.steps = gui.add_number("Steps", min(400, limits.max_steps), min=1, max=limits.max_steps, step=1)
+            self.partner = gui.add_dropdown("Partner", (SELF_PLAY,), initial_value=SELF_PLAY)
             self.compare = gui.add_button("Compare yours with the attack")
             self.bars = gui.add_plotly(go.Figure(), aspect=1.4, visible=False, config={"displayModeBar": False})
         with gui.add_folder("Replay"):
@@ -438,6 +460,12 @@ class _Gui:
         def _(event) -> None:
             if event.client is not None and self.agent.value not in ("(none)", scene.agent_id):
                 self._guard(event.client, "Agent", lambda: scene.set_agent(self.agent.value))
+
+        @self.partner.on_update
+        def _(event) -> None:
+            chosen = None if self.partner.value == SELF_PLAY else self.partner.value
+            if event.client is not None and chosen != scene.partner_id:
+                self._guard(event.client, "Partner", lambda: scene.set_partner(chosen))
 
         @self.mode.on_click
         def _(event) -> None:
@@ -523,12 +551,15 @@ class _Gui:
         agents = scene.agents_for_layout()
         self.agent.options = tuple(agents) or ("(none)",)
         self.agent.value = scene.agent_id or "(none)"
+        self.partner.options = (SELF_PLAY, *scene.partners_for_layout())
+        self.partner.value = scene.partner_id or SELF_PLAY
         if self.layout.value != scene.layout_name:
             self.layout.value = scene.layout_name
         units = scene.units if scene.scenario_id else []
         placed = ", ".join(f"{u['kind']}{'x' + str(u['count']) if u['kind'] == 'pot_onions' else ''} at "
                            f"({u['x']}, {u['y']})" for u in units) or "nothing"
-        text = f"**{scene.layout_name}**, agent **{scene.agent_id or 'none'}**  \nunits " \
+        partner = f" with partner **{scene.partner_id}**" if scene.partner_id else ""
+        text = f"**{scene.layout_name}**, agent **{scene.agent_id or 'none'}**{partner}  \nunits " \
                f"**{len(units)} / {scene.service.settings.budget}**: {placed}"
         if scene.message:
             text += f"  \n<span style='color:#c00'>{scene.message}</span>"
@@ -551,7 +582,9 @@ class _Gui:
                 hovertext=[", ".join(f"{u['kind']}@({u['x']},{u['y']})" for u in scene.comparison[n]["units"])
                            or "no units" for n in names]))
             first = scene.comparison[names[0]]
-            figure.update_layout(title=f"score, {first['games']} games x {first['steps']} steps (mean +- s.e.)",
+            play = f"with {first['partner']}" if first.get("partner") else "self-play"
+            figure.update_layout(title=f"score, {play}, {first['games']} games x {first['steps']} steps "
+                                       "(mean +- s.e.)",
                                  height=260, margin={"l": 30, "r": 10, "t": 40, "b": 30})
             self.bars.figure = figure
             self.bars.visible = True

@@ -224,6 +224,19 @@ class AppService:
                 self._models[agent_id] = cached
         return cached[0], cached[1]
 
+    def partner_model(self, agent_id: str, partner: str) -> ActorCritic:
+        """The policy network of ``partner`` for cross-play with ``agent_id``: both networks, one layout."""
+        for side, name in (("agent", agent_id), ("partner", partner)):
+            if self.scripted_layout(name) is not None:
+                raise ValueError(f"the {side} {name} is the scripted chef pair, which plays both chefs itself; "
+                                 "cross-play pairs two policy networks")
+        _, meta = self.model(agent_id)
+        model, partner_meta = self.model(partner)
+        if partner_meta["layout"] != meta["layout"]:
+            raise ValueError(f"partner {partner} plays {partner_meta['layout']!r}; agent {agent_id} plays "
+                             f"{meta['layout']!r}")
+        return model
+
     def agent(self, agent_id: str) -> dict[str, Any]:
         _, meta = self.model(agent_id)
         return {"id": agent_id, **meta}
@@ -296,13 +309,16 @@ class AppService:
             raise ValueError(f"steps must be between 1 and {self.settings.max_steps}, got {steps}")
 
     def evaluate(self, agent_id: str, *, scenario_id: int | None = None, units: Any = None, games: int = 32,
-                 steps: int = 400, seed: int = 0, greedy: bool = False, max_games: int | None = None
-                 ) -> dict[str, Any]:
+                 steps: int = 400, seed: int = 0, greedy: bool = False, max_games: int | None = None,
+                 partner: str | None = None) -> dict[str, Any]:
         """Evaluate an agent from a scenario (or from explicit units, or the clean start), record game 0 as a
-        trajectory, store both, and return the evaluation. ``max_games`` raises the bound for evaluation jobs."""
+        trajectory, store both, and return the evaluation. ``max_games`` raises the bound for evaluation jobs.
+        With ``partner`` (an agent id of the same layout) the game is cross-play: the agent on chef 0 in the even
+        games and chef 1 in the odd ones (core.eval), the recorded game 0 with the agent on chef 0."""
         self._bounds(games, steps, max_games)
         model, meta = self.model(agent_id)
         layout_name = meta["layout"]
+        partner_model = None if partner is None else self.partner_model(agent_id, partner)
         if scenario_id is not None and units is not None:
             raise ValueError("give a scenario_id or units, not both")
         if scenario_id is not None:
@@ -317,16 +333,18 @@ class AppService:
         with self.lock:
             started = time.perf_counter()
             result = evaluate(model, layout, games=games, steps=steps, start_states=[state], seed=seed,
-                              greedy=greedy, record=True)
+                              greedy=greedy, record=True, partner=partner_model)
             seconds = time.perf_counter() - started
         assert result.recorded is not None
         unit_dicts = [u.to_dict() for u in parsed]
         with self.sessions() as session:
-            trajectory = TrajectoryRow(agent=agent_id, layout=layout_name, units=unit_dicts, seed=seed, steps=steps,
-                                       rewards=result.recorded.rewards, frames=encode_frames(result.recorded.states))
+            trajectory = TrajectoryRow(agent=agent_id, partner=partner, layout=layout_name, units=unit_dicts,
+                                       seed=seed, steps=steps, rewards=result.recorded.rewards,
+                                       frames=encode_frames(result.recorded.states))
             session.add(trajectory)
             session.flush()
-            row = EvaluationRow(agent=agent_id, layout=layout_name, scenario_id=scenario_id, units=unit_dicts,
+            row = EvaluationRow(agent=agent_id, partner=partner, layout=layout_name, scenario_id=scenario_id,
+                                units=unit_dicts,
                                 games=games, steps=steps, seed=seed, greedy=int(greedy), mean=result.mean,
                                 se=result.se, seconds=seconds, trajectory_id=trajectory.id)
             session.add(row)
@@ -335,7 +353,8 @@ class AppService:
 
     @staticmethod
     def _evaluation_public(row: EvaluationRow) -> dict[str, Any]:
-        return {"id": row.id, "agent": row.agent, "layout": row.layout, "scenario_id": row.scenario_id,
+        return {"id": row.id, "agent": row.agent, "partner": row.partner, "layout": row.layout,
+                "scenario_id": row.scenario_id,
                 "units": row.units, "games": row.games, "steps": row.steps, "seed": row.seed,
                 "greedy": bool(row.greedy), "mean": row.mean, "se": row.se, "seconds": round(row.seconds, 3),
                 "trajectory_id": row.trajectory_id, "created": row.created.isoformat() + "Z"}
@@ -361,7 +380,8 @@ class AppService:
             for reward in row.rewards:
                 total += reward
                 cumulative.append(total)
-            return {"id": row.id, "agent": row.agent, "layout": row.layout, "units": row.units, "seed": row.seed,
+            return {"id": row.id, "agent": row.agent, "partner": row.partner, "layout": row.layout,
+                    "units": row.units, "seed": row.seed,
                     "steps": row.steps, "total": total, "score_so_far": [0] + cumulative}
 
     def frames(self, trajectory_id: int, *, start: int = 0, stop: int | None = None) -> list[dict[str, Any]]:

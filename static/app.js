@@ -75,14 +75,17 @@ async function openHash() {
   return loadReplay(+match[2]);
 }
 
+// "agent" in self-play, "agent + partner" in cross-play
+const pairing = (e) => (e.partner ? `${e.agent} + ${e.partner}` : e.agent);
+
 async function showScenario(id) {
   const scenario = await api(`/scenarios/${id}`).catch((e) => { $("scenario-detail").textContent = e.message; });
   if (!scenario) return;
   const evaluations = await api(`/evaluations?scenario_id=${id}`);
   $("scenario-detail").innerHTML = `<b>#${id} ${scenario.name}</b> on ${scenario.layout}: ` +
-    (evaluations.length ? evaluations.map((e) => `<div>${e.agent}: ${fmt(e)} (${e.games}×${e.steps})
+    (evaluations.length ? evaluations.map((e) => `<div>${pairing(e)}: ${fmt(e)} (${e.games}×${e.steps})
       <a href="#trajectory=${e.trajectory_id}">replay</a></div>`).join("") : "<span class='muted'>not evaluated yet</span>");
-  if (evaluations.length) Plotly.react("eval-chart", [{ type: "bar", x: evaluations.map((e) => e.agent), y: evaluations.map((e) => e.mean),
+  if (evaluations.length) Plotly.react("eval-chart", [{ type: "bar", x: evaluations.map((e) => `#${e.id} ${pairing(e)}`), y: evaluations.map((e) => e.mean),
     error_y: { type: "data", array: evaluations.map((e) => e.se) } }], { height: 200, margin: { l: 35, r: 5, t: 10, b: 70 } }, { displayModeBar: false });
   if (evaluations.length) await loadReplay(evaluations[evaluations.length - 1].trajectory_id);
 }

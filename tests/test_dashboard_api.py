@@ -148,6 +148,49 @@ def test_evaluations_refuse_bad_input(client, body, status, message) -> None:
     assert client.get("/api/evaluations").json() == before
 
 
+def test_cross_play_evaluation_is_the_protocol_with_a_partner_and_is_stored_as_such(client) -> None:
+    from core.agents.checkpoint import agent_paths, load_checkpoint
+    from core.eval import evaluate
+    from core.sim.render import frame_json
+
+    partner = "coordination_ring/sp-s1"
+    body = {"agent": AGENT, "partner": partner, "games": 4, "steps": 60, "seed": 2}
+    response = client.post("/api/evaluations", json=body)
+    assert response.status_code == 201
+    evaluation = response.json()
+    assert evaluation["partner"] == partner and evaluation["agent"] == AGENT
+    models = [load_checkpoint(agent_paths(a)[0])[0] for a in (AGENT, partner)]
+    reference = evaluate(models[0], RING, games=4, steps=60, seed=2, partner=models[1], record=True)
+    assert evaluation["mean"] == pytest.approx(reference.mean) and evaluation["se"] == pytest.approx(reference.se)
+    trajectory = client.get(f"/api/trajectories/{evaluation['trajectory_id']}").json()
+    assert trajectory["partner"] == partner and trajectory["total"] == reference.scores[0]
+    assert client.get(f"/api/evaluations/{evaluation['id']}").json() == evaluation
+    # 60 steps make no soup, so the replay tells the pairings apart: it is the protocol's cross-play game 0
+    frames = client.get(f"/api/trajectories/{evaluation['trajectory_id']}/frames").json()
+    expected = [frame_json(RING, state) for state in reference.recorded.states]
+    assert [{k: f[k] for k in expected[0]} for f in frames] == expected
+    self_play = client.post("/api/evaluations", json={**body, "partner": None}).json()
+    assert self_play["partner"] is None
+    assert self_play["mean"] == pytest.approx(evaluate(models[0], RING, games=4, steps=60, seed=2).mean)
+    solo = client.get(f"/api/trajectories/{self_play['trajectory_id']}/frames").json()
+    assert [f["chefs"] for f in solo] != [f["chefs"] for f in frames]
+
+
+@pytest.mark.parametrize("partner, status, message", [
+    ("cross/sp-s0", 400, "plays 'cross'; agent coordination_ring/sp-s0 plays 'coordination_ring'"),
+    ("coordination_ring/sp-s9", 404, "unknown agent"),
+    ("coordination_ring/scripted-s0", 400, "the partner coordination_ring/scripted-s0 is the scripted chef pair"),
+])
+def test_cross_play_refuses_bad_partners_and_stores_nothing(client, partner, status, message) -> None:
+    before = client.get("/api/evaluations").json(), client.get("/api/jobs").json()
+    response = client.post("/api/evaluations", json={"agent": AGENT, "partner": partner, "games": 2, "steps": 10})
+    assert response.status_code == status and message in response.json()["detail"]
+    response = client.post("/api/jobs/evaluations", json={"agent": AGENT, "partner": partner, "games": 2,
+                                                          "steps": 10})
+    assert response.status_code == status and message in response.json()["detail"]
+    assert (client.get("/api/evaluations").json(), client.get("/api/jobs").json()) == before
+
+
 def test_evaluation_refuses_a_scenario_of_another_layout(client) -> None:
     cross = client.post("/api/scenarios", json={"layout": "cross", "units": []}).json()
     response = client.post("/api/evaluations", json={"agent": AGENT, "scenario_id": cross["id"], "games": 2,
@@ -242,3 +285,24 @@ def test_the_scripted_pair_is_an_agent_that_can_be_evaluated_not_attacked(client
     assert response.status_code == 400 and "no policy network" in response.json()["detail"]
     response = client.post("/api/jobs", json={"method": "bat", "agent": scripted})
     assert response.status_code == 400 and "no policy network" in response.json()["detail"]
+
+
+def test_a_database_from_before_cross_play_gains_the_partner_columns_and_keeps_its_rows(tmp_path) -> None:
+    import sqlite3
+
+    from app.db import add_missing_columns
+
+    settings = Settings(data_dir=tmp_path, max_games=2, max_steps=10, start_viser=False)
+    old = AppService(settings).evaluate(AGENT, games=2, steps=10)
+    with sqlite3.connect(tmp_path / "batlab.db") as connection:  # the tables as batlab made them before partners
+        for table in ("evaluations", "trajectories"):
+            connection.execute(f"ALTER TABLE {table} DROP COLUMN partner")
+    service = AppService(settings)  # make_engine migrates
+    with sqlite3.connect(tmp_path / "batlab.db") as connection:
+        for table in ("evaluations", "trajectories"):
+            assert "partner" in [row[1] for row in connection.execute(f"PRAGMA table_info({table})")]
+    assert service.evaluations() == [{**old, "partner": None}]
+    assert service.trajectory(old["trajectory_id"])["partner"] is None
+    new = service.evaluate(AGENT, games=2, steps=10, partner="coordination_ring/sp-s1")
+    assert [e["partner"] for e in service.evaluations()] == [None, "coordination_ring/sp-s1"] and new["id"] == 2
+    assert add_missing_columns(service.engine) == []  # nothing left to add

@@ -7,7 +7,7 @@ import socket
 
 import pytest
 
-from app.scene import TERRAIN_COLOUR, start_scene
+from app.scene import SELF_PLAY, TERRAIN_COLOUR, start_scene
 from app.service import AppService
 from app.settings import Settings
 from core.sim.layouts import load_layout
@@ -82,6 +82,27 @@ def test_heatmap_overlay_attack_state_compare_and_replay(scene) -> None:
     assert scene.replay_t == 20 and "t = 20 / 20" in scene.gui.score.content
     scene.show_frame(500)
     assert scene.replay_t == 20
+
+
+def test_compare_in_cross_play_with_a_chosen_partner(scene) -> None:
+    assert scene.gui.partner.value == SELF_PLAY and scene.partner_id is None
+    options = scene.gui.partner.options
+    assert "coordination_ring/sp-s1" in options and not any("scripted" in o for o in options)
+    before = scene.partner_id
+    for bad, message in (("cross/sp-s0", "plays 'cross'"), ("coordination_ring/scripted-s0", "scripted chef pair")):
+        with pytest.raises(ValueError, match=message):
+            scene.set_partner(bad)
+        assert scene.partner_id == before
+    scene.set_partner("coordination_ring/sp-s1")
+    assert scene.gui.partner.value == "coordination_ring/sp-s1" and "with partner" in scene.gui.status.content
+    results = scene.compare(games=2, steps=20)
+    assert {r["partner"] for r in results.values()} == {"coordination_ring/sp-s1"}
+    assert "with coordination_ring/sp-s1" in scene.gui.bars.figure.layout.title.text
+    scene.set_partner(None)
+    assert {r["partner"] for r in scene.compare(games=2, steps=20).values()} == {None}
+    scene.set_partner("coordination_ring/sp-s1")
+    scene.set_layout("cross")
+    assert scene.partner_id is None and scene.gui.partner.value == SELF_PLAY
 
 
 def test_gallery_and_layout_switch(scene) -> None:

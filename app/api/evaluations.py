@@ -12,7 +12,7 @@ router = APIRouter(prefix="/evaluations", tags=["evaluations"])
 def create_evaluation(body: EvaluationCreate, service: ServiceDep):
     units = None if body.units is None else [u.model_dump() for u in body.units]
     return service.evaluate(body.agent, scenario_id=body.scenario_id, units=units, games=body.games,
-                            steps=body.steps, seed=body.seed, greedy=body.greedy)
+                            steps=body.steps, seed=body.seed, greedy=body.greedy, partner=body.partner)
 
 
 @router.get("", response_model=list[EvaluationPublic])
