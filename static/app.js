@@ -8,6 +8,8 @@ const api = async (path, options) => {
   return response.status === 204 ? null : response.json();
 };
 const fmt = (e) => e ? `${e.mean.toFixed(1)} ± ${e.se.toFixed(1)}` : "–";
+// "agent" in self-play, "agent + partner" in cross-play (an evaluation, or an evaluation job's spec)
+const pairing = (e) => (e.partner ? `${e.agent} + ${e.partner}` : e.agent);
 let layouts = [], agents = [], replay = { frames: [], t: 0, playing: false, layout: null };
 
 async function init() {
@@ -50,7 +52,7 @@ function showAgent() {
 async function refreshJobs() {
   const jobs = await api("/jobs").catch(() => []);
   $("jobs").querySelector("tbody").innerHTML = jobs.slice(-8).reverse().map((j) => `<tr>
-    <td>${j.id}</td><td>${j.kind}</td><td>${j.spec.agent}</td><td>${j.status}</td><td>${(100 * j.progress).toFixed(0)}%</td>
+    <td>${j.id}</td><td>${j.kind}</td><td>${j.spec.agent ? pairing(j.spec) : `spec ${j.spec.spec}`}</td><td>${j.status}</td><td>${(100 * j.progress).toFixed(0)}%</td>
     <td>${["queued", "running"].includes(j.status) ? `<button data-cancel="${j.id}">cancel</button>` : ""}
         ${["cancelled", "interrupted", "failed"].includes(j.status) ? `<button data-resume="${j.id}">resume</button>` : ""}</td></tr>`).join("");
   document.querySelectorAll("[data-cancel]").forEach((b) => b.onclick = () => api(`/jobs/${b.dataset.cancel}/cancel`, { method: "POST" }).then(refreshJobs));
@@ -74,9 +76,6 @@ async function openHash() {
   if (match[1] === "scenario") return showScenario(+match[2]);
   return loadReplay(+match[2]);
 }
-
-// "agent" in self-play, "agent + partner" in cross-play
-const pairing = (e) => (e.partner ? `${e.agent} + ${e.partner}` : e.agent);
 
 async function showScenario(id) {
   const scenario = await api(`/scenarios/${id}`).catch((e) => { $("scenario-detail").textContent = e.message; });
