@@ -441,6 +441,9 @@ def test_fcp_trains_against_a_pool_of_partner_levels(tmp_path) -> None:
                         eval_steps=20)
     _, meta = load_agent("cramped_room/fcp-s7", root=tmp_path)
     assert weights.name == "fcp-s7.safetensors" and meta["algorithm"] == "fcp"
+    # FCP keeps policy snapshots like SP: a run the collapse guard stops keeps the policies before its collapse
+    kept = sorted(p.name for p in (tmp_path / "fcp" / "snapshots").glob("*.safetensors"))
+    assert kept == [f"update-{u:06d}.safetensors" for u in range(_tiny_config().num_updates + 1)]
     assert meta["partners"] == [
         "cramped_room/sp-s0-init", "cramped_room/sp-s0-mid", "cramped_room/sp-s0",
         "cramped_room/sp-s1-init", "cramped_room/sp-s1-mid", "cramped_room/sp-s1",

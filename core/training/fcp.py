@@ -29,7 +29,7 @@ from core.agents.network import LEAKY_RELU_SLOPE, ActorCritic, NetworkConfig
 from core.eval import evaluate
 from core.sim.layout import Layout
 from core.sim.layouts import load_layout
-from core.training.ppo import PPOConfig, PPOTrainer, linear
+from core.training.ppo import PPOConfig, PPOTrainer, linear, with_snapshots
 from core.training.selfplay import RUNS_ROOT, evaluate_and_save
 
 PARTNER_LEVELS = ("init", "mid", "final")
@@ -157,6 +157,7 @@ def train_fcp(
     if share_horizon < 0:
         raise ValueError(f"self_play_share_horizon must be at least 0, got {share_horizon}")
     layout = load_layout(layout_name)
+    config = with_snapshots(config)
     device = torch.device(config.device)
     members, models = [], []
     for agent_id in partners:

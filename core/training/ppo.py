@@ -23,7 +23,7 @@ from __future__ import annotations
 import json
 import math
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any, Callable
 
@@ -172,6 +172,18 @@ def ppo_loss(
         "losses/approx_kl": approx_kl.item(), "losses/clip_fraction": clip_fraction.item(),
     }
     return loss, stats
+
+
+SNAPSHOTS_PER_RUN = 20
+
+
+def with_snapshots(config: PPOConfig) -> PPOConfig:
+    """``config`` keeping about ``SNAPSHOTS_PER_RUN`` policy snapshots when it keeps none: SP's are the pool FCP
+    picks its partners' init and mid among; for every run they keep the policies before a collapse that the guard
+    could not undo (a stopped run is otherwise left with only its collapsed training state)."""
+    if config.snapshot_every:
+        return config
+    return replace(config, snapshot_every=max(1, config.num_updates // SNAPSHOTS_PER_RUN))
 
 
 def linear(start: float, end: float, fraction: float) -> float:

@@ -6,7 +6,7 @@ import json
 import math
 import platform
 import time
-from dataclasses import asdict, replace
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any, Callable
 
@@ -16,7 +16,7 @@ from core.agents.checkpoint import CHECKPOINT_ROOT, code_version, load_checkpoin
 from core.agents.network import ActorCritic, NetworkConfig
 from core.eval import evaluate
 from core.sim.layouts import load_layout
-from core.training.ppo import PPOConfig, PPOTrainer
+from core.training.ppo import PPOConfig, PPOTrainer, with_snapshots
 
 RUNS_ROOT = Path(__file__).resolve().parents[2] / "runs"
 
@@ -42,8 +42,7 @@ def train_selfplay(
 ) -> Path:
     """Train an SP agent and write ``<out_dir>/<layout>/<algorithm>-s<seed>.safetensors`` (+ sidecar)."""
     layout = load_layout(layout_name)
-    if config.snapshot_every == 0:  # keep about 20 snapshots: FCP picks its partners' init and mid among them
-        config = replace(config, snapshot_every=max(1, config.num_updates // 20))
+    config = with_snapshots(config)  # FCP picks its partners' init and mid among them
     torch.manual_seed(config.seed)
     model = ActorCritic(NetworkConfig(height=layout.height, width=layout.width))
     run_dir = run_dir or RUNS_ROOT / layout_name / f"{algorithm}-s{config.seed}"
