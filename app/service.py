@@ -344,9 +344,8 @@ class AppService:
             session.add(trajectory)
             session.flush()
             row = EvaluationRow(agent=agent_id, partner=partner, layout=layout_name, scenario_id=scenario_id,
-                                units=unit_dicts,
-                                games=games, steps=steps, seed=seed, greedy=int(greedy), mean=result.mean,
-                                se=result.se, seconds=seconds, trajectory_id=trajectory.id)
+                                units=unit_dicts, games=games, steps=steps, seed=seed, greedy=int(greedy),
+                                mean=result.mean, se=result.se, seconds=seconds, trajectory_id=trajectory.id)
             session.add(row)
             session.commit()
             return self._evaluation_public(row)
@@ -354,8 +353,8 @@ class AppService:
     @staticmethod
     def _evaluation_public(row: EvaluationRow) -> dict[str, Any]:
         return {"id": row.id, "agent": row.agent, "partner": row.partner, "layout": row.layout,
-                "scenario_id": row.scenario_id,
-                "units": row.units, "games": row.games, "steps": row.steps, "seed": row.seed,
+                "scenario_id": row.scenario_id, "units": row.units, "games": row.games, "steps": row.steps,
+                "seed": row.seed,
                 "greedy": bool(row.greedy), "mean": row.mean, "se": row.se, "seconds": round(row.seconds, 3),
                 "trajectory_id": row.trajectory_id, "created": row.created.isoformat() + "Z"}
 
@@ -381,8 +380,8 @@ class AppService:
                 total += reward
                 cumulative.append(total)
             return {"id": row.id, "agent": row.agent, "partner": row.partner, "layout": row.layout,
-                    "units": row.units, "seed": row.seed,
-                    "steps": row.steps, "total": total, "score_so_far": [0] + cumulative}
+                    "units": row.units, "seed": row.seed, "steps": row.steps, "total": total,
+                    "score_so_far": [0] + cumulative}
 
     def frames(self, trajectory_id: int, *, start: int = 0, stop: int | None = None) -> list[dict[str, Any]]:
         """Frames ``start..stop-1`` (frame t is the state before step t; frame ``steps`` is the end)."""
