@@ -761,7 +761,7 @@ def cross_play(
     if agents is None:
         ids = [a["id"] for a in list_agents() if a.get("layout") == layout_name and a.get("algorithm") in ("sp", "fcp")]
     else:
-        ids = [a.strip() for a in agents.split(",") if a.strip()]
+        ids = list(dict.fromkeys(a.strip() for a in agents.split(",") if a.strip()))  # each agent once
     if not ids:
         _fail(f"no agents to pair on {layout_name!r}")
     models = {}

@@ -210,4 +210,3 @@ def cross_play_table(
             result = evaluate(models[a], layout, games=games, steps=steps, seed=seed, device=device, partner=partner)
             table[a][b] = table[b][a] = result
     return table
-

@@ -178,9 +178,9 @@ SNAPSHOTS_PER_RUN = 20
 
 
 def with_snapshots(config: PPOConfig) -> PPOConfig:
-    """``config`` keeping about ``SNAPSHOTS_PER_RUN`` policy snapshots when it keeps none: SP's are the pool FCP
-    picks its partners' init and mid among; for every run they keep the policies before a collapse that the guard
-    could not undo (a stopped run is otherwise left with only its collapsed training state)."""
+    """``config`` keeping about ``SNAPSHOTS_PER_RUN`` policy snapshots when it keeps none. An SP run's snapshots are
+    the pool FCP picks its partners' init and mid among; in any run they keep the policies from before a collapse
+    the guard could not undo (a stopped run is otherwise left with only its collapsed training state)."""
     if config.snapshot_every:
         return config
     return replace(config, snapshot_every=max(1, config.num_updates // SNAPSHOTS_PER_RUN))
