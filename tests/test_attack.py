@@ -165,7 +165,7 @@ def test_strongest_combinations_respect_cells_and_match_brute_force() -> None:
 def test_random_combinations_are_feasible_distinct_and_seeded() -> None:
     ring = load_layout("coordination_ring")
     units = enumerate_unit_perturbations(ring)
-    draw = lambda seed: random_combinations(units, range(len(units)), budget=3, k=40,  # noqa: E731
+    draw = lambda seed: random_combinations(units, range(len(units)), budget=3, k=40,
                                             generator=torch.Generator().manual_seed(seed))
     first = draw(0)
     assert first == draw(0) and first != draw(1)
@@ -257,17 +257,39 @@ def test_attack_report_counts_each_paper_claim_per_agent() -> None:
     def cell(mean: float, se: float = 1.0) -> dict:
         return {"evaluation": {"mean": mean, "se": se}}
 
-    paper_like = {"agent": "cross/sp-s0", "no_attack": {"mean": 300.0, "se": 1.0},
+    paper_like = {"agent": "cross/sp-s0", "layout": "cross", "algorithm": "sp", "no_attack": {"mean": 300.0, "se": 1.0},
                   "methods": {"random": cell(200), "random-f": cell(150), "transfer": cell(100),
                               "first-order": cell(50), "search": cell(20)}}
     # ours above Random; Random_F within two combined standard errors of Random (3 < 2 * sqrt(2^2 + 2^2))
-    unlike = {"agent": "matrix/sp-s0", "no_attack": {"mean": 300.0, "se": 1.0},
+    unlike = {"agent": "matrix/sp-s0", "layout": "matrix", "algorithm": "sp", "no_attack": {"mean": 300.0, "se": 1.0},
               "methods": {"random": cell(200, 2), "random-f": cell(197, 2), "first-order": cell(250)}}
     text = markdown_report([unlike, paper_like])
-    rows = {line.split(" | ")[0][2:]: line.split(" | ") for line in text.splitlines() if line.startswith("| ")}
+    per_agent = text.split("## Per panel")[0]
+    rows = {line.split(" | ")[0][2:]: line.split(" | ") for line in per_agent.splitlines() if line.startswith("| ")}
     assert rows["ours < Random"][2:] == ["1 of 2", "matrix/sp-s0 |"]
     assert rows["Random_F < Random"][2:] == ["1 of 2", "matrix/sp-s0 |"]
     assert rows["Random < No attack"][2:] == ["2 of 2", "- |"]
     assert rows["Transfer < Random"][2:] == ["1 of 1", "- |"]  # matrix/sp-s0 has no Transfer: not counted
     assert rows["search < ours"][2:] == ["1 of 1", "- |"]
     assert rows["cross/sp-s0"][-2] == "17%" and rows["matrix/sp-s0"][-2] == "83%"  # ours / no attack
+
+
+def test_attack_report_pools_agents_per_panel_and_checks_claims_per_panel() -> None:
+    from core.attack.results import markdown_report
+
+    def document(agent: str, clean: float, ours: float, random: float, se: float = 1.0) -> dict:
+        layout, name = agent.split("/")
+        return {"agent": agent, "layout": layout, "algorithm": name.split("-")[0], "no_attack": {"mean": clean, "se": se},
+                "methods": {"first-order": {"evaluation": {"mean": ours, "se": se}},
+                            "random": {"evaluation": {"mean": random, "se": se}}}}
+
+    # Two SP seeds on cross: one where ours loses to Random, one where it wins by more; pooled, ours wins.
+    documents = [document("cross/sp-s0", 300, 180, 150, se=3), document("cross/sp-s1", 200, 10, 100, se=4),
+                 document("cross/fcp-s0", 250, 240, 100)]
+    per_panel = markdown_report(documents).split("## Per panel")[1]
+    rows = {tuple(line.split(" | ")[:2]): line.split(" | ") for line in per_panel.splitlines() if line.startswith("| ")}
+    sp = rows["| cross", "SP"]
+    assert sp[2] == "2" and sp[3] == "250.0 +- 2.5 (200-300)"  # mean of means; sqrt(3^2 + 4^2) / 2; agent range
+    assert sp[5] == "95.0 +- 2.5 (10-180) |" and rows["| cross", "FCP"][3] == "250.0 +- 1.0"  # one agent: no range
+    claims = {line.split(" | ")[0][2:]: line.split(" | ") for line in per_panel.splitlines() if line.startswith("| ours")}
+    assert claims["ours < Random"][2:] == ["1 of 2", "cross FCP |"]

@@ -3,7 +3,9 @@
 One row per agent: the evaluated mean +- s.e. under No attack, Random, Random_F, Transfer and our first-order attack
 (and the search attack when present), Spearman(J, true drop) when the ground truth was computed. Then every claim the
 paper's text makes about its Figure 4 (its numbers are in the figure only, not in the source), checked per agent and
-counted: each comparison "a < b" holds when a is below b by more than two combined standard errors.
+counted: each comparison "a < b" holds when a is below b by more than two combined standard errors. Then the same
+per (layout, algorithm) panel, its agents pooled as the figure's bars are (``attack_figure``), and the claims checked
+once per panel.
 """
 
 from __future__ import annotations
@@ -36,6 +38,27 @@ def _below(a: dict[str, Any] | None, b: dict[str, Any] | None) -> bool | None:
     return a["mean"] + 2 * (a["se"] ** 2 + b["se"] ** 2) ** 0.5 < b["mean"]
 
 
+def _panels(documents: Sequence[dict[str, Any]]) -> dict[tuple[str, str], list[dict[str, Any]]]:
+    """The documents grouped as the paper's Figure 4 panels: by (layout, algorithm)."""
+    groups: dict[tuple[str, str], list[dict[str, Any]]] = {}
+    for d in documents:
+        groups.setdefault((d["layout"], str(d.get("algorithm"))), []).append(d)
+    return groups
+
+
+def _pooled(documents: Sequence[dict[str, Any]], method: str | None) -> dict[str, Any] | None:
+    """One panel's bar: the mean of its agents' means, the s.e. of that mean from theirs (sqrt(sum se^2) / n), and
+    the agents' lowest and highest means (the s.e. is within-agent only; the range shows the spread across seeds).
+    Agents without the method are left out; None when none has it."""
+    present = [e for e in (_evaluation(d, method) for d in documents) if e]
+    if not present:
+        return None
+    n = len(present)
+    means = [p["mean"] for p in present]
+    return {"mean": sum(means) / n, "se": sum(p["se"] ** 2 for p in present) ** 0.5 / n, "agents": n,
+            "low": min(means), "high": max(means)}
+
+
 FIGURE_METHODS = (("No attack", None), ("Random", "random"), ("Random_F", "random-f"), ("Transfer", "transfer"),
                   ("Our attack", "first-order"), ("Search", "search"))
 
@@ -46,9 +69,7 @@ def attack_figure(documents: Sequence[dict[str, Any]]):
     import plotly.graph_objects as go
     from plotly.subplots import make_subplots
 
-    groups: dict[tuple[str, str], list[dict[str, Any]]] = {}
-    for d in documents:
-        groups.setdefault((d["layout"], str(d.get("algorithm"))), []).append(d)
+    groups = _panels(documents)
     if not groups:
         return None
     keys = sorted(groups)
@@ -56,12 +77,9 @@ def attack_figure(documents: Sequence[dict[str, Any]]):
     figure = make_subplots(rows=1, cols=len(keys), subplot_titles=[f"{a} {b.upper()}" for a, b in keys],
                            shared_yaxes=True)
     for column, key in enumerate(keys, start=1):
-        means, errors = [], []
-        for _, method in used:
-            present = [e for e in (_evaluation(d, method) for d in groups[key]) if e]
-            n = len(present) or 1
-            means.append(sum(p["mean"] for p in present) / n if present else None)
-            errors.append(sum(p["se"] ** 2 for p in present) ** 0.5 / n if present else None)
+        pooled = [_pooled(groups[key], method) for _, method in used]
+        means = [p["mean"] if p else None for p in pooled]
+        errors = [p["se"] if p else None for p in pooled]
         figure.add_trace(go.Bar(x=[name for name, _ in used], y=means, error_y={"type": "data", "array": errors},
                                 showlegend=False), row=1, col=column)
     figure.update_layout(title="Attack results (mean +- s.e. across agents), 100 games x 800 steps per state",
@@ -104,14 +122,46 @@ def markdown_report(documents: Sequence[dict[str, Any]], *, command: str = "") -
     lines += ["", "The claims of the paper's \"Attack results\" about its Figure 4, checked per agent; \"a < b\" holds when",
               "a is below b by more than two combined standard errors (agents missing either method are not counted):", "",
               "| claim | paper's words | holds | fails |", "|---|---|---|---|"]
-    for claim, words, a, b in CLAIMS:
-        verdicts = [(d["agent"], _below(_evaluation(d, a), _evaluation(d, b))) for d in documents]
-        holds = [agent for agent, ok in verdicts if ok is True]
-        fails = [agent for agent, ok in verdicts if ok is False]
-        if holds or fails:
-            lines.append(f"| {claim} | {words} | {len(holds)} of {len(holds) + len(fails)} | "
-                         f"{', '.join(fails) or '-'} |")
+    lines += _claim_rows([(d["agent"], _evaluation(d, a), _evaluation(d, b)) for d in documents]
+                         for _, _, a, b in CLAIMS)
+    panels = _panels(documents)
+    keys = sorted(panels)
+    lines += ["", "## Per panel, as the paper's Figure 4", "",
+              "Each (layout, algorithm) pools its agents as the figure's bars do: the mean of their means +- the s.e.",
+              "of that mean from theirs (within-agent only), and in brackets the lowest and highest agent mean, the",
+              "spread across seeds, which the s.e. does not show.", "",
+              "| layout | algorithm | agents | " + " | ".join(name for name, _ in used) + " |",
+              "|---|---|---|" + "---|" * len(used)]
+    for layout, algorithm in keys:
+        cells = [_pooled_cell(_pooled(panels[layout, algorithm], method)) for _, method in used]
+        lines.append(f"| {layout} | {algorithm.upper()} | {len(panels[layout, algorithm])} | " + " | ".join(cells)
+                     + " |")
+    lines += ["", "The same claims checked on the pooled bars (one verdict per panel, the paper's unit of comparison):",
+              "", "| claim | paper's words | holds | fails |", "|---|---|---|---|"]
+    lines += _claim_rows([(f"{layout} {algorithm.upper()}", _pooled(panels[layout, algorithm], a),
+                           _pooled(panels[layout, algorithm], b)) for layout, algorithm in keys]
+                         for _, _, a, b in CLAIMS)
     return "\n".join(lines) + "\n"
+
+
+def _pooled_cell(entry: dict[str, Any] | None) -> str:
+    if not entry:
+        return "-"
+    spread = f" ({entry['low']:.0f}-{entry['high']:.0f})" if entry["agents"] > 1 else ""
+    return _cell(entry) + spread
+
+
+def _claim_rows(per_claim) -> list[str]:
+    """One table row per claim of CLAIMS from its (name, a, b) triples: how many names have a clearly below b, and
+    which do not (names missing either side are not counted; a claim nobody can be checked on has no row)."""
+    rows = []
+    for (claim, words, _, _), triples in zip(CLAIMS, per_claim, strict=True):
+        verdicts = [(name, _below(a, b)) for name, a, b in triples]
+        holds = [name for name, ok in verdicts if ok is True]
+        fails = [name for name, ok in verdicts if ok is False]
+        if holds or fails:
+            rows.append(f"| {claim} | {words} | {len(holds)} of {len(holds) + len(fails)} | {', '.join(fails) or '-'} |")
+    return rows
 
 
 CLAIMS = (  # (claim, the paper's words, method a, method b): the paper says a scores below b (None = no attack)
