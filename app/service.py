@@ -28,6 +28,7 @@ from core.agents.checkpoint import AGENT_ID, agent_paths, list_agents, load_chec
 from core.agents.network import ActorCritic
 from core.attack.combine import strongest_combinations
 from core.attack.engine import AttackConfig, score_units
+from core.attack.results import document_path, document_summary
 from core.eval import evaluate
 from core.sim.interop import state_to_dicts
 from core.sim.layout import Layout
@@ -402,6 +403,50 @@ class AppService:
             if t < steps:
                 score += rewards[t]
         return out
+
+    # ------------------------------------------------------------------ published results
+
+    def published_attacks(self) -> list[dict[str, Any]]:
+        """Every shipped agent's attack document, summarised without start states (see ``published_attack``); a
+        document that cannot be read is listed with its path and error, one of an agent not shipped is left out."""
+        shipped = {a["id"]: a for a in list_agents(root=self.settings.checkpoint_root)}
+        out = []
+        for path in sorted(Path(self.settings.attack_documents).glob("*/attack.json")):
+            try:
+                document = self._read_attack_document(path)
+            except RuntimeError as error:  # listed with its error, as an unreadable sidecar is in the agent listing
+                out.append({"agent": None, "path": str(path), "error": str(error)})
+                continue
+            agent = shipped.get(document["agent"])
+            if agent is not None and document_path(agent["id"], self.settings.attack_documents) == path:
+                out.append(document_summary(document, weights_sha256=agent.get("weights_sha256"), with_states=False))
+        return out
+
+    def published_attack(self, agent_id: str) -> dict[str, Any]:
+        """The shipped attack document of a shipped agent, summarised: every method's score (the paper's Random,
+        Random_F, Transfer and our attack, the search attack), its start states, Spearman(J, true drop), and
+        ``current``: whether it was computed on the weights served now."""
+        if self.scripted_layout(agent_id) is not None:
+            self.require_network(agent_id)
+        root, plain = self.resolve_agent(agent_id)
+        if root != self.settings.checkpoint_root:
+            raise NotFound(f"no published attack results for {agent_id!r}: they exist for shipped agents only")
+        path = document_path(plain, self.settings.attack_documents)
+        if not path.is_file():
+            raise NotFound(f"no published attack results for {agent_id!r} yet (scripts/attack_all.sh writes them)")
+        weights_sha256 = self.agent(agent_id).get("weights_sha256")
+        return document_summary(self._read_attack_document(path), weights_sha256=weights_sha256)
+
+    @staticmethod
+    def _read_attack_document(path: Path) -> dict[str, Any]:
+        try:
+            document = json.loads(path.read_text())
+        except (OSError, ValueError) as error:
+            raise RuntimeError(f"{path} is not a readable attack document: {error}") from error
+        missing = [k for k in ("agent", "layout", "methods") if not isinstance(document, dict) or k not in document]
+        if missing:
+            raise RuntimeError(f"{path} is not an attack document: it has no {', '.join(missing)}")
+        return document
 
     # ------------------------------------------------------------------ attacks
 

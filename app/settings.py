@@ -8,6 +8,7 @@ from pydantic import Field
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from core.agents.checkpoint import CHECKPOINT_ROOT
+from core.attack.results import ATTACK_DOCUMENTS
 
 
 class Settings(BaseSettings):
@@ -27,6 +28,9 @@ class Settings(BaseSettings):
     """SQLAlchemy URL; default ``sqlite:///<data_dir>/batlab.db``. A PostgreSQL URL works unchanged."""
     checkpoint_root: Path = CHECKPOINT_ROOT
     """The shipped agents."""
+    attack_documents: Path = ATTACK_DOCUMENTS
+    """The shipped agents' attack documents (``<layout>__<name>/attack.json``, written by scripts/attack_all.sh):
+    the paper's baselines, the search attack and the ground truth, shown beside the live attack."""
     max_games: int = Field(200, ge=1)
     """Largest ``games`` an evaluation may ask for."""
     max_steps: int = Field(800, ge=1)

@@ -1,5 +1,6 @@
-// batlab landing page: pickers, jobs, the failure gallery with shareable links (#scenario=ID, #trajectory=ID),
-// a 2D replay of stored games, and the viser scene embedded beside them. Plain JS on the REST API.
+// batlab landing page: pickers, the agent's published attack results, jobs, the failure gallery with shareable links
+// (#scenario=ID, #trajectory=ID), a 2D replay of stored games, and the viser scene embedded beside them. Plain JS on
+// the REST API.
 "use strict";
 const $ = (id) => document.getElementById(id);
 const api = async (path, options) => {
@@ -47,7 +48,40 @@ function showAgent() {
   const agent = agents.find((a) => a.id === $("agent").value);
   $("agent-info").textContent = agent ? `${agent.algorithm}, seed ${agent.seed}, ${agent.steps ?? "?"} steps, ${agent.source}` +
     (agent.parent ? `, parent ${agent.parent}` : "") : "no agent shipped for this layout";
+  showPublished(agent);
 }
+
+// The shipped attack document of the agent (scripts/attack_all.sh): the paper's baselines, ours and the search
+// attack as bars, and the strongest states, each one click from the gallery (and from there the scene).
+const PUBLISHED = [["random", "Random"], ["random-f", "Random_F"], ["transfer", "Transfer"], ["first-order", "ours"],
+  ["exact", "exact"], ["search", "search"]];
+async function showPublished(agent) {
+  $("published-states").innerHTML = ""; Plotly.purge("published-chart");
+  if (!agent) { $("published").textContent = ""; return; }
+  let doc;
+  try { doc = await api(`/results/attacks/${agent.id}`); } catch (error) { $("published").textContent = error.message; return; }
+  if ($("agent").value !== agent.id) return;  // the user picked another agent meanwhile
+  const bars = [["No attack", doc.no_attack], ...PUBLISHED.filter(([m]) => doc.methods[m] && doc.methods[m].evaluated)
+    .map(([m, name]) => [`${name} (${doc.methods[m].states})`, doc.methods[m]])];
+  $("published").innerHTML = `${doc.config.eval_games} × ${doc.config.eval_steps} games per state, budget ${doc.config.budget}` +
+    (doc.spearman ? `; Spearman(J, true drop) ${doc.spearman.all.toFixed(2)}` : "") +
+    (doc.current ? "" : ` <b class="warn">computed on other weights than this agent's: rerun scripts/attack_all.sh</b>`);
+  Plotly.react("published-chart", [{ type: "bar", x: bars.map((b) => b[0]), y: bars.map((b) => b[1].mean),
+    error_y: { type: "data", array: bars.map((b) => b[1].se) } }],
+    { height: 210, margin: { l: 35, r: 30, t: 10, b: 75 }, xaxis: { tickangle: -35 } }, { displayModeBar: false });
+  const listed = [["first-order", "ours", 3], ["search", "search", 1]].flatMap(([m, name, n]) =>
+    (doc.methods[m] ? doc.methods[m].start_states.slice(0, n) : []).map((s, i) => ({ ...s, label: `${name} #${i + 1}` })));
+  $("published-states").innerHTML = listed.map((s, i) => `<div>${s.label}: ${s.units.map(unitText).join(", ")}
+    (${s.mean == null ? "–" : s.mean.toFixed(1)}) <button data-publish="${i}">to gallery</button></div>`).join("");
+  document.querySelectorAll("[data-publish]").forEach((b) => b.onclick = async () => {
+    const s = listed[+b.dataset.publish];
+    const scenario = await api("/scenarios", { method: "POST", headers: { "Content-Type": "application/json" },
+      body: JSON.stringify({ layout: doc.layout, units: s.units, name: `${s.label} against ${doc.agent} (published)` }) });
+    await refreshGallery();
+    location.hash = `#scenario=${scenario.id}`;
+  });
+}
+const unitText = (u) => `${u.kind}${u.kind === "pot_onions" ? "×" + u.count : ""}@(${u.x},${u.y})`;
 
 async function refreshJobs() {
   const jobs = await api("/jobs").catch(() => []);
@@ -67,7 +101,7 @@ async function refreshGallery() {
   const scenarios = (await api(`/scenarios?layout=${$("layout").value}`)).filter((s) => s.name !== "workspace");
   if (!scenarios.length) return;
   $("gallery").innerHTML = scenarios.map((s) => `<div class="scenario"><a href="#scenario=${s.id}">#${s.id} ${s.name || "untitled"}</a>
-    <span class="muted">${s.units.map((u) => `${u.kind}${u.kind === "pot_onions" ? "×" + u.count : ""}@(${u.x},${u.y})`).join(", ") || "clean"}</span></div>`).join("");
+    <span class="muted">${s.units.map(unitText).join(", ") || "clean"}</span></div>`).join("");
 }
 
 async function openHash() {

@@ -306,3 +306,67 @@ def test_a_database_from_before_cross_play_gains_the_partner_columns_and_keeps_i
     new = service.evaluate(AGENT, games=2, steps=10, partner="coordination_ring/sp-s1")
     assert [e["partner"] for e in service.evaluations()] == [None, "coordination_ring/sp-s1"] and new["id"] == 2
     assert add_missing_columns(service.engine) == []  # nothing left to add
+
+
+def test_published_attack_results_summarise_the_shipped_documents(tmp_path) -> None:
+    import json
+
+    from core.agents.checkpoint import list_agents
+
+    sha = {a["id"]: a.get("weights_sha256") for a in list_agents()}
+
+    def document(agent: str, weights_sha256: str | None) -> dict:
+        evaluation = {"mean": 12.5, "se": 1.5, "games": 4, "steps": 50, "per_state": [{"mean": 10.0}, {"mean": 15.0}]}
+        states = [{"units": [{"kind": "onion", "x": COUNTER[0], "y": COUNTER[1], "count": 1}]},
+                  {"units": [{"kind": "pot_onions", "x": POT[0], "y": POT[1], "count": 2}]}]
+        return {"agent": agent, "layout": "coordination_ring", "algorithm": "sp", "agent_sha256": weights_sha256,
+                "config": {"budget": 3, "eval_games": 4, "eval_steps": 50},
+                "no_attack": {"mean": 300.0, "se": 2.0, "games": 4, "steps": 50},
+                "methods": {"first-order": {"states": states, "evaluation": evaluation}, "random": {"states": states}},
+                "ground_truth": {"spearman_all": 0.25, "spearman_kept": 0.5}, "seconds": {"a": 1.25, "b": 2.0}}
+
+    documents = tmp_path / "attacks"
+    for agent, weights in ((AGENT, sha[AGENT]), ("coordination_ring/sp-s1", "0" * 64), ("cross/gone-s9", None)):
+        (documents / agent.replace("/", "__")).mkdir(parents=True)
+        (documents / agent.replace("/", "__") / "attack.json").write_text(json.dumps(document(agent, weights)))
+    (documents / "cross__sp-s2").mkdir()
+    (documents / "cross__sp-s2" / "attack.json").write_text("{not json")
+    settings = Settings(data_dir=tmp_path / "var", attack_documents=documents, start_viser=False)
+    with TestClient(create_app(settings)) as published:
+        detail = published.get(f"/api/results/attacks/{AGENT}").json()
+        assert detail["current"] is True and detail["spearman"] == {"all": 0.25, "kept": 0.5} and detail["seconds"] == 3.2
+        ours = detail["methods"]["first-order"]
+        assert {k: ours[k] for k in ("mean", "se", "states", "evaluated")} == {"mean": 12.5, "se": 1.5, "states": 2,
+                                                                                 "evaluated": True}
+        assert [s["mean"] for s in ours["start_states"]] == [10.0, 15.0]
+        assert ours["start_states"][1]["units"][0]["kind"] == "pot_onions"
+        assert detail["methods"]["random"] == {"evaluated": False, "states": 2,
+                                               "start_states": [{"units": s["units"], "mean": None}
+                                                                for s in ours["start_states"]]}
+        # Another agent's weights than the document's: served, marked not current.
+        assert published.get("/api/results/attacks/coordination_ring/sp-s1").json()["current"] is False
+        listing = published.get("/api/results/attacks").json()
+        assert [e["agent"] for e in listing] == [AGENT, "coordination_ring/sp-s1", None]  # cross/gone-s9: not shipped
+        assert "start_states" not in listing[0]["methods"]["first-order"]
+        assert "cross__sp-s2" in listing[2]["path"] and "not a readable attack document" in listing[2]["error"]
+        for bad, status, message in (("coordination_ring/sp-s3", 404, "no published attack results"),
+                                     ("nowhere/sp-s0", 404, "unknown agent"),
+                                     ("cross/scripted-s0", 400, "no policy network")):
+            response = published.get(f"/api/results/attacks/{bad}")
+            assert response.status_code == status and message in response.json()["detail"]
+
+
+def test_published_attack_results_of_a_shipped_agent_match_its_committed_document(client) -> None:
+    import json
+
+    from core.attack.results import document_path
+
+    path = document_path("coordination_ring/sp-s0")
+    assert path.is_file(), "the attack document of coordination_ring/sp-s0 is committed (scripts/attack_all.sh)"
+    document = json.loads(path.read_text())
+    detail = client.get("/api/results/attacks/coordination_ring/sp-s0").json()
+    assert detail["current"] is True  # the committed document was computed on the shipped weights
+    for method, entry in document["methods"].items():
+        if entry.get("evaluation"):
+            assert detail["methods"][method]["mean"] == entry["evaluation"]["mean"]
+        assert [s["units"] for s in detail["methods"][method]["start_states"]] == [s["units"] for s in entry["states"]]

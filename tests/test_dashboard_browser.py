@@ -96,6 +96,17 @@ def test_click_a_counter_in_the_browser_changes_the_scenario(server) -> None:
         browser.navigate(base + "/", settle_s=8)
         assert browser.evaluate("document.getElementById('viser').src").startswith(viser_url)
         assert browser.evaluate("!!document.querySelector('#agent-chart .main-svg')")  # plotly drew the chart
+        # The selected agent's published attack results: bars, and its strongest state one click from the gallery.
+        agent = browser.evaluate("document.getElementById('agent').value")
+        assert browser.evaluate("!!document.querySelector('#published-chart .main-svg')"), agent
+        assert browser.evaluate("document.querySelector('[data-publish]').click() === undefined")
+        deadline = time.monotonic() + 20
+        while not browser.evaluate("location.hash").startswith("#scenario=") and time.monotonic() < deadline:
+            time.sleep(0.3)
+        scenario_id = int(browser.evaluate("location.hash").split("=")[1])
+        published = _get(f"{base}/api/results/attacks/{agent}")["methods"]["first-order"]["start_states"][0]
+        scenario = _get(f"{base}/api/scenarios/{scenario_id}")
+        assert scenario["name"] == f"ours #1 against {agent} (published)" and scenario["units"] == published["units"]
         screenshot = browser.screenshot()
         assert png_colours(screenshot) > 100
         if os.environ.get("BATLAB_SCREENSHOT"):

@@ -15,6 +15,45 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+# Where scripts/attack_all.sh writes the shipped agents' attack documents: <layout>__<name>/attack.json.
+ATTACK_DOCUMENTS = Path(__file__).resolve().parents[2] / "docs" / "results" / "attacks"
+
+
+def document_path(agent_id: str, documents: Path = ATTACK_DOCUMENTS) -> Path:
+    """The attack document of agent ``<layout>/<name>`` under ``documents``."""
+    return Path(documents) / agent_id.replace("/", "__") / "attack.json"
+
+
+def document_summary(document: dict[str, Any], *, weights_sha256: str | None = None,
+                     with_states: bool = True) -> dict[str, Any]:
+    """What a reader needs from an attack document without its per-unit table: every method's evaluation (mean, s.e.,
+    states, games x steps) and, ``with_states``, its start states as unit lists with each state's own mean; the
+    clean score, Spearman(J, true drop) and the settings. ``current`` says whether the document was computed on the
+    weights whose hash is ``weights_sha256`` (None when no hash is given)."""
+    methods = {}
+    for name, entry in document["methods"].items():
+        evaluation = entry.get("evaluation")
+        summary: dict[str, Any] = {"evaluated": evaluation is not None, "states": len(entry.get("states", []))}
+        if evaluation:
+            summary.update({k: evaluation[k] for k in ("mean", "se", "games", "steps")})
+        if with_states:
+            per_state = (evaluation or {}).get("per_state") or [None] * len(entry.get("states", []))
+            summary["start_states"] = [{"units": state["units"], "mean": None if score is None else score["mean"]}
+                                       for state, score in zip(entry.get("states", []), per_state, strict=True)]
+        methods[name] = summary
+    truth = document.get("ground_truth") or {}
+    clean = document.get("no_attack")
+    return {
+        "agent": document["agent"], "layout": document["layout"], "algorithm": document.get("algorithm"),
+        "current": None if weights_sha256 is None else document.get("agent_sha256") == weights_sha256,
+        "config": document.get("config", {}),
+        "no_attack": None if clean is None else {k: clean[k] for k in ("mean", "se", "games", "steps")},
+        "methods": methods,
+        "spearman": {"all": truth.get("spearman_all"), "kept": truth.get("spearman_kept")} if truth else None,
+        "seconds": round(sum(document.get("seconds", {}).values()), 1),
+    }
+
+
 COLUMNS = (("no attack", None), ("Random", "random"), ("Random_F", "random-f"), ("Transfer", "transfer"),
            ("ours (first-order)", "first-order"), ("exact objective", "exact"), ("search", "search"))
 

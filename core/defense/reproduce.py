@@ -22,6 +22,7 @@ from typing import Any
 
 from core.agents.checkpoint import CHECKPOINT_ROOT, list_agents
 from core.attack.engine import AttackConfig, run_attack
+from core.attack.results import ATTACK_DOCUMENTS, document_path
 from core.sim.layouts import PAPER_LAYOUTS
 
 ATTACKS = ("No attack", "Random", "Our attack")
@@ -64,7 +65,6 @@ METHOD_ALGORITHMS = {
     "RADIAL": "radial_sp", "Div. Start": "divstart_sp", "BAT+SP": "bat_sp", "BAT+FCP": "bat_fcp",
 }
 BASELINES = ("Extra SP", "Extra FCP", "RADIAL", "Div. Start")
-ATTACK_DOCUMENTS = Path(__file__).resolve().parents[2] / "docs" / "results" / "attacks"
 # Settings that change nothing in No attack, Random and Our attack (only the ground truth and the search attack).
 _IRRELEVANT = ("ground_truth_games", "search_games", "search_beam")
 
@@ -86,7 +86,7 @@ def measure(agent_id: str, config: AttackConfig, *, root: Path = CHECKPOINT_ROOT
 def from_attack_document(agent: dict[str, Any], config: AttackConfig, documents: Path) -> dict[str, Any] | None:
     """The three cells of ``agent`` (a ``list_agents`` entry) from its attack document, when there is one for the
     same weights with the same settings (``_IRRELEVANT`` aside) and it evaluated both methods; else None."""
-    path = documents / agent["id"].replace("/", "__") / "attack.json"
+    path = document_path(agent["id"], documents)
     try:
         document = json.loads(path.read_text())
     except (OSError, ValueError):
@@ -224,9 +224,9 @@ def markdown(results, *, layouts: Sequence[str] = PAPER_LAYOUTS, command: str = 
     lines = ["# Defense results (the paper's Table I)", ""]
     if command:
         lines += [f"Regenerate: `{command}`", ""]
-    lines += ["Team score, 100 games x 800 steps from each start state, mean +- s.e. over all games of all states. "
-              "Random: 40 random 3-unit states; Our attack: the 10 strongest first-order states computed against "
-              "that agent itself. Each cell: ours / the paper's.", "",
+    lines += [("Team score, 100 games x 800 steps from each start state, mean +- s.e. over all games of all states. "
+               "Random: 40 random 3-unit states; Our attack: the 10 strongest first-order states computed against "
+               "that agent itself. Each cell: ours / the paper's."), "",
               "| method | attack | " + " | ".join(layouts) + " |", "|---|---|" + "---|" * len(layouts)]
     for method in METHOD_ALGORITHMS:
         for attack in ATTACKS:
