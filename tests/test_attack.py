@@ -290,6 +290,7 @@ def test_attack_report_pools_agents_per_panel_and_checks_claims_per_panel() -> N
     rows = {tuple(line.split(" | ")[:2]): line.split(" | ") for line in per_panel.splitlines() if line.startswith("| ")}
     sp = rows["| cross", "SP"]
     assert sp[2] == "2" and sp[3] == "250.0 +- 2.5 (200-300)"  # mean of means; sqrt(3^2 + 4^2) / 2; agent range
-    assert sp[5] == "95.0 +- 2.5 (10-180) |" and rows["| cross", "FCP"][3] == "250.0 +- 1.0"  # one agent: no range
+    assert sp[5] == "95.0 +- 2.5 (10-180)" and rows["| cross", "FCP"][3] == "250.0 +- 1.0"  # one agent: no range
+    assert sp[6] == "399.5 / 36.1 / 5.0 |"  # the paper's Table I, Extra SP on cross
     claims = {line.split(" | ")[0][2:]: line.split(" | ") for line in per_panel.splitlines() if line.startswith("| ours")}
     assert claims["ours < Random"][2:] == ["1 of 2", "cross FCP |"]

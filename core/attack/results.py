@@ -15,6 +15,9 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from core.paper import paper_cell
+
+PAPER_ATTACKS = ("No attack", "Random", "Our attack")  # Table I's attack conditions, the paper's numbers column
 # Where scripts/attack_all.sh writes the shipped agents' attack documents: <layout>__<name>/attack.json.
 ATTACK_DOCUMENTS = Path(__file__).resolve().parents[2] / "docs" / "results" / "attacks"
 
@@ -168,11 +171,15 @@ def markdown_report(documents: Sequence[dict[str, Any]], *, command: str = "") -
     lines += ["", "## Per panel, as the paper's Figure 4", "",
               "Each (layout, algorithm) pools its agents as the figure's bars do: the mean of their means +- the s.e.",
               "of that mean from theirs (within-agent only), and in brackets the lowest and highest agent mean, the",
-              "spread across seeds, which the s.e. does not show.", "",
-              "| layout | algorithm | agents | " + " | ".join(name for name, _ in used) + " |",
-              "|---|---|---|" + "---|" * len(used)]
+              "spread across seeds, which the s.e. does not show. The last column is the paper's own figure for the",
+              "agents it attacked after extra training (its Table I, Extra SP / Extra FCP: No attack / Random / Our",
+              "attack; its Figure 4 has no numbers in the source).", "",
+              "| layout | algorithm | agents | " + " | ".join(name for name, _ in used)
+              + " | paper: no attack / Random / ours |", "|---|---|---|" + "---|" * len(used) + "---|"]
     for layout, algorithm in keys:
         cells = [_pooled_cell(_pooled(panels[layout, algorithm], method)) for _, method in used]
+        paper = [paper_cell(f"Extra {algorithm.upper()}", attack, layout) for attack in PAPER_ATTACKS]
+        cells.append(" / ".join(f"{p[0]:.1f}" for p in paper) if all(paper) else "-")
         lines.append(f"| {layout} | {algorithm.upper()} | {len(panels[layout, algorithm])} | " + " | ".join(cells)
                      + " |")
     lines += ["", "The same claims checked on the pooled bars (one verdict per panel, the paper's unit of comparison):",
