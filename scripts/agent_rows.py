@@ -20,8 +20,8 @@ import statistics
 import sys
 from pathlib import Path
 
-from core.defense.reproduce import PAPER_TABLE
-from core.sim.layouts import PAPER_LAYOUTS, RECONSTRUCTED_LAYOUTS
+from core.paper import paper_cell as table_cell
+from core.sim.layouts import RECONSTRUCTED_LAYOUTS
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -30,10 +30,10 @@ PAPER_ROWS = {"sp": "Extra SP", "fcp": "Extra FCP"}  # the paper's figure each a
 
 def paper_cell(layout: str, algorithm: str) -> str:
     """The paper's "<Extra SP|FCP>, No attack" score for the layout, marked when our grid is a reconstruction."""
-    row = PAPER_ROWS.get(algorithm)
-    if row is None or layout not in PAPER_LAYOUTS:
+    cell = table_cell(PAPER_ROWS.get(algorithm, ""), "No attack", layout)
+    if cell is None:
         return "-"
-    mean, _ = PAPER_TABLE[row]["No attack"][PAPER_LAYOUTS.index(layout)]
+    mean, _ = cell
     return f"{mean:.0f}" + (" (reconstructed grid)" if layout in RECONSTRUCTED_LAYOUTS else "")
 
 
