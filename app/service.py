@@ -426,8 +426,7 @@ class AppService:
         """The shipped attack document of a shipped agent, summarised: every method's score (the paper's Random,
         Random_F, Transfer and our attack, the search attack), its start states, Spearman(J, true drop), and
         ``current``: whether it was computed on the weights served now."""
-        if self.scripted_layout(agent_id) is not None:
-            self.require_network(agent_id)
+        self.require_network(agent_id)
         root, plain = self.resolve_agent(agent_id)
         if root != self.settings.checkpoint_root:
             raise NotFound(f"no published attack results for {agent_id!r}: they exist for shipped agents only")
