@@ -20,7 +20,7 @@ import statistics
 import sys
 from pathlib import Path
 
-from core.paper import paper_cell as table_cell
+from core.paper import paper_cell
 from core.sim.layouts import RECONSTRUCTED_LAYOUTS
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -28,9 +28,9 @@ ROOT = Path(__file__).resolve().parent.parent
 PAPER_ROWS = {"sp": "Extra SP", "fcp": "Extra FCP"}  # the paper's figure each algorithm is compared with
 
 
-def paper_cell(layout: str, algorithm: str) -> str:
+def paper_score(layout: str, algorithm: str) -> str:
     """The paper's "<Extra SP|FCP>, No attack" score for the layout, marked when our grid is a reconstruction."""
-    cell = table_cell(PAPER_ROWS.get(algorithm, ""), "No attack", layout)
+    cell = paper_cell(PAPER_ROWS.get(algorithm, ""), "No attack", layout)
     if cell is None:
         return "-"
     mean, _ = cell
@@ -90,7 +90,7 @@ def rows(agent: str, root: Path, runs: Path) -> list[str]:
     if threads:
         clock += f" ({threads[0].replace('1 torch threads', '1 torch thread')})"  # the sidecar's plural
     row = (f"| {agent} | {recipe} | {sidecar['steps']:,} env steps | {clock} | {trained_on(sidecar)} | "
-           f"**{evaluation['mean']:.1f} +- {evaluation['se']:.1f}** | {paper_cell(layout, sidecar['algorithm'])} |")
+           f"**{evaluation['mean']:.1f} +- {evaluation['se']:.1f}** | {paper_score(layout, sidecar['algorithm'])} |")
     out = [row]
     if sidecar.get("cross_play"):  # FCP: a sentence for the FCP paragraph, not a table row
         first = next(iter(sidecar["cross_play"].values()))["protocol"]

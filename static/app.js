@@ -58,13 +58,14 @@ const PUBLISHED = [["random", "Random"], ["random-f", "Random_F"], ["transfer", 
 async function showPublished(agent) {
   $("published-states").innerHTML = ""; Plotly.purge("published-chart");
   if (!agent) { $("published").textContent = ""; return; }
-  let doc;
-  try { doc = await api(`/results/attacks/${agent.id}`); } catch (error) { $("published").textContent = error.message; return; }
+  let doc, failure;
+  try { doc = await api(`/results/attacks/${agent.id}`); } catch (error) { failure = error.message; }
   if ($("agent").value !== agent.id) return;  // the user picked another agent meanwhile
+  if (!doc) { $("published").textContent = failure; return; }
   const bars = [["No attack", doc.no_attack], ...PUBLISHED.filter(([m]) => doc.methods[m] && doc.methods[m].evaluated)
     .map(([m, name]) => [`${name} (${doc.methods[m].states})`, doc.methods[m]])];
   $("published").innerHTML = `${doc.config.eval_games} × ${doc.config.eval_steps} games per state, budget ${doc.config.budget}` +
-    (doc.spearman ? `; Spearman(J, true drop) ${doc.spearman.all.toFixed(2)}` : "") +
+    (doc.spearman && doc.spearman.all != null ? `; Spearman(J, true drop) ${doc.spearman.all.toFixed(2)}` : "") +
     (doc.current ? "" : ` <b class="warn">computed on other weights than this agent's: rerun scripts/attack_all.sh</b>`);
   Plotly.react("published-chart", [{ type: "bar", x: bars.map((b) => b[0]), y: bars.map((b) => b[1].mean),
     error_y: { type: "data", array: bars.map((b) => b[1].se) } }],
