@@ -638,6 +638,8 @@ def reproduce_defense(
     root: Annotated[Path | None, typer.Option(help="Checkpoint root (default checkpoints/).")] = None,
     threads: Annotated[int, typer.Option(min=1, help="torch CPU threads (per worker with --workers).")] = 2,
     workers: Annotated[int, typer.Option(min=1, help="Agents measured at once, in separate processes.")] = 1,
+    agents: Annotated[list[str] | None, typer.Option(
+        "--agent", help="Only these agents (repeatable): measure them into the cache, tabulate only them.")] = None,
 ):
     """Table I: every defended agent and its original under No attack, Random and Our attack."""
     import torch
@@ -651,10 +653,14 @@ def reproduce_defense(
         _layout(name)
     torch.set_num_threads(threads)
     chosen = tuple(layouts or PAPER_LAYOUTS)
-    results = collect(AttackConfig(eval_games=games, eval_steps=steps), root=root or CHECKPOINT_ROOT,
-                      layouts=chosen, cache=cache, progress=lambda m: typer.echo(m, err=True), workers=workers,
-                      threads=threads)
-    command = "batlab reproduce defense" + "".join(f" --layout {name}" for name in layouts or ())
+    try:
+        results = collect(AttackConfig(eval_games=games, eval_steps=steps), root=root or CHECKPOINT_ROOT,
+                          layouts=chosen, cache=cache, progress=lambda m: typer.echo(m, err=True), workers=workers,
+                          threads=threads, agents=agents)
+    except ValueError as error:
+        _fail(str(error))
+    command = ("batlab reproduce defense" + "".join(f" --layout {name}" for name in layouts or ())
+               + "".join(f" --agent {name}" for name in agents or ()))
     text = markdown(results, layouts=chosen, command=command)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(text)

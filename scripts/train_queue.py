@@ -20,6 +20,9 @@ List entries, one per line (# starts a comment):
                                            same layout (default 0,1,2)
   attack <agent>                           scripts/attack_all.sh <agent>: the paper's attacks + ground truth
   defend <method> <agent> [options]        batlab defend <method> --agent <agent> [options]
+  measure <agent>                          batlab reproduce defense --agent <agent>: its Table-I cells (No attack,
+                                           Random, Our attack) into docs/results/defense-measurements.json, so the
+                                           table's hours of attacks run beside the training and outlive the session
   report-defense                           batlab reproduce defense (docs/results/defense.md), once every defense
                                            of the list exists; alone, one agent per core
   reproduce <spec>                         batlab reproduce --spec <spec> (docs/results/<spec>/), alone on the
@@ -73,7 +76,7 @@ ALGO_ARGS = {
 @dataclass
 class Job:
     kind: str
-    """train, attack, defend, reproduce or report-defense."""
+    """train, attack, defend, measure, reproduce or report-defense."""
     name: str
     command: list[str]
     log: Path
@@ -137,6 +140,13 @@ def parse(text: str, root: Path, threads: int) -> list[Job]:
                                 ["batlab", "defend", method, "--agent", agent, "--bf16", *thread_args, *options],
                                 root / "runs" / "defense" / f"{layout}__{method}_{name}.log",
                                 root / "checkpoints" / layout / f"{method}_{name}.safetensors", needs=[weights]))
+            elif kind == "measure":
+                (agent,) = words[1:]
+                layout, name, weights = _agent_paths(root, agent)
+                out = root / "runs" / "defense" / "measured" / f"{layout}__{name}.md"
+                jobs.append(Job("measure", f"measure {agent}",
+                                ["batlab", "reproduce", "defense", "--agent", agent, "--out", str(out), *thread_args],
+                                root / "runs" / "defense" / "measure.log", out, needs=[weights], layout=layout))
             elif kind == "reproduce":
                 (spec,) = words[1:]
                 jobs.append(Job("reproduce", f"reproduce {spec}",
@@ -253,19 +263,21 @@ def main(argv: list[str] | None = None) -> int:
             jobs = parse(args.queue.read_text(), root, threads)
         except (OSError, ValueError) as error:
             _log(f"queue not re-read, keeping the last good one: {error}")
+        for job in jobs:  # first every job an earlier queue process left running, so none starts beside too many
+            pid_file = _pid_file(root, job)
+            if job.name in running or job.name in ended or not pid_file.exists():
+                continue
+            pid = int(pid_file.read_text().split()[0])
+            if _alive(pid, Path(job.command[0]).name):
+                _log(f"adopt {job.name} (pid {pid}, started by an earlier queue process)")
+                running[job.name] = (job, _Adopted(pid))
+            else:
+                pid_file.unlink()
         waiting = []
         blocked = any(job.exclusive for job, _ in running.values())  # nothing starts beside an exclusive job
         for job in jobs:
             if job.name in running or job.name in ended:
                 continue
-            pid_file = _pid_file(root, job)
-            if pid_file.exists():
-                pid = int(pid_file.read_text().split()[0])
-                if _alive(pid, Path(job.command[0]).name):
-                    _log(f"adopt {job.name} (pid {pid}, started by an earlier queue process)")
-                    running[job.name] = (job, _Adopted(pid))
-                    continue
-                pid_file.unlink()
             if job.done():
                 if job.name not in skipped:
                     _log(f"skip {job.name} (done)")

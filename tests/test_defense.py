@@ -254,3 +254,38 @@ def test_table_one_reads_an_agent_from_its_attack_document_when_settings_match(t
     del document["methods"]["random"]
     (folder / "attack.json").write_text(json.dumps(document))
     assert from_attack_document(agent, config, tmp_path / "attacks") is None  # Random was not evaluated there
+
+
+def test_table_one_cache_keeps_what_concurrent_writers_add_and_measures_only_the_named_agents(tmp_path) -> None:
+    import shutil
+
+    from core.defense.reproduce import _add_to_cache, collect
+
+    cache = tmp_path / "measurements.json"
+    _add_to_cache(cache, "a", {"x": 1})
+    cache.write_text(json.dumps({**json.loads(cache.read_text()), "b": {"x": 2}}))  # another process wrote meanwhile
+    assert _add_to_cache(cache, "c", {"x": 3}) == {"a": {"x": 1}, "b": {"x": 2}, "c": {"x": 3}}
+    assert json.loads(cache.read_text()) == {"a": {"x": 1}, "b": {"x": 2}, "c": {"x": 3}}
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["measurements.json", "measurements.json.lock"]
+
+    root = tmp_path / "agents"
+    (root / "coordination_ring").mkdir(parents=True)
+    for name in ("sp-s0", "sp-s1"):
+        for suffix in (".safetensors", ".json"):
+            shutil.copy(CHECKPOINT_ROOT / "coordination_ring" / f"{name}{suffix}", root / "coordination_ring")
+    tiny = AttackConfig(trajectories=2, trajectory_steps=40, eval_games=2, eval_steps=20, k=2, k_random=2)
+    messages: list[str] = []
+    results = collect(tiny, root=root, layouts=("coordination_ring",), cache=cache, documents=None,
+                      agents=["coordination_ring/sp-s1"], progress=messages.append)
+    assert messages == ["measuring coordination_ring/sp-s1"]
+    assert results["SP (original)"]["coordination_ring"]["agents"] == ["coordination_ring/sp-s1"]
+    assert len(json.loads(cache.read_text())) == 4  # the three entries above kept, this agent's added
+    before = cache.read_text()
+    for agents, message in ((["coordination_ring/sp-s9"], "unknown agent.*coordination_ring/sp-s9"),
+                            ([], "at least one agent")):
+        with pytest.raises(ValueError, match=message):
+            collect(tiny, root=root, layouts=("coordination_ring",), cache=cache, agents=agents)
+    assert cache.read_text() == before
+    cache.write_text("{not json")
+    with pytest.raises(ValueError, match="measurement cache .* is not valid JSON"):
+        collect(tiny, root=root, layouts=("coordination_ring",), cache=cache)

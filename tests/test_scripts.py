@@ -64,6 +64,8 @@ attack cross/sp-s2
 attack cross/sp-s0    # redone: its document lacks a method of the suite
 defend bat cross/sp-s0
 defend radial matrix/sp-s0 --steps 4000000
+measure cross/bat_sp-s0
+measure matrix/radial_sp-s0
 report-defense
 """, "--threads", "1")
     out = result.stdout
@@ -78,6 +80,10 @@ report-defense
     # radial waits for matrix/sp-s0, which the list does not train; so the defense table waits too
     assert "not started defend radial matrix/sp-s0: missing checkpoints/matrix/sp-s0.safetensors" in out
     assert "not started report-defense" in out and "queue finished" in out
+    measured = (root / "runs" / "defense" / "measure.log").read_text()  # Table I's cells of one agent, one thread
+    out_file = root / "runs" / "defense" / "measured" / "cross__bat_sp-s0.md"
+    assert f"reproduce defense --agent cross/bat_sp-s0 --out {out_file} --threads 1" in measured
+    assert "not started measure matrix/radial_sp-s0: missing checkpoints/matrix/radial_sp-s0.safetensors" in out
 
 
 def test_queue_runs_two_jobs_at_once_and_fcp_waits_for_its_partners(tmp_path) -> None:
@@ -124,12 +130,14 @@ def test_a_restarted_queue_adopts_the_jobs_still_running(tmp_path) -> None:
     (root / "runs" / "queue").mkdir(parents=True)
     (root / "runs" / "queue" / "cross__sp-s2.pid").write_text(f"{job.pid}\n")
     (root / "runs" / "queue" / "matrix__sp-s0.pid").write_text("999999999\n")  # stale: no such process
-    result = _queue(root, env, "cross sp 2\nmatrix sp 0\n")
+    result = _queue(root, env, "matrix sp 1\ncross sp 2\nmatrix sp 0\n", "--workers", "1")
     job.wait()
     out = result.stdout
     assert result.returncode == 0, result.stderr
     assert f"adopt cross/sp-s2 (pid {job.pid}" in out and "start cross/sp-s2" not in out
     assert "end cross/sp-s2 rc=?" in out and "start matrix/sp-s0" in out
+    # the adopted job holds the only worker, though the list names it after matrix/sp-s1
+    assert out.index("end cross/sp-s2") < out.index("start matrix/sp-s1")
     assert not any((root / "runs" / "queue").iterdir())  # every pid file removed when its job ended
 
 

@@ -14,8 +14,10 @@ and Figure 4 agree, and the table does not redo hours of work.
 
 from __future__ import annotations
 
+import fcntl
 import json
-from collections.abc import Callable, Sequence
+import os
+from collections.abc import Callable, Collection, Sequence
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
@@ -65,7 +67,9 @@ def from_attack_document(agent: dict[str, Any], config: AttackConfig, documents:
             or given != wanted):
         return None
     try:
-        return {**_cells(document), "source": str(path)}
+        source = path.resolve()  # relative to the working directory when inside it: the cache is committed
+        return {**_cells(document), "source": str(source.relative_to(Path.cwd()) if source.is_relative_to(Path.cwd())
+                                                  else source)}
     except (KeyError, TypeError):
         return None
 
@@ -74,6 +78,7 @@ def collect(
     config: AttackConfig, *, root: Path = CHECKPOINT_ROOT, layouts: Sequence[str] = PAPER_LAYOUTS,
     progress: Callable[[str], None] | None = None, cache: Path | None = None,
     documents: Path | None = ATTACK_DOCUMENTS, workers: int = 1, threads: int = 1,
+    agents: Collection[str] | None = None,
 ) -> dict[str, dict[str, dict[str, Any]]]:
     """results[method][layout] = {attack: {mean, se}, "agents": [...]} over every shipped agent of that method.
 
@@ -82,24 +87,33 @@ def collect(
     reused, keyed by agent id, weights digest and attack settings. With ``documents`` (a folder of attack documents),
     an agent attacked there with the same weights and settings is read from its document (``from_attack_document``).
     With ``workers`` > 1 the agents left to measure are measured that many at a time in separate processes of
-    ``threads`` torch threads each (the cache is written by this process, after each agent).
+    ``threads`` torch threads each (the cache is written by this process, after each agent). With ``agents`` (ids),
+    only those agents are tabulated (and measured): how the queue measures each defended agent as soon as it exists.
+
+    Several processes may share one cache: each write takes an exclusive lock on ``<cache>.lock``, reads the file
+    again and adds its entry, so agents measured at the same time by different processes are all kept.
     """
     if workers < 1 or threads < 1:
         raise ValueError(f"workers and threads must be at least 1, got {workers} and {threads}")
-    store = json.loads(cache.read_text()) if cache is not None and cache.exists() else {}
+    if agents is not None and not agents:
+        raise ValueError("agents, when given, must name at least one agent")
+    store = _read_cache(cache) if cache is not None else {}
     say = progress or (lambda _message: None)
 
     def keep(key: str, cells: dict[str, Any]) -> None:
         store[key] = cells
         if cache is not None:
-            cache.parent.mkdir(parents=True, exist_ok=True)
-            cache.write_text(json.dumps(store, indent=1))
+            store.update(_add_to_cache(cache, key, cells))
 
     rows, todo = [], []
-    for agent in sorted(list_agents(root=root), key=lambda a: a["id"]):
+    listed = sorted(list_agents(root=root), key=lambda a: a["id"])
+    unknown = sorted(set(agents or ()) - {a["id"] for a in listed})
+    if unknown:
+        raise ValueError(f"unknown agent(s) {', '.join(unknown)} (not under {root})")
+    for agent in listed:
         method = table_method(agent.get("algorithm"))
         layout = agent.get("layout")
-        if method is None or layout not in layouts:
+        if method is None or layout not in layouts or (agents is not None and agent["id"] not in agents):
             continue
         key = f"{agent['id']}@{agent.get('weights_sha256')}@{json.dumps(asdict(config), sort_keys=True)}"
         rows.append((method, layout, agent["id"], key))
@@ -127,6 +141,29 @@ def collect(
     for method, layout, agent_id, key in rows:
         measured.setdefault(method, {}).setdefault(layout, []).append((agent_id, store[key]))
     return pool(measured)
+
+
+def _read_cache(cache: Path) -> dict[str, Any]:
+    try:
+        return json.loads(cache.read_text())
+    except FileNotFoundError:
+        return {}
+    except ValueError as error:
+        raise ValueError(f"the measurement cache {cache} is not valid JSON ({error}); fix or remove it") from None
+
+
+def _add_to_cache(cache: Path, key: str, cells: dict[str, Any]) -> dict[str, Any]:
+    """Add one entry to ``cache`` under an exclusive lock, merged with what other processes wrote meanwhile, written
+    to a temporary file and renamed (a reader never sees half a file). Returns the whole cache."""
+    cache.parent.mkdir(parents=True, exist_ok=True)
+    with open(cache.with_name(cache.name + ".lock"), "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        store = _read_cache(cache)
+        store[key] = cells
+        partial = cache.with_name(f".{cache.name}.{os.getpid()}.tmp")
+        partial.write_text(json.dumps(store, indent=1))
+        partial.replace(cache)
+    return store
 
 
 def _measure_job(job: tuple[str, str, AttackConfig, str, int]) -> tuple[str, str, dict[str, dict[str, float]]]:
