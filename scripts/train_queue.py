@@ -113,8 +113,9 @@ def _agent_paths(root: Path, agent: str) -> tuple[str, str, Path]:
     return layout, name, root / "checkpoints" / layout / f"{name}.safetensors"
 
 
-def parse(text: str, root: Path, threads: int) -> list[Job]:
-    """The list's jobs in order. A malformed line raises ValueError naming it."""
+def parse(text: str, root: Path, threads: int, bf16: bool = True) -> list[Job]:
+    """The list's jobs in order (trainers with ``--bf16`` or ``--no-bf16``). A malformed line raises ValueError naming
+    it."""
     rows = []
     for number, line in enumerate(text.splitlines(), 1):
         words = line.split("#", 1)[0].split()
@@ -122,6 +123,7 @@ def parse(text: str, root: Path, threads: int) -> list[Job]:
             rows.append((number, words))
     jobs: list[Job] = []
     thread_args = ["--threads", str(threads)]
+    precision = "--bf16" if bf16 else "--no-bf16"
     for number, words in rows:
         kind = words[0]
         try:
@@ -137,7 +139,7 @@ def parse(text: str, root: Path, threads: int) -> list[Job]:
                 method, agent, *options = words[1:]
                 layout, name, weights = _agent_paths(root, agent)
                 jobs.append(Job("defend", f"defend {method} {agent}",
-                                ["batlab", "defend", method, "--agent", agent, "--bf16", *thread_args, *options],
+                                ["batlab", "defend", method, "--agent", agent, precision, *thread_args, *options],
                                 root / "runs" / "defense" / f"{layout}__{method}_{name}.log",
                                 root / "checkpoints" / layout / f"{method}_{name}.safetensors", needs=[weights]))
             elif kind == "measure":
@@ -166,7 +168,7 @@ def parse(text: str, root: Path, threads: int) -> list[Job]:
                 if algo not in ("sp", "fcp") or not seed.isdigit() or len(rest) > 1:
                     raise ValueError("expected <layout> sp|fcp <seed> [partner seeds]")
                 run = root / "runs" / layout / f"{algo}-s{seed}"
-                command = ["batlab", "train", algo, "--layout", layout, "--seed", seed, "--bf16", *thread_args,
+                command = ["batlab", "train", algo, "--layout", layout, "--seed", seed, precision, *thread_args,
                            *LAYOUT_ARGS.get(layout, []), *ALGO_ARGS.get(algo, [])]
                 needs = []
                 if algo == "fcp":
@@ -182,6 +184,19 @@ def parse(text: str, root: Path, threads: int) -> list[Job]:
         if job.kind == "attack":
             job.needs += [j.result for j in jobs if j.kind == "train" and j.layout == job.layout]
     return jobs
+
+
+def native_bf16(cpuinfo: Path = Path("/proc/cpuinfo")) -> tuple[bool, str]:
+    """Whether bf16 autocast speeds training up on this CPU, and why: only with native bf16 instructions. On the AMD
+    EPYC these agents were first trained on (avx512_bf16) bf16 was faster; on an Intel Xeon without it, one 1-thread
+    trainer made 1,065 env-steps/s with bf16 and 2,297 without (`batlab bench train --threads 1 --updates 5
+    [--no-bf16]`, 2026-12-13)."""
+    try:
+        flags = set(next(line for line in cpuinfo.read_text().splitlines() if line.startswith("flags")).split())
+    except (OSError, StopIteration):
+        return False, f"no CPU flags in {cpuinfo}"
+    native = sorted(flags & {"avx512_bf16", "amx_bf16"})
+    return (True, f"the CPU has {', '.join(native)}") if native else (False, "the CPU has no avx512_bf16 or amx_bf16")
 
 
 def _log(message: str) -> None:
@@ -236,16 +251,20 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--workers", type=int, default=2, help="jobs at once (default 2)")
     parser.add_argument("--threads", type=int, default=None, help="torch threads per job (default cores / workers)")
     parser.add_argument("--poll", type=float, default=10.0, help="seconds between checks")
+    parser.add_argument("--bf16", choices=("auto", "on", "off"), default="auto",
+                        help="bfloat16 autocast for the trainers; auto: on where the CPU has native bf16 (default)")
     args = parser.parse_args(argv)
     if args.workers < 1:
         parser.error("--workers must be at least 1")
+    bf16, why = (native_bf16() if args.bf16 == "auto" else (args.bf16 == "on", "--bf16 " + args.bf16))
+    _log(f"trainers {'with' if bf16 else 'without'} bf16 autocast ({why})")
     if shutil.which("batlab") is None:
         print("batlab is not on PATH: activate the virtual environment first", file=sys.stderr)
         return 2
     threads = args.threads or max(1, (os.cpu_count() or 2) // args.workers)
     root = args.queue.resolve().parent.parent
     try:
-        jobs = parse(args.queue.read_text(), root, threads)  # a bad list is refused before anything starts
+        jobs = parse(args.queue.read_text(), root, threads, bf16)  # a bad list is refused before anything starts
     except (OSError, ValueError) as error:
         print(f"cannot read the queue: {error}", file=sys.stderr)
         return 2
@@ -260,7 +279,7 @@ def main(argv: list[str] | None = None) -> int:
                 ended.add(name)
                 del running[name]
         try:
-            jobs = parse(args.queue.read_text(), root, threads)
+            jobs = parse(args.queue.read_text(), root, threads, bf16)
         except (OSError, ValueError) as error:
             _log(f"queue not re-read, keeping the last good one: {error}")
         for job in jobs:  # first every job an earlier queue process left running, so none starts beside too many

@@ -68,6 +68,10 @@ def test_interval_bounds_contain_every_output_in_the_ball() -> None:
     eps = 0.05
     lo, hi, v_lo, v_hi = interval_bounds(model, obs, eps)
     assert (lo <= hi).all() and (v_lo <= v_hi).all()
+    assert lo.shape == (8, 6) and v_lo.shape == (8,)  # the first layer's shared radius broadcasts over the batch
+    one_by_one = [interval_bounds(model, obs[i:i + 1], eps) for i in range(8)]
+    for got, alone in zip((lo, hi, v_lo, v_hi), zip(*one_by_one, strict=True), strict=True):
+        assert torch.allclose(got, torch.cat(alone), atol=1e-6)
     for _ in range(20):
         noisy = obs + (torch.rand_like(obs) * 2 - 1) * eps
         logits, values = model(noisy)

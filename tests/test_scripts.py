@@ -67,7 +67,7 @@ defend radial matrix/sp-s0 --steps 4000000
 measure cross/bat_sp-s0
 measure matrix/radial_sp-s0
 report-defense
-""", "--threads", "1")
+""", "--threads", "1", "--bf16", "on")
     out = result.stdout
     assert result.returncode == 0, result.stderr
     assert "skip cross/sp-s0 (done)" in out and "skip attack cross/sp-s2 (done)" in out
@@ -95,9 +95,11 @@ cross sp 2
 matrix sp 0
 defend radial cross/sp-s0
 defend extra cross/sp-s0
-""")
+""", "--bf16", "off")
     out = result.stdout
     assert result.returncode == 0, result.stderr
+    assert "trainers without bf16 autocast (--bf16 off)" in out
+    assert "start defend extra cross/sp-s0 batlab defend extra --agent cross/sp-s0 --no-bf16 --threads 1" in out
     assert out.index("end cross/sp-s2") < out.index("start cross/fcp-s0")
     assert out.index("end cross/fcp-s0") < out.index("start attack cross/sp-s0")
     fcp = (root / "runs" / "cross" / "fcp-s0.log").read_text()
@@ -178,3 +180,17 @@ def test_fcp_cross_play_refuses_agents_without_a_partner_pool() -> None:
         result = subprocess.run([sys.executable, script, agent], capture_output=True, text=True, check=False)
         assert result.returncode == 2 and message in result.stderr, result.stderr
     assert (REPO / "checkpoints" / "coordination_ring" / "sp-s0.json").read_text() == before
+
+
+def test_bf16_is_chosen_by_the_cpus_native_support(tmp_path) -> None:
+    sys.path.insert(0, str(REPO / "scripts"))
+    try:
+        from train_queue import native_bf16
+    finally:
+        sys.path.remove(str(REPO / "scripts"))
+    cpuinfo = tmp_path / "cpuinfo"
+    cpuinfo.write_text("processor\t: 0\nflags\t\t: fpu avx2 avx512f avx512_bf16 avx512_vnni\n")
+    assert native_bf16(cpuinfo) == (True, "the CPU has avx512_bf16")
+    cpuinfo.write_text("processor\t: 0\nflags\t\t: fpu avx2 avx512f avx512_vnni\n")
+    assert native_bf16(cpuinfo) == (False, "the CPU has no avx512_bf16 or amx_bf16")
+    assert native_bf16(tmp_path / "missing") == (False, f"no CPU flags in {tmp_path / 'missing'}")

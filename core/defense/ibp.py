@@ -30,7 +30,9 @@ def interval_bounds(model: ActorCritic, obs: torch.Tensor, eps: float):
     if eps < 0:
         raise ValueError(f"eps must be non-negative, got {eps}")
     x = obs.to(model.conv1.weight.dtype)
-    centre, radius = x, torch.full_like(x, eps)
+    # Every input entry has the same radius eps, so the first layer's radius is one image, the same for the whole
+    # batch: |W1| applied to a single all-eps input, broadcast (the largest convolution, done once, not per sample).
+    centre, radius = x, torch.full_like(x[:1], eps)
     for conv in (model.conv1, model.conv2, model.conv3):
         new_centre = conv(centre)
         new_radius = F.conv2d(radius, conv.weight.abs(), None, stride=conv.stride, padding=conv.padding)
