@@ -5,7 +5,8 @@ Usage: python scripts/agent_rows.py cross/sp-s3 [more agent ids]   (virtual envi
 default to runs/<layout>/<name>)
 
 For each agent: its row of the agent table (budget, wall-clock, hardware, score, the paper's figure) and, for SP
-agents, the rows of its -init and -mid partner checkpoints, for FCP agents a line of their cross-play scores. The
+agents, the rows of its -init and -mid partner checkpoints, for FCP agents a line of their cross-play scores; for a
+defended agent, its row of the "Defended agents" table (parent, each stage's budget and wall-clock, score). The
 wall-clock is the sidecar's; beside it ("capped"), the time with every update capped at twice the median update (its
 env steps / its logged steps/s), which removes the time a run spent paused by tests.
 Notes on a run (a pause, a resume) are for the writer to add.
@@ -59,12 +60,53 @@ def capped_seconds(metrics: Path, steps_per_update: int) -> float | None:
     return sum(min(t, cap) for t in times)
 
 
+def _score(evaluation: dict) -> str:
+    return f"{evaluation['mean']:.1f} +- {evaluation['se']:.1f}"
+
+
+def defended_row(agent: str, sidecar: dict, root: Path) -> str:
+    """The "Defended agents" row of a ``batlab defend`` agent: what it defends (with that agent's score), the budget
+    of each stage, their wall-clocks, where it was trained and its score."""
+    spec, method = sidecar["defense_spec"], sidecar["defense"]
+    parent = sidecar["parent"]
+    parent_path = root / parent.split("/")[0] / f"{parent.split('/')[1]}.json"
+    parent_text = (f"{parent} ({_score(json.loads(parent_path.read_text())['evaluation'])})" if parent_path.exists()
+                   else parent)
+    starts = f"{spec['attack_states']} first-order + {spec['random_states']} random states"
+    steps = f"{sidecar['steps']:,} env steps"
+    if method == "bat":
+        kick = sidecar.get("kickstart", {})
+        budget = (f"BAT: perturbed set of {starts}; kick-start {spec['kickstart']['epochs']} epochs on "
+                  f"{spec['kickstart']['trajectories']} x {spec['kickstart']['trajectory_steps']}-step trajectories"
+                  f" (best validation epoch {kick.get('best_epoch', '-')}); PPO fine-tune {steps} on the clean + "
+                  "perturbed start mixture")
+    elif method == "divstart":
+        budget = f"Diversified Start: PPO {steps} from the original on the clean + perturbed start mixture ({starts})"
+    elif method == "extra":
+        budget = f"Extra training: PPO {steps} from the original, clean starts"
+    else:
+        budget = f"RADIAL-PPO from scratch in self-play: {steps}, kappa 0.5, epsilon 0 -> 1/255 over the first half"
+    if sidecar.get("collapse_rollbacks"):
+        budget += f"; the collapse guard rolled the fine-tune back {sidecar['collapse_rollbacks']} times"
+    stages = {"perturbed_set_s": "perturbed set", "kickstart_s": "kick-start", "finetune_s": "PPO"}
+    seconds = sidecar.get("defense_seconds", {})
+    clock = " + ".join(f"{what} {seconds[key]:,.0f} s" for key, what in stages.items() if key in seconds) or "-"
+    threads = sidecar.get("hardware", "").split(", ")[1:2]
+    if threads:
+        clock += f" ({threads[0].replace('1 torch threads', '1 torch thread')})"
+    precision = ", bf16 autocast for PPO" if sidecar.get("training_args", {}).get("bf16") else ", float32"
+    place = trained_on({**sidecar, "training_args": {}}) + precision
+    return f"| {agent} | {parent_text} | {budget} | {clock} | {place} | **{_score(sidecar['evaluation'])}** |"
+
+
 def rows(agent: str, root: Path, runs: Path) -> list[str]:
     layout, _, name = agent.partition("/")
     sidecar_path = root / layout / f"{name}.json"
     if not sidecar_path.exists():
         raise ValueError(f"no shipped agent {agent!r} ({sidecar_path} is missing)")
     sidecar = json.loads(sidecar_path.read_text())
+    if sidecar.get("defense"):
+        return [defended_row(agent, sidecar, root)]
     args = sidecar.get("training_args", {})
     evaluation = sidecar["evaluation"]
     recipe = "PPO self-play" if sidecar["algorithm"] == "sp" else sidecar["algorithm"].upper()

@@ -169,6 +169,12 @@ def test_agent_rows_prints_a_shipped_agents_rows_and_refuses_unknown_ones() -> N
     assert fcp[1].startswith("cross-play with the final partners (100 games x 800 steps, cross-play")
     assert "sp-s3" in fcp[1]
     assert fcp[0].endswith("| 366 |")  # the paper's Extra FCP, no attack
+    (bat,) = subprocess.run([sys.executable, script, "coordination_ring/bat_sp-s0"], capture_output=True, text=True,
+                            check=True).stdout.splitlines()
+    assert bat.startswith("| coordination_ring/bat_sp-s0 | coordination_ring/sp-s0 (368.0 +- 1.0) | BAT: perturbed")
+    assert "PPO fine-tune 1,001,600 env steps" in bat and "kick-start 100 epochs" in bat
+    bat_sidecar = json.loads((REPO / "checkpoints" / "coordination_ring" / "bat_sp-s0.json").read_text())
+    assert bat.endswith(f"| **{bat_sidecar['evaluation']['mean']:.1f} +- {bat_sidecar['evaluation']['se']:.1f}** |")
     result = subprocess.run([sys.executable, script, "nowhere/sp-s0"], capture_output=True, text=True, check=False)
     assert result.returncode == 2 and "no shipped agent 'nowhere/sp-s0'" in result.stderr
 
