@@ -640,13 +640,16 @@ def reproduce_defense(
     workers: Annotated[int, typer.Option(min=1, help="Agents measured at once, in separate processes.")] = 1,
     agents: Annotated[list[str] | None, typer.Option(
         "--agent", help="Only these agents (repeatable): measure them into the cache, tabulate only them.")] = None,
+    measure: Annotated[bool, typer.Option(
+        help="Measure agents missing from the cache; --no-measure tabulates what is measured and names the rest.")
+    ] = True,
 ):
     """Table I: every defended agent and its original under No attack, Random and Our attack."""
     import torch
 
     from core.agents.checkpoint import CHECKPOINT_ROOT
     from core.attack.engine import AttackConfig
-    from core.defense.reproduce import collect, figure, markdown
+    from core.defense.reproduce import collect, figure, markdown, unmeasured
     from core.sim.layouts import PAPER_LAYOUTS
 
     for name in layouts or ():
@@ -656,12 +659,14 @@ def reproduce_defense(
     try:
         results = collect(AttackConfig(eval_games=games, eval_steps=steps), root=root or CHECKPOINT_ROOT,
                           layouts=chosen, cache=cache, progress=lambda m: typer.echo(m, err=True), workers=workers,
-                          threads=threads, agents=agents)
+                          threads=threads, agents=agents, measure_missing=measure)
     except ValueError as error:
         _fail(str(error))
     command = ("batlab reproduce defense" + "".join(f" --layout {name}" for name in layouts or ())
-               + "".join(f" --agent {name}" for name in agents or ()))
-    text = markdown(results, layouts=chosen, command=command)
+               + "".join(f" --agent {name}" for name in agents or ()) + ("" if measure else " --no-measure"))
+    missing = [] if measure else [a for a in unmeasured(results, root=root or CHECKPOINT_ROOT, layouts=chosen)
+                                  if agents is None or a in agents]
+    text = markdown(results, layouts=chosen, command=command, missing=missing)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(text)
     figure(results, layouts=chosen).write_html(out.with_suffix(".html"), include_plotlyjs="directory")

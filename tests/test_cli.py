@@ -224,6 +224,11 @@ def test_reproduce_and_bench_serve_refuse_bad_input(tmp_path) -> None:
     bad.write_text('layouts = ["atlantis"]\n')
     result = batlab("reproduce", "--spec", str(bad), "--work-dir", str(tmp_path), check=False)
     assert result.returncode == 2 and "unknown layout 'atlantis'" in result.stderr
+    out, cache = tmp_path / "defense.md", tmp_path / "cache.json"
+    result = batlab("reproduce", "defense", "--agent", "cross/nobody", "--out", str(out), "--cache", str(cache),
+                    check=False)
+    assert result.returncode == 2 and "unknown agent(s) cross/nobody" in result.stderr
+    assert not out.exists() and not cache.exists()
     result = batlab("bench", "serve", "--runs", "0", check=False)
     assert result.returncode == 2 and "at least 1" in result.stderr
     result = batlab("serve", "--port", "70000", check=False)

@@ -263,7 +263,7 @@ def test_table_one_reads_an_agent_from_its_attack_document_when_settings_match(t
 def test_table_one_cache_keeps_what_concurrent_writers_add_and_measures_only_the_named_agents(tmp_path) -> None:
     import shutil
 
-    from core.defense.reproduce import _add_to_cache, collect
+    from core.defense.reproduce import _add_to_cache, collect, markdown, unmeasured
 
     cache = tmp_path / "measurements.json"
     _add_to_cache(cache, "a", {"x": 1})
@@ -285,6 +285,13 @@ def test_table_one_cache_keeps_what_concurrent_writers_add_and_measures_only_the
     assert results["SP (original)"]["coordination_ring"]["agents"] == ["coordination_ring/sp-s1"]
     assert len(json.loads(cache.read_text())) == 4  # the three entries above kept, this agent's added
     before = cache.read_text()
+    messages.clear()  # what is measured so far, measuring nothing: sp-s0 is named, not measured
+    partial = collect(tiny, root=root, layouts=("coordination_ring",), cache=cache, documents=None,
+                      measure_missing=False, progress=messages.append)
+    assert messages == ["not measured yet: coordination_ring/sp-s0"] and partial == results
+    missing = unmeasured(partial, root=root, layouts=("coordination_ring",))
+    assert missing == ["coordination_ring/sp-s0"] and cache.read_text() == before
+    assert "**Partial table**: 1 shipped agent(s) not measured yet" in markdown(partial, missing=missing)
     for agents, message in ((["coordination_ring/sp-s9"], "unknown agent.*coordination_ring/sp-s9"),
                             ([], "at least one agent")):
         with pytest.raises(ValueError, match=message):

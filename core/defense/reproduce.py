@@ -78,7 +78,7 @@ def collect(
     config: AttackConfig, *, root: Path = CHECKPOINT_ROOT, layouts: Sequence[str] = PAPER_LAYOUTS,
     progress: Callable[[str], None] | None = None, cache: Path | None = None,
     documents: Path | None = ATTACK_DOCUMENTS, workers: int = 1, threads: int = 1,
-    agents: Collection[str] | None = None,
+    agents: Collection[str] | None = None, measure_missing: bool = True,
 ) -> dict[str, dict[str, dict[str, Any]]]:
     """results[method][layout] = {attack: {mean, se}, "agents": [...]} over every shipped agent of that method.
 
@@ -89,6 +89,8 @@ def collect(
     With ``workers`` > 1 the agents left to measure are measured that many at a time in separate processes of
     ``threads`` torch threads each (the cache is written by this process, after each agent). With ``agents`` (ids),
     only those agents are tabulated (and measured): how the queue measures each defended agent as soon as it exists.
+    With ``measure_missing`` False nothing is measured: agents in neither the cache nor the documents are left out
+    (``unmeasured`` names them), for a table of what is measured so far while the rest is still being computed.
 
     Several processes may share one cache: each write takes an exclusive lock on ``<cache>.lock``, reads the file
     again and adds its entry, so agents measured at the same time by different processes are all kept.
@@ -122,8 +124,11 @@ def collect(
             if found:
                 say(f"reading {agent['id']} from {found['source']}")
                 keep(key, found)
-            else:
+            elif measure_missing:
                 todo.append((agent["id"], key))
+            else:
+                say(f"not measured yet: {agent['id']}")
+                rows.pop()
     if workers == 1:
         for agent_id, key in todo:
             say(f"measuring {agent_id}")
@@ -164,6 +169,13 @@ def _add_to_cache(cache: Path, key: str, cells: dict[str, Any]) -> dict[str, Any
         partial.write_text(json.dumps(store, indent=1))
         partial.replace(cache)
     return store
+
+
+def unmeasured(results, *, root: Path = CHECKPOINT_ROOT, layouts: Sequence[str] = PAPER_LAYOUTS) -> list[str]:
+    """The agents of ``layouts`` with a Table-I row that ``results`` leaves out (``collect(measure_missing=False)``)."""
+    present = {a for per_layout in results.values() for entry in per_layout.values() for a in entry["agents"]}
+    return sorted(a["id"] for a in list_agents(root=root)
+                  if table_method(a.get("algorithm")) and a.get("layout") in layouts and a["id"] not in present)
 
 
 def _measure_job(job: tuple[str, str, AttackConfig, str, int]) -> tuple[str, str, dict[str, dict[str, float]]]:
@@ -225,10 +237,14 @@ def claims(results, layouts: Sequence[str]) -> list[str]:
     return lines or ["- no defended agents were found, so no claim could be checked"]
 
 
-def markdown(results, *, layouts: Sequence[str] = PAPER_LAYOUTS, command: str = "") -> str:
+def markdown(results, *, layouts: Sequence[str] = PAPER_LAYOUTS, command: str = "",
+             missing: Sequence[str] = ()) -> str:
     lines = ["# Defense results (the paper's Table I)", ""]
     if command:
         lines += [f"Regenerate: `{command}`", ""]
+    if missing:
+        lines += [(f"**Partial table**: {len(missing)} shipped agent(s) not measured yet, left out of every cell and "
+                   f"claim below: {', '.join(missing)}."), ""]
     lines += [("Team score, 100 games x 800 steps from each start state, mean +- s.e. over all games of all states. "
                "Random: 40 random 3-unit states; Our attack: the 10 strongest first-order states computed against "
                "that agent itself. Each cell: ours / the paper's."), "",
