@@ -40,7 +40,9 @@ def paper_score(layout: str, algorithm: str) -> str:
 
 def trained_on(sidecar: dict) -> str:
     hardware = sidecar.get("hardware", "")
-    place = "this 2-core CPU machine (no GPU)" if hardware.endswith(", cpu") else hardware
+    cpu = hardware.split(", ")[0]  # sidecars before 2026-12-13 17:20 UTC name only the architecture (x86_64)
+    place = (f"this 2-core CPU machine (no GPU{'' if cpu in ('', 'x86_64') else '; ' + cpu})"
+             if hardware.endswith(", cpu") else hardware)
     return place + (", bf16 autocast" if sidecar.get("training_args", {}).get("bf16") else "")
 
 

@@ -6,15 +6,17 @@ import json
 import math
 import platform
 import time
+from collections.abc import Callable
 from dataclasses import asdict
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import torch
 
 from core.agents.checkpoint import CHECKPOINT_ROOT, code_version, load_checkpoint, save_checkpoint
 from core.agents.network import ActorCritic, NetworkConfig
 from core.eval import evaluate
+from core.sim.bench import machine_info
 from core.sim.layouts import load_layout
 from core.training.ppo import PPOConfig, PPOTrainer, with_snapshots
 
@@ -25,7 +27,8 @@ def hardware() -> str:
     device = "cpu"
     if torch.cuda.is_available():
         device = torch.cuda.get_device_name(0)
-    return f"{platform.processor() or platform.machine()}, {torch.get_num_threads()} torch threads, {device}"
+    cpu = machine_info()["cpu"]  # the CPU model (agents were trained on more than one kind of machine)
+    return f"{cpu if cpu != 'unknown' else platform.machine()}, {torch.get_num_threads()} torch threads, {device}"
 
 
 def train_selfplay(
