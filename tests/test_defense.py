@@ -14,7 +14,7 @@ from core.agents.checkpoint import CHECKPOINT_ROOT, load_agent
 from core.agents.network import ActorCritic, NetworkConfig
 from core.attack.engine import AttackConfig
 from core.defense.ibp import interval_bounds, radial_epsilon, worst_case_log_probs
-from core.defense.jobs import CancelToken, DefenseSpec, JobCancelled, run
+from core.defense.jobs import FINETUNE_LEARNING_RATE, CancelToken, DefenseSpec, JobCancelled, run
 from core.defense.kickstart import KickstartConfig, kickstart, kickstart_dataset, policy_kl
 from core.defense.losses import clean_loss, kl_divergence, kickstart_loss, perturbed_loss
 from core.sim.layouts import load_layout
@@ -144,6 +144,7 @@ def test_bat_job_end_to_end_with_progress_cancel_and_resume(tmp_path) -> None:
     sidecar = json.loads((tmp_path / "agents" / "coordination_ring" / "bat_sp-s0.json").read_text())
     assert sidecar["parent"] == "coordination_ring/sp-s0" and sidecar["defense"] == "bat"
     assert len(sidecar["perturbed_set"]) == 3 and "best_epoch" in sidecar["kickstart"]
+    assert sidecar["training_args"]["learning_rate"] == FINETUNE_LEARNING_RATE == 1e-4  # not training's 5e-4
     load_agent(new_id, root=tmp_path / "agents")
     with pytest.raises(ValueError, match="different specification"):
         run(_tiny_spec("bat", steps=160), job_dir=tmp_path / "job", out_root=tmp_path / "agents")
