@@ -89,7 +89,8 @@ def defended_row(agent: str, sidecar: dict, root: Path) -> str:
     else:
         budget = f"RADIAL-PPO from scratch in self-play: {steps}, kappa 0.5, epsilon 0 -> 1/255 over the first half"
     if sidecar.get("collapse_rollbacks"):
-        budget += f"; the collapse guard rolled the fine-tune back {sidecar['collapse_rollbacks']} times"
+        n = sidecar["collapse_rollbacks"]
+        budget += f"; the collapse guard rolled the fine-tune back {n} time{'s' if n > 1 else ''}"
     stages = {"perturbed_set_s": "perturbed set", "kickstart_s": "kick-start", "finetune_s": "PPO"}
     seconds = sidecar.get("defense_seconds", {})
     clock = " + ".join(f"{what} {seconds[key]:,.0f} s" for key, what in stages.items() if key in seconds) or "-"

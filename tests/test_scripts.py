@@ -169,14 +169,30 @@ def test_agent_rows_prints_a_shipped_agents_rows_and_refuses_unknown_ones() -> N
     assert fcp[1].startswith("cross-play with the final partners (100 games x 800 steps, cross-play")
     assert "sp-s3" in fcp[1]
     assert fcp[0].endswith("| 366 |")  # the paper's Extra FCP, no attack
-    (bat,) = subprocess.run([sys.executable, script, "coordination_ring/bat_sp-s0"], capture_output=True, text=True,
-                            check=True).stdout.splitlines()
-    assert bat.startswith("| coordination_ring/bat_sp-s0 | coordination_ring/sp-s0 (368.0 +- 1.0) | BAT: perturbed")
-    assert "PPO fine-tune 1,001,600 env steps" in bat and "kick-start 100 epochs" in bat
-    bat_sidecar = json.loads((REPO / "checkpoints" / "coordination_ring" / "bat_sp-s0.json").read_text())
-    assert bat.endswith(f"| **{bat_sidecar['evaluation']['mean']:.1f} +- {bat_sidecar['evaluation']['se']:.1f}** |")
     result = subprocess.run([sys.executable, script, "nowhere/sp-s0"], capture_output=True, text=True, check=False)
     assert result.returncode == 2 and "no shipped agent 'nowhere/sp-s0'" in result.stderr
+
+
+def test_agent_rows_prints_a_defended_agents_row(tmp_path) -> None:
+    root = tmp_path / "agents"
+    (root / "coordination_ring").mkdir(parents=True)
+    shutil.copy(REPO / "checkpoints" / "coordination_ring" / "sp-s0.json", root / "coordination_ring")
+    spec = {"attack_states": 5, "random_states": 5, "ppo": {},
+            "kickstart": {"epochs": 100, "trajectories": 20, "trajectory_steps": 800}}
+    sidecar = {"defense": "bat", "parent": "coordination_ring/sp-s0", "defense_spec": spec, "steps": 1_001_600,
+               "kickstart": {"best_epoch": 61}, "collapse_rollbacks": 1,
+               "defense_seconds": {"perturbed_set_s": 2.6, "kickstart_s": 231.9, "finetune_s": 869.1},
+               "hardware": "Intel(R) Xeon(R) Processor @ 2.60GHz, 1 torch threads, cpu",
+               "training_args": {"bf16": False}, "evaluation": {"mean": 350.04, "se": 1.26}}
+    (root / "coordination_ring" / "bat_sp-s0.json").write_text(json.dumps(sidecar))
+    (bat,) = subprocess.run([sys.executable, str(REPO / "scripts" / "agent_rows.py"), "coordination_ring/bat_sp-s0",
+                             "--root", str(root)], capture_output=True, text=True, check=True).stdout.splitlines()
+    assert bat == (
+        "| coordination_ring/bat_sp-s0 | coordination_ring/sp-s0 (368.0 +- 1.0) | BAT: perturbed set of 5 first-order"
+        " + 5 random states; kick-start 100 epochs on 20 x 800-step trajectories (best validation epoch 61); PPO"
+        " fine-tune 1,001,600 env steps on the clean + perturbed start mixture; the collapse guard rolled the"
+        " fine-tune back 1 time | perturbed set 3 s + kick-start 232 s + PPO 869 s (1 torch thread) | this 2-core"
+        " CPU machine (no GPU; Intel(R) Xeon(R) Processor @ 2.60GHz), float32 | **350.0 +- 1.3** |")
 
 
 def test_fcp_cross_play_refuses_agents_without_a_partner_pool() -> None:
