@@ -148,7 +148,8 @@ def parse(text: str, root: Path, threads: int, bf16: bool = True) -> list[Job]:
                 out = root / "runs" / "defense" / "measured" / f"{layout}__{name}.md"
                 jobs.append(Job("measure", f"measure {agent}",
                                 ["batlab", "reproduce", "defense", "--agent", agent, "--out", str(out), *thread_args],
-                                root / "runs" / "defense" / "measure.log", out, needs=[weights], layout=layout))
+                                root / "runs" / "defense" / "measure.log", out,
+                                needs=[weights.with_suffix(".json")], layout=layout))  # the sidecar is written last
             elif kind == "reproduce":
                 (spec,) = words[1:]
                 jobs.append(Job("reproduce", f"reproduce {spec}",

@@ -35,7 +35,8 @@ def _repo(tmp_path: Path) -> tuple[Path, dict[str, str]]:
     fake.chmod(0o755)
     (root / "checkpoints" / "cross").mkdir(parents=True)
     for name in ("sp-s0", "bat_sp-s0"):
-        (root / "checkpoints" / "cross" / f"{name}.safetensors").touch()
+        for suffix in (".safetensors", ".json"):
+            (root / "checkpoints" / "cross" / f"{name}{suffix}").touch()
     (root / "runs" / "matrix" / "sp-s1").mkdir(parents=True)
     (root / "runs" / "matrix" / "sp-s1" / "train_state.safetensors").touch()
     suite = ["first-order", "random", "random-f", "transfer", "search"]
@@ -83,7 +84,7 @@ report-defense
     measured = (root / "runs" / "defense" / "measure.log").read_text()  # Table I's cells of one agent, one thread
     out_file = root / "runs" / "defense" / "measured" / "cross__bat_sp-s0.md"
     assert f"reproduce defense --agent cross/bat_sp-s0 --out {out_file} --threads 1" in measured
-    assert "not started measure matrix/radial_sp-s0: missing checkpoints/matrix/radial_sp-s0.safetensors" in out
+    assert "not started measure matrix/radial_sp-s0: missing checkpoints/matrix/radial_sp-s0.json" in out
 
 
 def test_queue_runs_two_jobs_at_once_and_fcp_waits_for_its_partners(tmp_path) -> None:
