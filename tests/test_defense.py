@@ -14,9 +14,9 @@ from core.agents.checkpoint import CHECKPOINT_ROOT, load_agent
 from core.agents.network import ActorCritic, NetworkConfig
 from core.attack.engine import AttackConfig
 from core.defense.ibp import interval_bounds, radial_epsilon, worst_case_log_probs
-from core.defense.jobs import FINETUNE_LEARNING_RATE, CancelToken, DefenseSpec, JobCancelled, run
+from core.defense.jobs import FINETUNE_LEARNING_RATE, FINETUNE_VF_COEF, CancelToken, DefenseSpec, JobCancelled, run
 from core.defense.kickstart import KickstartConfig, kickstart, kickstart_dataset, policy_kl
-from core.defense.losses import clean_loss, kl_divergence, kickstart_loss, perturbed_loss
+from core.defense.losses import clean_loss, kickstart_loss, kl_divergence, perturbed_loss
 from core.sim.layouts import load_layout
 from core.sim.perturb import UnitPerturbation, apply_where_free
 from core.sim.state import initial_state
@@ -145,6 +145,7 @@ def test_bat_job_end_to_end_with_progress_cancel_and_resume(tmp_path) -> None:
     assert sidecar["parent"] == "coordination_ring/sp-s0" and sidecar["defense"] == "bat"
     assert len(sidecar["perturbed_set"]) == 3 and "best_epoch" in sidecar["kickstart"]
     assert sidecar["training_args"]["learning_rate"] == FINETUNE_LEARNING_RATE == 1e-4  # not training's 5e-4
+    assert sidecar["training_args"]["vf_coef"] == FINETUNE_VF_COEF == 0.05  # not training's 0.5
     load_agent(new_id, root=tmp_path / "agents")
     with pytest.raises(ValueError, match="different specification"):
         run(_tiny_spec("bat", steps=160), job_dir=tmp_path / "job", out_root=tmp_path / "agents")

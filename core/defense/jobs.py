@@ -11,18 +11,17 @@ Methods (the paper's "Defense" setup):
 - ``radial``: RADIAL-PPO (``core.defense.ibp``) trained from scratch in self-play, as the paper did, with the SP
   recipe (shaped reward over the first 3/4 of the steps).
 
-Fine-tuning uses the shared PPO trainer with its default hyperparameters except two: no shaped reward (the agent
-is already trained; ``shaping_start = 0``) and a learning rate of ``FINETUNE_LEARNING_RATE`` = 1e-4 (annealed to 0
-over the fine-tune) instead of the 5e-4 the agents were trained with. The paper says only that fine-tuning "uses
-similar hyperparameters"; at 5e-4 a fine-tune starts with a fresh Adam on a policy whose training ended at a learning
-rate near 0. In the first runs at 5e-4 (bf16 autocast) on coordination_ring/sp-s0, Diversified Start's training
-score fell from 119 to 10 per 400 steps over 0.75M steps (the collapse guard stopped it), Extra training's fell from
-139 to 0 within 16 updates before it recovered, and BAT's fine-tune was rolled back three times; over the first
-96,000 steps (float32) Diversified Start held 106-121 at 1e-4 where at 5e-4 it fell from 140 to 88-99
-(``scripts/finetune_lr.py``; checkpoints/README.md). Every fine-tune
-is in self-play mode, also for FCP agents. Stages report
-progress as dicts (``stage``: ``perturbed_set``, ``kickstart``, ``finetune``, ``evaluate``, ``done``); a job
-stops between updates / epochs when ``cancel`` is set and continues from its job folder when run again
+Fine-tuning uses the shared PPO trainer with its default hyperparameters except three (the paper says only that
+fine-tuning "uses similar hyperparameters"): no shaped reward (the agent is already trained; ``shaping_start = 0``), a
+learning rate of ``FINETUNE_LEARNING_RATE`` = 1e-4 annealed to 0 (training: 5e-4), and a value-loss coefficient of
+``FINETUNE_VF_COEF`` = 0.05 (training: 0.5). Why: a fine-tune starts on new start states with a converged policy, so
+its value loss (about 60 on coordination_ring) dwarfs its policy loss (1e-4) and, through the shared trunk and the
+gradient clip, the value regression drives the update. With the value coefficient 0.5, Diversified Start at 5e-4 and
+BAT at 1e-4 on coordination_ring/sp-s0 lost their score over a few hundred thousand steps (119-149 down to 2-10 per
+400 steps) until the collapse guard stopped them: the lower learning rate alone only delayed it. Measurements in
+checkpoints/README.md (``scripts/finetune_probe.py``). Every fine-tune is in self-play mode, also for FCP agents.
+Stages report progress as dicts (``stage``: ``perturbed_set``, ``kickstart``, ``finetune``, ``evaluate``, ``done``); a
+job stops between updates / epochs when ``cancel`` is set and continues from its job folder when run again
 (``resume``). The final agent is written as ``<layout>/<method>_<parent algo>-s<parent seed>`` with a sidecar
 recording the parent, the method, the perturbed set and the kick-start summary; checkpoint files are written to
 temporary names and renamed, so a cancelled or failed job leaves no half-written agent.
@@ -55,6 +54,8 @@ from core.training.selfplay import RUNS_ROOT, evaluate_and_save
 METHODS = ("bat", "extra", "divstart", "radial")
 FINETUNE_LEARNING_RATE = 1e-4
 """PPO's learning rate in every fine-tune (bat, extra, divstart; RADIAL trains from scratch at PPO's default)."""
+FINETUNE_VF_COEF = 0.05
+"""PPO's value-loss coefficient in every fine-tune (RADIAL: PPO's default)."""
 Progress = Callable[[dict[str, Any]], None]
 
 
@@ -234,7 +235,7 @@ def run(
         defaults = {"shaping_horizon": max(1, spec.steps * 3 // 4),
                     **{k: parent_args[k] for k in ("ent_coef_start", "ent_coef_end") if k in parent_args}}
     else:
-        defaults = {"shaping_start": 0.0, "learning_rate": FINETUNE_LEARNING_RATE}
+        defaults = {"shaping_start": 0.0, "learning_rate": FINETUNE_LEARNING_RATE, "vf_coef": FINETUNE_VF_COEF}
     config = PPOConfig(**{**defaults, "total_steps": spec.steps, "seed": spec.seed, "device": device, **spec.ppo})
     start_fn = mixture_start_fn(layout, perturbed, device) if perturbed else None
     hook = radial_loss_hook(clip_coef=config.clip_coef, vf_coef=config.vf_coef) if spec.method == "radial" else None
