@@ -189,7 +189,7 @@ def test_defense_refuses_bad_input(tmp_path) -> None:
 def test_reproduce_defense_tabulates_and_checks_claims(tmp_path) -> None:
     import shutil
 
-    from core.defense.reproduce import collect, figure, markdown
+    from core.defense.reproduce import collect, figure, markdown, unmeasured
 
     root = tmp_path / "agents"
     (root / "coordination_ring").mkdir(parents=True)
@@ -209,11 +209,22 @@ def test_reproduce_defense_tabulates_and_checks_claims(tmp_path) -> None:
     again = collect(tiny, root=root, layouts=("coordination_ring",), cache=cache,
                     progress=lambda m: pytest.fail(f"re-measured despite the cache: {m}"))
     assert again == results
+    messages: list[str] = []  # what is measured so far, measuring nothing: with no cache every agent is named
+    partial = collect(tiny, root=root, layouts=("coordination_ring",), documents=None, measure_missing=False,
+                      progress=messages.append)
+    assert partial == {} and len(messages) == 3 and messages[0].startswith("not measured yet: ")
+    missing = unmeasured(partial, root=root, layouts=("coordination_ring",))
+    assert missing == ["coordination_ring/bat_sp-s0", "coordination_ring/extra_sp-s0", "coordination_ring/sp-s0"]
+    assert "**Partial table**: 3 shipped agent(s) not measured yet" in markdown(partial, missing=missing)
+    (root / "coordination_ring" / "sp-s1.json").write_text((root / "coordination_ring" / "sp-s0.json").read_text())
+    shutil.copy(root / "coordination_ring" / "sp-s0.safetensors", root / "coordination_ring" / "sp-s1.safetensors")
+    assert collect(tiny, root=root, layouts=("coordination_ring",), cache=cache, measure_missing=False) == results
+    assert "coordination_ring/sp-s1" not in unmeasured(results, root=root)  # not defended: not in the table
     threads = torch.get_num_threads()
     try:  # two agents at a time in worker processes: the same table as one process with the same thread count
         torch.set_num_threads(1)
         alone = collect(tiny, root=root, layouts=("coordination_ring",), documents=None)
-        messages: list[str] = []
+        messages = []
         parallel = collect(tiny, root=root, layouts=("coordination_ring",), documents=None, workers=2, threads=1,
                            cache=tmp_path / "parallel.json", progress=messages.append)
     finally:
@@ -251,7 +262,7 @@ def test_table_one_reads_an_agent_from_its_attack_document_when_settings_match(t
     assert found["Our attack"] == {"mean": 50.0, "se": 1.0} and found["No attack"]["mean"] == 300.0
     messages: list[str] = []
     results = collect(config, root=root, layouts=("coordination_ring",), documents=tmp_path / "attacks",
-                      progress=messages.append)
+                      progress=messages.append, agents=[agent["id"]])  # asked for: tabulated though not defended
     assert messages == [f"reading coordination_ring/sp-s0 from {folder / 'attack.json'}"]
     assert results["SP (original)"]["coordination_ring"]["Random"] == {"mean": 200.0, "se": 1.0}
     for change in ({"k": 3}, {"eval_games": 100}, {"seed": 1}):  # other settings: not the same measurement
@@ -265,7 +276,7 @@ def test_table_one_reads_an_agent_from_its_attack_document_when_settings_match(t
 def test_table_one_cache_keeps_what_concurrent_writers_add_and_measures_only_the_named_agents(tmp_path) -> None:
     import shutil
 
-    from core.defense.reproduce import _add_to_cache, collect, markdown, unmeasured
+    from core.defense.reproduce import _add_to_cache, collect, unmeasured
 
     cache = tmp_path / "measurements.json"
     _add_to_cache(cache, "a", {"x": 1})
@@ -287,13 +298,9 @@ def test_table_one_cache_keeps_what_concurrent_writers_add_and_measures_only_the
     assert results["SP (original)"]["coordination_ring"]["agents"] == ["coordination_ring/sp-s1"]
     assert len(json.loads(cache.read_text())) == 4  # the three entries above kept, this agent's added
     before = cache.read_text()
-    messages.clear()  # what is measured so far, measuring nothing: sp-s0 is named, not measured
-    partial = collect(tiny, root=root, layouts=("coordination_ring",), cache=cache, documents=None,
-                      measure_missing=False, progress=messages.append)
-    assert messages == ["not measured yet: coordination_ring/sp-s0"] and partial == results
-    missing = unmeasured(partial, root=root, layouts=("coordination_ring",))
-    assert missing == ["coordination_ring/sp-s0"] and cache.read_text() == before
-    assert "**Partial table**: 1 shipped agent(s) not measured yet" in markdown(partial, missing=missing)
+    # without --agent an original row holds only defended agents' parents, and nothing here is defended
+    assert collect(tiny, root=root, layouts=("coordination_ring",), cache=cache, documents=None) == {}
+    assert unmeasured({}, root=root, layouts=("coordination_ring",)) == [] and cache.read_text() == before
     for agents, message in ((["coordination_ring/sp-s9"], "unknown agent.*coordination_ring/sp-s9"),
                             ([], "at least one agent")):
         with pytest.raises(ValueError, match=message):

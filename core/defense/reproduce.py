@@ -2,7 +2,9 @@
 
 For each agent the attack is computed against that agent itself (white-box): ``run_attack`` with the first-order
 and random methods, each state evaluated with the protocol. Rows are grouped as the paper's table (method x attack)
-with the layouts as columns, our mean +- s.e. beside the paper's. The claims the paper makes are checked and
+with the layouts as columns, our mean +- s.e. beside the paper's. The original rows (SP, FCP) hold the agents that
+were defended (each defended agent's ``parent``), not every seed: Figure 4 has the others, and BAT's clean score is
+compared with the agent it started from. The claims the paper makes are checked and
 written as pass / fail lines: BAT beats every baseline under our attack on every layout; BAT's clean score is at
 least its original agent's; Diversified Start is the strongest baseline under our attack.
 
@@ -35,6 +37,7 @@ METHOD_ALGORITHMS = {
     "RADIAL": "radial_sp", "Div. Start": "divstart_sp", "BAT+SP": "bat_sp", "BAT+FCP": "bat_fcp",
 }
 BASELINES = ("Extra SP", "Extra FCP", "RADIAL", "Div. Start")
+ORIGINALS = ("SP (original)", "FCP (original)")
 # Settings that change nothing in No attack, Random and Our attack (only the ground truth and the search attack).
 _IRRELEVANT = ("ground_truth_games", "search_games", "search_beam")
 
@@ -112,11 +115,14 @@ def collect(
     unknown = sorted(set(agents or ()) - {a["id"] for a in listed})
     if unknown:
         raise ValueError(f"unknown agent(s) {', '.join(unknown)} (not under {root})")
+    parents = {a.get("parent") for a in listed if a.get("defense")}
     for agent in listed:
         method = table_method(agent.get("algorithm"))
         layout = agent.get("layout")
         if method is None or layout not in layouts or (agents is not None and agent["id"] not in agents):
             continue
+        if method in ORIGINALS and agents is None and agent["id"] not in parents:
+            continue  # an original row holds the defended agents' parents (module docstring)
         key = f"{agent['id']}@{agent.get('weights_sha256')}@{json.dumps(asdict(config), sort_keys=True)}"
         rows.append((method, layout, agent["id"], key))
         if key not in store:
@@ -174,8 +180,11 @@ def _add_to_cache(cache: Path, key: str, cells: dict[str, Any]) -> dict[str, Any
 def unmeasured(results, *, root: Path = CHECKPOINT_ROOT, layouts: Sequence[str] = PAPER_LAYOUTS) -> list[str]:
     """The agents of ``layouts`` with a Table-I row that ``results`` leaves out (``collect(measure_missing=False)``)."""
     present = {a for per_layout in results.values() for entry in per_layout.values() for a in entry["agents"]}
-    return sorted(a["id"] for a in list_agents(root=root)
-                  if table_method(a.get("algorithm")) and a.get("layout") in layouts and a["id"] not in present)
+    listed = list_agents(root=root)
+    parents = {a.get("parent") for a in listed if a.get("defense")}
+    return sorted(a["id"] for a in listed
+                  if table_method(a.get("algorithm")) and a.get("layout") in layouts and a["id"] not in present
+                  and (table_method(a.get("algorithm")) not in ORIGINALS or a["id"] in parents))
 
 
 def _measure_job(job: tuple[str, str, AttackConfig, str, int]) -> tuple[str, str, dict[str, dict[str, float]]]:
@@ -247,7 +256,8 @@ def markdown(results, *, layouts: Sequence[str] = PAPER_LAYOUTS, command: str = 
                    f"claim below: {', '.join(missing)}."), ""]
     lines += [("Team score, 100 games x 800 steps from each start state, mean +- s.e. over all games of all states. "
                "Random: 40 random 3-unit states; Our attack: the 10 strongest first-order states computed against "
-               "that agent itself. Each cell: ours / the paper's."), "",
+               "that agent itself. Each cell: ours / the paper's. The original rows (SP, FCP) hold the agents that "
+               "were defended (the defended agents' parents)."), "",
               "| method | attack | " + " | ".join(layouts) + " |", "|---|---|" + "---|" * len(layouts)]
     for method in METHOD_ALGORITHMS:
         for attack in ATTACKS:
