@@ -204,7 +204,7 @@ def test_reproduce_defense_tabulates_and_checks_claims(tmp_path) -> None:
     assert results["BAT+SP"]["coordination_ring"]["agents"] == ["coordination_ring/bat_sp-s0"]
     text = markdown(results, layouts=("coordination_ring",))
     assert "| BAT+SP | Our attack |" in text and "/ 197.2 +- 10.9" in text  # ours beside the paper's
-    assert "BAT+SP beats every baseline under our attack (Extra SP):" in text
+    assert "BAT+SP beats every baseline under our attack (Extra SP " in text
     assert "clean score" in text
     again = collect(tiny, root=root, layouts=("coordination_ring",), cache=cache,
                     progress=lambda m: pytest.fail(f"re-measured despite the cache: {m}"))
@@ -309,3 +309,26 @@ def test_table_one_cache_keeps_what_concurrent_writers_add_and_measures_only_the
     cache.write_text("{not json")
     with pytest.raises(ValueError, match="measurement cache .* is not valid JSON"):
         collect(tiny, root=root, layouts=("coordination_ring",), cache=cache)
+
+
+def test_defense_claims_need_more_than_two_standard_errors() -> None:
+    from core.defense.reproduce import claims
+
+    def cell(mean: float, se: float = 1.0) -> dict:
+        return {"mean": mean, "se": se}
+
+    def table(bat: float, divstart: float, extra: float, clean_bat: float) -> dict:
+        return {"BAT+SP": {"ring": {"Our attack": cell(bat), "No attack": cell(clean_bat)}},
+                "Div. Start": {"ring": {"Our attack": cell(divstart)}},
+                "Extra SP": {"ring": {"Our attack": cell(extra)}},
+                "SP (original)": {"ring": {"No attack": cell(368.0)}}}
+
+    clear = claims(table(bat=360.0, divstart=300.0, extra=110.0, clean_bat=377.0), ["ring"])
+    assert [line.rsplit(": ", 1)[1] for line in clear] == ["PASS", "PASS", "PASS"]
+    assert "Div. Start 360.0 +- 1.0 vs 300.0 +- 1.0" in clear[0]
+    # 2 apart with s.e. 1 each (2 combined s.e. = 2.83): a tie, so BAT does not beat Diversified Start, and a
+    # clean score 2 below the original's still counts as "at least"; Extra training clearly below: not the strongest
+    close = claims(table(bat=360.0, divstart=358.0, extra=370.0, clean_bat=366.0), ["ring"])
+    assert [line.rsplit(": ", 1)[1] for line in close] == ["FAIL", "PASS", "FAIL"]
+    assert claims({}, ["ring"]) == ["- no defended agents were found, so no claim could be checked"]
+

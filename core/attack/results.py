@@ -73,7 +73,7 @@ def _evaluation(document: dict[str, Any], method: str | None) -> dict[str, Any] 
     return document["methods"].get(method, {}).get("evaluation")
 
 
-def _below(a: dict[str, Any] | None, b: dict[str, Any] | None) -> bool | None:
+def clearly_below(a: dict[str, Any] | None, b: dict[str, Any] | None) -> bool | None:
     """a clearly below b: by more than two combined standard errors (None when either is missing)."""
     if not a or not b:
         return None
@@ -202,7 +202,7 @@ def _claim_rows(per_claim) -> list[str]:
     which do not (names missing either side are not counted; a claim nobody can be checked on has no row)."""
     rows = []
     for (claim, words, _, _), triples in zip(CLAIMS, per_claim, strict=True):
-        verdicts = [(name, _below(a, b)) for name, a, b in triples]
+        verdicts = [(name, clearly_below(a, b)) for name, a, b in triples]
         holds = [name for name, ok in verdicts if ok is True]
         fails = [name for name, ok in verdicts if ok is False]
         if holds or fails:

@@ -26,7 +26,7 @@ from typing import Any
 
 from core.agents.checkpoint import CHECKPOINT_ROOT, list_agents
 from core.attack.engine import AttackConfig, run_attack
-from core.attack.results import ATTACK_DOCUMENTS, document_path
+from core.attack.results import ATTACK_DOCUMENTS, clearly_below, document_path
 from core.paper import paper_cell
 from core.sim.layouts import PAPER_LAYOUTS
 
@@ -219,29 +219,37 @@ def _fmt(entry: dict[str, float] | None) -> str:
     return "-" if not entry else f"{entry['mean']:.1f} +- {entry['se']:.1f}"
 
 
+def _vs(a: dict[str, float], b: dict[str, float]) -> str:
+    return f"{a['mean']:.1f} +- {a['se']:.1f} vs {b['mean']:.1f} +- {b['se']:.1f}"
+
+
 def claims(results, layouts: Sequence[str]) -> list[str]:
+    """The paper's three defense claims per layout, as PASS / FAIL lines. As in the attack report, "a beats b" holds
+    when a is above b by more than two combined standard errors (``clearly_below``); "at least" and "strongest" fail
+    only when clearly below."""
     lines = []
     for layout in layouts:
         ours = {m: results.get(m, {}).get(layout, {}).get("Our attack") for m in METHOD_ALGORITHMS}
+        present = [b for b in BASELINES if ours.get(b)]
         for bat in ("BAT+SP", "BAT+FCP"):
             if not ours.get(bat):
                 continue
-            present = [b for b in BASELINES if ours.get(b)]
             if present:
-                ok = all(ours[bat]["mean"] > ours[b]["mean"] for b in present)
-                lines.append(f"- {layout}: {bat} beats every baseline under our attack "
-                             f"({', '.join(present)}): {'PASS' if ok else 'FAIL'}")
+                ok = all(clearly_below(ours[b], ours[bat]) for b in present)
+                detail = "; ".join(f"{b} {_vs(ours[bat], ours[b])}" for b in present)
+                lines.append(f"- {layout}: {bat} beats every baseline under our attack ({detail}): "
+                             f"{'PASS' if ok else 'FAIL'}")
             original = "SP (original)" if bat == "BAT+SP" else "FCP (original)"
             clean_bat = results.get(bat, {}).get(layout, {}).get("No attack")
             clean_orig = results.get(original, {}).get(layout, {}).get("No attack")
             if clean_bat and clean_orig:
-                ok = clean_bat["mean"] >= clean_orig["mean"]
-                lines.append(f"- {layout}: {bat}'s clean score ({clean_bat['mean']:.1f}) is at least its original's "
-                             f"({clean_orig['mean']:.1f}): {'PASS' if ok else 'FAIL'}")
-        present = [b for b in BASELINES if ours.get(b)]
+                ok = not clearly_below(clean_bat, clean_orig)
+                lines.append(f"- {layout}: {bat}'s clean score is at least its original's "
+                             f"({_vs(clean_bat, clean_orig)}): {'PASS' if ok else 'FAIL'}")
         if len(present) > 1 and ours.get("Div. Start"):
-            ok = all(ours["Div. Start"]["mean"] >= ours[b]["mean"] for b in present)
-            lines.append(f"- {layout}: Diversified Start is the strongest baseline under our attack: "
+            ok = not any(clearly_below(ours["Div. Start"], ours[b]) for b in present)
+            detail = "; ".join(f"{b} {ours[b]['mean']:.1f} +- {ours[b]['se']:.1f}" for b in present)
+            lines.append(f"- {layout}: Diversified Start is the strongest baseline under our attack ({detail}): "
                          f"{'PASS' if ok else 'FAIL'}")
     return lines or ["- no defended agents were found, so no claim could be checked"]
 
