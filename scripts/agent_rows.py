@@ -62,6 +62,12 @@ def capped_seconds(metrics: Path, steps_per_update: int) -> float | None:
     return sum(min(t, cap) for t in times)
 
 
+def _threads(sidecar: dict) -> str:
+    """" (N torch threads)" from the sidecar's hardware string, or "" when it names none."""
+    threads = sidecar.get("hardware", "").split(", ")[1:2]
+    return f" ({threads[0].replace('1 torch threads', '1 torch thread')})" if threads else ""  # the sidecar's plural
+
+
 def _score(evaluation: dict) -> str:
     return f"{evaluation['mean']:.1f} +- {evaluation['se']:.1f}"
 
@@ -94,9 +100,7 @@ def defended_row(agent: str, sidecar: dict, root: Path) -> str:
     stages = {"perturbed_set_s": "perturbed set", "kickstart_s": "kick-start", "finetune_s": "PPO"}
     seconds = sidecar.get("defense_seconds", {})
     clock = " + ".join(f"{what} {seconds[key]:,.0f} s" for key, what in stages.items() if key in seconds) or "-"
-    threads = sidecar.get("hardware", "").split(", ")[1:2]
-    if threads:
-        clock += f" ({threads[0].replace('1 torch threads', '1 torch thread')})"
+    clock += _threads(sidecar)
     precision = ", bf16 autocast for PPO" if sidecar.get("training_args", {}).get("bf16") else ", float32"
     place = trained_on({**sidecar, "training_args": {}}) + precision
     return f"| {agent} | {parent_text} | {budget} | {clock} | {place} | **{_score(sidecar['evaluation'])}** |"
@@ -131,11 +135,9 @@ def rows(agent: str, root: Path, runs: Path) -> list[str]:
     clock = f"{wall:,.0f} s" if wall is not None else "-"
     if capped is not None and wall is not None and wall - capped > 0.05 * wall:
         clock += f" measured, {capped:,.0f} s capped"
-    threads = sidecar.get("hardware", "").split(", ")[1:2]
-    if threads:
-        clock += f" ({threads[0].replace('1 torch threads', '1 torch thread')})"  # the sidecar's plural
+    clock += _threads(sidecar)
     row = (f"| {agent} | {recipe} | {sidecar['steps']:,} env steps | {clock} | {trained_on(sidecar)} | "
-           f"**{evaluation['mean']:.1f} +- {evaluation['se']:.1f}** | {paper_score(layout, sidecar['algorithm'])} |")
+           f"**{_score(evaluation)}** | {paper_score(layout, sidecar['algorithm'])} |")
     out = [row]
     if sidecar.get("cross_play"):  # FCP: a sentence for the FCP paragraph, not a table row
         first = next(iter(sidecar["cross_play"].values()))["protocol"]

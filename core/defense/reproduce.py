@@ -115,14 +115,8 @@ def collect(
     unknown = sorted(set(agents or ()) - {a["id"] for a in listed})
     if unknown:
         raise ValueError(f"unknown agent(s) {', '.join(unknown)} (not under {root})")
-    parents = {a.get("parent") for a in listed if a.get("defense")}
-    for agent in listed:
-        method = table_method(agent.get("algorithm"))
-        layout = agent.get("layout")
-        if method is None or layout not in layouts or (agents is not None and agent["id"] not in agents):
-            continue
-        if method in ORIGINALS and agents is None and agent["id"] not in parents:
-            continue  # an original row holds the defended agents' parents (module docstring)
+    for agent, method in table_agents(listed, layouts, agents):
+        layout = agent["layout"]
         key = f"{agent['id']}@{agent.get('weights_sha256')}@{json.dumps(asdict(config), sort_keys=True)}"
         rows.append((method, layout, agent["id"], key))
         if key not in store:
@@ -177,14 +171,28 @@ def _add_to_cache(cache: Path, key: str, cells: dict[str, Any]) -> dict[str, Any
     return store
 
 
+def table_agents(listed: Sequence[dict[str, Any]], layouts: Sequence[str], agents: Collection[str] | None = None
+                 ) -> list[tuple[dict[str, Any], str]]:
+    """(agent, Table-I method) of every ``list_agents`` entry with a row in the table of ``layouts``: defended agents,
+    and originals that are a defended agent's parent (any agent named in ``agents``, when given, and only those)."""
+    parents = {a.get("parent") for a in listed if a.get("defense")}
+    chosen = []
+    for agent in listed:
+        method = table_method(agent.get("algorithm"))
+        if method is None or agent.get("layout") not in layouts:
+            continue
+        if agents is not None and agent["id"] not in agents:
+            continue
+        if agents is None and method in ORIGINALS and agent["id"] not in parents:
+            continue  # an original row holds the defended agents' parents (module docstring)
+        chosen.append((agent, method))
+    return chosen
+
+
 def unmeasured(results, *, root: Path = CHECKPOINT_ROOT, layouts: Sequence[str] = PAPER_LAYOUTS) -> list[str]:
     """The agents of ``layouts`` with a Table-I row that ``results`` leaves out (``collect(measure_missing=False)``)."""
     present = {a for per_layout in results.values() for entry in per_layout.values() for a in entry["agents"]}
-    listed = list_agents(root=root)
-    parents = {a.get("parent") for a in listed if a.get("defense")}
-    return sorted(a["id"] for a in listed
-                  if table_method(a.get("algorithm")) and a.get("layout") in layouts and a["id"] not in present
-                  and (table_method(a.get("algorithm")) not in ORIGINALS or a["id"] in parents))
+    return sorted(a["id"] for a, _ in table_agents(list_agents(root=root), layouts) if a["id"] not in present)
 
 
 def _measure_job(job: tuple[str, str, AttackConfig, str, int]) -> tuple[str, str, dict[str, dict[str, float]]]:
