@@ -332,3 +332,33 @@ def test_defense_claims_need_more_than_two_standard_errors() -> None:
     assert [line.rsplit(": ", 1)[1] for line in close] == ["FAIL", "PASS", "FAIL"]
     assert claims({}, ["ring"]) == ["- no defended agents were found, so no claim could be checked"]
 
+
+
+def test_defense_claims_are_decided_on_the_papers_numbers_too() -> None:
+    from core.defense.reproduce import claim_verdicts, claims, disagreements, markdown
+
+    def cell(mean: float, se: float = 1.0) -> dict:
+        return {"mean": mean, "se": se}
+
+    # coordination_ring in the paper: BAT+SP 197.2 +- 10.9 under our attack, Div. Start 221.1 +- 11.2, Extra SP
+    # 36.8 +- 6.3; clean BAT+SP 372.8 +- 9.8 vs Extra SP 341.8 +- 16.2 (its stand-in for the original agent)
+    results = {"BAT+SP": {"coordination_ring": {"Our attack": cell(360.0), "No attack": cell(377.0)}},
+               "Div. Start": {"coordination_ring": {"Our attack": cell(300.0)}},
+               "Extra SP": {"coordination_ring": {"Our attack": cell(110.0)}},
+               "SP (original)": {"coordination_ring": {"No attack": cell(368.0)}}}
+    verdicts = claim_verdicts(results, ["coordination_ring"])
+    assert [(v["holds"], v["paper_holds"]) for v in verdicts] == [(True, False), (True, True), (True, True)]
+    assert "Div. Start 197.2 +- 10.9 vs 221.1 +- 11.2" in verdicts[0]["paper_detail"]
+    assert "372.8 +- 9.8 vs 341.8 +- 16.2" in verdicts[1]["paper_detail"]
+    assert claims(results, ["coordination_ring"])[0].endswith(": PASS (on the paper's own numbers: FAIL)")
+    summary, *differ = disagreements(results, ["coordination_ring"])
+    assert summary.startswith("- Of the 3 claims the paper's numbers also decide, 3 hold on ours and 2 on the paper's")
+    assert len(differ) == 1 and differ[0].startswith(
+        "- coordination_ring: BAT+SP beats every baseline under our attack: ours PASS")
+    for per_layout in results.values():
+        per_layout["coordination_ring"]["agents"] = []
+    assert "## Where our reproduction disagrees with the paper" in markdown(results, layouts=["coordination_ring"])
+    # a layout the paper did not use: our verdicts only, nothing to compare
+    ring = {m: {"ring": per["coordination_ring"]} for m, per in results.items()}
+    assert all(v["paper_holds"] is None for v in claim_verdicts(ring, ["ring"]))
+    assert disagreements(ring, ["ring"]) == ["- no claim could be compared with the paper's numbers"]

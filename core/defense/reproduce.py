@@ -6,7 +6,9 @@ with the layouts as columns, our mean +- s.e. beside the paper's. The original r
 were defended (each defended agent's ``parent``), not every seed: Figure 4 has the others, and BAT's clean score is
 compared with the agent it started from. The claims the paper makes are checked and
 written as pass / fail lines: BAT beats every baseline under our attack on every layout; BAT's clean score is at
-least its original agent's; Diversified Start is the strongest baseline under our attack.
+least its original agent's; Diversified Start is the strongest baseline under our attack. Each claim is also decided
+on the paper's own Table I (same rule, same baselines), and the claims where the two verdicts differ are listed: where
+our reproduction disagrees with the paper, told apart from where the paper's own numbers do not bear its claim.
 
 An agent that ``scripts/attack_all.sh`` has already attacked (docs/results/attacks/<layout>__<name>/attack.json, the
 same weights and the same attack and evaluation settings) is read from that document instead of attacked again: the
@@ -231,35 +233,92 @@ def _vs(a: dict[str, float], b: dict[str, float]) -> str:
     return f"{a['mean']:.1f} +- {a['se']:.1f} vs {b['mean']:.1f} +- {b['se']:.1f}"
 
 
-def claims(results, layouts: Sequence[str]) -> list[str]:
-    """The paper's three defense claims per layout, as PASS / FAIL lines. As in the attack report, "a beats b" holds
-    when a is above b by more than two combined standard errors (``clearly_below``); "at least" and "strongest" fail
-    only when clearly below."""
-    lines = []
+# The paper's Table I has no rows for the original agents; its verdict on "BAT's clean score is at least the
+# original's" compares BAT with the agent it would otherwise ship, the same agent trained on (Extra SP / Extra FCP).
+PAPER_ORIGINALS = {"SP (original)": "Extra SP", "FCP (original)": "Extra FCP"}
+
+Cell = Callable[[str, str], dict[str, float] | None]  # (method, attack) -> {mean, se} of one layout, or None
+
+
+def _checks(cell: Cell, baselines: Sequence[str]) -> list[tuple[str, str, bool]]:
+    """(claim, its numbers, holds) of the paper's claims on one layout, for the BAT rows and ``baselines`` that
+    ``cell`` has. As in the attack report, "a beats b" holds when a is above b by more than two combined standard
+    errors (``clearly_below``); "at least" and "strongest" fail only when clearly below."""
+    out = []
+    present = [b for b in baselines if cell(b, "Our attack")]
+    for bat, original in (("BAT+SP", "SP (original)"), ("BAT+FCP", "FCP (original)")):
+        attacked = cell(bat, "Our attack")
+        if not attacked:
+            continue
+        if present:
+            ok = all(clearly_below(cell(b, "Our attack"), attacked) for b in present)
+            detail = "; ".join(f"{b} {_vs(attacked, cell(b, 'Our attack'))}" for b in present)
+            out.append((f"{bat} beats every baseline under our attack", detail, ok))
+        clean_bat, clean_orig = cell(bat, "No attack"), cell(original, "No attack")
+        if clean_bat and clean_orig:
+            out.append((f"{bat}'s clean score is at least its original's", _vs(clean_bat, clean_orig),
+                        not clearly_below(clean_bat, clean_orig)))
+    if len(present) > 1 and cell("Div. Start", "Our attack"):
+        ok = not any(clearly_below(cell("Div. Start", "Our attack"), cell(b, "Our attack")) for b in present)
+        detail = "; ".join(f"{b} {_fmt(cell(b, 'Our attack'))}" for b in present)
+        out.append(("Diversified Start is the strongest baseline under our attack", detail, ok))
+    return out
+
+
+def _paper_cell(layout: str) -> Cell:
+    def cell(method: str, attack: str) -> dict[str, float] | None:
+        found = paper_cell(PAPER_ORIGINALS.get(method, method), attack, layout)
+        return {"mean": found[0], "se": found[1]} if found else None
+
+    return cell
+
+
+def claim_verdicts(results, layouts: Sequence[str]) -> list[dict[str, Any]]:
+    """Every claim checked on our numbers, each with the paper's verdict on its own numbers for the same claim over
+    the same baselines (None where the paper has no such cells, e.g. a layout it did not use)."""
+    verdicts = []
     for layout in layouts:
-        ours = {m: results.get(m, {}).get(layout, {}).get("Our attack") for m in METHOD_ALGORITHMS}
-        present = [b for b in BASELINES if ours.get(b)]
-        for bat in ("BAT+SP", "BAT+FCP"):
-            if not ours.get(bat):
-                continue
-            if present:
-                ok = all(clearly_below(ours[b], ours[bat]) for b in present)
-                detail = "; ".join(f"{b} {_vs(ours[bat], ours[b])}" for b in present)
-                lines.append(f"- {layout}: {bat} beats every baseline under our attack ({detail}): "
-                             f"{'PASS' if ok else 'FAIL'}")
-            original = "SP (original)" if bat == "BAT+SP" else "FCP (original)"
-            clean_bat = results.get(bat, {}).get(layout, {}).get("No attack")
-            clean_orig = results.get(original, {}).get(layout, {}).get("No attack")
-            if clean_bat and clean_orig:
-                ok = not clearly_below(clean_bat, clean_orig)
-                lines.append(f"- {layout}: {bat}'s clean score is at least its original's "
-                             f"({_vs(clean_bat, clean_orig)}): {'PASS' if ok else 'FAIL'}")
-        if len(present) > 1 and ours.get("Div. Start"):
-            ok = not any(clearly_below(ours["Div. Start"], ours[b]) for b in present)
-            detail = "; ".join(f"{b} {ours[b]['mean']:.1f} +- {ours[b]['se']:.1f}" for b in present)
-            lines.append(f"- {layout}: Diversified Start is the strongest baseline under our attack ({detail}): "
-                         f"{'PASS' if ok else 'FAIL'}")
+        def ours(method: str, attack: str, layout: str = layout) -> dict[str, float] | None:
+            return results.get(method, {}).get(layout, {}).get(attack)
+
+        baselines = [b for b in BASELINES if ours(b, "Our attack")]
+        theirs = {claim: (detail, ok) for claim, detail, ok in _checks(_paper_cell(layout), baselines)}
+        for claim, detail, ok in _checks(ours, baselines):
+            paper_detail, paper_ok = theirs.get(claim, (None, None))
+            verdicts.append({"layout": layout, "claim": claim, "detail": detail, "holds": ok,
+                             "paper_detail": paper_detail, "paper_holds": paper_ok})
+    return verdicts
+
+
+def _verdict(ok: bool) -> str:
+    return "PASS" if ok else "FAIL"
+
+
+def claims(results, layouts: Sequence[str]) -> list[str]:
+    """The paper's claims per layout as PASS / FAIL lines (ours), each followed by the paper's verdict on its own
+    numbers where it has them."""
+    lines = []
+    for v in claim_verdicts(results, layouts):
+        paper = "" if v["paper_holds"] is None else f" (on the paper's own numbers: {_verdict(v['paper_holds'])})"
+        lines.append(f"- {v['layout']}: {v['claim']} ({v['detail']}): {_verdict(v['holds'])}{paper}")
     return lines or ["- no defended agents were found, so no claim could be checked"]
+
+
+def disagreements(results, layouts: Sequence[str]) -> list[str]:
+    """A summary line (how many claims hold on ours and on the paper's numbers) and one line per claim whose verdict
+    on our numbers differs from the paper's on its own."""
+    verdicts = [v for v in claim_verdicts(results, layouts) if v["paper_holds"] is not None]
+    if not verdicts:
+        return ["- no claim could be compared with the paper's numbers"]
+    holds, paper_holds = sum(v["holds"] for v in verdicts), sum(v["paper_holds"] for v in verdicts)
+    differ = sum(v["holds"] != v["paper_holds"] for v in verdicts)
+    lines = [(f"- Of the {len(verdicts)} claims the paper's numbers also decide, {holds} hold on ours and "
+              f"{paper_holds} on the paper's; the verdicts differ on {differ}{':' if differ else '.'}")]
+    for v in verdicts:
+        if v["holds"] != v["paper_holds"]:
+            lines.append(f"- {v['layout']}: {v['claim']}: ours {_verdict(v['holds'])} ({v['detail']}); the paper "
+                         f"{_verdict(v['paper_holds'])} ({v['paper_detail']})")
+    return lines
 
 
 def markdown(results, *, layouts: Sequence[str] = PAPER_LAYOUTS, command: str = "",
@@ -287,6 +346,12 @@ def markdown(results, *, layouts: Sequence[str] = PAPER_LAYOUTS, command: str = 
     agents = sorted(a for per_layout in results.values() for e in per_layout.values() for a in e["agents"])
     lines += ["", "Agents measured: " + (", ".join(agents) or "none"), "",
         "## Claims", ""] + claims(results, layouts)
+    lines += ["", "## Where our reproduction disagrees with the paper", "",
+              ("Each claim decided again on the paper's own Table I, over the same baselines as ours (its verdict on "
+               "the clean score compares BAT with its Extra SP / Extra FCP row: it has no row for the original "
+               "agents). Its grids for every layout but coordination_ring differ from ours (ours are "
+               "reconstructions), so on those layouts compare the verdicts, not the scores."), ""]
+    lines += disagreements(results, layouts)
     return "\n".join(lines) + "\n"
 
 
