@@ -214,6 +214,8 @@ def bench_train_command(
     threads: Annotated[int, typer.Option(min=1, help="torch CPU threads (per trainer with --jobs).")] = 2,
     jobs: Annotated[int, typer.Option(
         min=1, help="Trainers at once, in separate processes: the total throughput of several runs.")] = 1,
+    radial: Annotated[bool, typer.Option(
+        "--radial", help="Time RADIAL-PPO's update (PPO plus the interval-bound adversarial loss) instead.")] = False,
     output: Annotated[Path | None, typer.Option(help="Also write the JSON report to this file.")] = None,
 ):
     """Measure end-to-end PPO env-steps/s (rollout + update) with the paper network."""
@@ -224,6 +226,10 @@ def bench_train_command(
     _layout(layout_name)
     _check_device(device)
     options = {"updates": updates, "warmup": warmup, "bf16": bf16, "device": device}
+    if radial:
+        from core.defense.ibp import radial_loss_hook
+
+        options["loss_hook"] = radial_loss_hook()
     if jobs > 1:
         report = bench_train_jobs(layout_name, jobs=jobs, threads=threads, **options)
     else:

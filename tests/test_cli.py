@@ -96,6 +96,11 @@ def test_bench_train_and_eval_json(tmp_path) -> None:
     text = batlab("bench", "train", "--layout", "cramped_room", "--updates", "1", "--warmup", "0", "--jobs", "2",
                   "--threads", "1").stdout
     assert "2 trainers at once with 1 torch threads each" in text and "env-steps/s in total" in text
+    assert report["loss"] == "ppo"
+    # RADIAL-PPO's loss hook goes through the same timed trainer, and pickles into the --jobs worker processes.
+    report = json.loads(batlab("bench", "train", "--json", "--layout", "cramped_room", "--updates", "1",
+                               "--warmup", "0", "--radial", "--jobs", "2", "--threads", "1").stdout)
+    assert report["loss"] == "radial_loss" and report["jobs"] == 2 and report["env_steps_per_s"] > 0
     output = tmp_path / "eval.json"
     report = json.loads(batlab("bench", "eval", "--json", "--layout", "cramped_room", "--games", "2", "--steps", "20",
                                "--repeats", "1", "--output", str(output)).stdout)

@@ -14,6 +14,7 @@ in the observation's own units (batlab's observations are small integer counts, 
 
 from __future__ import annotations
 
+import functools
 from typing import Any
 
 import torch
@@ -68,24 +69,27 @@ def radial_epsilon(fraction: float, *, eps_max: float = RADIAL_EPS_MAX, ramp_fra
     return eps_max * min(1.0, fraction / ramp_fraction) if ramp_fraction > 0 else eps_max
 
 
+def radial_loss(model: ActorCritic, batch: dict[str, Any], loss: torch.Tensor, stats: dict[str, float], *,
+                kappa: float, eps_max: float, ramp_fraction: float, clip_coef: float, vf_coef: float) -> torch.Tensor:
+    """kappa * L_PPO + (1 - kappa) * L_adv on one minibatch (see the module docstring); ``loss`` is L_PPO."""
+    eps = radial_epsilon(batch["fraction"], eps_max=eps_max, ramp_fraction=ramp_fraction)
+    lo, hi, v_lo, v_hi = interval_bounds(model, batch["obs"], eps)
+    advantages = batch["advantages"]
+    worst = worst_case_log_probs(lo, hi, batch["actions"], advantages >= 0)
+    ratio = (worst - batch["old_logprobs"]).exp()
+    policy = torch.max(-advantages * ratio, -advantages * ratio.clamp(1 - clip_coef, 1 + clip_coef)).mean()
+    returns = batch["returns"]
+    value = 0.5 * torch.max((v_lo - returns).pow(2), (v_hi - returns).pow(2)).mean()
+    adversarial = policy + vf_coef * value
+    stats["losses/radial_adv"] = adversarial.item()
+    stats["charts/radial_eps"] = eps
+    return kappa * loss + (1 - kappa) * adversarial
+
+
 def radial_loss_hook(*, kappa: float = RADIAL_KAPPA, eps_max: float = RADIAL_EPS_MAX, ramp_fraction: float = 0.5,
                      clip_coef: float = 0.2, vf_coef: float = 0.5):
-    """A ``PPOTrainer`` loss hook: kappa * L_PPO + (1 - kappa) * L_adv (see the module docstring)."""
+    """A ``PPOTrainer`` loss hook: ``radial_loss`` with these settings (a partial, so it pickles into workers)."""
     if not 0 <= kappa <= 1:
         raise ValueError(f"kappa must be in [0, 1], got {kappa}")
-
-    def hook(model: ActorCritic, batch: dict[str, Any], loss: torch.Tensor, stats: dict[str, float]) -> torch.Tensor:
-        eps = radial_epsilon(batch["fraction"], eps_max=eps_max, ramp_fraction=ramp_fraction)
-        lo, hi, v_lo, v_hi = interval_bounds(model, batch["obs"], eps)
-        advantages = batch["advantages"]
-        worst = worst_case_log_probs(lo, hi, batch["actions"], advantages >= 0)
-        ratio = (worst - batch["old_logprobs"]).exp()
-        policy = torch.max(-advantages * ratio, -advantages * ratio.clamp(1 - clip_coef, 1 + clip_coef)).mean()
-        returns = batch["returns"]
-        value = 0.5 * torch.max((v_lo - returns).pow(2), (v_hi - returns).pow(2)).mean()
-        adversarial = policy + vf_coef * value
-        stats["losses/radial_adv"] = adversarial.item()
-        stats["charts/radial_eps"] = eps
-        return kappa * loss + (1 - kappa) * adversarial
-
-    return hook
+    return functools.partial(radial_loss, kappa=kappa, eps_max=eps_max, ramp_fraction=ramp_fraction,
+                             clip_coef=clip_coef, vf_coef=vf_coef)

@@ -18,7 +18,7 @@ from core.agents.network import ActorCritic, NetworkConfig
 from core.eval import evaluate
 from core.sim.bench import machine_info
 from core.sim.layouts import load_layout
-from core.training.ppo import PPOConfig, PPOTrainer
+from core.training.ppo import LossHook, PPOConfig, PPOTrainer
 
 
 def bench_train(
@@ -29,14 +29,19 @@ def bench_train(
     bf16: bool = True,
     device: str = "cpu",
     seed: int = 0,
+    loss_hook: LossHook | None = None,
 ) -> dict[str, Any]:
-    """Time ``updates`` PPO updates (after ``warmup`` untimed ones) of the default recipe on ``layout_name``."""
+    """Time ``updates`` PPO updates (after ``warmup`` untimed ones) of the default recipe on ``layout_name``.
+
+    ``loss_hook``: a ``PPOTrainer`` loss hook to time with it (e.g. RADIAL-PPO's, ``core.defense.ibp``); the report
+    names it under ``loss`` ("ppo" without one)."""
     if updates < 1 or warmup < 0:
         raise ValueError(f"updates must be at least 1 and warmup at least 0, got {updates} and {warmup}")
     layout = load_layout(layout_name)
     config = PPOConfig(total_steps=10**9, bf16=bf16, device=device, seed=seed)
     torch.manual_seed(seed)
-    trainer = PPOTrainer(layout, ActorCritic(NetworkConfig(height=layout.height, width=layout.width)), config)
+    model = ActorCritic(NetworkConfig(height=layout.height, width=layout.width))
+    trainer = PPOTrainer(layout, model, config, loss_hook=loss_hook)
     collect_s = learn_s = 0.0
     for index in range(warmup + updates):
         start = time.perf_counter()
@@ -54,6 +59,7 @@ def bench_train(
         "device": device,
         "layout": layout_name,
         "bf16": bf16,
+        "loss": _hook_name(loss_hook),
         "recipe": {"num_envs": config.num_envs, "rollout_steps": config.rollout_steps, "epochs": config.epochs,
                    "minibatches": config.minibatches},
         "updates_timed": updates,
@@ -63,6 +69,12 @@ def bench_train(
         "rollout_s_per_update": round(collect_s / updates, 4),
         "update_s_per_update": round(learn_s / updates, 4),
     }
+
+
+def _hook_name(loss_hook: LossHook | None) -> str:
+    if loss_hook is None:
+        return "ppo"
+    return getattr(getattr(loss_hook, "func", loss_hook), "__name__", type(loss_hook).__name__)
 
 
 def _bench_train_job(arguments: tuple[str, dict[str, Any], int]) -> dict[str, Any]:
@@ -87,7 +99,7 @@ def bench_train_jobs(
                                               for i in range(jobs)])
     first = reports[0]
     return {
-        **{k: first[k] for k in ("benchmark", "device", "layout", "bf16", "recipe", "updates_timed")},
+        **{k: first[k] for k in ("benchmark", "device", "layout", "bf16", "loss", "recipe", "updates_timed")},
         "machine": {**machine_info(), "torch_threads": threads},
         "jobs": jobs,
         "threads_per_job": threads,
@@ -151,14 +163,14 @@ def format_train(report: dict[str, Any]) -> str:
         return (
             f"batlab PPO training benchmark, {m['date']}, {m['cpu']} ({m['cores']} cores, torch {m['torch']}), "
             f"{report['jobs']} trainers at once with {report['threads_per_job']} torch threads each, device "
-            f"{report['device']}, bf16 {report['bf16']}\n"
+            f"{report['device']}, bf16 {report['bf16']}, loss {report['loss']}\n"
             f"{report['layout']}: {r['num_envs']} games x {r['rollout_steps']} steps per update, {r['epochs']} epochs "
             f"x {r['minibatches']} minibatches\n"
             f"{report['env_steps_per_s']:,} env-steps/s in total over {report['updates_timed']} updates ({each})"
         )
     return (
         f"batlab PPO training benchmark, {m['date']}, {m['cpu']} ({m['cores']} cores, torch {m['torch']}, "
-        f"{m['torch_threads']} threads), device {report['device']}, bf16 {report['bf16']}\n"
+        f"{m['torch_threads']} threads), device {report['device']}, bf16 {report['bf16']}, loss {report['loss']}\n"
         f"{report['layout']}: {r['num_envs']} games x {r['rollout_steps']} steps per update, {r['epochs']} epochs x "
         f"{r['minibatches']} minibatches\n"
         f"{report['env_steps_per_s']:,} env-steps/s over {report['updates_timed']} updates "
