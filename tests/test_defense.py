@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 from dataclasses import replace
@@ -13,13 +14,14 @@ from torch.nn import functional as F
 from core.agents.checkpoint import CHECKPOINT_ROOT, load_agent
 from core.agents.network import ActorCritic, NetworkConfig
 from core.attack.engine import AttackConfig
-from core.defense.ibp import interval_bounds, radial_epsilon, worst_case_log_probs
+from core.defense.ibp import interval_bounds, radial_epsilon, radial_loss_hook, worst_case_log_probs
 from core.defense.jobs import FINETUNE_LEARNING_RATE, FINETUNE_VF_COEF, CancelToken, DefenseSpec, JobCancelled, run
 from core.defense.kickstart import KickstartConfig, kickstart, kickstart_dataset, policy_kl
 from core.defense.losses import clean_loss, kickstart_loss, kl_divergence, perturbed_loss
 from core.sim.layouts import load_layout
 from core.sim.perturb import UnitPerturbation, apply_where_free
 from core.sim.state import initial_state
+from core.training.ppo import ppo_loss
 
 
 def test_kl_direction_and_temperature() -> None:
@@ -84,8 +86,46 @@ def test_interval_bounds_contain_every_output_in_the_ball() -> None:
         assert (low <= log_p + 1e-5).all() and (log_p <= high + 1e-5).all()
     exact = interval_bounds(model, obs, 0.0)
     assert torch.allclose(exact[0], exact[1]) and torch.allclose(exact[0], model(obs)[0], atol=1e-5)
-    assert radial_epsilon(0.0) == 0 and radial_epsilon(0.25) == pytest.approx(0.5 / 255)
-    assert radial_epsilon(0.9) == pytest.approx(1 / 255)
+
+
+def test_radial_epsilon_follows_the_radial_authors_schedule() -> None:
+    assert radial_epsilon(0.0) == radial_epsilon(0.1) == 0  # plain PPO for the first 10%
+    assert radial_epsilon(0.8) == radial_epsilon(1.0) == pytest.approx(1 / 255)
+    grid = [0.1 + 0.7 * i / 1000 for i in range(1, 1000)]
+    values = [radial_epsilon(f) for f in grid]
+    assert all(a < b for a, b in itertools.pairwise(values)) and values[0] < 1e-9  # rising from ~1e-10
+    mid, h = 0.1 + 0.7 * 0.25, 1e-7  # exponential before the mid point, linear after: joined with equal slopes
+    left = (radial_epsilon(mid - h) - radial_epsilon(mid - 2 * h)) / h
+    right = (radial_epsilon(mid + 2 * h) - radial_epsilon(mid + h)) / h
+    assert left == pytest.approx(right, rel=1e-3)
+    assert radial_epsilon(0.5) == pytest.approx(radial_epsilon(mid) + (1 / 255 - radial_epsilon(mid)) * (0.5 - mid)
+                                                 / (0.8 - mid))
+    with pytest.raises(ValueError, match="bad RADIAL schedule"):
+        radial_epsilon(0.5, start=0.9, end=0.8)
+
+
+def test_radial_loss_replaces_part_of_the_policy_term_only() -> None:
+    torch.manual_seed(0)
+    model = ActorCritic(NetworkConfig(5, 5))
+    obs = torch.randint(0, 3, (16, 26, 5, 5)).float()
+    logits, values = model(obs)
+    actions = torch.randint(6, (16,))
+    old = F.log_softmax(logits, -1).gather(1, actions.unsqueeze(1)).squeeze(1).detach() + 0.05 * torch.randn(16)
+    batch = {"obs": obs, "actions": actions, "old_logprobs": old, "advantages": torch.randn(16),
+             "returns": torch.randn(16), "logits": logits, "values": values}
+    loss, stats = ppo_loss(logits, values, actions, old, batch["advantages"], batch["returns"], clip_coef=0.2,
+                           vf_coef=0.5, ent_coef=0.01)
+    hook = radial_loss_hook()
+    assert hook(model, {**batch, "fraction": 0.05}, loss, stats) is loss  # epsilon 0: PPO itself
+    total = hook(model, {**batch, "fraction": 0.9}, loss, stats)  # epsilon 1/255
+    assert total > loss and stats["charts/radial_eps"] == pytest.approx(1 / 255)
+    assert stats["losses/radial_worst_policy"] > stats["losses/policy"] and stats["losses/radial_logit_width"] > 0
+    assert (total - loss).item() == pytest.approx(0.5 * (stats["losses/radial_worst_policy"] - stats["losses/policy"]),
+                                                  rel=1e-4)
+    model.zero_grad()
+    (total - loss).backward()
+    assert model.value_head.weight.grad is None or not model.value_head.weight.grad.any()  # the value is not bounded
+    assert model.logits_head.weight.grad.abs().sum() > 0
 
 
 TINY_KICKSTART = KickstartConfig(trajectories=4, trajectory_steps=60, epochs=4, batch_size=256)
@@ -159,7 +199,7 @@ def test_baseline_jobs_write_agents(tmp_path, method: str) -> None:
     sidecar = json.loads((tmp_path / "agents" / "coordination_ring" / f"{method}_sp-s0.json").read_text())
     assert ("perturbed_set" in sidecar) == (method == "divstart")
     if method == "radial":
-        assert any("losses/radial_adv" in e for e in events if e["stage"] == "finetune")
+        assert any("losses/radial_worst_policy" in e for e in events if e["stage"] == "finetune")
 
 
 def test_radial_trains_with_the_entropy_schedule_of_the_agent_it_is_compared_with(tmp_path) -> None:

@@ -238,7 +238,7 @@ def run(
         defaults = {"shaping_start": 0.0, "learning_rate": FINETUNE_LEARNING_RATE, "vf_coef": FINETUNE_VF_COEF}
     config = PPOConfig(**{**defaults, "total_steps": spec.steps, "seed": spec.seed, "device": device, **spec.ppo})
     start_fn = mixture_start_fn(layout, perturbed, device) if perturbed else None
-    hook = radial_loss_hook(clip_coef=config.clip_coef, vf_coef=config.vf_coef) if spec.method == "radial" else None
+    hook = radial_loss_hook(clip_coef=config.clip_coef) if spec.method == "radial" else None
 
     def on_update(record: dict[str, Any]) -> None:
         _emit(progress, {"stage": "finetune", "total_updates": config.num_updates, **record})

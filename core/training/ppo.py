@@ -152,6 +152,11 @@ def compute_gae(
     return advantages, advantages + values
 
 
+def clipped_surrogate(ratio: torch.Tensor, advantages: torch.Tensor, clip_coef: float) -> torch.Tensor:
+    """PPO's clipped policy objective, negated to minimise: mean of max(-A r, -A clip(r, 1 - c, 1 + c))."""
+    return torch.max(-advantages * ratio, -advantages * ratio.clamp(1 - clip_coef, 1 + clip_coef)).mean()
+
+
 def ppo_loss(
     logits: torch.Tensor, values: torch.Tensor, actions: torch.Tensor, old_logprobs: torch.Tensor,
     advantages: torch.Tensor, returns: torch.Tensor, *, clip_coef: float, vf_coef: float, ent_coef: float,
@@ -161,7 +166,7 @@ def ppo_loss(
     new_logprobs = log_probs.gather(1, actions.unsqueeze(1)).squeeze(1)
     entropy = -(log_probs.exp() * log_probs).sum(-1).mean()
     ratio = (new_logprobs - old_logprobs).exp()
-    policy_loss = torch.max(-advantages * ratio, -advantages * ratio.clamp(1 - clip_coef, 1 + clip_coef)).mean()
+    policy_loss = clipped_surrogate(ratio, advantages, clip_coef)
     value_loss = 0.5 * (values.float() - returns).pow(2).mean()
     loss = policy_loss + vf_coef * value_loss - ent_coef * entropy
     with torch.no_grad():
@@ -192,7 +197,8 @@ def linear(start: float, end: float, fraction: float) -> float:
 
 StartStateFn = Callable[[int, torch.Generator], State]
 # loss_hook(model, minibatch, ppo_loss, stats) -> the loss to minimise. The minibatch dict holds obs, actions,
-# old_logprobs, advantages (normalised), returns and the run's progress fraction; stats may be extended for logging.
+# old_logprobs, advantages (normalised), returns, the model's logits and values on obs (with their graph) and the
+# run's progress fraction; stats may be extended for logging.
 # RADIAL-PPO mixes its adversarial loss in through it.
 LossHook = Callable[[ActorCritic, dict[str, Any], torch.Tensor, dict[str, float]], torch.Tensor]
 # A copy of the model's and the optimizer's tensors: {"model": {name: tensor}, "optim": {param index: {name: tensor}}}.
@@ -409,7 +415,8 @@ class PPOTrainer:
                 )
                 if self.loss_hook is not None:
                     batch = {"obs": obs[idx], "actions": actions[idx], "old_logprobs": old_logprobs[idx],
-                             "advantages": mb_adv, "returns": returns[idx], "fraction": fraction}
+                             "advantages": mb_adv, "returns": returns[idx], "logits": logits, "values": values,
+                             "fraction": fraction}
                     loss = self.loss_hook(self.model, batch, loss, stats)
                 self.optimizer.zero_grad(set_to_none=True)
                 loss.backward()
