@@ -215,7 +215,7 @@ def bench_train_command(
     jobs: Annotated[int, typer.Option(
         min=1, help="Trainers at once, in separate processes: the total throughput of several runs.")] = 1,
     radial: Annotated[bool, typer.Option(
-        "--radial", help="Time RADIAL-PPO's update (PPO plus the interval-bound adversarial loss) instead.")] = False,
+        "--radial", help="Time RADIAL-PPO's update (PPO plus the interval-bound loss, at epsilon 1/255).")] = False,
     output: Annotated[Path | None, typer.Option(help="Also write the JSON report to this file.")] = None,
 ):
     """Measure end-to-end PPO env-steps/s (rollout + update) with the paper network."""
@@ -227,9 +227,9 @@ def bench_train_command(
     _check_device(device)
     options = {"updates": updates, "warmup": warmup, "bf16": bf16, "device": device}
     if radial:
-        from core.defense.ibp import radial_loss_hook
+        from core.defense.ibp import RADIAL_EPS_MAX, radial_loss_hook
 
-        options["loss_hook"] = radial_loss_hook()
+        options["loss_hook"] = radial_loss_hook(fixed_eps=RADIAL_EPS_MAX)
     if jobs > 1:
         report = bench_train_jobs(layout_name, jobs=jobs, threads=threads, **options)
     else:

@@ -126,6 +126,10 @@ def test_radial_loss_replaces_part_of_the_policy_term_only() -> None:
     (total - loss).backward()
     assert model.value_head.weight.grad is None or not model.value_head.weight.grad.any()  # the value is not bounded
     assert model.logits_head.weight.grad.abs().sum() > 0
+    fixed = radial_loss_hook(fixed_eps=1 / 255)(model, {**batch, "fraction": 0.0}, loss, stats)  # the benchmark's
+    assert fixed.item() == pytest.approx(total.item())
+    with pytest.raises(ValueError, match="must be positive"):
+        radial_loss_hook(fixed_eps=0.0)
 
 
 TINY_KICKSTART = KickstartConfig(trajectories=4, trajectory_steps=60, epochs=4, batch_size=256)

@@ -116,9 +116,9 @@ def radial_epsilon(fraction: float, *, eps_max: float = RADIAL_EPS_MAX, start: f
 
 
 def radial_loss(model: ActorCritic, batch: dict[str, Any], loss: torch.Tensor, stats: dict[str, float], *,
-                kappa: float, eps_max: float, clip_coef: float) -> torch.Tensor:
+                kappa: float, eps_max: float, clip_coef: float, fixed_eps: float | None = None) -> torch.Tensor:
     """kappa L_clip + (1 - kappa) L_clip_worst in place of PPO's L_clip in ``loss`` (module docstring)."""
-    eps = radial_epsilon(batch["fraction"], eps_max=eps_max)
+    eps = radial_epsilon(batch["fraction"], eps_max=eps_max) if fixed_eps is None else fixed_eps
     stats["charts/radial_eps"] = eps
     if eps == 0:
         return loss
@@ -133,10 +133,14 @@ def radial_loss(model: ActorCritic, batch: dict[str, Any], loss: torch.Tensor, s
     return loss + (1 - kappa) * (robust - policy)
 
 
-def radial_loss_hook(*, kappa: float = RADIAL_KAPPA, eps_max: float = RADIAL_EPS_MAX, clip_coef: float = 0.2):
-    """A ``PPOTrainer`` loss hook: ``radial_loss`` with these settings (a partial, so it pickles into workers)."""
+def radial_loss_hook(*, kappa: float = RADIAL_KAPPA, eps_max: float = RADIAL_EPS_MAX, clip_coef: float = 0.2,
+                     fixed_eps: float | None = None):
+    """A ``PPOTrainer`` loss hook: ``radial_loss`` with these settings (a partial, so it pickles into workers).
+
+    ``fixed_eps``: this epsilon at every update instead of the schedule (``batlab bench train --radial`` times the
+    update at eps_max, where the schedule would give 0 for its first 10%)."""
     if not 0 <= kappa <= 1:
         raise ValueError(f"kappa must be in [0, 1], got {kappa}")
-    if eps_max <= 0:
-        raise ValueError(f"eps_max must be positive, got {eps_max}")
-    return functools.partial(radial_loss, kappa=kappa, eps_max=eps_max, clip_coef=clip_coef)
+    if eps_max <= 0 or (fixed_eps is not None and fixed_eps <= 0):
+        raise ValueError(f"eps_max and fixed_eps must be positive, got {eps_max} and {fixed_eps}")
+    return functools.partial(radial_loss, kappa=kappa, eps_max=eps_max, clip_coef=clip_coef, fixed_eps=fixed_eps)

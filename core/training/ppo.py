@@ -277,6 +277,11 @@ class PPOTrainer:
         config.validate()
         self.layout, self.config = layout, config
         self.device = torch.device(config.device)
+        if self.device.type == "cpu":
+            # Subnormal floats (below 1.2e-38) take a slow path on x86 CPUs. RADIAL-PPO's interval-bound loss drives
+            # activations and gradients into them: an update on coordination_ring took 29.3 s instead of 3.2 s
+            # (1 thread, epsilon 1/255). Flushing them to zero (process-wide) changes nothing measurable above that.
+            torch.set_flush_denormal(True)
         self.model = model.to(self.device)
         self.optimizer = torch.optim.Adam(self.model.parameters(), lr=config.learning_rate, eps=1e-5)
         self.generator = torch.Generator(device="cpu").manual_seed(config.seed)
