@@ -15,7 +15,7 @@ from core.sim.constants import Action
 from core.sim.encoding import encode
 from core.sim.layouts import load_layout
 from core.sim.state import initial_state
-from core.training.ppo import PPOConfig, compute_gae, ppo_loss
+from core.training.ppo import PPOConfig, compute_gae, flush_subnormals, ppo_loss
 
 
 def test_network_shapes_and_any_dtype_input() -> None:
@@ -531,3 +531,13 @@ def test_every_shipped_agent_loads_and_plays(agent) -> None:
     assert meta["evaluation"]["protocol"].startswith("100 games x 800 steps")
     result = evaluate(model, layout, games=8, steps=200, seed=0)
     assert result.mean > 0, f"{agent['id']} delivered no soup in 8 games of 200 steps"
+
+
+def test_flush_subnormals_is_scoped_to_its_block() -> None:
+    tiny = torch.tensor([1e-39])  # a subnormal float32
+    assert (tiny * 1.0).item() != 0
+    with flush_subnormals():
+        assert (tiny * 1.0).item() == 0
+    assert (tiny * 1.0).item() != 0  # IEEE behaviour again for the rest of the process
+    with flush_subnormals(enabled=False):
+        assert (tiny * 1.0).item() != 0

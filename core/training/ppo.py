@@ -20,12 +20,14 @@ it is bit-identical to one without it.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import time
+from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import torch
 from torch import nn
@@ -191,6 +193,25 @@ def with_snapshots(config: PPOConfig) -> PPOConfig:
     return replace(config, snapshot_every=max(1, config.num_updates // SNAPSHOTS_PER_RUN))
 
 
+@contextlib.contextmanager
+def flush_subnormals(enabled: bool = True) -> Iterator[None]:
+    """Flush subnormal floats (below 1.2e-38) to zero inside the block, on this thread, and turn that off after it.
+
+    They take a slow path on x86 CPUs, and RADIAL-PPO's interval-bound loss drives activations and gradients into
+    them: an update on coordination_ring took 29.3 s instead of 3.2 s (1 thread, epsilon 1/255). The flag is the
+    thread's, not the tensors', so it is set only around the update (other code in the process, e.g. the dashboard's
+    or hypothesis's float handling, keeps IEEE behaviour); it is left off afterwards, the process default.
+    """
+    if not enabled:
+        yield
+        return
+    torch.set_flush_denormal(True)
+    try:
+        yield
+    finally:
+        torch.set_flush_denormal(False)
+
+
 def linear(start: float, end: float, fraction: float) -> float:
     return start + (end - start) * min(max(fraction, 0.0), 1.0)
 
@@ -277,11 +298,6 @@ class PPOTrainer:
         config.validate()
         self.layout, self.config = layout, config
         self.device = torch.device(config.device)
-        if self.device.type == "cpu":
-            # Subnormal floats (below 1.2e-38) take a slow path on x86 CPUs. RADIAL-PPO's interval-bound loss drives
-            # activations and gradients into them: an update on coordination_ring took 29.3 s instead of 3.2 s
-            # (1 thread, epsilon 1/255). Flushing them to zero (process-wide) changes nothing measurable above that.
-            torch.set_flush_denormal(True)
         self.model = model.to(self.device)
         self.optimizer = torch.optim.Adam(self.model.parameters(), lr=config.learning_rate, eps=1e-5)
         self.generator = torch.Generator(device="cpu").manual_seed(config.seed)
@@ -389,6 +405,11 @@ class PPOTrainer:
     # ------------------------------------------------------------------ update
 
     def learn(self, rollout: Rollout) -> dict[str, float]:
+        """One PPO update (``epochs`` x ``minibatches``) on ``rollout``, with subnormal floats flushed on CPU."""
+        with flush_subnormals(self.device.type == "cpu"):
+            return self._learn(rollout)
+
+    def _learn(self, rollout: Rollout) -> dict[str, float]:
         cfg = self.config
         fraction = self.update / cfg.num_updates
         if cfg.anneal_lr:
