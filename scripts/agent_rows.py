@@ -93,7 +93,8 @@ def defended_row(agent: str, sidecar: dict, root: Path) -> str:
     elif method == "extra":
         budget = f"Extra training: PPO {steps} from the original, clean starts"
     else:
-        budget = f"RADIAL-PPO from scratch in self-play: {steps}, kappa 0.5, epsilon 0 -> 1/255 over the first half"
+        budget = (f"RADIAL-PPO from scratch in self-play: {steps}, kappa 0.5 (policy term only), epsilon 0 for the "
+                  "first 10%, then exponential and linear to 1/255 at 80%")
     if sidecar.get("collapse_rollbacks"):
         n = sidecar["collapse_rollbacks"]
         budget += f"; the collapse guard rolled the fine-tune back {n} time{'s' if n > 1 else ''}"
