@@ -101,6 +101,7 @@ def test_bench_train_and_eval_json(tmp_path) -> None:
     report = json.loads(batlab("bench", "train", "--json", "--layout", "cramped_room", "--updates", "1",
                                "--warmup", "0", "--radial", "--jobs", "2", "--threads", "1").stdout)
     assert report["loss"] == "radial_loss" and report["jobs"] == 2 and report["env_steps_per_s"] > 0
+    assert report["loss_settings"]["fixed_eps"] == pytest.approx(1 / 255)  # timed at full epsilon, not the schedule's 0
     output = tmp_path / "eval.json"
     report = json.loads(batlab("bench", "eval", "--json", "--layout", "cramped_room", "--games", "2", "--steps", "20",
                                "--repeats", "1", "--output", str(output)).stdout)

@@ -82,6 +82,7 @@ def worst_case_log_probs(logits_lo: torch.Tensor, logits_hi: torch.Tensor, actio
     return F.log_softmax(chosen, dim=-1).gather(1, actions.unsqueeze(1)).squeeze(1)
 
 
+@functools.lru_cache(maxsize=8)
 def _mid_ratio(final_over_init: float, mid_point: float) -> float:
     """The ratio r = v_mid / v_init at which v_init * r**(t / t_mid) and the line from (t_mid, v_mid) to
     (t_end, v_final) have the same slope at t_mid: r ln(r) / m = (final/init - r) / (1 - m), solved by bisection

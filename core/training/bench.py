@@ -34,7 +34,8 @@ def bench_train(
     """Time ``updates`` PPO updates (after ``warmup`` untimed ones) of the default recipe on ``layout_name``.
 
     ``loss_hook``: a ``PPOTrainer`` loss hook to time with it (e.g. RADIAL-PPO's, ``core.defense.ibp``); the report
-    names it under ``loss`` ("ppo" without one)."""
+    names it under ``loss`` ("ppo" without one) and, for a ``functools.partial``, its settings under
+    ``loss_settings`` (RADIAL's: kappa, eps_max, clip_coef, fixed_eps)."""
     if updates < 1 or warmup < 0:
         raise ValueError(f"updates must be at least 1 and warmup at least 0, got {updates} and {warmup}")
     layout = load_layout(layout_name)
@@ -60,6 +61,7 @@ def bench_train(
         "layout": layout_name,
         "bf16": bf16,
         "loss": _hook_name(loss_hook),
+        "loss_settings": dict(getattr(loss_hook, "keywords", {})),
         "recipe": {"num_envs": config.num_envs, "rollout_steps": config.rollout_steps, "epochs": config.epochs,
                    "minibatches": config.minibatches},
         "updates_timed": updates,
@@ -99,7 +101,8 @@ def bench_train_jobs(
                                               for i in range(jobs)])
     first = reports[0]
     return {
-        **{k: first[k] for k in ("benchmark", "device", "layout", "bf16", "loss", "recipe", "updates_timed")},
+        **{k: first[k] for k in ("benchmark", "device", "layout", "bf16", "loss", "loss_settings", "recipe",
+                                 "updates_timed")},
         "machine": {**machine_info(), "torch_threads": threads},
         "jobs": jobs,
         "threads_per_job": threads,
