@@ -7,7 +7,8 @@ vs 2,064-2,474 on cross (`batlab bench train --jobs 2 --threads 1 [--layout cros
 each on 2026-12-13). Jobs start in the list's order as soon as
 what they need exists (an FCP agent waits for its SP partners, an attack for every agent of its layout so that its
 Transfer baseline sees them all, a defense for its agent, the defense table for every defense); a job whose result
-exists is skipped and an interrupted one resumes. The list is read again before every start, so it can be edited
+exists is skipped and an interrupted one resumes; what a job needs counts only once the job that makes it has
+ended. The list is read again before every start, so it can be edited
 while the queue runs. A job that fails is logged with its exit status and not retried until the queue is restarted.
 Jobs run in their own sessions and leave their pid in runs/queue/: a restarted queue (say, to load a new version of
 this script) adopts the jobs still running instead of starting them twice. To stop everything, stop the queue
@@ -295,6 +296,10 @@ def main(argv: list[str] | None = None) -> int:
                 pid_file.unlink()
         waiting = []
         blocked = any(job.exclusive for job, _ in running.values())  # nothing starts beside an exclusive job
+        # A running job's result (and its sidecar) may exist before the job has finished writing and exited: what
+        # needs it waits for the job's end, not for the file.
+        busy = {path for job, _ in running.values() if job.result is not None
+                for path in (job.result, job.result.with_suffix(".json"))}
         for job in jobs:
             if job.name in running or job.name in ended:
                 continue
@@ -303,7 +308,7 @@ def main(argv: list[str] | None = None) -> int:
                     _log(f"skip {job.name} (done)")
                     skipped.add(job.name)
                 continue
-            missing = [p for p in job.needs if not p.exists()]
+            missing = [p for p in job.needs if not p.exists() or p in busy]
             if missing:
                 waiting.append((job, missing))
             elif job.exclusive and not blocked:

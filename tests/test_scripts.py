@@ -11,17 +11,21 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
 
-# The stand-in logs its arguments; `train` writes the checkpoint it was asked for (so FCP and attack jobs waiting on
-# it can start), `defend radial` fails with status 3, and every job records when it ran, to check the overlap.
+# The stand-in logs its arguments; `train` writes the checkpoint it was asked for at once and then goes on running
+# (like the real trainer, which writes its sidecar and closes its logs after the weights: FCP and attack jobs waiting
+# on it must wait for its end, not for the file), `defend radial` fails with status 3, and every job records when it
+# ran, to check the overlap.
 FAKE = """#!/usr/bin/env bash
 echo "batlab $*"
-echo "$1 $(date +%s.%N) start" >> "$TRACE"; sleep ${SLEEP:-0.3}; echo "$1 $(date +%s.%N) end" >> "$TRACE"
-[ "$1" != defend ] || [ "$2" != radial ] || exit 3
+cmd=$1 sub=$2
+echo "$cmd $(date +%s.%N) start" >> "$TRACE"
 if [ "$1" = train ]; then
   a=$2
   while [ $# -gt 0 ]; do case $1 in --layout) l=$2;; --seed) s=$2;; esac; shift; done
   mkdir -p "checkpoints/$l"; touch "checkpoints/$l/$a-s$s.safetensors"
 fi
+sleep ${SLEEP:-0.3}; echo "$cmd $(date +%s.%N) end" >> "$TRACE"
+[ "$cmd" != defend ] || [ "$sub" != radial ] || exit 3
 """
 
 
