@@ -27,7 +27,8 @@ List entries, one per line (# starts a comment):
   report-defense                           batlab reproduce defense (docs/results/defense.md), once every defense
                                            of the list exists; alone, one agent per core
   reproduce <spec>                         batlab reproduce --spec <spec> (docs/results/<spec>/), alone on the
-                                           machine with every core, since its wall-clock is part of its report
+                                           machine, one 1-thread worker per core (as the trainers above), since its
+                                           wall-clock is part of its report
 """
 
 from __future__ import annotations
@@ -154,7 +155,8 @@ def parse(text: str, root: Path, threads: int, bf16: bool = True) -> list[Job]:
             elif kind == "reproduce":
                 (spec,) = words[1:]
                 jobs.append(Job("reproduce", f"reproduce {spec}",
-                                ["batlab", "reproduce", "--spec", spec, "--threads", str(os.cpu_count() or 2)],
+                                ["batlab", "reproduce", "--spec", spec, "--workers", str(os.cpu_count() or 2),
+                                 "--threads", "1"],
                                 root / "runs" / "experiments" / f"{spec}.log",
                                 root / "docs" / "results" / spec / "README.md", exclusive=True))
             elif kind == "report-defense":

@@ -127,7 +127,7 @@ def test_queue_runs_a_reproduce_job_alone_with_every_core(tmp_path) -> None:
     assert out.index("end cross/sp-s2") < out.index("start reproduce laptop") < out.index("end reproduce laptop")
     assert out.index("end reproduce laptop") < out.index("start matrix/sp-s0")
     log = (root / "runs" / "experiments" / "laptop.log").read_text()
-    assert f"reproduce --spec laptop --threads {os.cpu_count()}" in log
+    assert f"reproduce --spec laptop --workers {os.cpu_count()} --threads 1" in log
 
 
 def test_a_restarted_queue_adopts_the_jobs_still_running(tmp_path) -> None:
