@@ -578,8 +578,9 @@ def reproduce_grid(
     ctx: typer.Context,
     spec: Annotated[str | None, typer.Option(help="laptop, paper, or a TOML file (see core/experiments/specs/).")]
     = None,
-    ray: Annotated[str | None, typer.Option(help="Run on Ray: 'local' or a cluster address (default: local "
-                                                  "process pool).")] = None,
+    ray: Annotated[str | None, typer.Option(help="Run on Ray: 'local' (a Ray started here), 'auto' (the "
+                                                  "cluster this machine has joined) or a cluster address "
+                                                  "(default: local process pool).")] = None,
     workers: Annotated[int, typer.Option(help="Local worker processes.")] = 1,
     threads: Annotated[int, typer.Option(help="torch threads per task.")] = 2,
     out: Annotated[Path | None, typer.Option(help="Report folder (default docs/results/<spec>).")] = None,

@@ -48,8 +48,8 @@ class LocalBackend:
 
 
 class RayBackend:
-    """Ray tasks: ``address`` of a cluster, or ``"local"`` for a local Ray (``num_cpus`` CPUs). Training tasks ask
-    for a GPU when the cluster has one."""
+    """Ray tasks: ``address`` of a cluster (``"auto"``: the cluster this machine has joined with ``ray start``), or
+    ``"local"`` for a local Ray (``num_cpus`` CPUs). Training tasks ask for a GPU when the cluster has one."""
 
     name = "ray"
 
