@@ -129,6 +129,12 @@ def test_tiny_grid_end_to_end_skips_what_is_done_and_ray_agrees(tmp_path) -> Non
         # nothing runs again.
         again = run_grid(spec, backend, store, context)
         assert all(e.get("skipped") for e in again.values())
+        trained = json.loads((Path(context["agents_root"]) / "cramped_room" / "sp-s0.json").read_text())["steps"]
+        assert again["train:cramped_room/sp-s0"]["result"]["steps"] == trained  # the reused agent's own budget
+        write_report(spec, again, Path(context["out_dir"]) / "report", command="test", wall_clock_s=1.0,
+                     backend="local")
+        readme = (Path(context["out_dir"]) / "report" / "README.md").read_text()
+        assert f"| train:cramped_room/sp-s0 | done | 0.0 | reused ({trained:,} steps) |" in readme
         assert {k: e["key"] for k, e in again.items()} == {k: e["key"] for k, e in results.items()}
     finally:
         backend.close()

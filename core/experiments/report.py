@@ -53,9 +53,11 @@ def write_report(spec: ExperimentSpec, results: dict[str, dict[str, Any]], out_d
               f"{sum(e['status'] == 'blocked' for e in results.values())}."), "",
              "| task | status | seconds | note |", "|---|---|---|---|"]
     for task_id, entry in results.items():
-        note = entry.get("error") or ("reused" if (entry.get("result") or {}).get("reused") else "")
-        lines.append(f"| {task_id} | {entry['status']} | {(entry.get('result') or {}).get('seconds', '-')} | "
-                     f"{note} |")
+        result = entry.get("result") or {}
+        note = entry.get("error") or ""
+        if result.get("reused"):
+            note = "reused" + (f" ({result['steps']:,} steps)" if isinstance(result.get("steps"), int) else "")
+        lines.append(f"| {task_id} | {entry['status']} | {result.get('seconds', '-')} | {note} |")
     if failed:
         lines += ["", "Failed or blocked tasks are retried by running the same command again."]
     path = out_dir / "README.md"

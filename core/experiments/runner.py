@@ -27,7 +27,8 @@ Progress = Callable[[dict[str, Any]], None]
 
 
 def existing_agent(task: Task, agents_root: Path) -> dict[str, Any] | None:
-    """The result of a train or defend task whose agent already exists and may be reused, else None."""
+    """The result of a train or defend task whose agent already exists and may be reused, else None. It carries the
+    agent's own training budget (its sidecar's ``steps``), which need not be the spec's: the report shows it."""
     if task.kind not in ("train", "defend") or not task.params.get("reuse"):
         return None
     weights, sidecar = agent_paths(task.params["agent"], root=agents_root)
@@ -35,7 +36,7 @@ def existing_agent(task: Task, agents_root: Path) -> dict[str, Any] | None:
         return None
     meta = json.loads(sidecar.read_text())
     return {"agent": task.params["agent"], "reused": True, "evaluation": meta.get("evaluation"),
-            "weights_sha256": meta.get("weights_sha256"), "seconds": 0.0}
+            "weights_sha256": meta.get("weights_sha256"), "steps": meta.get("steps"), "seconds": 0.0}
 
 
 def run_grid(spec: ExperimentSpec, backend, store: ResultStore, context: dict[str, str], *,
