@@ -4,15 +4,15 @@
 Two jobs at a time with one torch thread each by default: on this 2-core machine two 1-thread PPO trainers make
 4,970-5,762 env-steps/s together on coordination_ring where one 2-thread trainer makes 3,215-3,789, and 3,109-3,162
 vs 2,064-2,474 on cross (`batlab bench train --jobs 2 --threads 1 [--layout cross]` against `--threads 2`, two runs
-each on 2026-12-13). Jobs start in the list's order as soon as
-what they need exists (an FCP agent waits for its SP partners, an attack for every agent of its layout so that its
-Transfer baseline sees them all, a defense for its agent, the defense table for every defense); a job whose result
-exists is skipped and an interrupted one resumes; what a job needs counts only once the job that makes it has
-ended. The list is read again before every start, so it can be edited
-while the queue runs. A job that fails is logged with its exit status and not retried until the queue is restarted.
-Jobs run in their own sessions and leave their pid in runs/queue/: a restarted queue (say, to load a new version of
-this script) adopts the jobs still running instead of starting them twice. To stop everything, stop the queue
-(`pkill -f train_queue.py`) and then its jobs (`pkill -f "batlab "`); interrupted jobs resume on the next start.
+each on 2026-12-13). Jobs start in the list's order as soon as what they need exists (an FCP agent waits for its SP
+partners, an attack for every agent of its layout so that its Transfer baseline sees them all, a defense for its
+agent, the defense table for every defense); a job whose result exists is skipped and an interrupted one resumes;
+what a job needs counts only once the job that makes it has ended. The list is read again before every start, so it
+can be edited while the queue runs. A job that fails is logged with its exit status and not retried until the queue
+is restarted. Jobs run in their own sessions and leave their pid in runs/queue/: a restarted queue (say, to load a
+new version of this script) adopts the jobs still running instead of starting them twice. To stop everything, stop
+the queue (`pkill -f train_queue.py`) and then its jobs (`pkill -f "batlab "`); interrupted jobs resume on the next
+start.
 
 Usage (virtual environment active):  nohup python scripts/train_queue.py >> runs/queue.log 2>&1 &
 
