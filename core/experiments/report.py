@@ -56,7 +56,8 @@ def write_report(spec: ExperimentSpec, results: dict[str, dict[str, Any]], out_d
         result = entry.get("result") or {}
         note = entry.get("error") or ""
         if result.get("reused"):
-            note = "reused" + (f" ({result['steps']:,} steps)" if isinstance(result.get("steps"), int) else "")
+            steps = result.get("steps")
+            note = f"reused ({steps:,} steps)" if isinstance(steps, int) else "reused (its sidecar records no steps)"
         lines.append(f"| {task_id} | {entry['status']} | {result.get('seconds', '-')} | {note} |")
     if failed:
         lines += ["", "Failed or blocked tasks are retried by running the same command again."]
