@@ -95,6 +95,10 @@ def defended_row(agent: str, sidecar: dict, root: Path) -> str:
     else:
         budget = (f"RADIAL-PPO from scratch in self-play: {steps}, kappa 0.5 (policy term only), epsilon 0 for the "
                   "first 10%, then exponential and linear to 1/255 at 80%")
+        if not sidecar.get("training_args", {}).get("collapse_guard", True):
+            budget += "; no collapse guard"
+        elif not sidecar.get("collapse_rollbacks"):
+            budget += "; collapse guard on, never triggered (the same run as without it)"
     if sidecar.get("collapse_rollbacks"):
         n = sidecar["collapse_rollbacks"]
         budget += f"; the collapse guard rolled the fine-tune back {n} time{'s' if n > 1 else ''}"

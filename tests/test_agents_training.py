@@ -398,6 +398,28 @@ def test_collapse_guard_state_survives_a_resume(tmp_path) -> None:
     assert [r.get("guard/rolled_back_to_update") for r in resumed.history if r["update"] == 12] == [4]
 
 
+def test_a_run_resumes_with_the_guard_switched_off_only_while_it_has_rolled_nothing_back(tmp_path) -> None:
+    healthy = [50.0, 60.0, 30.0, 30.0]
+    straight, _ = _scripted_trainer(tmp_path / "a", healthy, guard=False)
+    straight.train()
+    interrupted, _ = _scripted_trainer(tmp_path / "b", healthy)  # guarded, never triggered
+    interrupted.train(should_stop=lambda: interrupted.update >= 3)
+    resumed, _ = _scripted_trainer(tmp_path / "b", healthy, guard=False)
+    assert resumed.load_state() and resumed.update == 3
+    resumed.train()
+    assert _same_weights(straight.model.state_dict(), resumed.model.state_dict())
+    rolled, _ = _scripted_trainer(tmp_path / "c", COLLAPSE)  # rolls back at update 12
+    rolled.train(should_stop=lambda: rolled.update >= 13)
+    changed, _ = _scripted_trainer(tmp_path / "c", COLLAPSE, guard=False)
+    with pytest.raises(ValueError, match="configuration changed .*collapse_guard"):
+        changed.load_state()
+    unguarded, _ = _scripted_trainer(tmp_path / "d", healthy, guard=False)
+    unguarded.train(should_stop=lambda: unguarded.update >= 3)
+    switched_on, _ = _scripted_trainer(tmp_path / "d", healthy)
+    with pytest.raises(ValueError, match="configuration changed .*collapse_guard"):
+        switched_on.load_state()
+
+
 def _tiny_config(seed: int = 0) -> PPOConfig:
     return PPOConfig(total_steps=40, num_envs=2, horizon=20, rollout_steps=10, epochs=1, minibatches=2, seed=seed)
 

@@ -202,6 +202,9 @@ def test_baseline_jobs_write_agents(tmp_path, method: str) -> None:
     assert new_id == f"coordination_ring/{method}_sp-s0"
     sidecar = json.loads((tmp_path / "agents" / "coordination_ring" / f"{method}_sp-s0.json").read_text())
     assert ("perturbed_set" in sidecar) == (method == "divstart")
+    # RADIAL trains without the collapse guard (its decline as epsilon grows is its own); the fine-tunes keep it.
+    used = json.loads((tmp_path / "job" / "finetune" / "train_state.json").read_text())["config"]
+    assert used["collapse_guard"] is (method != "radial")
     if method == "radial":
         assert any("losses/radial_worst_policy" in e for e in events if e["stage"] == "finetune")
 

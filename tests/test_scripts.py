@@ -198,6 +198,16 @@ def test_agent_rows_prints_a_defended_agents_row(tmp_path) -> None:
         " fine-tune 1,001,600 env steps on the clean + perturbed start mixture; the collapse guard rolled the"
         " fine-tune back 1 time | perturbed set 3 s + kick-start 232 s + PPO 869 s (1 torch thread) | this 2-core"
         " CPU machine (no GPU; Intel(R) Xeon(R) Processor @ 2.60GHz), float32 | **350.0 +- 1.3** |")
+    # RADIAL: the row says whether the collapse guard was on (it is off for RADIAL since the matrix run it stopped).
+    for guard, rollbacks, says in ((False, 0, "; no collapse guard |"),
+                                   (True, 0, "; collapse guard on, never triggered (the same run as without it) |")):
+        radial = {**sidecar, "defense": "radial", "collapse_rollbacks": rollbacks, "steps": 4_000_000,
+                  "training_args": {"bf16": False, "collapse_guard": guard}}
+        (root / "coordination_ring" / "radial_sp-s0.json").write_text(json.dumps(radial))
+        (row,) = subprocess.run([sys.executable, str(REPO / "scripts" / "agent_rows.py"),
+                                 "coordination_ring/radial_sp-s0", "--root", str(root)], capture_output=True,
+                                text=True, check=True).stdout.splitlines()
+        assert "RADIAL-PPO from scratch in self-play: 4,000,000 env steps, kappa 0.5" in row and says in row, row
 
 
 def test_fcp_cross_play_refuses_agents_without_a_partner_pool() -> None:

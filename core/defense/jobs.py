@@ -9,7 +9,8 @@ Methods (the paper's "Defense" setup):
 - ``divstart``: PPO fine-tuning from the original agent with BAT's start-state mixture, no kick-start (Diversified
   Start).
 - ``radial``: RADIAL-PPO (``core.defense.ibp``) trained from scratch in self-play, as the paper did, with the SP
-  recipe (shaped reward over the first 3/4 of the steps).
+  recipe (shaped reward over the first 3/4 of the steps), without the collapse guard (RADIAL's own decline as
+  epsilon grows is not a PPO collapse to undo).
 
 Fine-tuning uses the shared PPO trainer with its default hyperparameters except three (the paper says only that
 fine-tuning "uses similar hyperparameters"): no shaped reward (the agent is already trained; ``shaping_start = 0``), a
@@ -231,8 +232,11 @@ def run(
     if spec.method == "radial":
         # From scratch with the entropy schedule of the SP agent it is compared with (the larger layouts need
         # 0.1 -> 0.01 to learn at all; checkpoints/README.md), shaping over the first three quarters as for SP.
+        # Without the collapse guard: a RADIAL run's score falls as epsilon grows, by the method's own doing, and
+        # the guard would undo that and then stop the run (matrix's first run: three rollbacks between 0.99M and
+        # 1.09M steps as epsilon passed 1e-5, then TrainingCollapsed at 1.11M; README, "Defenses so far").
         parent_args = meta.get("training_args", {})
-        defaults = {"shaping_horizon": max(1, spec.steps * 3 // 4),
+        defaults = {"shaping_horizon": max(1, spec.steps * 3 // 4), "collapse_guard": False,
                     **{k: parent_args[k] for k in ("ent_coef_start", "ent_coef_end") if k in parent_args}}
     else:
         defaults = {"shaping_start": 0.0, "learning_rate": FINETUNE_LEARNING_RATE, "vf_coef": FINETUNE_VF_COEF}

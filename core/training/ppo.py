@@ -606,7 +606,13 @@ class PPOTrainer:
         if self.run_dir is None or not (self.run_dir / "train_state.safetensors").is_file():
             return False
         meta = json.loads((self.run_dir / "train_state.json").read_text())
-        volatile = ("total_steps", "device", "checkpoint_every", "snapshot_every")
+        volatile = ["total_steps", "device", "checkpoint_every", "snapshot_every"]
+        if meta["config"].get("collapse_guard") and not self.config.collapse_guard \
+                and not meta.get("guard", {}).get("rollbacks"):
+            # Switching the guard off is safe while it has rolled nothing back: it only watched, so the run so far
+            # is bit-identical to one without it (module docstring). Not the other way: an unguarded run kept no
+            # guard state to go on from.
+            volatile.append("collapse_guard")
         saved = {k: v for k, v in meta["config"].items() if k not in volatile}
         current = {k: v for k, v in asdict(self.config).items() if k in saved}
         if saved != current:
