@@ -15,7 +15,8 @@ the best batch reached ``collapse_min_score``, ``collapse_patience`` batches in 
 best roll the model and optimizer back to the last weights whose next batch was healthy (the schedules and the random
 generators run on), and a run that collapses more than ``collapse_max_rollbacks`` times stops with an error instead of
 shipping a broken agent. It only copies tensors and draws nothing from the generators, so a run that never triggers
-it is bit-identical to one without it.
+it is bit-identical to one without it; for the same reason a resumed run may switch it off while it has rolled
+nothing back (RADIAL-PPO runs without it: ``core.defense.jobs``).
 """
 
 from __future__ import annotations
