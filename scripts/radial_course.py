@@ -8,8 +8,8 @@ For each run and each window of env steps: epsilon at the window's end (the boun
 the median and best training score per 400 steps (an update's mean over the episodes it ended), and the medians of
 the policy entropy (uniform over 6 actions: 1.79), of the mean logit interval width under the bound
 (``losses/radial_logit_width``) and of the shaping factor. These are the figures behind README's account of the
-RADIAL runs ("Defenses so far"). A resumed run logs the updates between its last checkpoint and its stop twice; the
-later record of each update is the one kept (the run's state continued from it).
+RADIAL runs ("Defenses so far"). The trainer logs each update once (a resumed run first drops the records past its
+saved state), so an update logged twice or out of order is refused as a damaged log.
 With ``--out``, the tables go to that file as well and a plotly figure of the per-update scores and epsilon beside
 it (same name, .html).
 """
@@ -28,8 +28,8 @@ LOG = Path("finetune") / "metrics.jsonl"
 
 
 def read_updates(log: Path) -> list[dict]:
-    """The log's records, one per update (the last one logged for it), in update order."""
-    by_update: dict[int, dict] = {}
+    """The log's records, one per update, in update order (``ValueError`` naming the line otherwise)."""
+    records: list[dict] = []
     for line_no, line in enumerate(log.read_text().splitlines(), 1):
         if not line.strip():
             continue
@@ -37,18 +37,22 @@ def read_updates(log: Path) -> list[dict]:
             record = json.loads(line)
         except json.JSONDecodeError as error:
             raise ValueError(f"{log}:{line_no}: not a JSON record ({error})") from None
-        by_update[int(record["update"])] = record
-    return [by_update[u] for u in sorted(by_update)]
+        if records and int(record["update"]) <= int(records[-1]["update"]):
+            raise ValueError(f"{log}:{line_no}: update {record['update']} after update {records[-1]['update']}")
+        records.append(record)
+    return records
 
 
-def _median(values: list[float]) -> float:
-    finite = [v for v in values if isinstance(v, (int, float)) and math.isfinite(v)]
-    return statistics.median(finite) if finite else math.nan
+def _finite(values: list) -> list[float]:
+    return [v for v in values if isinstance(v, (int, float)) and math.isfinite(v)]
 
 
-def _best(values: list[float]) -> float:
-    finite = [v for v in values if isinstance(v, (int, float)) and math.isfinite(v)]
-    return max(finite) if finite else math.nan
+def _median(values: list) -> float:
+    return statistics.median(_finite(values)) if _finite(values) else math.nan
+
+
+def _best(values: list) -> float:
+    return max(_finite(values), default=math.nan)
 
 
 def windows(records: list[dict], window: int) -> list[dict]:

@@ -233,7 +233,7 @@ def test_bf16_is_chosen_by_the_cpus_native_support(tmp_path) -> None:
     assert native_bf16(tmp_path / "missing") == (False, f"no CPU flags in {tmp_path / 'missing'}")
 
 
-def test_radial_course_summarises_a_run_window_by_window_keeping_a_resumed_updates_last_record(tmp_path) -> None:
+def test_radial_course_summarises_a_run_window_by_window_and_refuses_a_damaged_log(tmp_path) -> None:
     job = tmp_path / "cross__radial_sp-s0"
     (job / "finetune").mkdir(parents=True)
 
@@ -242,9 +242,7 @@ def test_radial_course_summarises_a_run_window_by_window_keeping_a_resumed_updat
                            "charts/episode_score": score, "charts/radial_eps": eps, "losses/entropy": 1.5,
                            "losses/radial_logit_width": eps * 10, "charts/shaping_factor": 1.0})
 
-    # Updates 1-3, then a resume from update 2's checkpoint logs 3 again (its later record counts), then 4.
-    lines = [record(1, float("nan"), 0.0), record(2, 4.0, 0.0), record(3, 99.0, 1e-3), record(3, 8.0, 1e-3),
-             record(4, 0.0, 2e-3)]
+    lines = [record(1, float("nan"), 0.0), record(2, 4.0, 0.0), record(3, 8.0, 1e-3), record(4, 0.0, 2e-3)]
     (job / "finetune" / "metrics.jsonl").write_text("\n".join(lines) + "\n")
     out = tmp_path / "course.md"
     script = str(REPO / "scripts" / "radial_course.py")
@@ -253,12 +251,14 @@ def test_radial_course_summarises_a_run_window_by_window_keeping_a_resumed_updat
     assert "4 updates logged, 0.0M of 0.0M steps; training score above 0 in 2 of them." in printed
     rows = [line for line in printed.splitlines() if line.startswith("| 0.0M")]
     assert rows == ["| 0.0M-0.0M | 0.0e+00 | 4.0 | 4.0 | 1.50 | 0 | 1.00 |",  # updates 1-2 (the NaN skipped)
-                    "| 0.0M-0.0M | 2.0e-03 | 4.0 | 8.0 | 1.50 | 0.015 | 1.00 |"]  # updates 3 (8, not 99) and 4
+                    "| 0.0M-0.0M | 2.0e-03 | 4.0 | 8.0 | 1.50 | 0.015 | 1.00 |"]  # updates 3-4
     assert out.read_text().endswith(printed) and out.with_suffix(".html").is_file()
     for args, message in (([str(job), "--window", "0"], "--window must be at least 1"),
                           ([str(tmp_path)], "has no training log")):
         result = subprocess.run([sys.executable, script, *args], capture_output=True, text=True, check=False)
         assert result.returncode == 2 and message in result.stderr, result.stderr
-    (job / "finetune" / "metrics.jsonl").write_text(lines[0] + "\n{not json\n")
-    result = subprocess.run([sys.executable, script, str(job)], capture_output=True, text=True, check=False)
-    assert result.returncode == 2 and "metrics.jsonl:2: not a JSON record" in result.stderr
+    for damaged, message in ((lines[0] + "\n{not json\n", "metrics.jsonl:2: not a JSON record"),
+                             ("\n".join(lines[:3] + lines[2:]), "metrics.jsonl:4: update 3 after update 3")):
+        (job / "finetune" / "metrics.jsonl").write_text(damaged)
+        result = subprocess.run([sys.executable, script, str(job)], capture_output=True, text=True, check=False)
+        assert result.returncode == 2 and message in result.stderr, result.stderr
