@@ -192,6 +192,28 @@ def _without_timings(value):
     return value
 
 
+def test_a_method_without_candidates_says_why_and_evaluates_nothing(monkeypatch) -> None:
+    """An agent that leaves objects on every counter (clear_divider's RADIAL-PPO agent did): every unit's object is
+    already at its cell in more than p_freq of its states, the filter drops them all, and the first-order attack has
+    no state. The document says so instead of evaluating an empty set (which would be the clean start)."""
+    from core.attack import engine
+    from core.attack.report import summary_lines
+
+    monkeypatch.setattr(engine, "unit_frequencies", lambda layout, trajectories, units: torch.ones(len(units)))
+    document = run_attack("coordination_ring/sp-s0", SMALL, methods=["first-order", "random-f", "random"])
+    units = len(document["units"])
+    assert all(u["filtered"] for u in document["units"])
+    for method in ("first-order", "random-f"):
+        entry = document["methods"][method]
+        assert entry["states"] == [] and "evaluation" not in entry
+        assert entry["no_state"] == (f"the frequency filter dropped all {units} units: each one's object already "
+                                     f"lies at its cell in more than p_freq = 0.05 of the agent's recorded states")
+    assert "no_state" not in document["methods"]["random"]  # draws from every unit, filtered or not
+    assert len(document["methods"]["random"]["states"]) == SMALL.k_random
+    assert f"  first-order  no state: the frequency filter dropped all {units} units" in "\n".join(
+        summary_lines(document))
+
+
 def test_attack_document_is_deterministic_and_round_trips(tmp_path) -> None:
     first = run_attack("coordination_ring/sp-s0", SMALL, methods=["first-order", "random", "random-f", "search"],
                        with_ground_truth=True)

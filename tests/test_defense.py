@@ -358,6 +358,41 @@ def test_table_one_cache_keeps_what_concurrent_writers_add_and_measures_only_the
         collect(tiny, root=root, layouts=("coordination_ring",), cache=cache)
 
 
+def test_table_one_leaves_a_cell_empty_when_the_attack_found_no_state() -> None:
+    from core.defense.reproduce import _cells, claims, markdown, pool
+
+    def cell(mean: float, se: float = 1.0) -> dict:
+        return {"mean": mean, "se": se, "games": 100}
+
+    why = "the frequency filter dropped all 32 units"
+    empty = {"no_attack": cell(34.8), "methods": {"random": {"states": [1], "evaluation": cell(40.0)},
+                                                  "first-order": {"states": [], "no_state": why}}}
+    assert _cells(empty) == {"No attack": {"mean": 34.8, "se": 1.0}, "Random": {"mean": 40.0, "se": 1.0},
+                             "Our attack": None, "no_state": {"Our attack": why}}
+    with pytest.raises(KeyError):  # neither evaluated nor said why: not a document to read cells from
+        _cells({**empty, "methods": {**empty["methods"], "first-order": {"states": []}}})
+    full = _cells({**empty, "methods": {**empty["methods"], "first-order": {"states": [1], "evaluation": cell(9.0)}}})
+    assert "no_state" not in full and full["Our attack"] == {"mean": 9.0, "se": 1.0}
+    # a pooled cell with one agent lacking it is empty too, not the other agents' mean
+    def attacked(mean: float) -> dict:
+        return {**full, "Our attack": {"mean": mean, "se": 1.0}}
+
+    results = pool({"RADIAL": {"ring": [("ring/radial_sp-s0", _cells(empty)), ("ring/radial_sp-s1", full)]},
+                    "BAT+SP": {"ring": [("ring/bat_sp-s0", attacked(300.0))]},
+                    "Div. Start": {"ring": [("ring/divstart_sp-s0", attacked(200.0))]}})
+    assert results["RADIAL"]["ring"]["Our attack"] is None
+    assert results["RADIAL"]["ring"]["Random"] == {"mean": 40.0, "se": 2 ** 0.5 / 2}
+    assert results["RADIAL"]["ring"]["no_state"] == {"Our attack": [f"ring/radial_sp-s0: {why}"]}
+    lines = claims(results, ["ring"])
+    assert lines[0].startswith("- ring: BAT+SP beats every baseline under our attack (Div. Start 300.0 +- 1.0 vs")
+    assert "RADIAL" not in lines[0]
+    assert lines[-1] == (f"- ring: RADIAL has no Our-attack cell, so these claims leave it out (and so do the paper's "
+                         f"verdicts beside them): ring/radial_sp-s0: {why}")
+    text = markdown(results, layouts=["ring"])
+    assert "| RADIAL | Our attack | no state / - |" in text and "| RADIAL | Random | 40.0 +- 0.7 / - |" in text
+    assert f"cell is empty: RADIAL on ring, Our attack (ring/radial_sp-s0: {why})" in text
+
+
 def test_defense_claims_need_more_than_two_standard_errors() -> None:
     from core.defense.reproduce import claims
 

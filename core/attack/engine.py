@@ -397,6 +397,8 @@ def run_attack(
                                                    seed=config.seed, start_state=base, device=device)
     for method, sets in states.items():
         entry = {"states": _unit_sets_to_json(layout, base, sets), **notes.get(method, {})}
+        if not sets:
+            entry["no_state"] = _why_no_state(method, units, scores.kept, config.p_freq)
         if evaluate_states and sets:
             say(f"{method}: evaluating {len(sets)} states ({config.eval_games} x {config.eval_steps} each)")
             entry["evaluation"] = evaluate_unit_sets(model, layout, sets, games=config.eval_games,
@@ -406,6 +408,16 @@ def run_attack(
         document["methods"][method] = entry
     document["seconds"] = timings
     return document
+
+
+def _why_no_state(method: str, units: Sequence[UnitPerturbation], kept: Sequence[int], p_freq: float) -> str:
+    """Why ``method`` produced no adversarial state, for the document (its ``no_state``) and the reports."""
+    if not units:
+        return "the start state admits no unit perturbation (no reachable empty counter or empty pot)"
+    if method in ("first-order", "exact", "random-f") and not kept:
+        return (f"the frequency filter dropped all {len(units)} units: each one's object already lies at its cell in "
+                f"more than p_freq = {p_freq} of the agent's recorded states")
+    return f"the {method} attack found no state"
 
 
 def states_from_document(document: dict[str, Any], layout: Layout, method: str | None = None) -> list[State]:

@@ -110,6 +110,8 @@ def summary_lines(document: dict[str, Any]) -> list[str]:
         if "evaluation" in entry:
             e = entry["evaluation"]
             lines.append(f"  {method:<12} {e['mean']:7.1f} +- {e['se']:.1f}  over {e['states']} states")
+        elif "no_state" in entry:
+            lines.append(f"  {method:<12} no state: {entry['no_state']}")
         else:
             lines.append(f"  {method:<12} {len(entry['states'])} states (not evaluated)")
     if "ground_truth" in document:

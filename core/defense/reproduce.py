@@ -44,16 +44,25 @@ ORIGINALS = ("SP (original)", "FCP (original)")
 _IRRELEVANT = ("ground_truth_games", "search_games", "search_beam")
 
 
-def _cells(document: dict[str, Any]) -> dict[str, dict[str, float]]:
+def _cells(document: dict[str, Any]) -> dict[str, Any]:
+    """An attack document's three cells ({mean, se}). A method that found no state to evaluate (the engine's
+    ``no_state``, e.g. every unit dropped by the frequency filter) leaves its cell None, its reason under
+    ``no_state``: there is no attacked score to report, and the clean score is not put in its place."""
     def pick(e: dict[str, Any]) -> dict[str, float]:
         return {"mean": e["mean"], "se": e["se"]}
 
-    return {"No attack": pick(document["no_attack"]),
-            "Random": pick(document["methods"]["random"]["evaluation"]),
-            "Our attack": pick(document["methods"]["first-order"]["evaluation"])}
+    cells: dict[str, Any] = {"No attack": pick(document["no_attack"])}
+    why: dict[str, str] = {}
+    for attack, method in (("Random", "random"), ("Our attack", "first-order")):
+        entry = document["methods"][method]
+        if "no_state" in entry:
+            cells[attack], why[attack] = None, entry["no_state"]
+        else:
+            cells[attack] = pick(entry["evaluation"])
+    return {**cells, "no_state": why} if why else cells
 
 
-def measure(agent_id: str, config: AttackConfig, *, root: Path = CHECKPOINT_ROOT) -> dict[str, dict[str, float]]:
+def measure(agent_id: str, config: AttackConfig, *, root: Path = CHECKPOINT_ROOT) -> dict[str, Any]:
     """No attack, Random and Our attack (white-box first-order on this agent) for one agent."""
     return _cells(run_attack(agent_id, config, methods=("first-order", "random"), root=root))
 
@@ -219,6 +228,12 @@ def pool(measured: dict[str, dict[str, list[tuple[str, dict[str, dict[str, float
             n = len(entries)
             pooled: dict[str, Any] = {"agents": [agent_id for agent_id, _ in entries]}
             for attack in ATTACKS:
+                why = [f"{agent_id}: {e['no_state'][attack]}" for agent_id, e in entries
+                       if attack in e.get("no_state", {})]
+                if why:  # an agent without this cell: the pool has none either (not the others' mean alone)
+                    pooled[attack] = None
+                    pooled.setdefault("no_state", {})[attack] = why
+                    continue
                 pooled[attack] = {"mean": sum(e[attack]["mean"] for _, e in entries) / n,
                                   "se": sum(e[attack]["se"] ** 2 for _, e in entries) ** 0.5 / n}
             results.setdefault(method, {})[layout] = pooled
@@ -301,7 +316,19 @@ def claims(results, layouts: Sequence[str]) -> list[str]:
     for v in claim_verdicts(results, layouts):
         paper = "" if v["paper_holds"] is None else f" (on the paper's own numbers: {_verdict(v['paper_holds'])})"
         lines.append(f"- {v['layout']}: {v['claim']} ({v['detail']}): {_verdict(v['holds'])}{paper}")
-    return lines or ["- no defended agents were found, so no claim could be checked"]
+    if not lines:
+        return ["- no defended agents were found, so no claim could be checked"]
+    for layout, method, why in _no_states(results, layouts, "Our attack"):
+        lines.append(f"- {layout}: {method} has no Our-attack cell, so these claims leave it out "
+                     f"(and so do the paper's verdicts beside them): {'; '.join(why)}")
+    return lines
+
+
+def _no_states(results, layouts: Sequence[str], attack: str) -> list[tuple[str, str, list[str]]]:
+    """(layout, method, reasons) of every cell of ``attack`` left empty because the attack found no state."""
+    return [(layout, method, results[method][layout]["no_state"][attack])
+            for layout in layouts for method in METHOD_ALGORITHMS
+            if attack in results.get(method, {}).get(layout, {}).get("no_state", {})]
 
 
 def disagreements(results, layouts: Sequence[str]) -> list[str]:
@@ -338,11 +365,16 @@ def markdown(results, *, layouts: Sequence[str] = PAPER_LAYOUTS, command: str = 
         for attack in ATTACKS:
             cells = []
             for layout in layouts:
-                ours = results.get(method, {}).get(layout, {}).get(attack)
+                entry = results.get(method, {}).get(layout, {})
                 paper = paper_cell(method, attack, layout)
                 theirs = f"{paper[0]:.1f} +- {paper[1]:.1f}" if paper else "-"
-                cells.append(f"{_fmt(ours)} / {theirs}")
+                ours = "no state" if attack in entry.get("no_state", {}) else _fmt(entry.get(attack))
+                cells.append(f"{ours} / {theirs}")
             lines.append(f"| {method} | {attack} | " + " | ".join(cells) + " |")
+    empty = [f"{method} on {layout}, {attack} ({'; '.join(why)})"
+             for attack in ATTACKS for layout, method, why in _no_states(results, layouts, attack)]
+    if empty:
+        lines += ["", "No state: the attack found no state to evaluate, so the cell is empty: " + "; ".join(empty)]
     agents = sorted(a for per_layout in results.values() for e in per_layout.values() for a in e["agents"])
     lines += ["", "Agents measured: " + (", ".join(agents) or "none"), "",
         "## Claims", ""] + claims(results, layouts)
