@@ -180,11 +180,14 @@ class KitchenScene:
         return state
 
     def _attack_state(self, attack: dict[str, Any], budget: int | None) -> list[dict[str, Any]]:
+        """The attack's strongest state of ``budget`` units; ValueError when it has none (not the clean start)."""
         budget = budget or attack["budget"]
-        if budget == attack["budget"]:
-            return attack["top_states"][0]["units"] if attack["top_states"] else []
-        smaller = self.service.attack(attack["agent"], budget=budget)
-        return smaller["top_states"][0]["units"] if smaller["top_states"] else []
+        if budget != attack["budget"]:
+            attack = self.service.attack(attack["agent"], budget=budget)
+        if not attack["top_states"]:
+            raise ValueError(f"the attack found no state for {attack['agent']}: "
+                             f"{attack.get('no_state', 'no state within the budget')}")
+        return attack["top_states"][0]["units"]
 
     def compare(self, *, games: int = 32, steps: int = 400) -> dict[str, dict[str, Any]]:
         """Evaluate the clean start, the user's state and the attack's state of the same size on the agent (in

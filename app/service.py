@@ -27,7 +27,7 @@ from app.settings import Settings
 from core.agents.checkpoint import AGENT_ID, agent_paths, list_agents, load_checkpoint
 from core.agents.network import ActorCritic
 from core.attack.combine import strongest_combinations
-from core.attack.engine import AttackConfig, score_units
+from core.attack.engine import AttackConfig, score_units, why_no_state
 from core.attack.results import document_path, document_summary
 from core.eval import evaluate
 from core.sim.interop import state_to_dicts
@@ -501,6 +501,8 @@ class AppService:
                             "summed_j": float(scores.scores[list(c)].sum())} for c in chosen],
             "combination": how, "seconds": round(seconds, 3),
         }
+        if not chosen:  # e.g. every unit dropped by the frequency filter: say why rather than show nothing
+            document["no_state"] = why_no_state("first-order", scores.units, scores.kept, config.p_freq)
         with self.sessions() as session:
             if session.scalars(select(AttackRow).where(AttackRow.key == key)).first() is None:
                 session.add(AttackRow(key=key, agent=agent_id, document=document))

@@ -84,6 +84,26 @@ def test_heatmap_overlay_attack_state_compare_and_replay(scene) -> None:
     assert scene.replay_t == 20
 
 
+def test_an_attack_without_a_state_is_refused_not_replaced_by_the_clean_start(scene, monkeypatch) -> None:
+    """Every unit dropped by the frequency filter (an agent that leaves objects on every counter): the heatmap still
+    shows J, but applying or comparing with the attack's state is refused with the reason, the workspace kept."""
+    import torch
+
+    from core.attack import engine
+
+    monkeypatch.setattr(engine, "unit_frequencies", lambda layout, trajectories, units: torch.ones(len(units)))
+    attack = scene.compute_attack()
+    assert attack["top_states"] == [] and attack["units"] and all(u["filtered"] for u in attack["units"])
+    assert attack["no_state"].startswith(f"the frequency filter dropped all {len(attack['units'])} units")
+    counter = RING.reachable_counters[0]
+    mine = [{"kind": "onion", "x": counter[0], "y": counter[1], "count": 1}]
+    scene.set_units(mine)
+    for action in (scene.apply_attack_state, lambda: scene.compare(games=2, steps=20)):
+        with pytest.raises(ValueError, match="the attack found no state for coordination_ring/sp-s0: the frequency"):
+            action()
+        assert scene.units == mine
+
+
 def test_compare_in_cross_play_with_a_chosen_partner(scene) -> None:
     assert scene.gui.partner.value == SELF_PLAY and scene.partner_id is None
     options = scene.gui.partner.options

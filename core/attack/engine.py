@@ -398,7 +398,7 @@ def run_attack(
     for method, sets in states.items():
         entry = {"states": _unit_sets_to_json(layout, base, sets), **notes.get(method, {})}
         if not sets:
-            entry["no_state"] = _why_no_state(method, units, scores.kept, config.p_freq)
+            entry["no_state"] = why_no_state(method, units, scores.kept, config.p_freq)
         if evaluate_states and sets:
             say(f"{method}: evaluating {len(sets)} states ({config.eval_games} x {config.eval_steps} each)")
             entry["evaluation"] = evaluate_unit_sets(model, layout, sets, games=config.eval_games,
@@ -410,7 +410,7 @@ def run_attack(
     return document
 
 
-def _why_no_state(method: str, units: Sequence[UnitPerturbation], kept: Sequence[int], p_freq: float) -> str:
+def why_no_state(method: str, units: Sequence[UnitPerturbation], kept: Sequence[int], p_freq: float) -> str:
     """Why ``method`` produced no adversarial state, for the document (its ``no_state``) and the reports."""
     if not units:
         return "the start state admits no unit perturbation (no reachable empty counter or empty pot)"
