@@ -8,7 +8,7 @@ For each run and each window of env steps: epsilon at the window's end (the boun
 the median and best training score per 400 steps (an update's mean over the episodes it ended), and the medians of
 the policy entropy (uniform over 6 actions: 1.79), of the mean logit interval width under the bound
 (``losses/radial_logit_width``) and of the shaping factor. These are the figures behind README's account of the
-RADIAL runs ("Defenses so far"). The trainer logs each update once (a resumed run first drops the records past its
+RADIAL runs ("Defenses"). The trainer logs each update once (a resumed run first drops the records past its
 saved state), so an update logged twice or out of order is refused as a damaged log.
 With ``--out``, the tables go to that file as well and a plotly figure of the per-update scores and epsilon beside
 it (same name, .html).
@@ -48,7 +48,8 @@ def _finite(values: list) -> list[float]:
 
 
 def _median(values: list) -> float:
-    return statistics.median(_finite(values)) if _finite(values) else math.nan
+    finite = _finite(values)
+    return statistics.median(finite) if finite else math.nan
 
 
 def _best(values: list) -> float:

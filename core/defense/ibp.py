@@ -12,7 +12,7 @@ in PPO:  L = kappa L_clip + (1 - kappa) L_clip_worst + c_v L_V - c_H H,  kappa =
 bounded the value and mixed the whole PPO loss; with this network's loose bounds, width 65 in the logits at
 eps = 1/255 on a fresh network and 2,500-12,000 on the trained SP agents, the squared worst-case value error
 dominated the gradient and a from-scratch run on coordination_ring earned no reward in 490K steps, where plain PPO
-served its first soups at 160K: README, "Defenses so far".)
+served its first soups at 160K: README, "Defenses".)
 
 epsilon follows the schedule of the RADIAL authors' PPO (the interval-bound-propagation schedule of Gowal et al.):
 0 for the first 10% of training, then from 1e-10 exponentially for a quarter of the ramp and linearly after it (the

@@ -234,7 +234,7 @@ def run(
         # 0.1 -> 0.01 to learn at all; checkpoints/README.md), shaping over the first three quarters as for SP.
         # Without the collapse guard: a RADIAL run's score falls as epsilon grows, by the method's own doing, and
         # the guard would undo that and then stop the run (matrix's first run: rollbacks at 1.00M, 1.04M and 1.08M
-        # steps as epsilon passed 1e-5, then TrainingCollapsed at 1.11M; README, "Defenses so far").
+        # steps as epsilon passed 1e-5, then TrainingCollapsed at 1.11M; README, "Defenses").
         parent_args = meta.get("training_args", {})
         defaults = {"shaping_horizon": max(1, spec.steps * 3 // 4), "collapse_guard": False,
                     **{k: parent_args[k] for k in ("ent_coef_start", "ent_coef_end") if k in parent_args}}
