@@ -31,44 +31,43 @@ def scene(tmp_path):
 
 
 def _tile_colour(scene, cell) -> tuple[int, int, int]:
-    handle = next(h for h in scene._static if h.name == f"/kitchen/tile/{cell[0]}_{cell[1]}")
-    return tuple(int(v) for v in handle.color)
+    return tuple(int(v) for v in scene.view.tiles[cell].color)
 
 
 def test_clicks_place_swap_remove_and_refuse(scene) -> None:
-    assert scene.layout_name == "coordination_ring" and scene.agent_id == "coordination_ring/sp-s0"
+    assert scene.state.layout_name == "coordination_ring" and scene.state.agent_id == "coordination_ring/sp-s0"
     counter, pot = RING.reachable_counters[0], RING.reachable_pots[0]
     assert scene.click_cell(*counter) and scene.units == [{"kind": "onion", "x": counter[0], "y": counter[1],
                                                            "count": 1}]
-    scene.mode = "dish"
+    scene.set_mode("dish")
     assert scene.click_cell(*counter) and [u["kind"] for u in scene.units] == ["dish"]  # swapped, not stacked
-    scene.mode = "pot 3"
+    scene.set_mode("pot 3")
     assert scene.click_cell(*pot) and scene.units[-1] == {"kind": "pot_onions", "x": pot[0], "y": pot[1], "count": 3}
-    assert not scene.click_cell(*counter) and "is not a pot" in scene.message
-    scene.mode = "onion"
+    assert not scene.click_cell(*counter) and "is not a pot" in scene.state.message
+    scene.set_mode("onion")
     before = scene.units
-    assert not scene.click_cell(0, 0) and "not reachable" in scene.message and scene.units == before
+    assert not scene.click_cell(0, 0) and "not reachable" in scene.state.message and scene.units == before
     assert scene.click_cell(*RING.reachable_counters[1])
-    assert not scene.click_cell(*RING.reachable_counters[2]) and "exceed the budget of 3" in scene.message
+    assert not scene.click_cell(*RING.reachable_counters[2]) and "exceed the budget of 3" in scene.state.message
     assert len(scene.units) == 3 and "3 / 3" in scene.gui.status.content
-    scene.mode = "remove"
+    scene.set_mode("remove")
     assert scene.click_cell(*counter) and len(scene.units) == 2
-    assert not scene.click_cell(*counter) and "nothing placed" in scene.message
-    names = {h.name for h in scene._dynamic}
-    assert f"/kitchen/pot/{pot[0]}_{pot[1]}_onion2" in names  # the 3-onion pot is drawn with its onions
+    assert not scene.click_cell(*counter) and "nothing placed" in scene.state.message
+    pot_nodes = scene.view.pots[pot]
+    assert [o.visible for o in pot_nodes.onions] == [True, True, True]  # the 3-onion pot is drawn with its onions
+    assert pot_nodes.label.visible and pot_nodes.label.text == "3 onions, 20 left"  # a full pot cooks
 
 
 def test_heatmap_overlay_attack_state_compare_and_replay(scene) -> None:
     counter = RING.reachable_counters[0]
     assert _tile_colour(scene, counter) == TERRAIN_COLOUR["X"]
     attack = scene.compute_attack()
-    assert scene.heat_kind == "onion" and scene.gui.heatmap.visible
+    assert scene.state.heat_kind == "onion" and scene.gui.attack.heatmap.visible
     onion_scores = {(u["x"], u["y"]): u["j"] for u in attack["units"] if u["kind"] == "onion"}
     strongest = max(onion_scores, key=onion_scores.get)
     if onion_scores[strongest] > 0:
         assert _tile_colour(scene, strongest) == (255, 0, 0)  # the strongest unit is full red
-    scene.heat_kind = "off"
-    scene._colour_tiles()
+    scene.set_heat_kind("off")
     assert _tile_colour(scene, counter) == TERRAIN_COLOUR["X"]
     applied = scene.apply_attack_state()
     assert scene.units == applied == attack["top_states"][0]["units"]
@@ -77,11 +76,11 @@ def test_heatmap_overlay_attack_state_compare_and_replay(scene) -> None:
     assert list(results) == ["clean", "yours", "attack"]
     assert results["yours"]["units"] == scene.units and results["clean"]["units"] == []
     assert len(results["attack"]["units"]) == 1  # the attack gets the user's budget
-    assert scene.gui.bars.visible and len(scene.replay_frames) == 21
+    assert scene.gui.compare.bars.visible and len(scene.state.replay_frames) == 21
     scene.show_frame(20)
-    assert scene.replay_t == 20 and "t = 20 / 20" in scene.gui.score.content
+    assert scene.state.replay_t == 20 and "t = 20 / 20" in scene.gui.replay.score.content
     scene.show_frame(500)
-    assert scene.replay_t == 20
+    assert scene.state.replay_t == 20
 
 
 def test_an_attack_without_a_state_is_refused_not_replaced_by_the_clean_start(scene, monkeypatch) -> None:
@@ -105,24 +104,24 @@ def test_an_attack_without_a_state_is_refused_not_replaced_by_the_clean_start(sc
 
 
 def test_compare_in_cross_play_with_a_chosen_partner(scene) -> None:
-    assert scene.gui.partner.value == SELF_PLAY and scene.partner_id is None
-    options = scene.gui.partner.options
+    assert scene.gui.compare.partner.value == SELF_PLAY and scene.state.partner_id is None
+    options = scene.gui.compare.partner.options
     assert "coordination_ring/sp-s1" in options and not any("scripted" in o for o in options)
-    before = scene.partner_id
+    before = scene.state.partner_id
     for bad, message in (("cross/sp-s0", "plays 'cross'"), ("coordination_ring/scripted-s0", "scripted chef pair")):
         with pytest.raises(ValueError, match=message):
             scene.set_partner(bad)
-        assert scene.partner_id == before
+        assert scene.state.partner_id == before
     scene.set_partner("coordination_ring/sp-s1")
-    assert scene.gui.partner.value == "coordination_ring/sp-s1" and "with partner" in scene.gui.status.content
+    assert scene.gui.compare.partner.value == "coordination_ring/sp-s1" and "with partner" in scene.gui.status.content
     results = scene.compare(games=2, steps=20)
     assert {r["partner"] for r in results.values()} == {"coordination_ring/sp-s1"}
-    assert "with coordination_ring/sp-s1" in scene.gui.bars.figure.layout.title.text
+    assert "with coordination_ring/sp-s1" in scene.gui.compare.bars.figure.layout.title.text
     scene.set_partner(None)
     assert {r["partner"] for r in scene.compare(games=2, steps=20).values()} == {None}
     scene.set_partner("coordination_ring/sp-s1")
     scene.set_layout("cross")
-    assert scene.partner_id is None and scene.gui.partner.value == SELF_PLAY
+    assert scene.state.partner_id is None and scene.gui.compare.partner.value == SELF_PLAY
 
 
 def test_gallery_and_layout_switch(scene) -> None:
@@ -130,11 +129,10 @@ def test_gallery_and_layout_switch(scene) -> None:
     scene.set_units([{"kind": "dish", "x": counter[0], "y": counter[1], "count": 1}])
     saved = scene.save_scenario("dish trap")
     assert saved["name"] == "dish trap" and saved["units"] == scene.units
-    scene.gui.refresh()
-    assert f"{saved['id']}: dish trap" in scene.gui.saved.options
+    assert f"{saved['id']}: dish trap" in scene.gui.gallery.saved.options
     scene.set_layout("cross")
-    assert scene.layout_name == "cross" and scene.units == [] and scene.agent_id == "cross/sp-s0"
+    assert scene.state.layout_name == "cross" and scene.units == [] and scene.state.agent_id == "cross/sp-s0"
     with pytest.raises(ValueError, match="plays 'coordination_ring'"):
         scene.set_agent("coordination_ring/sp-s0")
     scene.load_scenario(saved["id"])
-    assert scene.layout_name == "coordination_ring" and scene.units == saved["units"]
+    assert scene.state.layout_name == "coordination_ring" and scene.units == saved["units"]
