@@ -6,8 +6,10 @@ from __future__ import annotations
 import socket
 
 import pytest
+import viser
 
 from app.scene import SELF_PLAY, TERRAIN_COLOUR, start_scene
+from app.scene.state import heat_values
 from app.service import AppService
 from app.settings import Settings
 from core.sim.layouts import load_layout
@@ -28,6 +30,32 @@ def scene(tmp_path):
     yield kitchen
     kitchen.close()
     server.stop()
+
+
+def _scene_calls(monkeypatch, scene) -> list[str]:
+    """Every node added (any ``add_*``) or removed from now on, by name, the calls still going through."""
+    calls: list[str] = []
+    api = scene.server.scene
+    for method in [m for m in dir(api) if m.startswith("add_")]:
+        original = getattr(api, method)
+
+        def counted(*args, _original=original, _method=method, **kwargs):
+            calls.append(f"{_method} {args[0] if args else kwargs.get('name')}")
+            return _original(*args, **kwargs)
+
+        monkeypatch.setattr(api, method, counted)
+    remove = viser.SceneNodeHandle.remove
+
+    def counted_remove(handle):
+        calls.append(f"remove {handle.name}")
+        return remove(handle)
+
+    monkeypatch.setattr(viser.SceneNodeHandle, "remove", counted_remove)
+    return calls
+
+
+def _visible(objects) -> list[str]:
+    return [kind for kind, handle in objects.kinds.items() if handle.visible]
 
 
 def _tile_colour(scene, cell) -> tuple[int, int, int]:
@@ -136,3 +164,62 @@ def test_gallery_and_layout_switch(scene) -> None:
         scene.set_agent("coordination_ring/sp-s0")
     scene.load_scenario(saved["id"])
     assert scene.state.layout_name == "coordination_ring" and scene.units == saved["units"]
+
+
+def test_replay_frames_update_the_kitchen_in_place(scene, monkeypatch) -> None:
+    """Replay frames, the start state after an edit and the overlay are shown by updating the nodes the kitchen was
+    built with: no node is added or removed, every handle keeps its identity, and the nodes show each frame."""
+    counter = RING.reachable_counters[0]
+    scene.set_units([{"kind": "onion", "x": counter[0], "y": counter[1], "count": 1}])
+    scene.compare(games=2, steps=20)
+    handles = scene.view.handles()
+    calls = _scene_calls(monkeypatch, scene)
+    chef_cells = set()
+    for t, frame in enumerate(scene.state.replay_frames):
+        scene.show_frame(t)
+        for chef in frame["chefs"]:
+            nodes = scene.view.chefs[chef["index"]]
+            assert tuple(nodes.body.position) == (chef["x"], -chef["y"], pytest.approx(0.34))
+            assert _visible(nodes.held) == ([chef["held"]] if chef["held"] else [])
+            chef_cells.add((chef["index"], chef["x"], chef["y"]))
+        on_counters = {(c["x"], c["y"]): c["object"] for c in frame["counters"]}
+        for cell, objects in scene.view.counters.items():
+            assert _visible(objects) == ([on_counters[cell]] if cell in on_counters else [])
+    assert len(chef_cells) > 2  # the chefs moved, so positions were updated
+    scene.state.playing, scene.state.replay_t = True, 0
+    for _ in range(5):
+        scene.advance_replay()
+    assert scene.state.replay_t == 5
+    scene.set_heat_kind("dish")
+    scene.set_units([])
+    assert _visible(scene.view.counters[counter]) == []
+    assert calls == []
+    assert all(a is b for a, b in zip(scene.view.handles(), handles, strict=True))
+
+
+def test_a_layout_switch_rebuilds_the_kitchen_once(scene, monkeypatch) -> None:
+    """A new layout removes the old kitchen (one removal: its root) and builds the new one's cells."""
+    old = scene.view.handles()  # kept alive, so no new handle can reuse an old one's id
+    calls = _scene_calls(monkeypatch, scene)
+    scene.set_layout("cross")
+    cross = load_layout("cross")
+    assert [c for c in calls if c.startswith("remove")] == ["remove /kitchen"]
+    assert set(scene.view.tiles) == {(x, y) for x in range(cross.width) for y in range(cross.height)}
+    assert set(scene.view.counters) == set(cross.counters) and set(scene.view.pots) == set(cross.pots)
+    assert not {id(h) for h in old} & {id(h) for h in scene.view.handles()}
+
+
+def test_bad_mode_or_overlay_is_refused_and_changes_nothing(scene) -> None:
+    for action, message in ((lambda: scene.set_mode("tomato"), "unknown click mode 'tomato'"),
+                            (lambda: scene.set_heat_kind("soup"), "unknown overlay 'soup'")):
+        with pytest.raises(ValueError, match=message):
+            action()
+    assert scene.state.mode == "onion" and scene.state.heat_kind == "off"
+
+
+def test_heat_values_keep_each_cells_strongest_finite_score() -> None:
+    attack = {"units": [{"kind": "onion", "x": 1, "y": 0, "j": 2.0}, {"kind": "onion", "x": 1, "y": 0, "j": 5.0},
+                        {"kind": "onion", "x": 2, "y": 0, "j": float("nan")}, {"kind": "dish", "x": 3, "y": 0, "j": 9.0},
+                        {"kind": "onion", "x": 4, "y": 0, "j": -1.0}]}
+    assert heat_values(attack, "onion") == {(1, 0): 5.0, (4, 0): -1.0}
+    assert heat_values(attack, "off") == {} and heat_values(None, "onion") == {}
