@@ -218,8 +218,7 @@ def test_bad_mode_or_overlay_is_refused_and_changes_nothing(scene) -> None:
 
 
 def test_heat_values_keep_each_cells_strongest_finite_score() -> None:
-    attack = {"units": [{"kind": "onion", "x": 1, "y": 0, "j": 2.0}, {"kind": "onion", "x": 1, "y": 0, "j": 5.0},
-                        {"kind": "onion", "x": 2, "y": 0, "j": float("nan")}, {"kind": "dish", "x": 3, "y": 0, "j": 9.0},
-                        {"kind": "onion", "x": 4, "y": 0, "j": -1.0}]}
+    scores = [("onion", 1, 2.0), ("onion", 1, 5.0), ("onion", 2, float("nan")), ("dish", 3, 9.0), ("onion", 4, -1.0)]
+    attack = {"units": [{"kind": kind, "x": x, "y": 0, "j": j} for kind, x, j in scores]}
     assert heat_values(attack, "onion") == {(1, 0): 5.0, (4, 0): -1.0}
     assert heat_values(attack, "off") == {} and heat_values(None, "onion") == {}
