@@ -8,24 +8,13 @@ from typing import Any
 
 import viser
 
-from app.scene import playback
+from app.scene import panels, playback
 from app.scene.kitchen import KitchenView, build_kitchen, place_camera
-from app.scene.panels import (
-    Panels,
-    build_panels,
-    show_before_after,
-    show_choices,
-    show_comparison,
-    show_heatmap,
-    show_job,
-    show_status,
-    show_time,
-)
 from app.scene.state import Unit, Workspace, clicked_units, heat_values, preferred_agent, strongest_state
 from app.scene.style import HEAT_KINDS, MODES
 from app.scene.wiring import wire_panels
 from app.service import AppService, NotFound
-from core.sim.layout import Cell
+from core.sim.layout import Cell, Layout
 from core.sim.layouts import PAPER_LAYOUTS
 from core.sim.perturb import units_from_json
 from core.sim.render import frame_json
@@ -38,17 +27,19 @@ class KitchenScene:
         self.server, self.service = server, service
         self.lock = threading.RLock()
         layouts = [*PAPER_LAYOUTS, *(n["name"] for n in service.layouts() if n["name"] not in PAPER_LAYOUTS)]
-        self.gui: Panels = build_panels(server.gui, layouts=layouts, layout=layout, limits=service.settings)
-        self.state: Workspace | None = None
-        self.view: KitchenView | None = None
-        self.set_layout(layout)
+        self.gui: panels.Panels = panels.build_panels(server.gui, layouts=layouts, layout=layout,
+                                                      limits=service.settings)
+        self.state = Workspace(*self._fresh_kitchen(layout))
+        self._show_kitchen()
         wire_panels(self)
         self._stop = playback.start(self)
 
     # ------------------------------------------------------------------ the kitchen, its agent and partner
 
-    def agents_for_layout(self) -> list[str]:
-        return [a["id"] for a in self.service.agents(layout=self.state.layout_name) if not a["partner_checkpoint"]]
+    def agents_for_layout(self, name: str | None = None) -> list[str]:
+        """The agents that play layout ``name`` (default: the workspace's) with themselves."""
+        name = name or self.state.layout_name
+        return [a["id"] for a in self.service.agents(layout=name) if not a["partner_checkpoint"]]
 
     def partners_for_layout(self) -> list[str]:
         """The agents that can be a partner in cross-play: the layout's policy networks (not the scripted pair)."""
@@ -57,19 +48,23 @@ class KitchenScene:
     def set_layout(self, name: str) -> None:
         """A fresh, empty workspace on layout ``name``, its kitchen drawn anew and its preferred agent chosen."""
         with self.lock:
-            layout = self.service.layout(name)
-            scenario_id = self.service.create_scenario(name, [], name="workspace")["id"]
-            if self.state is None:
-                self.state = Workspace(layout, scenario_id)
-            else:
-                self.state.change_layout(layout, scenario_id, None)
-            self.state.agent_id = preferred_agent(self.agents_for_layout())
-            if self.view is not None:
-                self.view.remove()
-            self.view = build_kitchen(self.server.scene, layout, self.on_cell_click)
-            place_camera(self.server, layout)
-            self.redraw()
-            self.refresh()
+            self.state.change_layout(*self._fresh_kitchen(name))
+            self.view.remove()
+            self._show_kitchen()
+
+    def _fresh_kitchen(self, name: str) -> tuple[Layout, int, str | None]:
+        """Layout ``name`` (NotFound before anything is stored), a new empty workspace scenario on it, and the agent
+        it starts with."""
+        layout = self.service.layout(name)
+        scenario_id = self.service.create_scenario(name, [], name="workspace")["id"]
+        return layout, scenario_id, preferred_agent(self.agents_for_layout(name))
+
+    def _show_kitchen(self) -> None:
+        """Build the workspace's kitchen in 3D, put the camera on it, and show the workspace in it and the panels."""
+        self.view: KitchenView = build_kitchen(self.server.scene, self.state.layout, self.on_cell_click)
+        place_camera(self.server, self.state.layout)
+        self.redraw()
+        self.refresh()
 
     def set_agent(self, agent_id: str) -> None:
         with self.lock:
@@ -205,7 +200,7 @@ class KitchenScene:
                 return
             self.state.replay_t = max(0, min(t, len(frames) - 1))
             self.view.show_frame(frames[self.state.replay_t])
-            show_time(self.gui.replay, self.state)
+            panels.show_time(self.gui.replay, self.state)
 
     def toggle_play(self) -> None:
         """Play from where the replay is (from the start when it is at its end), or pause it."""
@@ -250,7 +245,7 @@ class KitchenScene:
             return None
 
     def show_job(self, job: dict[str, Any]) -> None:
-        show_job(self.gui.bat, job)
+        panels.show_job(self.gui.bat, job)
         if job["status"] == "done":
             self.refresh()  # its agent joins the dropdown
 
@@ -262,7 +257,7 @@ class KitchenScene:
         parent, child = job["spec"]["agent"], job["result_agent"]
         results = {name: self.service.evaluate(agent, scenario_id=self.state.scenario_id, games=games, steps=steps)
                    for name, agent in (("before", parent), ("after", child))}
-        show_before_after(self.gui.bat, parent, child, results)
+        panels.show_before_after(self.gui.bat, parent, child, results)
         return results
 
     def save_scenario(self, name: str) -> dict[str, Any]:
@@ -292,12 +287,12 @@ class KitchenScene:
             state = self.state
             saved = [f"{s['id']}: {s['name']}" for s in self.service.scenarios(layout=state.layout_name)
                      if s["name"] != "workspace"]
-            show_choices(self.gui, state, agents=self.agents_for_layout(), partners=self.partners_for_layout(),
-                         saved=saved)
-            show_status(self.gui.status, state, self.units, self.service.settings.budget)
-            show_heatmap(self.gui.attack, state)
-            show_comparison(self.gui.compare, state.comparison)
-            show_time(self.gui.replay, state)
+            panels.show_choices(self.gui, state, agents=self.agents_for_layout(),
+                                partners=self.partners_for_layout(), saved=saved)
+            panels.show_status(self.gui.status, state, self.units, self.service.settings.budget)
+            panels.show_heatmap(self.gui.attack, state)
+            panels.show_comparison(self.gui.compare, state.comparison)
+            panels.show_time(self.gui.replay, state)
 
     def close(self) -> None:
         """Stop the background threads (playback, job watching)."""
