@@ -88,7 +88,8 @@ def test_click_a_counter_in_the_browser_changes_the_scenario(server) -> None:
         clicked = browser.evaluate("""(() => { const b = [...document.querySelectorAll('button')]
             .find(e => e.textContent.includes('Compute attack heatmap')); if (b) b.click(); return !!b; })()""")
         assert clicked
-        deadline = time.monotonic() + 120
+        # The full-budget attack; it took 152 s on this 2-core machine while other test runs shared it.
+        deadline = time.monotonic() + 300
         while not _get(f"{base}/api/attacks") and time.monotonic() < deadline:
             time.sleep(1)
         assert [a["agent"] for a in _get(f"{base}/api/attacks")] == ["coordination_ring/sp-s0"]
