@@ -117,7 +117,8 @@ def build_counter_objects(scene: viser.SceneApi, layout: Layout, on_click: OnCel
 
 
 def build_pots(scene: viser.SceneApi, layout: Layout, on_click: OnCellClick) -> dict[Cell, PotNodes]:
-    """Each pot with room for a soup's onions (hidden while absent) and a label (hidden while empty)."""
+    """Each pot with room for a soup's onions (hidden while absent) and a label (hidden while empty); a click on
+    the pot or an onion in it acts on the pot."""
     pots = {}
     for cell in layout.pots:
         name = f"/kitchen/pot/{cell[0]}_{cell[1]}"
@@ -128,6 +129,8 @@ def build_pots(scene: viser.SceneApi, layout: Layout, on_click: OnCellClick) -> 
                   for i in range(ONIONS_PER_SOUP)]
         label = scene.add_label(f"{name}/label", "", position=(0.0, 0.35, 0.35), anchor="bottom-center",
                                 font_screen_scale=LABEL_SCALE, visible=False)
+        for onion in onions:
+            _clicks(onion, on_click, cell)
         pots[cell] = PotNodes(pot, onions, label)
     return pots
 
@@ -202,7 +205,7 @@ class KitchenView:
                 self.layout.terrain[y][x])
 
     def handles(self) -> list[viser.SceneNodeHandle]:
-        """Every node this view owns (for tests and for removal)."""
+        """The root and every node that frames and the overlay update (the fixed terrain labels aside)."""
         nodes: list[viser.SceneNodeHandle] = [self.root, *self.tiles.values()]
         for objects in [*self.counters.values(), *(chef.held for chef in self.chefs)]:
             nodes += [objects.group, *objects.kinds.values()]
