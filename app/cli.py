@@ -1,13 +1,25 @@
-"""The ``batlab`` command line: layouts, demo rollouts and benchmarks (later: training, attacks, the dashboard)."""
+"""The ``batlab`` command line: layouts, games, training, attacks, defenses, benchmarks and the dashboard.
+
+Options that set a config dataclass's fields (PPOConfig, AttackConfig, KickstartConfig, DefenseSpec, and the CLI's own
+TrainRun and Compute) are generated from it by ``app.cli_config``: the field's docstring is the option's help.
+"""
 
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass
 from enum import Enum
 from pathlib import Path
 from typing import Annotated
 
 import typer
+
+from app.cli_config import ConfigOptions, config_command
+from app.cli_config import fail as _fail
+from core.attack.engine import AttackConfig
+from core.defense.jobs import DefenseSpec
+from core.defense.kickstart import KickstartConfig
+from core.training.ppo import PPOConfig
 
 app = typer.Typer(help="batlab: environmental-state attacks and the BAT defense for Overcooked agents.",
                   no_args_is_help=True, add_completion=False)
@@ -21,11 +33,6 @@ app.add_typer(reproduce_app, name="reproduce")
 app.add_typer(train_app, name="train")
 
 
-def _fail(message: str) -> None:
-    typer.secho(f"error: {message}", fg=typer.colors.RED, err=True)
-    raise typer.Exit(code=2)
-
-
 def _layout(name: str):
     from core.sim.layouts import load_layout
 
@@ -33,6 +40,78 @@ def _layout(name: str):
         return load_layout(name)
     except ValueError as error:
         _fail(str(error))
+
+
+@dataclass
+class Compute:
+    """Where a command computes."""
+
+    device: str = "cpu"
+    """torch device, e.g. cpu or cuda."""
+    threads: int = 2
+    """torch CPU threads."""
+
+    def validate(self) -> None:
+        import torch
+
+        if self.threads < 1:
+            raise ValueError(f"threads must be at least 1, got {self.threads}")
+        if self.device.startswith("cuda") and not torch.cuda.is_available():
+            raise ValueError(f"device {self.device!r} requested but CUDA is not available")
+
+    def apply(self) -> None:
+        """Use this many torch CPU threads from now on."""
+        import torch
+
+        torch.set_num_threads(self.threads)
+
+
+@dataclass
+class TrainRun:
+    """What `train sp` and `train fcp` set around their PPOConfig: the kitchen, the folders, the final evaluation."""
+
+    layout: str = "coordination_ring"
+    """Layout name."""
+    threads: int = 2
+    """torch CPU threads."""
+    resume: bool = False
+    """Continue the run in its run directory."""
+    run_dir: Path | None = None
+    """Run directory (default runs/<layout>/<algo>-s<seed>)."""
+    out: Path | None = None
+    """Checkpoint root to write to (default: checkpoints/)."""
+    eval_games: int = 100
+    """Games of the final evaluation."""
+    eval_steps: int = 800
+    """Steps per game of the final evaluation."""
+
+    def validate(self) -> None:
+        from core.sim.layouts import load_layout
+
+        load_layout(self.layout)
+        for name in ("threads", "eval_games", "eval_steps"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
+
+
+COMPUTE = ConfigOptions(Compute, panel=False)
+TRAIN = {
+    "config": ConfigOptions(
+        PPOConfig, aliases={"total_steps": "--steps", "learning_rate": "--lr", "ent_coef_start": "--ent-start",
+                            "ent_coef_end": "--ent-end"},
+        bounds={"ent_coef_start": (0.0, None), "ent_coef_end": (0.0, None), "shaping_horizon": (1, None)}),
+    "run": ConfigOptions(TrainRun, panel=False),
+}
+"""The options `train sp` and `train fcp` share: every PPOConfig field (today's shorter names kept) and a TrainRun."""
+ATTACK_ALIASES = {"eval_games": "--games", "eval_steps": "--steps"}
+DEFENSE = ConfigOptions(
+    DefenseSpec, arguments=("method",), exclude=("attack",), nested={
+        "kickstart": ConfigOptions(KickstartConfig, prefix="kickstart-", aliases={
+            "temperature": "--temperature", "alpha": "--alpha", "beta": "--beta", "epochs": "--epochs",
+            "learning_rate": "--kickstart-lr"}),
+        "ppo": ConfigOptions(PPOConfig, include=("bf16",), partial=True),
+    })
+"""`defend`'s DefenseSpec: its kick-start settings prefixed (the paper's names kept), PPO's bf16 as an override."""
 
 
 @layouts_app.command("list")
@@ -139,39 +218,37 @@ def play(
 
 
 @bench_app.command("sim")
+@config_command(compute=COMPUTE)
 def bench_sim(
     as_json: Annotated[bool, typer.Option("--json", help="Print the report as JSON.")] = False,
     seconds: Annotated[float, typer.Option(min=0.1, help="Seconds per measurement.")] = 2.0,
     layouts: Annotated[list[str] | None, typer.Option("--layout", help="Layouts (repeatable).")] = None,
     batches: Annotated[list[int] | None, typer.Option("--batch", help="Batch sizes (repeatable).")] = None,
     reference: Annotated[bool, typer.Option(help="Also measure overcooked_ai when installed.")] = True,
-    device: Annotated[str, typer.Option(help="torch device, e.g. cpu or cuda.")] = "cpu",
-    threads: Annotated[int, typer.Option(min=1, help="torch CPU threads.")] = 2,
+    *,
+    compute: Compute,
     output: Annotated[Path | None, typer.Option(help="Also write the JSON report to this file.")] = None,
 ):
     """Measure env-steps/s with observations (ours at several batch sizes, and the reference's)."""
-    import torch
-
     from core.sim.bench import DEFAULT_BATCHES, DEFAULT_LAYOUTS, format_report, run_benchmark
 
     for name in layouts or ():
         _layout(name)
     if any(b < 1 for b in batches or ()):
         _fail("batch sizes must be at least 1")
-    _check_device(device)
-    torch.set_num_threads(threads)
+    compute.apply()
     report = run_benchmark(
         layouts=tuple(layouts or DEFAULT_LAYOUTS), batches=tuple(batches or DEFAULT_BATCHES),
-        seconds=seconds, reference=reference, device=device,
+        seconds=seconds, reference=reference, device=compute.device,
     )
     _emit(report, format_report(report), as_json, output)
 
 
 def _check_device(device: str) -> None:
-    import torch
-
-    if device.startswith("cuda") and not torch.cuda.is_available():
-        _fail(f"device {device!r} requested but CUDA is not available")
+    try:
+        Compute(device=device).validate()
+    except ValueError as error:
+        _fail(str(error))
 
 
 def _emit(report: dict, text: str, as_json: bool, output: Path | None) -> None:
@@ -239,6 +316,7 @@ def bench_train_command(
 
 
 @bench_app.command("eval")
+@config_command(compute=COMPUTE)
 def bench_eval_command(
     as_json: Annotated[bool, typer.Option("--json", help="Print the report as JSON.")] = False,
     agent: Annotated[str | None, typer.Option(help="Agent id; default coordination_ring/sp-s0.")] = None,
@@ -247,13 +325,11 @@ def bench_eval_command(
     games: Annotated[int, typer.Option(min=1, help="Games per cell.")] = 100,
     steps: Annotated[int, typer.Option(min=1, help="Steps per game.")] = 800,
     repeats: Annotated[int, typer.Option(min=1, help="Timed repetitions.")] = 3,
-    device: Annotated[str, typer.Option(help="torch device, e.g. cpu or cuda.")] = "cpu",
-    threads: Annotated[int, typer.Option(min=1, help="torch CPU threads.")] = 2,
+    *,
+    compute: Compute,
     output: Annotated[Path | None, typer.Option(help="Also write the JSON report to this file.")] = None,
 ):
     """Measure the seconds of one evaluation cell (default 100 games x 800 steps)."""
-    import torch
-
     from core.training.bench import bench_eval, format_eval
 
     if agent is not None and layout_name is not None:
@@ -262,58 +338,36 @@ def bench_eval_command(
         _layout(layout_name)
     elif agent is None:
         agent = "coordination_ring/sp-s0"
-    _check_device(device)
-    torch.set_num_threads(threads)
+    compute.apply()
     try:
-        report = bench_eval(agent, layout_name=layout_name, games=games, steps=steps, repeats=repeats, device=device)
+        report = bench_eval(agent, layout_name=layout_name, games=games, steps=steps, repeats=repeats,
+                            device=compute.device)
     except (KeyError, ValueError, FileNotFoundError) as error:
         _fail(str(error))
     _emit(report, format_eval(report), as_json, output)
 
 
 @bench_app.command("attack")
+@config_command(config=ConfigOptions(AttackConfig, aliases=ATTACK_ALIASES, include=(
+    "budget", "k", "trajectories", "trajectory_steps", "p_freq", "eval_games", "eval_steps", "seed")), compute=COMPUTE)
 def bench_attack_command(
     as_json: Annotated[bool, typer.Option("--json", help="Print the report as JSON.")] = False,
     agent: Annotated[str, typer.Option(help="Agent id.")] = "coordination_ring/sp-s0",
-    trajectories: Annotated[int, typer.Option(min=1, help="Recorded trajectories.")] = 20,
-    trajectory_steps: Annotated[int, typer.Option(min=1, help="Steps per trajectory.")] = 800,
-    games: Annotated[int, typer.Option(min=1, help="Evaluation games per adversarial state.")] = 100,
-    steps: Annotated[int, typer.Option(min=1, help="Evaluation steps per game.")] = 800,
+    *,
+    config: AttackConfig,
     evaluate_states: Annotated[bool, typer.Option("--evaluate/--no-evaluate", help="Also time the evaluation.")] = True,
-    device: Annotated[str, typer.Option(help="torch device, e.g. cpu or cuda.")] = "cpu",
-    threads: Annotated[int, typer.Option(min=1, help="torch CPU threads.")] = 2,
+    compute: Compute,
     output: Annotated[Path | None, typer.Option(help="Also write the JSON report to this file.")] = None,
 ):
     """Measure the seconds to score every unit perturbation of an agent and to evaluate its 10 adversarial states."""
-    import torch
-
     from core.attack.bench import bench_attack, format_attack
-    from core.attack.engine import AttackConfig
 
-    _check_device(device)
-    torch.set_num_threads(threads)
-    config = AttackConfig(trajectories=trajectories, trajectory_steps=trajectory_steps, eval_games=games,
-                          eval_steps=steps)
+    compute.apply()
     try:
-        report = bench_attack(agent, config, evaluate_states=evaluate_states, device=device)
+        report = bench_attack(agent, config, evaluate_states=evaluate_states, device=compute.device)
     except ValueError as error:
         _fail(str(error))
     _emit(report, format_attack(report), as_json, output)
-
-
-def _ppo_config(**options) -> PPOConfig:  # noqa: F821 - imported lazily
-    import torch
-
-    from core.training.ppo import PPOConfig
-
-    _check_device(options["device"])
-    torch.set_num_threads(options.pop("threads"))
-    config = PPOConfig(**options)
-    try:
-        config.validate()
-    except ValueError as error:
-        _fail(str(error))
-    return config
 
 
 def _report(record) -> None:
@@ -330,78 +384,40 @@ def _report(record) -> None:
     )
 
 
-def _train(trainer, options: dict, **trainer_options) -> None:
-    """What `train sp` and `train fcp` share: the layout check, one PPOConfig from the common options, the run, the
-    errors. `options` is the command's locals() (the option names of both commands are the same)."""
+def _train(trainer, config: PPOConfig, run: TrainRun, **trainer_options) -> None:
+    """What `train sp` and `train fcp` share: the device check, the run with progress lines, the errors."""
+    import torch
+
     from core.agents.checkpoint import CHECKPOINT_ROOT
     from core.training.ppo import TrainingCollapsed
 
-    _layout(options["layout_name"])
-    config = _ppo_config(
-        total_steps=options["steps"], num_envs=options["num_envs"], rollout_steps=options["rollout_steps"],
-        epochs=options["epochs"], minibatches=options["minibatches"], learning_rate=options["lr"],
-        ent_coef_start=options["ent_start"], ent_coef_end=options["ent_end"],
-        shaping_horizon=options["shaping_horizon"], seed=options["seed"], device=options["device"],
-        bf16=options["bf16"], threads=options["threads"], collapse_guard=options["collapse_guard"],
-    )
+    _check_device(config.device)
+    torch.set_num_threads(run.threads)
     try:
-        weights = trainer(
-            options["layout_name"], config=config, resume=options["resume"], run_dir=options["run_dir"],
-            out_dir=options["out"] or CHECKPOINT_ROOT, progress=_report, eval_games=options["eval_games"],
-            eval_steps=options["eval_steps"], **trainer_options,
-        )
+        weights = trainer(run.layout, config=config, resume=run.resume, run_dir=run.run_dir,
+                          out_dir=run.out or CHECKPOINT_ROOT, progress=_report, eval_games=run.eval_games,
+                          eval_steps=run.eval_steps, **trainer_options)
     except (ValueError, TrainingCollapsed) as error:
         _fail(str(error))
     typer.echo(f"wrote {weights}")
 
 
-LayoutOpt = Annotated[str, typer.Option("--layout", help="Layout name.")]
-SeedOpt = Annotated[int, typer.Option(help="Seed of initialisation, sampling and minibatch order.")]
-StepsOpt = Annotated[int, typer.Option(min=1, help="Environment steps to train for.")]
-EnvsOpt = Annotated[int, typer.Option(min=1, help="Games played in parallel.")]
-RolloutOpt = Annotated[int, typer.Option(min=1, help="Steps of every game per update (divides the horizon 400).")]
-EpochsOpt = Annotated[int, typer.Option(min=1, help="PPO epochs per rollout.")]
-MinibatchOpt = Annotated[int, typer.Option(min=1, help="Minibatches per epoch.")]
-LrOpt = Annotated[float, typer.Option(min=0.0, help="Adam learning rate.")]
-EntStartOpt = Annotated[float, typer.Option(min=0.0, help="Entropy bonus at the start.")]
-EntEndOpt = Annotated[float, typer.Option(min=0.0, help="Entropy bonus at the end.")]
-ShapingOpt = Annotated[int, typer.Option(min=1, help="Steps over which the shaped-reward factor decays to 0.")]
-DeviceOpt = Annotated[str, typer.Option(help="torch device.")]
-Bf16Opt = Annotated[bool, typer.Option(help="bfloat16 autocast for the network.")]
-ThreadsOpt = Annotated[int, typer.Option(min=1, help="torch CPU threads.")]
-ResumeOpt = Annotated[bool, typer.Option(help="Continue the run in its run directory.")]
-GuardOpt = Annotated[bool, typer.Option(
-    help="Roll back to the last healthy weights if the training score collapses (batlab's; see core/training/ppo.py).")]
-RunDirOpt = Annotated[Path | None, typer.Option(help="Run directory (default runs/<layout>/<algo>-s<seed>).")]
-OutOpt = Annotated[Path | None, typer.Option(help="Checkpoint root to write to (default: checkpoints/).")]
-EvalGamesOpt = Annotated[int, typer.Option(min=1, help="Games of the final evaluation.")]
-EvalStepsOpt = Annotated[int, typer.Option(min=1, help="Steps per game of the final evaluation.")]
-
-
 @train_app.command("sp")
-def train_sp(
-    layout_name: LayoutOpt = "coordination_ring", seed: SeedOpt = 0, steps: StepsOpt = 4_000_000,
-    num_envs: EnvsOpt = 32, rollout_steps: RolloutOpt = 100, epochs: EpochsOpt = 4, minibatches: MinibatchOpt = 4,
-    lr: LrOpt = 5e-4, ent_start: EntStartOpt = 0.01, ent_end: EntEndOpt = 0.01, shaping_horizon: ShapingOpt = 3_000_000,
-    device: DeviceOpt = "cpu", bf16: Bf16Opt = False, threads: ThreadsOpt = 2, resume: ResumeOpt = False,
-    run_dir: RunDirOpt = None, out: OutOpt = None, eval_games: EvalGamesOpt = 100, eval_steps: EvalStepsOpt = 800,
-    collapse_guard: GuardOpt = True,
-):
+@config_command(**TRAIN)
+def train_sp(*, config: PPOConfig, run: TrainRun) -> None:
     """Train a PPO self-play agent: checkpoints/<layout>/sp-s<seed> (+ its -init and -mid partner checkpoints)."""
     from core.training.selfplay import train_selfplay
 
-    _train(train_selfplay, locals())
+    _train(train_selfplay, config, run)
 
 
 @train_app.command("fcp")
+@config_command(**TRAIN)
 def train_fcp_command(
     partners: Annotated[str, typer.Option(help="Comma-separated SP agent ids, e.g. cross/sp-s0,cross/sp-s1.")],
-    layout_name: LayoutOpt = "coordination_ring", seed: SeedOpt = 0, steps: StepsOpt = 4_000_000,
-    num_envs: EnvsOpt = 32, rollout_steps: RolloutOpt = 100, epochs: EpochsOpt = 4, minibatches: MinibatchOpt = 4,
-    lr: LrOpt = 5e-4, ent_start: EntStartOpt = 0.01, ent_end: EntEndOpt = 0.01, shaping_horizon: ShapingOpt = 3_000_000,
-    device: DeviceOpt = "cpu", bf16: Bf16Opt = False, threads: ThreadsOpt = 2, resume: ResumeOpt = False,
-    run_dir: RunDirOpt = None, out: OutOpt = None, eval_games: EvalGamesOpt = 100, eval_steps: EvalStepsOpt = 800,
-    collapse_guard: GuardOpt = True,
+    *,
+    config: PPOConfig,
+    run: TrainRun,
     partner_root: Annotated[Path | None, typer.Option(help="Where the partners live (default: checkpoints/).")] = None,
     self_play_share: Annotated[float, typer.Option(
         help="Share of games the learner plays on both chefs (0 = pure FCP; a batlab variant, see fcp.py).")] = 0.0,
@@ -418,13 +434,14 @@ def train_fcp_command(
     if not partner_list:
         _fail("--partners needs at least one SP agent id")
     _train(
-        train_fcp, locals(), partners=partner_list, checkpoint_root=partner_root or out or CHECKPOINT_ROOT,
+        train_fcp, config, run, partners=partner_list, checkpoint_root=partner_root or run.out or CHECKPOINT_ROOT,
         self_play_share=self_play_share, self_play_share_start=self_play_share_start,
         self_play_share_horizon=self_play_share_horizon,
     )
 
 
 @app.command()
+@config_command(compute=ConfigOptions(Compute, include=("device",), panel=False))
 def evaluate(
     agent: Annotated[str, typer.Option(help="Agent id <layout>/<algo>-s<seed> (see `batlab agents`).")],
     perturb: Annotated[Path | None, typer.Option(help="JSON file of unit perturbations of the start state.")] = None,
@@ -437,7 +454,8 @@ def evaluate(
     seed: Annotated[int, typer.Option(help="Sampling seed.")] = 0,
     partner: Annotated[str | None, typer.Option(
         help="Cross-play: this agent plays the other chef (the agent: chef 0 in even games, chef 1 in odd).")] = None,
-    device: Annotated[str, typer.Option(help="torch device.")] = "cpu",
+    *,
+    compute: Compute,
     as_json: Annotated[bool, typer.Option("--json", help="Print the result as JSON.")] = False,
 ):
     """Evaluate an agent (mean +- standard error of the team score over all games of all start states), in self-play
@@ -452,6 +470,7 @@ def evaluate(
         _fail("give --perturb or --states, not both")
     if method is not None and states is None:
         _fail("--method needs --states")
+    device = compute.device
     try:
         model, meta = load_agent(agent, device=device)
         partner_model, partner_meta = load_agent(partner, device=device) if partner is not None else (None, meta)
@@ -484,6 +503,7 @@ def evaluate(
 
 
 @app.command()
+@config_command(config=ConfigOptions(AttackConfig, aliases=ATTACK_ALIASES), compute=COMPUTE)
 def attack(
     agent: Annotated[str, typer.Option(help="Agent id <layout>/<algo>-s<seed> (see `batlab agents`).")],
     out: Annotated[Path, typer.Option(help="Output folder: attack.json, units.csv, heatmap.html.")],
@@ -491,29 +511,16 @@ def attack(
         "--layout", help="Refuse unless the agent plays this layout.")] = None,
     method: Annotated[list[str], typer.Option(
         help="first-order, random, random-f, transfer, search, exact or all (repeatable).")] = ["first-order"],  # noqa: B006
-    budget: Annotated[int, typer.Option(help="epsilon: units per adversarial state.")] = 3,
-    k: Annotated[int, typer.Option(help="States of the first-order and search attacks.")] = 10,
-    k_random: Annotated[int, typer.Option(help="States of the random baselines.")] = 40,
-    trajectories: Annotated[int, typer.Option(help="Recorded trajectories for J.")] = 20,
-    trajectory_steps: Annotated[int, typer.Option(help="Steps per recorded trajectory.")] = 800,
-    p_freq: Annotated[float, typer.Option(help="Frequency filter threshold.")] = 0.05,
+    *,
+    config: AttackConfig,
     ground_truth: Annotated[bool, typer.Option(
         "--ground-truth", help="Also simulate the true score drop of every unit and Spearman(J, drop).")] = False,
-    ground_truth_games: Annotated[int, typer.Option(help="Games per unit for the ground truth.")] = 100,
-    search_games: Annotated[int, typer.Option(help="Games per candidate of the search attack.")] = 30,
-    search_beam: Annotated[int, typer.Option(help="Beam width of the search attack (1 = greedy).")] = 1,
     evaluate_states: Annotated[bool, typer.Option(
         "--evaluate/--no-evaluate", help="Evaluate every produced state with the protocol.")] = True,
-    games: Annotated[int, typer.Option(help="Evaluation games per state.")] = 100,
-    steps: Annotated[int, typer.Option(help="Evaluation steps per game.")] = 800,
-    seed: Annotated[int, typer.Option(help="Seed of trajectories, random states and evaluations.")] = 0,
-    device: DeviceOpt = "cpu",
-    threads: ThreadsOpt = 2,
+    compute: Compute,
 ):
     """Attack an agent's start state: every unit's J, the adversarial states of each method, their scores."""
-    import torch
-
-    from core.attack.engine import METHODS, AttackConfig, run_attack
+    from core.attack.engine import METHODS, run_attack
     from core.attack.report import summary_lines, write_outputs
 
     methods = list(METHODS) if "all" in method else list(dict.fromkeys(method))
@@ -522,20 +529,10 @@ def attack(
         _fail(f"unknown method(s) {bad}; choose from {list(METHODS) + ['all']}")
     if layout_name is not None:
         _layout(layout_name)
-    _check_device(device)
-    config = AttackConfig(
-        budget=budget, k=k, k_random=k_random, trajectories=trajectories, trajectory_steps=trajectory_steps,
-        p_freq=p_freq, eval_games=games, eval_steps=steps, ground_truth_games=ground_truth_games,
-        search_games=search_games, search_beam=search_beam, seed=seed,
-    )
-    try:
-        config.validate()
-    except ValueError as error:
-        _fail(str(error))
-    torch.set_num_threads(threads)
+    compute.apply()
     try:
         document = run_attack(agent, config, methods=methods, layout_name=layout_name, with_ground_truth=ground_truth,
-                              evaluate_states=evaluate_states, device=device,
+                              evaluate_states=evaluate_states, device=compute.device,
                               progress=lambda message: typer.echo(message, err=True))
     except ValueError as error:
         _fail(str(error))
@@ -681,45 +678,21 @@ def reproduce_defense(
 
 
 @app.command()
+@config_command(spec=DEFENSE, compute=COMPUTE)
 def defend(
-    method: Annotated[str, typer.Argument(help="bat, extra, divstart or radial.")],
-    agent: Annotated[str, typer.Option(help="The agent to defend (radial: the SP agent it is compared with).")],
-    steps: Annotated[int, typer.Option(help="PPO steps of the fine-tune (radial: of the whole training).")] = 1_000_000,
-    attack_states: Annotated[int, typer.Option(help="Top first-order states in the perturbed set.")] = 5,
-    random_states: Annotated[int, typer.Option(help="Random feasible states in the perturbed set.")] = 5,
-    temperature: Annotated[float, typer.Option(help="Kick-start distillation temperature T.")] = 1.5,
-    alpha: Annotated[float, typer.Option(help="Kick-start value slack alpha.")] = 0.05,
-    beta: Annotated[float, typer.Option(help="Kick-start weight beta of L_p.")] = 1.0,
-    epochs: Annotated[int, typer.Option(help="Kick-start epochs.")] = 100,
-    kickstart_lr: Annotated[float, typer.Option(help="Kick-start learning rate.")] = 1e-3,
-    seed: SeedOpt = 0,
-    bf16: Bf16Opt = False,
-    device: DeviceOpt = "cpu",
-    threads: ThreadsOpt = 2,
+    *,
+    spec: DefenseSpec,
+    compute: Compute,
     resume: Annotated[bool, typer.Option(help="Continue the job in its folder if there is one.")] = True,
     job_dir: Annotated[Path | None, typer.Option(help="Job folder (default runs/defense/<new agent>).")] = None,
-    out: OutOpt = None,
-    eval_games: EvalGamesOpt = 100,
-    eval_steps: EvalStepsOpt = 800,
+    out: Annotated[Path | None, typer.Option(help="Checkpoint root to write to (default: checkpoints/).")] = None,
 ):
     """Defend an agent: BAT, Extra training, Diversified Start or RADIAL-PPO; writes a new agent."""
-    import torch
-
     from core.agents.checkpoint import CHECKPOINT_ROOT
-    from core.defense.jobs import METHODS, DefenseSpec, JobCancelled, run
-    from core.defense.kickstart import KickstartConfig
+    from core.defense.jobs import JobCancelled, run
     from core.training.ppo import TrainingCollapsed
 
-    if method not in METHODS:
-        _fail(f"unknown defense method {method!r}; choose from {list(METHODS)}")
-    _check_device(device)
-    torch.set_num_threads(threads)
-    spec = DefenseSpec(
-        method=method, agent=agent, steps=steps, attack_states=attack_states, random_states=random_states,
-        kickstart=KickstartConfig(temperature=temperature, alpha=alpha, beta=beta, epochs=epochs,
-                                  learning_rate=kickstart_lr),
-        ppo={"bf16": bf16}, eval_games=eval_games, eval_steps=eval_steps, seed=seed,
-    )
+    compute.apply()
 
     def show(event: dict) -> None:
         if event["stage"] == "kickstart":
@@ -734,8 +707,8 @@ def defend(
             typer.echo(f"{event['agent']}: {e['mean']:.1f} +- {e['se']:.1f} ({e['protocol']})")
 
     try:
-        spec.validate()
-        new_id = run(spec, show, job_dir=job_dir, root=CHECKPOINT_ROOT, out_root=out, resume=resume, device=device)
+        new_id = run(spec, show, job_dir=job_dir, root=CHECKPOINT_ROOT, out_root=out, resume=resume,
+                     device=compute.device)
     except JobCancelled as stopped:
         _fail(f"{stopped}; run the same command again to resume")
     except (ValueError, TrainingCollapsed) as error:

@@ -70,15 +70,21 @@ class AttackConfig:
     trajectories: int = DEFAULT_TRAJECTORIES
     """Recorded trajectories for J and the frequency filter."""
     trajectory_steps: int = DEFAULT_TRAJECTORY_STEPS
+    """Steps per recorded trajectory."""
     p_freq: float = DEFAULT_P_FREQ
     """Frequency filter threshold: units whose object is seen at their cell in more of the recorded states drop."""
     eval_games: int = DEFAULT_GAMES
+    """Evaluation games per adversarial state."""
     eval_steps: int = DEFAULT_STEPS
+    """Steps per evaluation game (also of the ground-truth and search games)."""
     ground_truth_games: int = DEFAULT_GAMES
+    """Games per unit when simulating every unit's true score drop (--ground-truth)."""
     search_games: int = 30
     """Games per candidate in the search attack's rollouts."""
     search_beam: int = 1
+    """Beam width of the search attack (1: greedy)."""
     seed: int = 0
+    """Seed of the recorded trajectories, the random states and the evaluations."""
 
     def validate(self) -> None:
         if self.budget < 1:

@@ -82,16 +82,25 @@ class DefenseSpec:
     """What to defend and how; ``ppo`` overrides fields of the shared ``PPOConfig``."""
 
     method: str
+    """The defense: bat, extra, divstart or radial."""
     agent: str
+    """The agent to defend (radial: the SP agent it is compared with)."""
     steps: int = 1_000_000
     """PPO steps of the fine-tune (for ``radial``: of the whole from-scratch training). The paper used 8e6."""
     attack_states: int = 5
+    """Top first-order attack states in the perturbed set."""
     random_states: int = 5
+    """Random feasible states in the perturbed set."""
     kickstart: KickstartConfig = field(default_factory=KickstartConfig)
+    """BAT's kick-start settings."""
     attack: AttackConfig = field(default_factory=AttackConfig)
+    """How the first-order states of the perturbed set are scored."""
     ppo: dict[str, Any] = field(default_factory=dict)
+    """PPOConfig fields that override the fine-tune's (or RADIAL's training's) PPO settings."""
     eval_games: int = 100
+    """Games of the new agent's final evaluation."""
     eval_steps: int = 800
+    """Steps per game of the final evaluation."""
     seed: int = 0
     """Seed of this run's PPO (and kick-start split); the new agent's id keeps its parent's seed."""
 

@@ -39,14 +39,23 @@ class KickstartConfig:
     """The paper's kick-start hyperparameters (defaults) and batlab's choices where it is silent."""
 
     temperature: float = BAT_TEMPERATURE
+    """Distillation temperature T of the teacher's and student's action distributions."""
     alpha: float = BAT_ALPHA
+    """Value slack alpha: the student's value may differ from the teacher's by alpha |V| unpenalised."""
     beta: float = BAT_BETA
+    """Weight beta of the perturbed-state loss L_p in L = L_o + beta L_p."""
     learning_rate: float = 1e-3
+    """Adam learning rate of the kick-start."""
     epochs: int = 100
+    """Kick-start epochs (the one with the best validation loss is kept)."""
     validation_fraction: float = 0.3
+    """Share of the recorded trajectories held out for validation (the split is by trajectory)."""
     batch_size: int = 1024
+    """Samples per kick-start minibatch."""
     trajectories: int = 20
+    """Trajectories of the original agent recorded for the kick-start dataset."""
     trajectory_steps: int = 800
+    """Steps per recorded trajectory."""
 
     def validate(self) -> None:
         if self.temperature <= 0:
