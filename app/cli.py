@@ -281,13 +281,15 @@ def bench_serve_command(
 
 
 @bench_app.command("train")
+@config_command(ppo=ConfigOptions(PPOConfig, include=("bf16", "device"), defaults={"bf16": True}, partial=True,
+                                  panel=False))
 def bench_train_command(
     as_json: Annotated[bool, typer.Option("--json", help="Print the report as JSON.")] = False,
     layout_name: Annotated[str, typer.Option("--layout", help="Layout name.")] = "coordination_ring",
     updates: Annotated[int, typer.Option(min=1, help="Timed PPO updates (3,200 env steps each).")] = 8,
     warmup: Annotated[int, typer.Option(min=0, help="Untimed updates first.")] = 2,
-    bf16: Annotated[bool, typer.Option(help="bfloat16 autocast for the network (the shipped recipe).")] = True,
-    device: Annotated[str, typer.Option(help="torch device, e.g. cpu or cuda.")] = "cpu",
+    *,
+    ppo: dict,
     threads: Annotated[int, typer.Option(min=1, help="torch CPU threads (per trainer with --jobs).")] = 2,
     jobs: Annotated[int, typer.Option(
         min=1, help="Trainers at once, in separate processes: the total throughput of several runs.")] = 1,
@@ -301,8 +303,8 @@ def bench_train_command(
     from core.training.bench import bench_train, bench_train_jobs, format_train
 
     _layout(layout_name)
-    _check_device(device)
-    options = {"updates": updates, "warmup": warmup, "bf16": bf16, "device": device}
+    _check_device(ppo["device"])
+    options = {"updates": updates, "warmup": warmup, **ppo}
     if radial:
         from core.defense.ibp import RADIAL_EPS_MAX, radial_loss_hook
 

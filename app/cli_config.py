@@ -152,7 +152,7 @@ class ConfigOptions:
 
     def _typer_info(self, field: dataclasses.Field, kind: Any, doc: str) -> Any:
         if field.name in self.arguments:
-            return typer.Argument(help=doc, metavar=field.name.upper(), show_default=False)
+            return typer.Argument(help=doc, metavar=field.name, show_default=False)
         if field.name in self.defaults:
             base = field.default if field.default is not dataclasses.MISSING else field.default_factory()
             doc += f" (this command's default; {self.cls.__name__}'s is {base!r})"

@@ -4,6 +4,7 @@ exits with status 2 and a message naming the problem."""
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 
@@ -239,3 +240,207 @@ def test_reproduce_and_bench_serve_refuse_bad_input(tmp_path) -> None:
     assert result.returncode == 2 and "at least 1" in result.stderr
     result = batlab("serve", "--port", "70000", check=False)
     assert result.returncode == 2 and "api_port" in result.stderr
+
+
+# Configuration declared once: options generated from the config dataclasses (app/cli_config.py).
+
+PPO_DEFAULTS = {  # dataclasses.asdict of the PPOConfig `batlab train sp` built before the options were generated
+    "total_steps": 4_000_000, "num_envs": 32, "horizon": 400, "rollout_steps": 100, "epochs": 4, "minibatches": 4,
+    "learning_rate": 5e-4, "anneal_lr": True, "gamma": 0.99, "gae_lambda": 0.95, "clip_coef": 0.2, "vf_coef": 0.5,
+    "ent_coef_start": 0.01, "ent_coef_end": 0.01, "max_grad_norm": 0.5, "shaping_horizon": 3_000_000,
+    "shaping_start": 1.0, "seed": 0, "device": "cpu", "bf16": False, "checkpoint_every": 10, "snapshot_every": 0,
+    "collapse_guard": True, "collapse_min_score": 40.0, "collapse_fraction": 0.2, "collapse_patience": 3,
+    "collapse_max_rollbacks": 3,
+}
+ATTACK_DEFAULTS = {"budget": 3, "k": 10, "k_random": 40, "trajectories": 20, "trajectory_steps": 800, "p_freq": 0.05,
+                   "eval_games": 100, "eval_steps": 800, "ground_truth_games": 100, "search_games": 30,
+                   "search_beam": 1, "seed": 0}
+KICKSTART_DEFAULTS = {"temperature": 1.5, "alpha": 0.05, "beta": 1.0, "learning_rate": 1e-3, "epochs": 100,
+                      "validation_fraction": 0.3, "batch_size": 1024, "trajectories": 20, "trajectory_steps": 800}
+SP_OPTIONS = ["--layout", "cramped_room", "--steps", "40", "--num-envs", "2", "--epochs", "1", "--minibatches", "2",
+              "--lr", "0.001", "--ent-start", "0.02", "--ent-end", "0.005", "--bf16", "--no-collapse-guard", "--seed",
+              "3", "--shaping-horizon", "100"]
+SP_CHANGES = {"total_steps": 40, "num_envs": 2, "epochs": 1, "minibatches": 2, "learning_rate": 0.001,
+              "ent_coef_start": 0.02, "ent_coef_end": 0.005, "bf16": True, "collapse_guard": False, "seed": 3,
+              "shaping_horizon": 100}
+BUILT_BEFORE = [  # (command line, what it built before the options were generated), recorded from that code
+    (["train", "sp"], PPO_DEFAULTS),
+    (["train", "sp", *SP_OPTIONS], {**PPO_DEFAULTS, **SP_CHANGES}),
+    (["train", "fcp", "--partners", "cross/sp-s0,cross/sp-s1"], PPO_DEFAULTS),
+    (["train", "fcp", "--partners", "cross/sp-s0", "--layout", "cross", "--rollout-steps", "50", "--eval-games", "3"],
+     {**PPO_DEFAULTS, "rollout_steps": 50}),
+    (["attack", "--agent", "cross/sp-s0", "--out", "never"], ATTACK_DEFAULTS),
+    (["attack", "--agent", "cross/sp-s0", "--out", "never", "--k", "2", "--budget", "2", "--games", "5", "--steps",
+      "50", "--p-freq", "0.1", "--seed", "4", "--search-beam", "2"],
+     {**ATTACK_DEFAULTS, "budget": 2, "k": 2, "eval_games": 5, "eval_steps": 50, "p_freq": 0.1, "seed": 4,
+      "search_beam": 2}),
+    (["defend", "bat", "--agent", "cross/sp-s0"],
+     {"method": "bat", "agent": "cross/sp-s0", "steps": 1_000_000, "attack_states": 5, "random_states": 5,
+      "kickstart": KICKSTART_DEFAULTS, "attack": ATTACK_DEFAULTS, "ppo": {"bf16": False}, "eval_games": 100,
+      "eval_steps": 800, "seed": 0}),
+    (["defend", "divstart", "--agent", "cross/sp-s0", "--steps", "5000", "--temperature", "2.0", "--alpha", "0.1",
+      "--epochs", "3", "--kickstart-lr", "0.01", "--bf16", "--eval-games", "7", "--seed", "2", "--attack-states", "3"],
+     {"method": "divstart", "agent": "cross/sp-s0", "steps": 5000, "attack_states": 3, "random_states": 5,
+      "kickstart": {**KICKSTART_DEFAULTS, "temperature": 2.0, "alpha": 0.1, "epochs": 3, "learning_rate": 0.01},
+      "attack": ATTACK_DEFAULTS, "ppo": {"bf16": True}, "eval_games": 7, "eval_steps": 800, "seed": 2}),
+]
+
+
+class _Built(Exception):
+    """Raised by the stand-ins of the trainers, the attack and the defense job with what the command built."""
+
+
+@pytest.fixture
+def built(monkeypatch):
+    """Run a command in-process with its long work replaced: returns (asdict of the config, the other arguments)."""
+    import dataclasses
+
+    from typer.testing import CliRunner
+
+    from app.cli import app
+
+    def stand_in(*args, **kwargs):
+        config = kwargs.pop("config", None) or next(a for a in args if dataclasses.is_dataclass(a))
+        raise _Built(dataclasses.asdict(config), kwargs)
+
+    for target in ("core.training.selfplay.train_selfplay", "core.training.fcp.train_fcp",
+                   "core.attack.engine.run_attack", "core.defense.jobs.run"):
+        monkeypatch.setattr(target, stand_in)
+
+    def invoke(args: list[str]) -> tuple[dict, dict]:
+        result = CliRunner().invoke(app, args)
+        assert isinstance(result.exception, _Built), (args, result.output, result.exception)
+        return result.exception.args
+
+    return invoke
+
+
+@pytest.mark.parametrize(("args", "expected"), BUILT_BEFORE, ids=lambda a: " ".join(a) if isinstance(a, list) else "")
+def test_the_generated_options_build_todays_configs(built, args, expected) -> None:
+    config, _ = built(args)
+    assert config == expected
+
+
+def test_train_passes_the_run_options_as_before(built) -> None:
+    from core.agents.checkpoint import CHECKPOINT_ROOT
+
+    _, options = built(["train", "fcp", "--partners", "cross/sp-s0", "--layout", "cross", "--eval-games", "3",
+                        "--self-play-share", "0.5", "--resume"])
+    assert options["out_dir"] == options["checkpoint_root"] == CHECKPOINT_ROOT and options["run_dir"] is None
+    assert (options["eval_games"], options["eval_steps"], options["resume"]) == (3, 800, True)
+    assert (options["partners"], options["self_play_share"], options["self_play_share_start"]) == (
+        ["cross/sp-s0"], 0.5, None)
+    # The generated name and today's alias set the same field.
+    assert built(["train", "sp", "--learning-rate", "0.002"])[0] == built(["train", "sp", "--lr", "0.002"])[0]
+
+
+def test_a_fields_docstring_is_its_help() -> None:
+    import dataclasses
+
+    import click
+    import typer
+
+    from app.cli import app
+    from app.cli_config import field_docs
+    from core.attack.engine import AttackConfig
+    from core.defense.jobs import DefenseSpec
+    from core.defense.kickstart import KickstartConfig
+    from core.training.ppo import PPOConfig
+
+    for cls in (PPOConfig, AttackConfig, KickstartConfig, DefenseSpec):
+        assert set(field_docs(cls)) == {f.name for f in dataclasses.fields(cls)}, cls  # every field has one
+    root = typer.main.get_command(app)
+    context = click.Context(root)
+
+    def option(path: list[str], name: str) -> click.Option:
+        command = root
+        for part in path:
+            command = command.get_command(context, part)
+        return next(p for p in command.params if name in p.opts)
+
+    assert option(["train", "sp"], "--gae-lambda").help == "GAE lambda."
+    assert option(["train", "fcp"], "--lr").help == field_docs(PPOConfig)["learning_rate"]
+    shaping = option(["train", "sp"], "--shaping-horizon").help  # a docstring of two lines, joined into one
+    assert shaping == field_docs(PPOConfig)["shaping_horizon"] and shaping.startswith(
+        "Steps over which the shaped-reward factor decays linearly from shaping_start to 0 (a run whose")
+    assert option(["attack"], "--games").help == field_docs(AttackConfig)["eval_games"]
+    assert option(["bench", "attack"], "--trajectory-steps").help == "Steps per recorded trajectory."
+    assert option(["defend"], "--kickstart-lr").help == field_docs(KickstartConfig)["learning_rate"]
+    assert option(["defend"], "--attack-states").help == field_docs(DefenseSpec)["attack_states"]
+    text = subprocess.run([sys.executable, "-m", "app.cli", "attack", "--help"], capture_output=True, text=True,
+                          env={**os.environ, "COLUMNS": "200"}, check=True).stdout
+    assert "--search-beam" in text and "Beam width of the search attack (1: greedy)." in text
+
+
+def test_a_bad_config_value_names_its_option_and_changes_nothing(tmp_path) -> None:
+    out, run = tmp_path / "out", tmp_path / "run"
+    for args, message in [
+        (["train", "sp", "--lr", "0"], "error: --learning-rate 0.0: learning_rate and clip_coef must be positive"),
+        (["train", "fcp", "--partners", "cross/sp-s0", "--rollout-steps", "33"],
+         "error: --rollout-steps 33: rollout_steps must divide the horizon 400"),
+        (["train", "sp", "--layout", "nowhere"], "error: --layout nowhere: unknown layout 'nowhere'"),
+        (["train", "sp", "--minibatches", "7"], "error: --minibatches 7: num_envs * rollout_steps * 2 samples"),
+        (["defend", "bat", "--agent", "cross/sp-s0", "--temperature", "0", "--job-dir", str(run)],
+         "error: --kickstart-temperature 0.0: the temperature T must be positive"),
+        (["defend", "bat", "--agent", "cross/sp-s0", "--job-dir", str(run), "--attack-states", "0", "--random-states",
+          "0"], "error: --attack-states 0, --random-states 0: the perturbed set is empty"),
+        (["attack", "--agent", "cross/sp-s0", "--k", "0"], "error: --k 0: k must be at least 1"),
+        (["bench", "attack", "--games", "0"], "error: --eval-games 0: eval_games must be at least 1"),
+    ]:
+        where = ["--out", str(out)] if args[0] != "bench" else []
+        where += ["--run-dir", str(run)] if args[0] == "train" else []
+        result = batlab(*args, *where, check=False)
+        assert result.returncode == 2 and message in result.stderr, (args, result.stderr)
+        assert not out.exists() and not run.exists()
+    result = batlab("train", "sp", "--ent-start", "-0.1", check=False)  # a range the CLI checks beyond validate()
+    assert result.returncode == 2 and "--ent-start" in result.stderr
+
+
+def test_the_adapter_carries_optional_tuple_and_bool_fields_and_refuses_other_types() -> None:
+    import dataclasses
+
+    import typer
+    from typer.testing import CliRunner
+
+    from app.cli_config import ConfigOptions, config_command
+
+    @dataclasses.dataclass
+    class Toy:
+        sizes: tuple[int, ...] = (1, 2)
+        """Sizes, repeatable."""
+        limit: float | None = None
+        """An optional limit."""
+        fast: bool = False
+        """Go fast."""
+        name: str = "toy"
+        """A name."""
+
+        def validate(self) -> None:
+            if self.limit is not None and self.limit < 0:
+                raise ValueError(f"limit must be non-negative, got {self.limit}")
+
+    seen = []
+    toy = typer.Typer()
+
+    @toy.command()
+    @config_command(config=ConfigOptions(Toy, aliases={"fast": "--quick"}, defaults={"name": "mine"}))
+    def run(*, config: Toy) -> None:
+        seen.append(config)
+
+    runner = CliRunner()
+    assert runner.invoke(toy, []).exit_code == 0 and seen[-1] == Toy(name="mine")
+    assert runner.invoke(toy, ["--sizes", "3", "--sizes", "4", "--limit", "0.5", "--no-quick"]).exit_code == 0
+    assert seen[-1] == Toy(sizes=(3, 4), limit=0.5, fast=False, name="mine")
+    assert runner.invoke(toy, ["--quick"]).exit_code == 0 and seen[-1].fast is True
+    refused = runner.invoke(toy, ["--limit", "-1"])
+    assert refused.exit_code == 2 and "--limit -1.0: limit must be non-negative" in refused.output and len(seen) == 3
+    assert "(this command's default; Toy's is 'toy')" in runner.invoke(toy, ["--help"], env={"COLUMNS": "300"}).output
+
+    @dataclasses.dataclass
+    class Bad:
+        table: dict[str, int] = dataclasses.field(default_factory=dict)
+
+    with pytest.raises(TypeError, match="'Bad.table'.*cannot be a command-line option"):
+        config_command(config=ConfigOptions(Bad))(lambda *, config: None)
+    with pytest.raises(TypeError, match="no field"):
+        config_command(config=ConfigOptions(Toy, exclude=("nothing",)))(lambda *, config: None)
