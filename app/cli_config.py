@@ -44,7 +44,11 @@ def field_docs(cls: type) -> dict[str, str]:
     for klass in reversed(cls.__mro__):
         if not dataclasses.is_dataclass(klass):
             continue
-        body = ast.parse(textwrap.dedent(inspect.getsource(klass))).body[0].body
+        try:
+            source = inspect.getsource(klass)
+        except (OSError, TypeError):  # defined where no source is kept (an interactive session): no help text
+            continue
+        body = ast.parse(textwrap.dedent(source)).body[0].body
         for statement, after in zip(body, body[1:], strict=False):
             if (isinstance(statement, ast.AnnAssign) and isinstance(statement.target, ast.Name)
                     and isinstance(after, ast.Expr) and isinstance(after.value, ast.Constant)
@@ -204,8 +208,11 @@ def config_command(**groups: ConfigOptions) -> Callable[[Callable[..., Any]], Ca
     built config there. Put it under ``@app.command()``."""
 
     def decorate(command: Callable[..., Any]) -> Callable[..., Any]:
+        signature = inspect.signature(command)
+        if set(groups) - set(signature.parameters):
+            raise TypeError(f"{command.__name__} has no parameter(s) {sorted(set(groups) - set(signature.parameters))}")
         parameters: list[inspect.Parameter] = []
-        for parameter in inspect.signature(command).parameters.values():
+        for parameter in signature.parameters.values():
             if parameter.name in groups:
                 parameters += groups[parameter.name].parameters(parameter.name)
             else:

@@ -444,3 +444,5 @@ def test_the_adapter_carries_optional_tuple_and_bool_fields_and_refuses_other_ty
         config_command(config=ConfigOptions(Bad))(lambda *, config: None)
     with pytest.raises(TypeError, match="no field"):
         config_command(config=ConfigOptions(Toy, exclude=("nothing",)))(lambda *, config: None)
+    with pytest.raises(TypeError, match="no parameter"):
+        config_command(settings=ConfigOptions(Toy))(lambda *, config: None)
