@@ -16,7 +16,7 @@ bench_app = typer.Typer(help="Benchmarks (they measure and print).", no_args_is_
 train_app = typer.Typer(help="Train agents: PPO self-play (sp) and Fictitious Co-Play (fcp).", no_args_is_help=True)
 app.add_typer(layouts_app, name="layouts")
 app.add_typer(bench_app, name="bench")
-reproduce_app = typer.Typer(help="Reproduce the paper's results: a whole experiment grid (--spec) or Table I alone.")
+reproduce_app = typer.Typer(help="Reproduce the paper's results from an experiment spec (--spec); `defense` is Table I.")
 app.add_typer(reproduce_app, name="reproduce")
 app.add_typer(train_app, name="train")
 
@@ -573,20 +573,26 @@ def attack_report(
     typer.echo(f"wrote {out} and {out.with_suffix('.html')}")
 
 
+ReproRayOpt = Annotated[str | None, typer.Option(help="Run on Ray: 'local' (a Ray started here), 'auto' (the cluster "
+                                                      "this machine has joined) or a cluster address (default: "
+                                                      "local process pool).")]
+ReproWorkersOpt = Annotated[int, typer.Option(min=1, help="Local worker processes.")]
+ReproThreadsOpt = Annotated[int, typer.Option(min=1, help="torch threads per task.")]
+ReproOutOpt = Annotated[Path | None, typer.Option(help="Report folder (default: the spec's, else docs/results/<spec>).")]
+ReproRootOpt = Annotated[Path | None, typer.Option(help="Agents read and written (default checkpoints/).")]
+ReproWorkOpt = Annotated[Path, typer.Option(help="Training runs, job folders, the results database.")]
+ReproPlanOpt = Annotated[bool, typer.Option("--plan", help="List what would run and what is already done; run "
+                                                           "nothing, write nothing.")]
+
+
 @reproduce_app.callback(invoke_without_command=True)
 def reproduce_grid(
     ctx: typer.Context,
-    spec: Annotated[str | None, typer.Option(help="laptop, paper, or a TOML file (see core/experiments/specs/).")]
-    = None,
-    ray: Annotated[str | None, typer.Option(help="Run on Ray: 'local' (a Ray started here), 'auto' (the "
-                                                  "cluster this machine has joined) or a cluster address "
-                                                  "(default: local process pool).")] = None,
-    workers: Annotated[int, typer.Option(help="Local worker processes.")] = 1,
-    threads: Annotated[int, typer.Option(help="torch threads per task.")] = 2,
-    out: Annotated[Path | None, typer.Option(help="Report folder (default docs/results/<spec>).")] = None,
-    agents_root: Annotated[Path | None, typer.Option(help="Agents read and written (default checkpoints/).")] = None,
-    work_dir: Annotated[Path, typer.Option(help="Training runs, job folders, the results database.")] = Path(
-        "runs/experiments"),
+    spec: Annotated[str | None, typer.Option(
+        help="laptop, paper, defense (Table I), queue (every shipped agent's recipe), or a TOML file "
+             "(see core/experiments/specs/).")] = None,
+    ray: ReproRayOpt = None, workers: ReproWorkersOpt = 1, threads: ReproThreadsOpt = 2, out: ReproOutOpt = None,
+    agents_root: ReproRootOpt = None, work_dir: ReproWorkOpt = Path("runs/experiments"), plan: ReproPlanOpt = False,
 ):
     """Run an experiment grid (train what is missing, attack, defend, measure) and write its report."""
     if ctx.invoked_subcommand is not None:
@@ -594,25 +600,47 @@ def reproduce_grid(
     if spec is None:
         typer.echo(ctx.get_help())
         raise typer.Exit(code=0)
+    _reproduce(spec, ray=ray, workers=workers, threads=threads, out=out, agents_root=agents_root,
+               work_dir=work_dir, plan=plan)
+
+
+def _show_plan(results: dict) -> None:
+    for task_id, entry in results.items():
+        result = entry.get("result") or {}
+        if entry["status"] == "planned":
+            after = entry.get("after")
+            typer.echo(f"run     {task_id}" + (f"  (after {', '.join(after)})" if after else ""))
+        else:
+            how = "reused" if result.get("reused") else "stored" if entry.get("skipped") else entry["status"]
+            typer.echo(f"{how:<7} {task_id}")
+    planned = sum(e["status"] == "planned" for e in results.values())
+    typer.echo(f"{planned} of {len(results)} tasks would run")
+
+
+def _reproduce(spec: str, *, ray: str | None, workers: int, threads: int, out: Path | None,
+               agents_root: Path | None, work_dir: Path, plan: bool) -> None:
+    """Run (or with ``plan`` list) the grid of ``spec`` and write its report; the spec's measurements exported."""
     import time
 
     from core.agents.checkpoint import CHECKPOINT_ROOT
-    from core.experiments.backends import LocalBackend, RayBackend
+    from core.experiments.backends import InlineBackend, LocalBackend, RayBackend
+    from core.experiments.committed import REPO
     from core.experiments.report import write_report
-    from core.experiments.runner import run_grid
+    from core.experiments.runner import export_measurements, run_grid
     from core.experiments.spec import load_spec
     from core.experiments.store import ResultStore
 
     try:
         grid = load_spec(spec)
-        backend = RayBackend(ray) if ray else LocalBackend(workers)
+        backend = InlineBackend() if plan else RayBackend(ray) if ray else LocalBackend(workers)
     except ValueError as error:
         _fail(str(error))
     work = work_dir / grid.name
     work.mkdir(parents=True, exist_ok=True)
     store = ResultStore(f"sqlite:///{(work / 'results.db').resolve()}")
+    report_dir = out or (REPO / grid.out if grid.out else Path("docs/results") / grid.name)
     context = {"agents_root": str((agents_root or CHECKPOINT_ROOT).resolve()), "work_dir": str(work.resolve()),
-               "out_dir": str((out or Path("docs/results") / grid.name).resolve()), "threads": str(threads)}
+               "out_dir": str(report_dir.resolve()), "threads": str(threads)}
 
     def show(p: dict) -> None:
         eta = "?" if p["eta_s"] is None else f"{p['eta_s'] / 60:.0f} min"
@@ -621,9 +649,16 @@ def reproduce_grid(
 
     started = time.monotonic()
     try:
-        results = run_grid(grid, backend, store, context, progress=show)
+        results = run_grid(grid, backend, store, context, progress=None if plan else show, plan=plan)
+    except ValueError as error:
+        _fail(str(error))
     finally:
         backend.close()
+    if plan:
+        _show_plan(results)
+        return
+    for key in export_measurements(grid, results, Path(context["agents_root"])):
+        typer.echo(f"measurement added to {grid.measure.measurements}: {key.split('@')[0]}")
     command = f"batlab reproduce --spec {spec}" + (f" --ray {ray}" if ray else "")
     for path in write_report(grid, results, Path(context["out_dir"]), command=command,
                              wall_clock_s=time.monotonic() - started, backend=backend.name):
@@ -634,50 +669,12 @@ def reproduce_grid(
 
 @reproduce_app.command("defense")
 def reproduce_defense(
-    out: Annotated[Path, typer.Option(help="Markdown report; the figure goes beside it as .html.")] = Path(
-        "docs/results/defense.md"),
-    layouts: Annotated[list[str] | None, typer.Option(
-        "--layout", help="Layouts (repeatable; default all six).")] = None,
-    games: Annotated[int, typer.Option(min=1, help="Games per start state.")] = 100,
-    steps: Annotated[int, typer.Option(min=1, help="Steps per game.")] = 800,
-    cache: Annotated[Path | None, typer.Option(help="JSON cache of measured agents.")] = Path(
-        "docs/results/defense-measurements.json"),
-    root: Annotated[Path | None, typer.Option(help="Checkpoint root (default checkpoints/).")] = None,
-    threads: Annotated[int, typer.Option(min=1, help="torch CPU threads (per worker with --workers).")] = 2,
-    workers: Annotated[int, typer.Option(min=1, help="Agents measured at once, in separate processes.")] = 1,
-    agents: Annotated[list[str] | None, typer.Option(
-        "--agent", help="Only these agents (repeatable): measure them into the cache, tabulate only them.")] = None,
-    measure: Annotated[bool, typer.Option(
-        help="Measure agents missing from the cache; --no-measure tabulates what is measured and names the rest.")
-    ] = True,
+    workers: ReproWorkersOpt = 1, threads: ReproThreadsOpt = 2, out: ReproOutOpt = None,
+    agents_root: ReproRootOpt = None, work_dir: ReproWorkOpt = Path("runs/experiments"), plan: ReproPlanOpt = False,
 ):
-    """Table I: every defended agent and its original under No attack, Random and Our attack."""
-    import torch
-
-    from core.agents.checkpoint import CHECKPOINT_ROOT
-    from core.attack.engine import AttackConfig
-    from core.defense.reproduce import collect, figure, markdown, unmeasured
-    from core.sim.layouts import PAPER_LAYOUTS
-
-    for name in layouts or ():
-        _layout(name)
-    torch.set_num_threads(threads)
-    chosen = tuple(layouts or PAPER_LAYOUTS)
-    try:
-        results = collect(AttackConfig(eval_games=games, eval_steps=steps), root=root or CHECKPOINT_ROOT,
-                          layouts=chosen, cache=cache, progress=lambda m: typer.echo(m, err=True), workers=workers,
-                          threads=threads, agents=agents, measure_missing=measure)
-    except ValueError as error:
-        _fail(str(error))
-    command = ("batlab reproduce defense" + "".join(f" --layout {name}" for name in layouts or ())
-               + "".join(f" --agent {name}" for name in agents or ()) + ("" if measure else " --no-measure"))
-    missing = [] if measure else [a for a in unmeasured(results, root=root or CHECKPOINT_ROOT, layouts=chosen)
-                                  if agents is None or a in agents]
-    text = markdown(results, layouts=chosen, command=command, missing=missing)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(text)
-    figure(results, layouts=chosen).write_html(out.with_suffix(".html"), include_plotlyjs="directory")
-    typer.echo(text)
+    """Table I: the same as `batlab reproduce --spec defense` (docs/results/defense.md)."""
+    _reproduce("defense", ray=None, workers=workers, threads=threads, out=out, agents_root=agents_root,
+               work_dir=work_dir, plan=plan)
 
 
 @app.command()

@@ -1,5 +1,6 @@
 """The grid's report under ``docs/results/<spec>/``: the attack figure (Figure 4) and Table I as markdown and plotly
-HTML, built only from the stored task results and the attack documents they point to."""
+HTML, built only from the stored task results and the attack documents they point to, and a summary of the tasks
+(``README.md``, unless the spec says ``summary = false``)."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from core.attack.results import attack_figure, markdown_report
-from core.defense import reproduce
+from core.defense import table
 from core.experiments.spec import ExperimentSpec
 from core.sim.bench import machine_info
 
@@ -32,15 +33,17 @@ def write_report(spec: ExperimentSpec, results: dict[str, dict[str, Any]], out_d
         if task_id.startswith("measure:") and entry["status"] == "done":
             agent = entry["result"]["agent"]
             layout, name = agent.split("/")
-            method = reproduce.table_method(name.rsplit("-s", 1)[0])
+            method = table.table_method(name.rsplit("-s", 1)[0])
             if method is not None:
                 measured.setdefault(method, {}).setdefault(layout, []).append((agent, entry["result"]["cells"]))
     if measured:
-        table = reproduce.pool(measured)
+        pooled = table.pool(measured)
         path = out_dir / "defense.md"
-        path.write_text(reproduce.markdown(table, layouts=spec.layouts, command=command))
-        reproduce.figure(table, layouts=spec.layouts).write_html(out_dir / "defense.html", include_plotlyjs="directory")
+        path.write_text(table.markdown(pooled, layouts=spec.layouts, command=command))
+        table.figure(pooled, layouts=spec.layouts).write_html(out_dir / "defense.html", include_plotlyjs="directory")
         written += [path, out_dir / "defense.html"]
+    if not spec.summary:
+        return written
     failed = {t: e for t, e in results.items() if e["status"] in ("failed", "blocked")}
     machine = machine_info()
     lines = [f"# Experiment grid `{spec.name}`", "", f"Regenerate: `{command}`", "",

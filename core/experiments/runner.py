@@ -4,8 +4,10 @@ then report it and block only what depends on it.
 
 Keys are content addresses computed when a task's dependencies are done: its kind and parameters, and for each
 dependency the weights digest of the agent it produced (train, defend) or its own key. A rerun therefore skips
-exactly what nothing changed for, and an agent that is reused because it already exists (``reuse``) is read from
-its sidecar without running anything; replacing its checkpoint changes everything downstream.
+exactly what nothing changed for. Some tasks are settled without running anything (``settled``): an agent that
+already exists (``reuse``) is read from its sidecar, an attack whose document exists for the same weights and
+settings is read from it, a measurement from the spec's measurements file or the agent's attack document; replacing
+a checkpoint changes everything downstream.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from core.agents.checkpoint import agent_paths
+from core.experiments import committed
 from core.experiments.spec import ExperimentSpec
 from core.experiments.store import ResultStore
 from core.experiments.tasks import Task, expand, task_key
@@ -26,27 +29,70 @@ from core.experiments.tasks import Task, expand, task_key
 Progress = Callable[[dict[str, Any]], None]
 
 
+def _sidecar(agent: str, agents_root: Path) -> dict[str, Any] | None:
+    weights, sidecar = agent_paths(agent, root=agents_root)
+    return json.loads(sidecar.read_text()) if weights.is_file() and sidecar.is_file() else None
+
+
 def existing_agent(task: Task, agents_root: Path) -> dict[str, Any] | None:
     """The result of a train or defend task whose agent already exists and may be reused, else None. It carries the
     agent's own training budget (its sidecar's ``steps``), which need not be the spec's: the report shows it."""
     if task.kind not in ("train", "defend") or not task.params.get("reuse"):
         return None
-    weights, sidecar = agent_paths(task.params["agent"], root=agents_root)
-    if not (weights.is_file() and sidecar.is_file()):
+    meta = _sidecar(task.params["agent"], agents_root)
+    if meta is None:
         return None
-    meta = json.loads(sidecar.read_text())
     return {"agent": task.params["agent"], "reused": True, "evaluation": meta.get("evaluation"),
             "weights_sha256": meta.get("weights_sha256"), "steps": meta.get("steps"), "seconds": 0.0}
 
 
-def run_grid(spec: ExperimentSpec, backend, store: ResultStore, context: dict[str, str], *,
-             progress: Progress | None = None, should_stop: Callable[[], bool] | None = None) -> dict[str, Any]:
-    """Run every task of ``spec``; returns {task id: {"status", "result"|"error", "attempts", "key", ...}}.
-    When ``should_stop()`` turns true no new task starts; the running ones finish and are recorded, and the tasks
-    not reached are absent from the result (a rerun continues with them)."""
-    tasks = expand(spec)
-    by_id = {t.id: t for t in tasks}
+def measurements_path(spec: ExperimentSpec) -> Path | None:
+    return None if spec.measure.measurements is None else committed.REPO / spec.measure.measurements
+
+
+def settled(task: Task, spec: ExperimentSpec, context: dict[str, str]) -> dict[str, Any] | None:
+    """A task's result read from what exists instead of computed (see the module docstring), else None."""
     agents_root = Path(context["agents_root"])
+    if task.kind in ("train", "defend"):
+        return existing_agent(task, agents_root)
+    if task.kind not in ("attack", "measure"):
+        return None
+    meta = _sidecar(task.params["agent"], agents_root) or {}
+    sha = meta.get("weights_sha256")
+    documents = Path(context["out_dir"]) / "attacks"
+    if task.kind == "attack":
+        return committed.attack_from_document(task.params, sha, documents)
+    agent, config = task.params["agent"], task.params["config"]
+    path = measurements_path(spec)
+    cells = committed.read_measurements(path).get(committed.measurement_key(agent, sha, config)) if path else None
+    cells = cells or committed.cells_from_document(agent, sha, config, documents)
+    return None if cells is None else {"agent": agent, "cells": cells, "reused": True, "seconds": 0.0,
+                                       "weights_sha256": sha}
+
+
+def export_measurements(spec: ExperimentSpec, results: dict[str, dict[str, Any]], agents_root: Path) -> list[str]:
+    """Every done measure task's cells into the spec's measurements file (none: nothing written); the keys added."""
+    path = measurements_path(spec)
+    if path is None:
+        return []
+    measured = {}
+    for task_id, entry in results.items():
+        result = entry.get("result") or {}
+        if task_id.startswith("measure:") and entry["status"] == "done":
+            sha = result.get("weights_sha256") or (_sidecar(result["agent"], agents_root) or {}).get("weights_sha256")
+            measured[committed.measurement_key(result["agent"], sha, entry["params"]["config"])] = result["cells"]
+    return committed.export_measurements(path, measured)
+
+
+def run_grid(spec: ExperimentSpec, backend, store: ResultStore, context: dict[str, str], *,
+             progress: Progress | None = None, should_stop: Callable[[], bool] | None = None,
+             plan: bool = False) -> dict[str, Any]:
+    """Run every task of ``spec``; returns {task id: {"status", "result"|"error", "attempts", "key", "params", ...}}.
+    When ``should_stop()`` turns true no new task starts; the running ones finish and are recorded, and the tasks
+    not reached are absent from the result (a rerun continues with them). With ``plan`` nothing runs: a task that
+    would run is ``planned``, and so is every task that depends on one."""
+    tasks = expand(spec, Path(context["agents_root"]))
+    by_id = {t.id: t for t in tasks}
     state: dict[str, dict[str, Any]] = {}
     keys: dict[str, str] = {}
     running: dict[Future, str] = {}
@@ -84,15 +130,19 @@ def run_grid(spec: ExperimentSpec, backend, store: ResultStore, context: dict[st
                 state[task.id] = {"status": "blocked", "attempts": 0, "error": "a task it depends on failed: " +
                                   ", ".join(d for d in task.deps if state[d]["status"] != "done")}
                 continue
+            if "planned" in dep_states:
+                state[task.id] = {"status": "planned", "attempts": 0, "after": [
+                    d for d in task.deps if state[d]["status"] == "planned"]}
+                continue
             if not all(s == "done" for s in dep_states):
                 continue
             keys[task.id] = task_key(task, {d: identity(d) for d in task.deps})
-            reused = existing_agent(task, agents_root)
-            stored = reused or store.done(keys[task.id])
+            stored = settled(task, spec, context) or store.done(keys[task.id])
             if stored is not None:
                 state[task.id] = {"status": "done", "result": stored, "attempts": 0, "skipped": True}
-                continue
-            if len(running) < backend.workers and not (should_stop is not None and should_stop()):
+            elif plan:
+                state[task.id] = {"status": "planned", "attempts": 0}
+            elif len(running) < backend.workers and not (should_stop is not None and should_stop()):
                 attempts[task.id] = attempts.get(task.id, 0) + 1
                 running[backend.submit(task.kind, task.params, context)] = task.id
 
@@ -119,4 +169,5 @@ def run_grid(spec: ExperimentSpec, backend, store: ResultStore, context: dict[st
                 record(task, "done", result=result)
         report()
     report()
-    return {task_id: {**entry, "key": keys.get(task_id)} for task_id, entry in state.items()}
+    return {task_id: {**entry, "key": keys.get(task_id), "params": by_id[task_id].params}
+            for task_id, entry in state.items()}

@@ -2,8 +2,9 @@
 
 Kinds: ``train`` (an SP or FCP agent; reused when it exists and the spec says so), ``attack`` (the Figure-4 document
 of one agent: every attack method of the spec and the ground truth), ``defend`` (one defense method from one agent),
-``measure`` (No attack / Random / Our attack on an original or a defended agent, a Table-I cell). A task's key
-hashes its kind, parameters and its dependencies' identities (see ``core.experiments.runner``).
+``measure`` (No attack / Random / Our attack on an original or a defended agent, a Table-I cell) and ``evaluate``
+(an agent on start states with the evaluation protocol; the dashboard's evaluation jobs, not part of a spec). A
+task's key hashes its kind, parameters and its dependencies' identities (see ``core.experiments.runner``).
 """
 
 from __future__ import annotations
@@ -11,9 +12,12 @@ from __future__ import annotations
 import hashlib
 import json
 from dataclasses import asdict, dataclass, field
+from pathlib import Path
 from typing import Any
 
-from core.experiments.spec import ExperimentSpec
+from core.experiments.spec import AGENT_NAME, ExperimentSpec
+
+KINDS = ("train", "attack", "defend", "measure", "evaluate")
 
 
 @dataclass(frozen=True)
@@ -32,67 +36,100 @@ def task_key(task: Task, dep_identities: dict[str, str]) -> str:
 
 
 def _train(spec: ExperimentSpec, layout: str, algorithm: str, seed: int) -> Task:
-    ppo = {**spec.train.ppo, **spec.train.layout_ppo.get(layout, {})}
+    train = spec.train
+    ppo = {**train.ppo, **train.layout_ppo.get(layout, {})}
+    steps = train.layout_sp_steps.get(layout, train.sp_steps)
     if algorithm == "fcp":
-        ppo = {**ppo, **spec.train.fcp_ppo}
+        ppo, steps = {**ppo, **train.fcp_ppo}, train.fcp_steps
     params: dict[str, Any] = {
         "agent": f"{layout}/{algorithm}-s{seed}", "layout": layout, "algorithm": algorithm, "seed": seed,
-        "steps": spec.train.fcp_steps if algorithm == "fcp" else spec.train.sp_steps, "ppo": ppo,
-        "reuse": spec.train.reuse, "eval_games": spec.eval_games, "eval_steps": spec.eval_steps,
+        "steps": steps, "ppo": ppo, "reuse": train.reuse, "eval_games": spec.eval_games,
+        "eval_steps": spec.eval_steps,
     }
     deps: tuple[str, ...] = ()
     if algorithm == "fcp":
         params["partners"] = [f"{layout}/sp-s{s}" for s in spec.partners(layout)]
-        params["self_play_share"] = spec.train.fcp_self_play_share
+        params["self_play_share"] = train.layout_fcp_self_play_share.get(layout, train.fcp_self_play_share)
+        start = train.layout_fcp_self_play_share_start.get(layout, train.fcp_self_play_share_start)
+        if start is not None:
+            params["self_play_share_start"] = start
         deps = tuple(f"train:{p}" for p in params["partners"])
     return Task(f"train:{params['agent']}", "train", params, deps)
 
 
-def expand(spec: ExperimentSpec) -> list[Task]:
-    """Every task of the grid, dependencies before dependants."""
+def _attacks(spec: ExperimentSpec, add, tasks: dict[str, Task]) -> None:
+    config = asdict(spec.attack.config)
+    agents: list[tuple[str, str, tuple[int, ...]]] = []
+    for layout in spec.layouts if spec.algorithms else ():
+        partners = set(spec.partners(layout)) if "fcp" in spec.algorithms else set()
+        for seed in sorted(set(spec.sp_seeds(layout)) | partners):
+            add(_train(spec, layout, "sp", seed))
+        if "sp" in spec.algorithms:
+            agents.append((layout, "sp", spec.sp_seeds(layout)))
+        if "fcp" in spec.algorithms:
+            for seed in spec.fcp_seeds_of(layout):
+                add(_train(spec, layout, "fcp", seed))
+            agents.append((layout, "fcp", spec.fcp_seeds_of(layout)))
+    for layout, algorithm, seeds in agents:
+        same = [f"train:{layout}/{algorithm}-s{s}" for s in seeds]  # the Transfer attack's sources
+        for seed in seeds:
+            agent = f"{layout}/{algorithm}-s{seed}"
+            deps = tuple(dict.fromkeys([f"train:{agent}"] + (same if "transfer" in spec.attack.methods else [])))
+            add(Task(f"attack:{agent}", "attack", {"agent": agent, "methods": list(spec.attack.methods),
+                                                     "ground_truth": spec.attack.ground_truth, "config": config},
+                     deps))
+
+
+def _defenses(spec: ExperimentSpec, add, tasks: dict[str, Task]) -> None:
+    defense = spec.defense
+    measure_config = asdict(defense.attack)
+    for layout in spec.layouts if defense.methods else ():  # no defense methods: no Table I to measure
+        for name in spec.parents(layout):
+            match = AGENT_NAME.match(name)
+            algorithm, seed = match.group(1), int(match.group(2))
+            parent = f"{layout}/{name}"
+            if f"train:{parent}" not in tasks:
+                add(_train(spec, layout, algorithm, seed))
+            add(Task(f"measure:{parent}", "measure", {"agent": parent, "config": measure_config},
+                     (f"train:{parent}",)))
+            for method in defense.methods:
+                if method == "radial" and algorithm != "sp":
+                    continue  # RADIAL trains from scratch in self-play: one row, named after the SP agent
+                child = f"{layout}/{method}_{name}"
+                add(Task(f"defend:{child}", "defend", {
+                    "agent": child, "parent": parent, "method": method, "steps": defense.budget(method, layout),
+                    "attack_states": defense.attack_states, "random_states": defense.random_states,
+                    "kickstart": defense.kickstart, "ppo": defense.ppo, "attack": measure_config,
+                    "reuse": spec.train.reuse, "eval_games": spec.eval_games, "eval_steps": spec.eval_steps,
+                }, (f"train:{parent}",)))
+                add(Task(f"measure:{child}", "measure", {"agent": child, "config": measure_config},
+                         (f"defend:{child}",)))
+
+
+def _shipped_measures(spec: ExperimentSpec, add, agents_root: Path) -> None:
+    """A measure task for every agent of ``agents_root`` with a Table-I row (defended agents and their parents),
+    keyed by its weights digest."""
+    from core.agents.checkpoint import list_agents
+    from core.defense.table import table_agents
+
+    config = asdict(spec.defense.attack)
+    for agent, _method in table_agents(sorted(list_agents(root=agents_root), key=lambda a: a["id"]), spec.layouts):
+        add(Task(f"measure:{agent['id']}", "measure", {"agent": agent["id"], "config": config,
+                                                         "weights_sha256": agent.get("weights_sha256")}))
+
+
+def expand(spec: ExperimentSpec, agents_root: Path | None = None) -> list[Task]:
+    """Every task of the grid, dependencies before dependants. ``agents_root``: where the agents of a
+    ``measure.shipped`` spec are found."""
     tasks: dict[str, Task] = {}
 
     def add(task: Task) -> None:
         tasks.setdefault(task.id, task)
 
-    config = asdict(spec.attack.config)
-    agents: list[tuple[str, str, int]] = []
-    for layout in spec.layouts:
-        sp_seeds = sorted(set(spec.seeds) | (set(spec.partners(layout)) if "fcp" in spec.algorithms else set()))
-        for seed in sp_seeds:
-            add(_train(spec, layout, "sp", seed))
-        if "sp" in spec.algorithms:
-            agents += [(layout, "sp", s) for s in spec.seeds]
-        if "fcp" in spec.algorithms:
-            for seed in spec.fcp_seeds:
-                add(_train(spec, layout, "fcp", seed))
-            agents += [(layout, "fcp", s) for s in spec.fcp_seeds]
-    for layout, algorithm, seed in agents:
-        agent = f"{layout}/{algorithm}-s{seed}"
-        same = [f"train:{layout}/{algorithm}-s{s}" for s in (spec.seeds if algorithm == "sp" else spec.fcp_seeds)]
-        deps = tuple(dict.fromkeys([f"train:{agent}"] + (same if "transfer" in spec.attack.methods else [])))
-        add(Task(f"attack:{agent}", "attack", {"agent": agent, "methods": list(spec.attack.methods),
-                                                 "ground_truth": spec.attack.ground_truth, "config": config}, deps))
-    defense = spec.defense
-    measure_config = asdict(defense.attack)
-    for layout in spec.layouts if defense.methods else ():  # no defense methods: no Table I to measure
-        for algorithm in defense.algorithms:
-            for seed in defense.seeds:
-                parent = f"{layout}/{algorithm}-s{seed}"
-                if f"train:{parent}" not in tasks:
-                    add(_train(spec, layout, algorithm, seed))
-                add(Task(f"measure:{parent}", "measure", {"agent": parent, "config": measure_config},
-                         (f"train:{parent}",)))
-                for method in defense.methods:
-                    if method == "radial" and algorithm != "sp":
-                        continue  # RADIAL trains from scratch in self-play: one row, named after the SP agent
-                    child = f"{layout}/{method}_{algorithm}-s{seed}"
-                    add(Task(f"defend:{child}", "defend", {
-                        "agent": child, "parent": parent, "method": method, "steps": defense.steps,
-                        "attack_states": defense.attack_states, "random_states": defense.random_states,
-                        "kickstart": defense.kickstart, "ppo": defense.ppo, "attack": measure_config,
-                        "reuse": spec.train.reuse, "eval_games": spec.eval_games, "eval_steps": spec.eval_steps,
-                    }, (f"train:{parent}",)))
-                    add(Task(f"measure:{child}", "measure", {"agent": child, "config": measure_config},
-                             (f"defend:{child}",)))
+    _attacks(spec, add, tasks)
+    _defenses(spec, add, tasks)
+    if spec.measure.shipped:
+        if agents_root is None:
+            raise ValueError(f"spec {spec.name!r} measures the shipped agents: expand it with their agents_root")
+        _shipped_measures(spec, add, agents_root)
     return list(tasks.values())
