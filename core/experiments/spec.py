@@ -65,6 +65,8 @@ class DefenseSettings:
     algorithms: tuple[str, ...] = ("sp",)
     """Which agents are defended: BAT+SP / BAT+FCP and the baselines (RADIAL always starts from scratch)."""
     seeds: tuple[int, ...] = (0,)
+    method_algorithms: dict[str, tuple[str, ...]] = field(default_factory=dict)
+    """Per method, the algorithms whose agents it defends (default: ``algorithms``; RADIAL only ever SP)."""
     parents: dict[str, tuple[str, ...]] = field(default_factory=dict)
     """Per layout, the agents defended (``["sp-s0", "fcp-s1"]``; default: ``algorithms`` x ``seeds``)."""
     steps: int = 1_000_000
@@ -242,9 +244,17 @@ def _defense(defense: dict[str, Any], layouts: tuple[str, ...], algorithms: tupl
             if method not in DEFENSE_METHODS:
                 raise ValueError(f"spec: {where} names unknown defense method {method!r}")
             _positive(where, method, steps)
+    method_algorithms = dict(defense.pop("method_algorithms", {}))
+    for method, chosen in method_algorithms.items():
+        if method not in DEFENSE_METHODS:
+            raise ValueError(f"spec: defense.method_algorithms names unknown defense method {method!r}")
+        if not isinstance(chosen, list) or any(a not in algorithms for a in chosen):
+            raise ValueError(f"spec: defense.method_algorithms.{method} must list algorithms of the spec "
+                             f"{list(algorithms)}, got {chosen!r}")
     config = _attack_config("defense.attack", defense.pop("attack", {}))
     tuples = {k: tuple(defense[k]) for k in ("methods", "algorithms", "seeds") if k in defense}
     return DefenseSettings(**{**defense, **tuples}, parents={k: tuple(v) for k, v in parents.items()},
+                           method_algorithms={k: tuple(v) for k, v in method_algorithms.items()},
                            method_steps=method_steps, layout_method_steps=layout_steps, attack=config)
 
 

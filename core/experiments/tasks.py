@@ -95,6 +95,8 @@ def _defenses(spec: ExperimentSpec, add, tasks: dict[str, Task]) -> None:
             for method in defense.methods:
                 if method == "radial" and algorithm != "sp":
                     continue  # RADIAL trains from scratch in self-play: one row, named after the SP agent
+                if algorithm not in defense.method_algorithms.get(method, (algorithm,)):
+                    continue
                 child = f"{layout}/{method}_{name}"
                 add(Task(f"defend:{child}", "defend", {
                     "agent": child, "parent": parent, "method": method, "steps": defense.budget(method, layout),
