@@ -2,9 +2,9 @@
 long evaluations, and experiment grids.
 
 The web process inserts a job row (``queued``); a dispatcher thread starts at most ``max_concurrent_jobs`` worker
-processes (``spawn``), each running its job (``core.defense.jobs.run`` in the job's own folder, evaluations through
-the application service, grids through ``core.experiments``) and writing its progress, metrics and log into the job
-row. Cancelling sets ``cancelling``; the worker polls its row and stops at the next
+processes (``spawn``), each running its job as tasks of the task layer (``core.experiments``: a ``defend`` task in
+the job's own folder, an ``evaluate`` task whose states the application service plays and stores, a grid on the
+inline backend) and writing its progress, metrics and log into the job row. Cancelling sets ``cancelling``; the worker polls its row and stops at the next
 update, leaving a resumable folder (``cancelled``). A service restart marks the jobs that were running as
 ``interrupted``; ``resume`` queues them again and ``run`` continues from their last checkpoint. A finished job's agent
 is ``job-<id>:<layout>/<name>`` everywhere agents are listed.
@@ -17,7 +17,7 @@ import multiprocessing
 import threading
 import time
 import traceback
-from dataclasses import fields
+from dataclasses import asdict, fields
 from pathlib import Path
 from typing import Any
 
@@ -70,40 +70,44 @@ def _progress_fraction(event: dict[str, Any], spec) -> float:
 
 
 def _run_defense(job_id: int, spec_data: dict[str, Any], settings: Settings, progress, cancel) -> dict[str, Any]:
-    from core.defense.jobs import run
+    """The defense as a ``defend`` task of the task layer, run here (this is the job's worker process): the parent
+    read from where it lives (a job-made one from its job's folder), the run and the new agent in the job's folder."""
+    from core.experiments.execute import execute
 
-    root, plain = AppService(settings).resolve_agent(spec_data["agent"])  # a job-made parent: its job's folder
+    root, plain = AppService(settings).resolve_agent(spec_data["agent"])
     spec = build_spec({**spec_data, "agent": plain})
     progress.fraction = lambda event: _progress_fraction(event, spec)
     folder = job_dir(settings.data_dir, job_id)
-    new_id = run(spec, progress, cancel, job_dir=folder / "work", root=root, out_root=folder / "agents")
-    sidecar = json.loads((folder / "agents" / f"{new_id}.json").read_text())
-    return {"agent": f"job-{job_id}:{new_id}", "evaluation": sidecar.get("evaluation")}
+    context = {"agents_root": str(folder / "agents"), "parent_root": str(root), "out_root": str(folder / "agents"),
+               "job_dir": str(folder / "work"), "work_dir": str(folder), "threads": "1"}
+    result = execute("defend", {**asdict(spec), "parent": spec.agent, "agent": None}, context, progress=progress,
+                     cancel=cancel)
+    return {"agent": f"job-{job_id}:{result['agent']}", "evaluation": result["evaluation"]}
+
+
+EVALUATION_KEYS = ("id", "scenario_id", "mean", "se", "games", "steps", "trajectory_id")
 
 
 def _run_evaluation(job_id: int, spec: dict[str, Any], settings: Settings, progress, cancel,
                     done: dict[Any, int]) -> dict[str, Any]:
-    """A long evaluation: the agent on each scenario in turn (the clean start when none), each stored as an
-    evaluation with its replay; a resumed job skips the scenarios it already evaluated."""
-    from core.defense.jobs import JobCancelled
+    """A long evaluation as an ``evaluate`` task: the agent on each scenario in turn (the clean start when none),
+    each played and stored with its replay by the service; a resumed job skips the scenarios it already evaluated."""
+    from core.experiments.execute import execute
 
     service = AppService(settings)
-    targets = spec["scenario_ids"] or [None]
-    results = []
-    for index, scenario_id in enumerate(targets):
-        if scenario_id in done:
-            results.append(service.evaluation(done[scenario_id]))
-            continue
-        if cancel.is_set():
-            raise JobCancelled(f"cancelled after {index} of {len(targets)} scenarios")
-        evaluation = service.evaluate(spec["agent"], scenario_id=scenario_id, games=spec["games"],
-                                      steps=spec["steps"], seed=spec["seed"], max_games=settings.max_job_games,
-                                      partner=spec.get("partner"))
-        results.append(evaluation)
-        progress({"stage": "evaluate", "scenario_id": scenario_id, "evaluation_id": evaluation["id"],
-                  "mean": evaluation["mean"], "se": evaluation["se"], "done": index + 1, "total": len(targets)})
-    return {"evaluations": [{k: e[k] for k in ("id", "scenario_id", "mean", "se", "games", "steps",
-                                               "trajectory_id")} for e in results]}
+
+    def evaluate_state(params: dict[str, Any], entry: dict[str, Any]) -> dict[str, Any]:
+        evaluation = service.evaluate(params["agent"], scenario_id=entry["id"], games=params["games"],
+                                      steps=params["steps"], seed=params["seed"], max_games=settings.max_job_games,
+                                      partner=params.get("partner"))
+        return {k: evaluation[k] for k in EVALUATION_KEYS}
+
+    params = {"agent": spec["agent"], "partner": spec.get("partner"), "games": spec["games"], "steps": spec["steps"],
+              "seed": spec["seed"], "states": [{"id": s} for s in spec["scenario_ids"]],
+              "done": {str(s): {k: service.evaluation(e)[k] for k in EVALUATION_KEYS} for s, e in done.items()}}
+    context = {"agents_root": str(settings.checkpoint_root), "threads": "1"}
+    result = execute("evaluate", params, context, progress=progress, cancel=cancel, evaluate_state=evaluate_state)
+    return {"evaluations": result["evaluations"]}
 
 
 def grid_spec_path(name: str, settings: Settings) -> Path | None:
