@@ -233,10 +233,37 @@ def test_defense_refuses_bad_input(tmp_path) -> None:
         assert not (tmp_path / "job").exists() and not (tmp_path / "agents").exists()
 
 
-def test_reproduce_defense_tabulates_and_checks_claims(tmp_path) -> None:
+TINY_MEASURE = {"trajectories": 2, "trajectory_steps": 40, "eval_games": 2, "eval_steps": 20, "k": 2, "k_random": 2}
+
+
+def _table_spec(tmp_path, **measure):
+    from core.experiments.spec import parse_spec
+
+    return parse_spec({"name": "table", "layouts": ["coordination_ring"], "algorithms": [], "summary": False,
+                       "defense": {"methods": [], "attack": TINY_MEASURE},
+                       "measure": {"shipped": True, "measurements": str(tmp_path / "measurements.json"), **measure}})
+
+
+class _Refuse:
+    """A backend that fails the test when the grid tries to run anything."""
+
+    name, workers = "refuse", 1
+
+    def submit(self, kind, params, context):
+        pytest.fail(f"ran a {kind} task of {params['agent']} that was settled already")
+
+    def close(self) -> None:
+        pass
+
+
+def test_table_one_spec_measures_tabulates_exports_and_reads_back(tmp_path) -> None:
     import shutil
 
-    from core.defense.reproduce import collect, figure, markdown, unmeasured
+    from core.defense.table import figure, markdown, pool
+    from core.experiments.backends import InlineBackend, LocalBackend
+    from core.experiments.report import write_report
+    from core.experiments.runner import export_measurements, run_grid
+    from core.experiments.store import ResultStore
 
     root = tmp_path / "agents"
     (root / "coordination_ring").mkdir(parents=True)
@@ -244,41 +271,47 @@ def test_reproduce_defense_tabulates_and_checks_claims(tmp_path) -> None:
         shutil.copy(CHECKPOINT_ROOT / "coordination_ring" / f"sp-s0{suffix}", root / "coordination_ring" / f"sp-s0{suffix}")
     for method in ("bat", "extra"):
         run(_tiny_spec(method), job_dir=tmp_path / f"job-{method}", root=root, out_root=root)
-    tiny = AttackConfig(trajectories=2, trajectory_steps=40, eval_games=2, eval_steps=20, k=2, k_random=2)
-    cache = tmp_path / "cache.json"
-    results = collect(tiny, root=root, layouts=("coordination_ring",), cache=cache)
-    assert set(results) == {"SP (original)", "BAT+SP", "Extra SP"}
-    assert results["BAT+SP"]["coordination_ring"]["agents"] == ["coordination_ring/bat_sp-s0"]
-    text = markdown(results, layouts=("coordination_ring",))
-    assert "| BAT+SP | Our attack |" in text and "/ 197.2 +- 10.9" in text  # ours beside the paper's
-    assert "BAT+SP beats every baseline under our attack (Extra SP " in text
-    assert "clean score" in text
-    again = collect(tiny, root=root, layouts=("coordination_ring",), cache=cache,
-                    progress=lambda m: pytest.fail(f"re-measured despite the cache: {m}"))
-    assert again == results
-    messages: list[str] = []  # what is measured so far, measuring nothing: with no cache every agent is named
-    partial = collect(tiny, root=root, layouts=("coordination_ring",), documents=None, measure_missing=False,
-                      progress=messages.append)
-    assert partial == {} and len(messages) == 3 and messages[0].startswith("not measured yet: ")
-    missing = unmeasured(partial, root=root, layouts=("coordination_ring",))
-    assert missing == ["coordination_ring/bat_sp-s0", "coordination_ring/extra_sp-s0", "coordination_ring/sp-s0"]
-    assert "**Partial table**: 3 shipped agent(s) not measured yet" in markdown(partial, missing=missing)
     (root / "coordination_ring" / "sp-s1.json").write_text((root / "coordination_ring" / "sp-s0.json").read_text())
     shutil.copy(root / "coordination_ring" / "sp-s0.safetensors", root / "coordination_ring" / "sp-s1.safetensors")
-    assert collect(tiny, root=root, layouts=("coordination_ring",), cache=cache, measure_missing=False) == results
-    assert "coordination_ring/sp-s1" not in unmeasured(results, root=root)  # not defended: not in the table
+    spec = _table_spec(tmp_path)
+    context = {"agents_root": str(root), "work_dir": str(tmp_path / "work"), "out_dir": str(tmp_path / "out"),
+               "threads": "1"}
     threads = torch.get_num_threads()
-    try:  # two agents at a time in worker processes: the same table as one process with the same thread count
-        torch.set_num_threads(1)
-        alone = collect(tiny, root=root, layouts=("coordination_ring",), documents=None)
-        messages = []
-        parallel = collect(tiny, root=root, layouts=("coordination_ring",), documents=None, workers=2, threads=1,
-                           cache=tmp_path / "parallel.json", progress=messages.append)
+    try:  # one torch thread, as every task sets for itself
+        results = run_grid(spec, InlineBackend(), ResultStore("sqlite://"), context)
     finally:
         torch.set_num_threads(threads)
-    assert parallel == alone and len(json.loads((tmp_path / "parallel.json").read_text())) == 3
-    assert messages[0].startswith("measuring 3 agents, 2 at a time") and len(messages) == 4
-    figure(results, layouts=("coordination_ring",)).to_html()
+    assert sorted(results) == ["measure:coordination_ring/bat_sp-s0", "measure:coordination_ring/extra_sp-s0",
+                               "measure:coordination_ring/sp-s0"]  # sp-s1 is not defended: no row
+    assert all(e["status"] == "done" and not e.get("skipped") for e in results.values())
+    assert len(export_measurements(spec, results, root)) == 3
+    stored = json.loads((tmp_path / "measurements.json").read_text())
+    assert export_measurements(spec, results, root) == []  # nothing new: the file is left as it is
+    written = write_report(spec, results, tmp_path / "out", command="batlab reproduce --spec table",
+                           wall_clock_s=1.0, backend="inline")
+    assert sorted(p.name for p in written) == ["defense.html", "defense.md"]  # summary = false: no README
+    text = (tmp_path / "out" / "defense.md").read_text()
+    assert "| BAT+SP | Our attack |" in text and "/ 197.2 +- 10.9" in text  # ours beside the paper's
+    assert "BAT+SP beats every baseline under our attack (Extra SP " in text and "clean score" in text
+    assert "Agents measured: coordination_ring/bat_sp-s0, coordination_ring/extra_sp-s0, coordination_ring/sp-s0" in text
+    again = run_grid(spec, _Refuse(), ResultStore("sqlite://"), context)  # a fresh store: the file settles them
+    assert {t: e["result"]["cells"] for t, e in again.items()} == {t: e["result"]["cells"] for t, e in results.items()}
+    planned = run_grid(spec, _Refuse(), ResultStore("sqlite://"), context, plan=True)
+    assert all(e["status"] == "done" for e in planned.values())
+    (tmp_path / "measurements.json").unlink()
+    planned = run_grid(spec, _Refuse(), ResultStore("sqlite://"), context, plan=True)
+    assert {e["status"] for e in planned.values()} == {"planned"}
+    backend = LocalBackend(workers=2)  # two agents at a time in worker processes: the same cells
+    try:
+        parallel = run_grid(spec, backend, ResultStore("sqlite://"), context)
+    finally:
+        backend.close()
+    assert {t: e["result"]["cells"] for t, e in parallel.items()} == {t: e["result"]["cells"] for t, e in results.items()}
+    assert len(stored) == 3
+    table = pool({"BAT+SP": {"coordination_ring": [("coordination_ring/bat_sp-s0",
+                                                     results["measure:coordination_ring/bat_sp-s0"]["result"]["cells"])]}})
+    assert markdown(table, layouts=("coordination_ring",)).count("| BAT+SP |") == 3
+    figure(table, layouts=("coordination_ring",)).to_html()
 
 
 def test_table_one_reads_an_agent_from_its_attack_document_when_settings_match(tmp_path) -> None:
@@ -286,80 +319,79 @@ def test_table_one_reads_an_agent_from_its_attack_document_when_settings_match(t
     from dataclasses import asdict
 
     from core.agents.checkpoint import list_agents
-    from core.defense.reproduce import collect, from_attack_document
+    from core.experiments.committed import cells_from_document
 
     root = tmp_path / "agents"
     (root / "coordination_ring").mkdir(parents=True)
     for suffix in (".safetensors", ".json"):
         shutil.copy(CHECKPOINT_ROOT / "coordination_ring" / f"sp-s0{suffix}", root / "coordination_ring" / f"sp-s0{suffix}")
     (agent,) = list_agents(root=root)
-    config = AttackConfig(trajectories=2, trajectory_steps=40, eval_games=2, eval_steps=20, k=2, k_random=2)
+    config = asdict(AttackConfig(**TINY_MEASURE))
 
     def cell(mean: float) -> dict:
         return {"mean": mean, "se": 1.0, "games": 2}
 
     document = {"agent": agent["id"], "agent_sha256": agent["weights_sha256"],
-                "config": {**asdict(config), "search_games": 7},  # the search attack's settings do not matter here
+                "config": {**config, "search_games": 7},  # the search attack's settings do not matter here
                 "no_attack": cell(300.0), "methods": {"random": {"evaluation": cell(200.0)},
                                                       "first-order": {"evaluation": cell(50.0)}}}
     folder = tmp_path / "attacks" / "coordination_ring__sp-s0"
     folder.mkdir(parents=True)
     (folder / "attack.json").write_text(json.dumps(document))
-    found = from_attack_document(agent, config, tmp_path / "attacks")
+    sha = agent["weights_sha256"]
+    found = cells_from_document(agent["id"], sha, config, tmp_path / "attacks")
     assert found["Our attack"] == {"mean": 50.0, "se": 1.0} and found["No attack"]["mean"] == 300.0
-    messages: list[str] = []
-    results = collect(config, root=root, layouts=("coordination_ring",), documents=tmp_path / "attacks",
-                      progress=messages.append, agents=[agent["id"]])  # asked for: tabulated though not defended
-    assert messages == [f"reading coordination_ring/sp-s0 from {folder / 'attack.json'}"]
-    assert results["SP (original)"]["coordination_ring"]["Random"] == {"mean": 200.0, "se": 1.0}
+    assert found["Random"] == {"mean": 200.0, "se": 1.0} and found["source"] == str(folder / "attack.json")
     for change in ({"k": 3}, {"eval_games": 100}, {"seed": 1}):  # other settings: not the same measurement
-        assert from_attack_document(agent, AttackConfig(**{**asdict(config), **change}), tmp_path / "attacks") is None
-    assert from_attack_document({**agent, "weights_sha256": "0" * 64}, config, tmp_path / "attacks") is None
+        assert cells_from_document(agent["id"], sha, {**config, **change}, tmp_path / "attacks") is None
+    assert cells_from_document(agent["id"], "0" * 64, config, tmp_path / "attacks") is None
     del document["methods"]["random"]
     (folder / "attack.json").write_text(json.dumps(document))
-    assert from_attack_document(agent, config, tmp_path / "attacks") is None  # Random was not evaluated there
+    assert cells_from_document(agent["id"], sha, config, tmp_path / "attacks") is None  # Random not evaluated there
 
 
-def test_table_one_cache_keeps_what_concurrent_writers_add_and_measures_only_the_named_agents(tmp_path) -> None:
-    import shutil
+def test_measurements_export_keeps_entries_and_order_and_refuses_a_damaged_file(tmp_path) -> None:
+    from core.experiments.committed import export_measurements, measurement_key, read_measurements
 
-    from core.defense.reproduce import _add_to_cache, collect, unmeasured
+    path = tmp_path / "measurements.json"
+    assert export_measurements(path, {"b": {"x": 2}, "a": {"x": 1}}) == ["b", "a"]
+    assert export_measurements(path, {"a": {"x": 1}}) == [] and list(read_measurements(path)) == ["b", "a"]
+    assert export_measurements(path, {"a": {"x": 3}, "c": {"x": 4}}) == ["a", "c"]
+    assert read_measurements(path) == {"b": {"x": 2}, "a": {"x": 3}, "c": {"x": 4}}
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["measurements.json"]  # no lock or temporary file left
+    assert measurement_key("ring/sp-s0", "ab", {"k": 1, "budget": 3}) == 'ring/sp-s0@ab@{"budget": 3, "k": 1}'
+    path.write_text("{not json")
+    with pytest.raises(ValueError, match="measurements file .* is not valid JSON"):
+        export_measurements(path, {"d": {}})
+    assert path.read_text() == "{not json"
 
-    cache = tmp_path / "measurements.json"
-    _add_to_cache(cache, "a", {"x": 1})
-    cache.write_text(json.dumps({**json.loads(cache.read_text()), "b": {"x": 2}}))  # another process wrote meanwhile
-    assert _add_to_cache(cache, "c", {"x": 3}) == {"a": {"x": 1}, "b": {"x": 2}, "c": {"x": 3}}
-    assert json.loads(cache.read_text()) == {"a": {"x": 1}, "b": {"x": 2}, "c": {"x": 3}}
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["measurements.json", "measurements.json.lock"]
 
-    root = tmp_path / "agents"
-    (root / "coordination_ring").mkdir(parents=True)
-    for name in ("sp-s0", "sp-s1"):
-        for suffix in (".safetensors", ".json"):
-            shutil.copy(CHECKPOINT_ROOT / "coordination_ring" / f"{name}{suffix}", root / "coordination_ring")
-    tiny = AttackConfig(trajectories=2, trajectory_steps=40, eval_games=2, eval_steps=20, k=2, k_random=2)
-    messages: list[str] = []
-    results = collect(tiny, root=root, layouts=("coordination_ring",), cache=cache, documents=None,
-                      agents=["coordination_ring/sp-s1"], progress=messages.append)
-    assert messages == ["measuring coordination_ring/sp-s1"]
-    assert results["SP (original)"]["coordination_ring"]["agents"] == ["coordination_ring/sp-s1"]
-    assert len(json.loads(cache.read_text())) == 4  # the three entries above kept, this agent's added
-    before = cache.read_text()
-    # without --agent an original row holds only defended agents' parents, and nothing here is defended
-    assert collect(tiny, root=root, layouts=("coordination_ring",), cache=cache, documents=None) == {}
-    assert unmeasured({}, root=root, layouts=("coordination_ring",)) == [] and cache.read_text() == before
-    for agents, message in ((["coordination_ring/sp-s9"], "unknown agent.*coordination_ring/sp-s9"),
-                            ([], "at least one agent")):
-        with pytest.raises(ValueError, match=message):
-            collect(tiny, root=root, layouts=("coordination_ring",), cache=cache, agents=agents)
-    assert cache.read_text() == before
-    cache.write_text("{not json")
-    with pytest.raises(ValueError, match="measurement cache .* is not valid JSON"):
-        collect(tiny, root=root, layouts=("coordination_ring",), cache=cache)
+def test_table_one_spec_rebuilds_the_committed_table_from_committed_files(tmp_path) -> None:
+    from core.defense.table import figure, markdown, pool, table_method
+    from core.experiments.committed import REPO
+    from core.experiments.runner import run_grid
+    from core.experiments.spec import load_spec
+    from core.experiments.store import ResultStore
+
+    spec = load_spec("defense")
+    context = {"agents_root": str(CHECKPOINT_ROOT), "work_dir": str(tmp_path), "out_dir": str(REPO / spec.out),
+               "threads": "1"}
+    results = run_grid(spec, _Refuse(), ResultStore("sqlite://"), context)
+    measured: dict = {}
+    for task_id, entry in sorted(results.items()):
+        agent = entry["result"]["agent"]
+        method = table_method(agent.split("/")[1].rsplit("-s", 1)[0])
+        measured.setdefault(method, {}).setdefault(agent.split("/")[0], []).append((agent, entry["result"]["cells"]))
+    committed = (REPO / "docs" / "results" / "defense.md").read_text()
+    assert markdown(pool(measured), layouts=spec.layouts, command="batlab reproduce --spec defense") == committed
+    assert len(results) == 42
+    figure(pool(measured), layouts=spec.layouts)
 
 
 def test_table_one_leaves_a_cell_empty_when_the_attack_found_no_state() -> None:
-    from core.defense.reproduce import _cells, claims, markdown, pool
+    from core.defense.claims import claims
+    from core.defense.table import document_cells as _cells
+    from core.defense.table import markdown, pool
 
     def cell(mean: float, se: float = 1.0) -> dict:
         return {"mean": mean, "se": se, "games": 100}
@@ -394,7 +426,7 @@ def test_table_one_leaves_a_cell_empty_when_the_attack_found_no_state() -> None:
 
 
 def test_defense_claims_need_more_than_two_standard_errors() -> None:
-    from core.defense.reproduce import claims
+    from core.defense.claims import claims
 
     def cell(mean: float, se: float = 1.0) -> dict:
         return {"mean": mean, "se": se}
@@ -417,7 +449,8 @@ def test_defense_claims_need_more_than_two_standard_errors() -> None:
 
 
 def test_defense_claims_are_decided_on_the_papers_numbers_too() -> None:
-    from core.defense.reproduce import claim_verdicts, claims, disagreements, markdown
+    from core.defense.claims import claim_verdicts, claims, disagreements
+    from core.defense.table import markdown
 
     def cell(mean: float, se: float = 1.0) -> dict:
         return {"mean": mean, "se": se}
