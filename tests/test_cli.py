@@ -230,12 +230,25 @@ def test_reproduce_and_bench_serve_refuse_bad_input(tmp_path) -> None:
     bad.write_text('layouts = ["atlantis"]\n')
     result = batlab("reproduce", "--spec", str(bad), "--work-dir", str(tmp_path), check=False)
     assert result.returncode == 2 and "unknown layout 'atlantis'" in result.stderr
-    out, cache = tmp_path / "defense.md", tmp_path / "cache.json"
-    result = batlab("reproduce", "defense", "--agent", "cross/nobody", "--out", str(out), "--cache", str(cache),
-                    check=False)
-    assert result.returncode == 2 and "unknown agent(s) cross/nobody" in result.stderr
-    assert not out.exists() and not cache.exists()
+    result = batlab("reproduce", "--spec", "defense", "--workers", "0", "--work-dir", str(tmp_path), check=False)
+    assert result.returncode == 2 and "--workers" in result.stderr
     result = batlab("bench", "serve", "--runs", "0", check=False)
     assert result.returncode == 2 and "at least 1" in result.stderr
     result = batlab("serve", "--port", "70000", check=False)
     assert result.returncode == 2 and "api_port" in result.stderr
+
+
+def test_reproduce_plans_nothing_new_on_the_shipped_checkpoints_and_rebuilds_table_one(tmp_path) -> None:
+    from pathlib import Path
+
+    queue = batlab("reproduce", "--spec", "queue", "--plan", "--work-dir", str(tmp_path)).stdout
+    assert queue.rstrip().endswith("0 of 120 tasks would run")
+    assert "reused  train:double_counters/fcp-s0" in queue and "reused  attack:cross/sp-s3" in queue
+    assert "reused  defend:double_counters/radial_sp-s0" in queue
+    measurements = Path("docs/results/defense-measurements.json")
+    before = measurements.read_text()
+    out = tmp_path / "report"
+    batlab("reproduce", "defense", "--out", str(out), "--work-dir", str(tmp_path))  # the alias of --spec defense
+    assert (out / "defense.md").read_text() == Path("docs/results/defense.md").read_text()
+    assert sorted(p.name for p in out.iterdir()) == ["defense.html", "defense.md", "plotly.min.js"]  # no README
+    assert measurements.read_text() == before  # nothing new was measured, so nothing was exported
