@@ -16,7 +16,7 @@ bench_app = typer.Typer(help="Benchmarks (they measure and print).", no_args_is_
 train_app = typer.Typer(help="Train agents: PPO self-play (sp) and Fictitious Co-Play (fcp).", no_args_is_help=True)
 app.add_typer(layouts_app, name="layouts")
 app.add_typer(bench_app, name="bench")
-reproduce_app = typer.Typer(help="Reproduce the paper's results from an experiment spec (--spec); `defense` is Table I.")
+reproduce_app = typer.Typer(help="Reproduce the paper's results from an experiment spec (--spec; Table I: `defense`).")
 app.add_typer(reproduce_app, name="reproduce")
 app.add_typer(train_app, name="train")
 
@@ -578,7 +578,7 @@ ReproRayOpt = Annotated[str | None, typer.Option(help="Run on Ray: 'local' (a Ra
                                                       "local process pool).")]
 ReproWorkersOpt = Annotated[int, typer.Option(min=1, help="Local worker processes.")]
 ReproThreadsOpt = Annotated[int, typer.Option(min=1, help="torch threads per task.")]
-ReproOutOpt = Annotated[Path | None, typer.Option(help="Report folder (default: the spec's, else docs/results/<spec>).")]
+ReproOutOpt = Annotated[Path | None, typer.Option(help="Report folder (default: the spec's or docs/results/<spec>).")]
 ReproRootOpt = Annotated[Path | None, typer.Option(help="Agents read and written (default checkpoints/).")]
 ReproWorkOpt = Annotated[Path, typer.Option(help="Training runs, job folders, the results database.")]
 ReproPlanOpt = Annotated[bool, typer.Option("--plan", help="List what would run and what is already done; run "
@@ -623,7 +623,7 @@ def _reproduce(spec: str, *, ray: str | None, workers: int, threads: int, out: P
     import time
 
     from core.agents.checkpoint import CHECKPOINT_ROOT
-    from core.experiments.backends import InlineBackend, LocalBackend, RayBackend
+    from core.experiments.backends import LocalBackend, NoRunBackend, RayBackend
     from core.experiments.committed import REPO
     from core.experiments.report import write_report
     from core.experiments.runner import export_measurements, run_grid
@@ -632,7 +632,7 @@ def _reproduce(spec: str, *, ray: str | None, workers: int, threads: int, out: P
 
     try:
         grid = load_spec(spec)
-        backend = InlineBackend() if plan else RayBackend(ray) if ray else LocalBackend(workers)
+        backend = NoRunBackend() if plan else RayBackend(ray) if ray else LocalBackend(workers)
     except ValueError as error:
         _fail(str(error))
     work = work_dir / grid.name

@@ -4,8 +4,8 @@ long evaluations, and experiment grids.
 The web process inserts a job row (``queued``); a dispatcher thread starts at most ``max_concurrent_jobs`` worker
 processes (``spawn``), each running its job as tasks of the task layer (``core.experiments``: a ``defend`` task in
 the job's own folder, an ``evaluate`` task whose states the application service plays and stores, a grid on the
-inline backend) and writing its progress, metrics and log into the job row. Cancelling sets ``cancelling``; the worker polls its row and stops at the next
-update, leaving a resumable folder (``cancelled``). A service restart marks the jobs that were running as
+inline backend) and writing its progress, metrics and log into the job row. Cancelling sets ``cancelling``; the
+worker polls its row and stops at the next update, leaving a resumable folder (``cancelled``). A service restart marks the jobs that were running as
 ``interrupted``; ``resume`` queues them again and ``run`` continues from their last checkpoint. A finished job's agent
 is ``job-<id>:<layout>/<name>`` everywhere agents are listed.
 """

@@ -244,23 +244,16 @@ def _table_spec(tmp_path, **measure):
                        "measure": {"shipped": True, "measurements": str(tmp_path / "measurements.json"), **measure}})
 
 
-class _Refuse:
-    """A backend that fails the test when the grid tries to run anything."""
 
-    name, workers = "refuse", 1
-
-    def submit(self, kind, params, context):
-        pytest.fail(f"ran a {kind} task of {params['agent']} that was settled already")
-
-    def close(self) -> None:
-        pass
+def _cells_of(results: dict) -> dict:
+    return {task_id: entry["result"]["cells"] for task_id, entry in results.items()}
 
 
 def test_table_one_spec_measures_tabulates_exports_and_reads_back(tmp_path) -> None:
     import shutil
 
     from core.defense.table import figure, markdown, pool
-    from core.experiments.backends import InlineBackend, LocalBackend
+    from core.experiments.backends import InlineBackend, LocalBackend, NoRunBackend
     from core.experiments.report import write_report
     from core.experiments.runner import export_measurements, run_grid
     from core.experiments.store import ResultStore
@@ -293,23 +286,24 @@ def test_table_one_spec_measures_tabulates_exports_and_reads_back(tmp_path) -> N
     text = (tmp_path / "out" / "defense.md").read_text()
     assert "| BAT+SP | Our attack |" in text and "/ 197.2 +- 10.9" in text  # ours beside the paper's
     assert "BAT+SP beats every baseline under our attack (Extra SP " in text and "clean score" in text
-    assert "Agents measured: coordination_ring/bat_sp-s0, coordination_ring/extra_sp-s0, coordination_ring/sp-s0" in text
-    again = run_grid(spec, _Refuse(), ResultStore("sqlite://"), context)  # a fresh store: the file settles them
-    assert {t: e["result"]["cells"] for t, e in again.items()} == {t: e["result"]["cells"] for t, e in results.items()}
-    planned = run_grid(spec, _Refuse(), ResultStore("sqlite://"), context, plan=True)
+    agents = ", ".join(f"coordination_ring/{name}" for name in ("bat_sp-s0", "extra_sp-s0", "sp-s0"))
+    assert f"Agents measured: {agents}" in text
+    again = run_grid(spec, NoRunBackend(), ResultStore("sqlite://"), context)  # a fresh store: the file settles them
+    assert _cells_of(again) == _cells_of(results)
+    planned = run_grid(spec, NoRunBackend(), ResultStore("sqlite://"), context, plan=True)
     assert all(e["status"] == "done" for e in planned.values())
     (tmp_path / "measurements.json").unlink()
-    planned = run_grid(spec, _Refuse(), ResultStore("sqlite://"), context, plan=True)
+    planned = run_grid(spec, NoRunBackend(), ResultStore("sqlite://"), context, plan=True)
     assert {e["status"] for e in planned.values()} == {"planned"}
     backend = LocalBackend(workers=2)  # two agents at a time in worker processes: the same cells
     try:
         parallel = run_grid(spec, backend, ResultStore("sqlite://"), context)
     finally:
         backend.close()
-    assert {t: e["result"]["cells"] for t, e in parallel.items()} == {t: e["result"]["cells"] for t, e in results.items()}
+    assert _cells_of(parallel) == _cells_of(results)
     assert len(stored) == 3
-    table = pool({"BAT+SP": {"coordination_ring": [("coordination_ring/bat_sp-s0",
-                                                     results["measure:coordination_ring/bat_sp-s0"]["result"]["cells"])]}})
+    bat = _cells_of(results)["measure:coordination_ring/bat_sp-s0"]
+    table = pool({"BAT+SP": {"coordination_ring": [("coordination_ring/bat_sp-s0", bat)]}})
     assert markdown(table, layouts=("coordination_ring",)).count("| BAT+SP |") == 3
     figure(table, layouts=("coordination_ring",)).to_html()
 
@@ -367,6 +361,7 @@ def test_measurements_export_keeps_entries_and_order_and_refuses_a_damaged_file(
 
 
 def test_table_one_spec_rebuilds_the_committed_table_from_committed_files(tmp_path) -> None:
+    from core.experiments.backends import NoRunBackend
     from core.defense.table import figure, markdown, pool, table_method
     from core.experiments.committed import REPO
     from core.experiments.runner import run_grid
@@ -376,7 +371,7 @@ def test_table_one_spec_rebuilds_the_committed_table_from_committed_files(tmp_pa
     spec = load_spec("defense")
     context = {"agents_root": str(CHECKPOINT_ROOT), "work_dir": str(tmp_path), "out_dir": str(REPO / spec.out),
                "threads": "1"}
-    results = run_grid(spec, _Refuse(), ResultStore("sqlite://"), context)
+    results = run_grid(spec, NoRunBackend(), ResultStore("sqlite://"), context)
     measured: dict = {}
     for task_id, entry in sorted(results.items()):
         agent = entry["result"]["agent"]

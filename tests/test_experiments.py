@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from core.experiments.backends import LocalBackend
+from core.experiments.backends import LocalBackend, NoRunBackend
 from core.experiments.report import write_report
 from core.experiments.runner import run_grid
 from core.experiments.spec import load_spec, parse_spec, shipped_specs
@@ -187,21 +187,10 @@ def test_a_failing_task_is_retried_then_reported_and_blocks_only_its_dependants(
     assert results["measure:cramped_room/extra_sp-s0"]["status"] == "blocked"
 
 
-class _Refuse:
-    """A backend that fails the test when the grid tries to run anything."""
-
-    name, workers = "refuse", 1
-
-    def submit(self, kind, params, context):
-        pytest.fail(f"ran {kind} {params.get('agent')}, which exists already")
-
-    def close(self) -> None:
-        pass
-
 
 SHIPPED = Path(__file__).resolve().parents[1] / "checkpoints"
 # Trained before double_counters' recipe settled on 4.5M steps of shaping (their sidecars record 3M).
-EARLIER_RECIPES = {("train:double_counters/sp-s0", "shaping_horizon"), ("train:double_counters/sp-s1", "shaping_horizon")}
+EARLIER_RECIPES = {(f"train:double_counters/sp-s{seed}", "shaping_horizon") for seed in (0, 1)}
 
 
 def test_queue_spec_holds_every_shipped_agents_recipe() -> None:
@@ -241,7 +230,7 @@ def test_queue_spec_runs_nothing_on_the_shipped_checkpoints(tmp_path) -> None:
     spec = load_spec("queue")
     context = {"agents_root": str(SHIPPED), "work_dir": str(tmp_path), "out_dir": str(REPO / spec.out),
                "threads": "1"}
-    results = run_grid(spec, _Refuse(), ResultStore("sqlite://"), context)
+    results = run_grid(spec, NoRunBackend(), ResultStore("sqlite://"), context)
     assert len(results) == 120 and all(e["status"] == "done" and e["skipped"] for e in results.values())
     assert results["attack:cross/fcp-s1"]["result"]["document"].endswith("cross__fcp-s1/attack.json")
     assert results["measure:double_counters/radial_sp-s0"]["result"]["cells"]["No attack"]["mean"] == 0.0
@@ -253,8 +242,8 @@ def test_queue_spec_runs_nothing_on_the_shipped_checkpoints(tmp_path) -> None:
         assert ours[3:] == committed[3:] and ours[2] == "Regenerate: `batlab reproduce --spec queue`"
     assert "README.md" not in {p.name for p in written}
     (tmp_path / "agents").mkdir()  # no agents: everything would be trained, attacked, defended, measured
-    planned = run_grid(spec, _Refuse(), ResultStore("sqlite://"), {**context, "agents_root": str(tmp_path / "agents")},
-                       plan=True)
+    empty = {**context, "agents_root": str(tmp_path / "agents")}
+    planned = run_grid(spec, NoRunBackend(), ResultStore("sqlite://"), empty, plan=True)
     assert {e["status"] for e in planned.values()} == {"planned"} and len(planned) == 120
     assert planned["attack:cross/sp-s0"]["after"] == ["train:cross/sp-s0", "train:cross/sp-s2", "train:cross/sp-s3"]
 

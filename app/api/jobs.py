@@ -1,5 +1,5 @@
-"""Jobs: defense runs (BAT and the baselines) and long evaluations in worker processes; create, list, get, cancel,
-resume."""
+"""Jobs: defense runs (BAT and the baselines), long evaluations and experiment grids, run as tasks of the task layer
+in worker processes (``app.jobs``); create, list, get, cancel, resume."""
 
 from fastapi import APIRouter, HTTPException
 

@@ -1,4 +1,4 @@
-"""Where tasks run: a local process pool (default) or Ray. Both take ``execute``'s plain arguments and hand back
+"""Where tasks run: inline, a local process pool (default) or Ray. Both take ``execute``'s plain arguments and hand back
 futures (``concurrent.futures.Future``), so the runner does not know which one it drives."""
 
 from __future__ import annotations
@@ -24,6 +24,20 @@ class InlineBackend:
         except Exception as error:  # noqa: BLE001 - handed to the runner like a pool's failure
             future.set_exception(error)
         return future
+
+    def close(self) -> None:
+        pass
+
+
+class NoRunBackend:
+    """Runs nothing: for plans (``run_grid(plan=True)``) and for checks that everything is settled already, where
+    running a task is a bug. ``submit`` raises, naming the task."""
+
+    name = "none"
+    workers = 1
+
+    def submit(self, kind: str, params: dict[str, Any], context: dict[str, str]) -> Future:
+        raise RuntimeError(f"a {kind} task of {params.get('agent')} was about to run on the no-run backend")
 
     def close(self) -> None:
         pass
