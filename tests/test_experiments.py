@@ -35,6 +35,10 @@ def test_shipped_specs_load() -> None:
     paper = load_spec("paper")
     assert len(paper.layouts) == 6 and paper.seeds == (0, 1, 2, 3, 4) and paper.train.sp_steps == 10_000_000
     assert paper.attack.config.k_random == 40 and paper.defense.steps == 8_000_000
+    assert all(paper.partners(layout) == (0, 1, 2, 3) for layout in paper.layouts)  # an FCP pool of 4 partners
+    rows = {t.id.split("/")[1].rsplit("-s", 1)[0] for t in expand(paper) if t.kind == "defend"}
+    assert rows == {"bat_sp", "bat_fcp", "extra_sp", "extra_fcp", "divstart_sp", "radial_sp"}  # Table I's six rows
+    assert paper.defense.budget("radial", "cross") == 10_000_000 and paper.defense.budget("bat", "cross") == 8_000_000
     laptop = load_spec("laptop")
     assert laptop.train.reuse and laptop.partners("coordination_ring") == (0, 1, 3)
 
