@@ -130,7 +130,8 @@ def _run_grid(job_id: int, spec_data: dict[str, Any], settings: Settings, progre
     spec = load_spec(grid_spec_path(spec_data["spec"], settings) or spec_data["spec"])
     folder = job_dir(settings.data_dir, job_id)
     context = {"agents_root": str(settings.checkpoint_root), "work_dir": str(settings.data_dir / "experiments"),
-               "out_dir": str(folder / "report"), "threads": "1"}
+               "out_dir": str(folder / "report"), "documents_dir": str(Path(settings.attack_documents).resolve()),
+               "threads": "1"}
     store = ResultStore(f"sqlite:///{(settings.data_dir / 'experiments.db').resolve()}")
     progress.fraction = lambda event: event["done"] / max(event["total"], 1) if event.get("stage") == "grid" else -1
     backend = InlineBackend()  # this job is a worker process already: its tasks run here, one at a time

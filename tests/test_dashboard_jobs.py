@@ -134,3 +134,18 @@ methods = []
         assert grid[-1]["done"] == grid[-1]["total"] == 2 and done["progress"] == 1.0
         assert any(path.endswith("attack.md") for path in done["result"]["report"])
         assert (tmp_path / "agents" / "cramped_room" / "sp-s0.json").exists()
+
+
+def test_grid_job_of_the_defense_spec_rebuilds_table_one_from_committed_files(tmp_path) -> None:
+    """The dashboard's grid job and the command line share one task layer: Table I from the committed measurements,
+    nothing measured."""
+    from pathlib import Path
+
+    settings = Settings(data_dir=tmp_path / "data", job_poll_s=0.1, start_viser=False)
+    with TestClient(create_app(settings)) as client:
+        job = client.post("/api/jobs/grids", json={"spec": "defense"}).json()
+        done = _wait(client, job["id"], lambda j: j["status"] in ("done", "failed"), timeout_s=120)
+        assert done["status"] == "done", done["error"]
+        assert done["result"]["tasks"] == {"done": 42, "failed": 0, "blocked": 0}
+        (table,) = [Path(p) for p in done["result"]["report"] if p.endswith("defense.md")]
+        assert table.read_text() == (Path(__file__).resolve().parents[1] / "docs/results/defense.md").read_text()

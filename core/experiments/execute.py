@@ -22,8 +22,10 @@ StateEvaluator = Callable[[dict[str, Any], dict[str, Any]], dict[str, Any]]
 def execute(kind: str, params: dict[str, Any], context: dict[str, str], *, progress: Event | None = None,
             cancel=None, evaluate_state: StateEvaluator | None = None) -> dict[str, Any]:
     """Run one task. ``context``: ``agents_root`` (where agents are read and written), ``work_dir`` (training runs
-    and job folders), ``out_dir`` (attack documents), ``threads`` (torch threads of this task). ``evaluate_state``
-    replaces how an evaluate task plays one start state (the dashboard's service, which also stores it)."""
+    and job folders), ``out_dir`` (attack documents), ``threads`` (torch threads of this task); for a defend task
+    optionally ``parent_root``, ``out_root`` and ``job_dir`` (where its parent is read, its agent written and its run
+    kept: a dashboard job's own folder). ``evaluate_state`` replaces how an evaluate task plays one start state (the
+    dashboard's service, which also stores it)."""
     import torch
 
     runners = {"train": _train, "attack": _attack, "defend": _defend, "measure": _measure, "evaluate": _evaluate}

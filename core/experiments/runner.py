@@ -51,7 +51,8 @@ def measurements_path(spec: ExperimentSpec) -> Path | None:
 
 
 def settled(task: Task, spec: ExperimentSpec, context: dict[str, str]) -> dict[str, Any] | None:
-    """A task's result read from what exists instead of computed (see the module docstring), else None."""
+    """A task's result read from what exists instead of computed (see the module docstring), else None. Attack
+    documents are looked for in ``context["documents_dir"]`` (default: ``<out_dir>/attacks``, where attacks write)."""
     agents_root = Path(context["agents_root"])
     if task.kind in ("train", "defend"):
         return existing_agent(task, agents_root)
@@ -59,7 +60,7 @@ def settled(task: Task, spec: ExperimentSpec, context: dict[str, str]) -> dict[s
         return None
     meta = _sidecar(task.params["agent"], agents_root) or {}
     sha = meta.get("weights_sha256")
-    documents = Path(context["out_dir"]) / "attacks"
+    documents = Path(context.get("documents_dir") or Path(context["out_dir"]) / "attacks")
     if task.kind == "attack":
         return committed.attack_from_document(task.params, sha, documents)
     agent, config = task.params["agent"], task.params["config"]
