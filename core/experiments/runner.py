@@ -85,6 +85,18 @@ def export_measurements(spec: ExperimentSpec, results: dict[str, dict[str, Any]]
     return committed.export_measurements(path, measured)
 
 
+def _progress_event(state: dict[str, dict[str, Any]], total: int, running: list[str], durations: list[float],
+                    workers: int, elapsed_s: float) -> dict[str, Any]:
+    """Counts by status, what runs, and an ETA from the mean duration of the tasks run so far."""
+    counts = {s: sum(1 for v in state.values() if v["status"] == s) for s in ("done", "failed", "blocked")}
+    remaining = total - sum(counts.values()) - len(running)
+    eta = None
+    if durations:
+        eta = (remaining + len(running)) * (sum(durations) / len(durations)) / max(workers, 1)
+    return {**counts, "running": len(running), "pending": remaining, "total": total, "elapsed_s": round(elapsed_s, 1),
+            "eta_s": None if eta is None else round(eta), "running_ids": running}
+
+
 def run_grid(spec: ExperimentSpec, backend, store: ResultStore, context: dict[str, str], *,
              progress: Progress | None = None, should_stop: Callable[[], bool] | None = None,
              plan: bool = False) -> dict[str, Any]:
@@ -110,16 +122,9 @@ def run_grid(spec: ExperimentSpec, backend, store: ResultStore, context: dict[st
                      status=status, attempts=attempts.get(task.id, 0), **fields_)
 
     def report() -> None:
-        if progress is None:
-            return
-        counts = {s: sum(1 for v in state.values() if v["status"] == s) for s in ("done", "failed", "blocked")}
-        remaining = len(tasks) - sum(counts.values()) - len(running)
-        eta = None
-        if durations:
-            eta = (remaining + len(running)) * (sum(durations) / len(durations)) / max(backend.workers, 1)
-        progress({**counts, "running": len(running), "pending": remaining, "total": len(tasks),
-                  "elapsed_s": round(time.monotonic() - started, 1), "eta_s": None if eta is None else round(eta),
-                  "running_ids": sorted(running.values())})
+        if progress is not None:
+            progress(_progress_event(state, len(tasks), sorted(running.values()), durations, backend.workers,
+                                     time.monotonic() - started))
 
     def schedule() -> None:
         """Settle what can be settled without running (blocked, reused, stored) and submit what is ready."""
