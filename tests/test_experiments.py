@@ -117,7 +117,7 @@ def _run(tmp_path: Path, backend, name: str):
 def _numbers(value):
     """Results without what may differ between runs: wall-clock seconds (at any depth) and file locations."""
     if isinstance(value, dict):
-        return {k: _numbers(v) for k, v in value.items() if k not in ("seconds", "document", "key")}
+        return {k: _numbers(v) for k, v in value.items() if k not in ("seconds", "document", "source", "key")}
     if isinstance(value, list):
         return [_numbers(v) for v in value]
     return value
@@ -136,7 +136,12 @@ def test_tiny_grid_end_to_end_skips_what_is_done_and_ray_agrees(tmp_path) -> Non
         assert document["methods"]["transfer"]["sources"] == ["cramped_room/sp-s1"]
         cells = results["measure:cramped_room/bat_sp-s0"]["result"]["cells"]
         assert set(cells) == {"No attack", "Random", "Our attack"}
-        assert len(store.rows("tiny")) == len(results)  # every executed task is recorded under its key
+        executed = [t for t, e in results.items() if not e.get("skipped")]
+        assert sorted(r["task_id"] for r in store.rows("tiny")) == sorted(executed)  # recorded under their keys
+        # the original's cells are read from its attack document (same settings), the attack it waits for
+        assert results["measure:cramped_room/sp-s0"]["skipped"] and "measure:cramped_room/sp-s0" not in executed
+        assert results["measure:cramped_room/sp-s0"]["result"]["cells"]["Our attack"] == {
+            k: document["methods"]["first-order"]["evaluation"][k] for k in ("mean", "se")}
         written = write_report(spec, results, Path(context["out_dir"]) / "report", command="test", wall_clock_s=1.0,
                                backend="local")
         names = {p.name for p in written}

@@ -90,8 +90,11 @@ def _defenses(spec: ExperimentSpec, add, tasks: dict[str, Task]) -> None:
             parent = f"{layout}/{name}"
             if f"train:{parent}" not in tasks:
                 add(_train(spec, layout, algorithm, seed))
+            # After the agent's own attack, when the grid has one: with the same settings its document holds the
+            # cells (the runner reads them from it), whichever task would have finished first.
+            attack = (f"attack:{parent}",) if f"attack:{parent}" in tasks else ()
             add(Task(f"measure:{parent}", "measure", {"agent": parent, "config": measure_config},
-                     (f"train:{parent}",)))
+                     (f"train:{parent}", *attack)))
             for method in defense.methods:
                 if method == "radial" and algorithm != "sp":
                     continue  # RADIAL trains from scratch in self-play: one row, named after the SP agent
