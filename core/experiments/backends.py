@@ -1,5 +1,5 @@
-"""Where tasks run: inline, a local process pool (default) or Ray. Both take ``execute``'s plain arguments and hand back
-futures (``concurrent.futures.Future``), so the runner does not know which one it drives."""
+"""Where tasks run: inline, a local process pool (default) or Ray. Each takes ``execute``'s plain arguments and hands
+back futures (``concurrent.futures.Future``), so the runner does not know which one it drives."""
 
 from __future__ import annotations
 
