@@ -88,6 +88,11 @@ def _run_defense(job_id: int, spec_data: dict[str, Any], settings: Settings, pro
 EVALUATION_KEYS = ("id", "scenario_id", "mean", "se", "games", "steps", "trajectory_id")
 
 
+def _summary(evaluation: dict[str, Any]) -> dict[str, Any]:
+    """What a job's result keeps of one stored evaluation."""
+    return {k: evaluation[k] for k in EVALUATION_KEYS}
+
+
 def _run_evaluation(job_id: int, spec: dict[str, Any], settings: Settings, progress, cancel,
                     done: dict[Any, int]) -> dict[str, Any]:
     """A long evaluation as an ``evaluate`` task: the agent on each scenario in turn (the clean start when none),
@@ -100,11 +105,11 @@ def _run_evaluation(job_id: int, spec: dict[str, Any], settings: Settings, progr
         evaluation = service.evaluate(params["agent"], scenario_id=entry["id"], games=params["games"],
                                       steps=params["steps"], seed=params["seed"], max_games=settings.max_job_games,
                                       partner=params.get("partner"))
-        return {k: evaluation[k] for k in EVALUATION_KEYS}
+        return _summary(evaluation)
 
     params = {"agent": spec["agent"], "partner": spec.get("partner"), "games": spec["games"], "steps": spec["steps"],
               "seed": spec["seed"], "states": [{"id": s} for s in spec["scenario_ids"]],
-              "done": {str(s): {k: service.evaluation(e)[k] for k in EVALUATION_KEYS} for s, e in done.items()}}
+              "done": {str(s): _summary(service.evaluation(e)) for s, e in done.items()}}
     context = {"agents_root": str(settings.checkpoint_root), "threads": "1"}
     result = execute("evaluate", params, context, progress=progress, cancel=cancel, evaluate_state=evaluate_state)
     return {"evaluations": result["evaluations"]}
