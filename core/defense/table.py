@@ -95,15 +95,11 @@ def _rows(results, layouts: Sequence[str]) -> list[str]:
     return lines
 
 
-def markdown(results, *, layouts: Sequence[str] = PAPER_LAYOUTS, command: str = "",
-             missing: Sequence[str] = ()) -> str:
+def markdown(results, *, layouts: Sequence[str] = PAPER_LAYOUTS, command: str = "") -> str:
     """Table I (ours / the paper's in each cell), the agents measured, the claims and where the verdicts differ."""
     lines = ["# Defense results (the paper's Table I)", ""]
     if command:
         lines += [f"Regenerate: `{command}`", ""]
-    if missing:
-        lines += [(f"**Partial table**: {len(missing)} shipped agent(s) not measured yet, left out of every cell and "
-                   f"claim below: {', '.join(missing)}."), ""]
     lines += [("Team score, 100 games x 800 steps from each start state, mean +- s.e. over all games of all states. "
                "Random: 40 random 3-unit states; Our attack: the 10 strongest first-order states computed against "
                "that agent itself. Each cell: ours / the paper's. The original rows (SP, FCP) hold the agents that "
