@@ -86,10 +86,11 @@ assert len(CHANNEL_NAMES) == NUM_CHANNELS
 @lru_cache(maxsize=128)
 def _template(layout: Layout, device: str, dtype: torch.dtype) -> torch.Tensor:
     """(1, 1, 26 * cells): the static terrain channels set, every other channel zero."""
-    tables = layout_tensors(layout, device)
-    cells = layout.num_cells
-    template = torch.zeros(NUM_CHANNELS, cells, dtype=dtype, device=device)
-    template[FIRST_SHARED_CHANNEL : FIRST_SHARED_CHANNEL + len(STATIC_TERRAIN_CHANNELS)] = tables.static_channels
+    terrain = layout_tensors(layout, device).terrain
+    template = torch.zeros(NUM_CHANNELS, layout.num_cells, dtype=dtype, device=device)
+    for row, terrain_code in enumerate(STATIC_TERRAIN_CHANNELS, start=FIRST_SHARED_CHANNEL):
+        if terrain_code is not None:
+            template[row] = terrain == terrain_code
     return template.view(1, 1, -1)
 
 

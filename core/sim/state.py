@@ -95,8 +95,6 @@ class LayoutTensors:
     """(cells * 4,) the cell in front of a chef on cell ``c`` facing ``d``, at index ``c * 4 + d``."""
     move: torch.Tensor
     """(cells, 6) where each action takes a chef, ignoring the other chef (walls and counters block)."""
-    static_channels: torch.Tensor
-    """(6, cells) the terrain channels 10-15 of the lossless encoding."""
     is_counter: torch.Tensor
     is_pot: torch.Tensor
     pot_cells: torch.Tensor
@@ -118,18 +116,11 @@ def _layout_tensors(layout: Layout, device: str) -> LayoutTensors:
             facing[i][d] = target
             if inside and terrain[target] == Terrain.FLOOR:
                 move[i][d] = target
-    from core.sim.encoding import STATIC_TERRAIN_CHANNELS  # the channel table lives with the encoder
-
-    static = torch.zeros(len(STATIC_TERRAIN_CHANNELS), n, dtype=torch.long)
-    for row, terrain_code in enumerate(STATIC_TERRAIN_CHANNELS):
-        if terrain_code is not None:
-            static[row] = torch.tensor([t == terrain_code for t in terrain], dtype=torch.long)
     terrain_t = torch.tensor(terrain, dtype=torch.long)
     return LayoutTensors(
         terrain=terrain_t.to(device),
         facing=torch.tensor(facing, dtype=torch.long).view(-1).to(device),
         move=torch.tensor(move, dtype=torch.long).to(device),
-        static_channels=static.to(device),
         is_counter=(terrain_t == Terrain.COUNTER).to(device),
         is_pot=(terrain_t == Terrain.POT).to(device),
         pot_cells=torch.tensor([layout.cell_index(c) for c in layout.pots], dtype=torch.long).to(device),
