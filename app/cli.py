@@ -100,9 +100,9 @@ def play(
     perturb: Annotated[Path | None, typer.Option(help="JSON file with unit perturbations of the start state.")] = None,
 ):
     """Play one game with a random or scripted chef pair and print ASCII frames."""
-    import torch
-
-    from core.sim.dynamics import step
+    from core.agents.policy import RandomPolicy
+    from core.agents.rollout import rollout
+    from core.agents.scripted import ScriptedPair
     from core.sim.perturb import apply_perturbations, units_from_json
     from core.sim.render import render_text
     from core.sim.state import initial_state
@@ -116,25 +116,18 @@ def play(
         except (OSError, ValueError) as error:
             _fail(f"{perturb}: {error}")
         typer.echo(f"applied {len(units)} unit perturbation(s): " + "; ".join(str(u) for u in units))
-    if policy is Policy.scripted:
-        from core.sim.scripted import ScriptedPair
-
-        chooser = ScriptedPair(layout, epsilon=epsilon, seed=seed)
-        act = chooser.act
-    else:
-        generator = torch.Generator().manual_seed(seed)
-
-        def act(_state):
-            return torch.randint(0, 6, (1, 2), generator=generator)
-
+    chefs = ScriptedPair(layout, epsilon=epsilon, seed=seed) if policy is Policy.scripted else RandomPolicy(seed)
     score = 0
-    typer.echo(render_text(layout, state, legend=True))
-    for t in range(1, steps + 1):
-        state, sparse, _ = step(layout, state, act(state))
+
+    def add_score(_t, _state, _obs, _actions, sparse, _shaped) -> None:
+        nonlocal score
         score += int(sparse.sum())
-        if t % every == 0 or t == steps:
-            typer.echo(f"\n--- step {t}, team score {score}")
-            typer.echo(render_text(layout, state))
+
+    typer.echo(render_text(layout, state, legend=True))
+    for start in range(0, steps, every):  # a frame every `every` steps and after the last
+        state = rollout(layout, chefs, state, steps=min(every, steps - start), horizon=horizon, hook=add_score)
+        typer.echo(f"\n--- step {min(start + every, steps)}, team score {score}")
+        typer.echo(render_text(layout, state))
     typer.echo(f"\nfinal team score after {steps} steps: {score}")
 
 

@@ -41,11 +41,11 @@ from core.sim.perturb import (
     validate_perturbations,
 )
 from core.sim.render import frame_json
-from core.sim.scripted import ScriptedPair
+from core.agents.scripted import ScriptedPair
 from core.sim.state import State, initial_state
 
 JOB_AGENT = re.compile(r"^job-(?P<job>\d+):(?P<agent>.+)$")
-SCRIPTED = "scripted-s0"  # ``<layout>/scripted-s0``: the scripted chef pair of core.sim.scripted, on every layout
+SCRIPTED = "scripted-s0"  # ``<layout>/scripted-s0``: the scripted chef pair of core.agents.scripted, on every layout
 ATTACK_TRAJECTORIES = 20
 ATTACK_TRAJECTORY_STEPS = 800
 AGENT_LISTING_RECHECK_S = 0.25
@@ -213,7 +213,7 @@ class AppService:
         layout = self.scripted_layout(agent_id)
         if layout is not None:
             return ScriptedPair(layout), {"layout": layout, "algorithm": "scripted", "seed": 0,
-                                          "note": "the scripted chef pair (BFS planner), core.sim.scripted"}
+                                          "note": "the scripted chef pair (BFS planner), core.agents.scripted"}
         root, plain = self.resolve_agent(agent_id)
         weights, _ = agent_paths(plain, root=root)
         stamp = weights.stat().st_mtime

@@ -1,7 +1,8 @@
 """The evaluation protocol, used by every later stage (attack, defense, dashboard, experiments).
 
-A cell is ``games`` games of ``steps`` steps for each start state, all batched; both chefs are played by the agent
-in self-play mode, actions sampled from the policy (or greedy). The team score of a game is the sum of its sparse
+A cell is ``games`` games of ``steps`` steps for each start state, all batched and played by any ``Policy``
+(core.agents.policy) through the shared rollout loop; both chefs are played by the agent in self-play mode, a logits
+policy's actions sampled from its logits (or greedy). The team score of a game is the sum of its sparse
 rewards (20 a soup). Results are the mean and standard error over every game of every start state, and per state.
 Deterministic given ``seed``. Observations are encoded with ``horizon = steps`` (the urgency channel switches on in
 the last 40 steps of the game being played).
@@ -14,17 +15,16 @@ every score in checkpoints/README.md unless it says otherwise, is self-play.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, fields
 from typing import Callable, Sequence
 
 import torch
 
-from core.agents.network import ActorCritic
-from core.sim.dynamics import step as sim_step
-from core.sim.encoding import NUM_CHANNELS, encode
+from core.agents.policy import ActionSampler, CrossPlay, LogitsPolicy, Policy
+from core.agents.rollout import rollout
 from core.sim.layout import Layout
-from core.sim.scripted import ScriptedPair
 from core.sim.state import State, initial_state
 
 DEFAULT_GAMES = 100
@@ -64,9 +64,9 @@ class Recording:
         return {"steps": len(self.rewards), "total": sum(self.rewards)}
 
 
-# observer(first_game, t, state, obs, logits): called every step of every chunk before the step is taken, with the
-# index of the chunk's first game, the step t, the chunk's games, both chefs' observations (B, 2, 26, H, W) uint8 and
-# the policy's logits (B * 2, 6). The attack records its trajectories through it.
+# observer(first_game, t, state, obs, logits): called after every step of every chunk, with the index of the chunk's
+# first game, the step t, the chunk's games as they were when it was taken, both chefs' observations of them
+# (B, 2, 26, H, W) uint8 and the policy's logits (B * 2, 6). The attack records its trajectories through it.
 StepObserver = Callable[[int, int, State, torch.Tensor, torch.Tensor], None]
 
 
@@ -89,9 +89,28 @@ def cross_play_rows(games: Sequence[int]) -> torch.Tensor:
     return (torch.arange(2) == side[:, None]).reshape(-1)
 
 
+def _check_players(policy: Policy, partner: Policy | None, layout: Layout, observer: StepObserver | None) -> None:
+    """Refuse, before anything is played, what ``evaluate`` cannot do with these policies."""
+    policy.check(layout)
+    if observer is not None and not isinstance(policy, LogitsPolicy):
+        raise ValueError(f"an observer sees the policy's logits; {type(policy).__name__} has none")
+    if partner is None:
+        return
+    if observer is not None:
+        raise ValueError("an observer sees one policy's logits; it cannot be combined with a partner")
+    for role, player in (("agent", policy), ("partner", partner)):
+        if not isinstance(player, LogitsPolicy):
+            raise ValueError(f"cross-play pairs two policies that give logits; the {role} ({type(player).__name__}) "
+                             "has none: it plays both chefs itself")
+    try:
+        partner.check(layout)
+    except ValueError as error:
+        raise ValueError(f"partner: {error}") from None
+
+
 @torch.inference_mode()
 def evaluate(
-    model: ActorCritic | ScriptedPair,
+    policy: Policy,
     layout: Layout,
     *,
     games: int = DEFAULT_GAMES,
@@ -103,86 +122,39 @@ def evaluate(
     max_batch: int = 4096,
     observer: StepObserver | None = None,
     record: bool = False,
-    partner: ActorCritic | None = None,
+    partner: Policy | None = None,
 ) -> EvalResult:
-    """Play ``games`` x ``steps`` from each start state (one-game ``State``s; default the standard start), in self-play
-    or, with ``partner``, in cross-play (see the module docstring)."""
+    """Play ``games`` x ``steps`` from each start state (one-game ``State``s; default the standard start) with
+    ``policy``, in self-play or, with ``partner``, in cross-play (see the module docstring). ``greedy`` and ``seed``
+    choose how logits become actions (``ActionSampler``); policies without logits play by their own rules."""
     if games < 1 or steps < 1:
         raise ValueError(f"games and steps must be at least 1, got {games} and {steps}")
     device = torch.device(device)
-    scripted = isinstance(model, ScriptedPair)
-    if partner is not None:
-        if scripted or isinstance(partner, ScriptedPair):
-            raise ValueError("cross-play pairs two policies; the scripted pair plays both chefs itself")
-        if observer is not None:
-            raise ValueError("an observer sees one policy's logits; it cannot be combined with a partner")
-        if (partner.config.height, partner.config.width) != (layout.height, layout.width):
-            raise ValueError(
-                f"the partner was built for a {partner.config.width}x{partner.config.height} grid, layout "
-                f"{layout.name!r} is {layout.width}x{layout.height}"
-            )
-        partner = partner.to(device).eval()
-    if scripted:
-        if model.layout.name != layout.name:
-            raise ValueError(f"the scripted pair plays {model.layout.name!r}, not {layout.name!r}")
-        if observer is not None:
-            raise ValueError("the scripted pair has no policy logits to observe")
-    else:
-        model = model.to(device).eval()
-    if not scripted and (model.config.height != layout.height or model.config.width != layout.width):
-        raise ValueError(
-            f"the agent was built for a {model.config.width}x{model.config.height} grid, layout {layout.name!r} is "
-            f"{layout.width}x{layout.height}"
-        )
+    _check_players(policy, partner, layout, observer)
+    policy = policy.to(device)
+    partner = None if partner is None else partner.to(device)
     states = list(start_states) if start_states is not None else [initial_state(layout, device=device)]
     for i, s in enumerate(states):
         if s.batch_size != 1:
             raise ValueError(f"start state {i} must be a single game, got a batch of {s.batch_size}")
-    generator = torch.Generator(device="cpu").manual_seed(seed)
+    sampler = ActionSampler(greedy=greedy, generator=torch.Generator(device="cpu").manual_seed(seed))
     # All (state, game) pairs in order, played in chunks of at most max_batch games.
     pairs = [(i, g) for i in range(len(states)) for g in range(games)]
     scores = torch.zeros(len(pairs))
     recording = Recording([], []) if record else None
     for chunk_start in range(0, len(pairs), max_batch):
         chunk = pairs[chunk_start : chunk_start + max_batch]
-        state = State.cat([states[i].to(device) for i, _ in chunk])
-        batch = len(chunk)
-        obs = torch.empty(batch, 2, NUM_CHANNELS, layout.height, layout.width, dtype=torch.uint8, device=device)
-        total = torch.zeros(batch, device=device)
-        if scripted:
-            model.reset()  # every chunk's games start with fresh planner memories
-        if partner is not None:  # each policy runs on the rows it plays
-            agent_rows = cross_play_rows([g for _, g in chunk]).to(device)
-            agent_index, partner_index = agent_rows.nonzero().squeeze(1), (~agent_rows).nonzero().squeeze(1)
-        for t in range(steps):
-            if scripted:  # a planner, not a policy: its joint actions directly (greedy and seed do not apply)
-                actions = model.act(state).reshape(-1)
-            else:
-                encode(layout, state, horizon=steps, out=obs)
-                flat = obs.view(batch * 2, NUM_CHANNELS, layout.height, layout.width)
-                if partner is None:
-                    logits, _ = model(flat)
-                else:
-                    mine, _ = model(flat.index_select(0, agent_index))
-                    logits = mine.new_empty(batch * 2, mine.shape[1])
-                    logits[agent_index] = mine
-                    logits[partner_index] = partner(flat.index_select(0, partner_index))[0].to(mine.dtype)
-                if observer is not None:
-                    observer(chunk_start, t, state, obs, logits)
-                if greedy:
-                    actions = logits.argmax(-1)
-                else:
-                    probs = torch.softmax(logits.float(), -1).cpu()
-                    actions = torch.multinomial(probs, 1, generator=generator).squeeze(1).to(device)
-            if recording is not None and chunk_start == 0:
-                recording.states.append(state.index(0).clone().to("cpu"))
-            state, sparse, _ = sim_step(layout, state, actions.view(batch, 2), validate=False)
-            total += sparse.sum(1)
-            if recording is not None and chunk_start == 0:
-                recording.rewards.append(int(sparse[0].sum()))
-        if recording is not None and chunk_start == 0:
-            recording.states.append(state.index(0).clone().to("cpu"))
-        scores[chunk_start : chunk_start + batch] = total.cpu()
+        player = policy
+        if partner is not None:  # each policy plays the rows of its chefs
+            rows = cross_play_rows([g for _, g in chunk]).to(device)
+            player = CrossPlay(policy, partner, rows)  # type: ignore[arg-type]
+        player.reset()  # every chunk's games start afresh (the scripted pair's memories)
+        total = _play_chunk(
+            layout, player, State.cat([states[i].to(device) for i, _ in chunk]), steps=steps, sampler=sampler,
+            observer=None if observer is None else functools.partial(observer, chunk_start),
+            recording=recording if chunk_start == 0 else None,
+        )
+        scores[chunk_start : chunk_start + len(chunk)] = total.cpu()
     per_state = []
     for i in range(len(states)):
         m, se = mean_and_se(scores[i * games : (i + 1) * games].tolist())
@@ -191,8 +163,31 @@ def evaluate(
     return EvalResult(mean, se, games, steps, len(states), greedy, seed, per_state, scores.tolist(), recording)
 
 
+def _play_chunk(
+    layout: Layout, player: Policy, state: State, *, steps: int, sampler: ActionSampler,
+    observer: Callable[[int, State, torch.Tensor, torch.Tensor], None] | None, recording: Recording | None,
+) -> torch.Tensor:
+    """One chunk's games through the shared rollout loop; (B,) team scores, game 0 recorded into ``recording``."""
+    total = torch.zeros(state.batch_size, device=state.device)
+
+    def after_step(t: int, before: State, obs: torch.Tensor | None, _actions: torch.Tensor, sparse: torch.Tensor,
+                   _shaped: torch.Tensor) -> None:
+        total.add_(sparse.sum(1))
+        if observer is not None:
+            observer(t, before, obs, sampler.logits)
+        if recording is not None:
+            recording.states.append(before.index(0).clone().to("cpu"))
+            recording.rewards.append(int(sparse[0].sum()))
+
+    final = rollout(layout, player, state, steps=steps, horizon=steps, sample=sampler, hook=after_step,
+                    validate=False)
+    if recording is not None:
+        recording.states.append(final.index(0).clone().to("cpu"))
+    return total
+
+
 def cross_play_table(
-    models: dict[str, ActorCritic], layout: Layout, *, games: int = DEFAULT_GAMES, steps: int = DEFAULT_STEPS,
+    models: dict[str, Policy], layout: Layout, *, games: int = DEFAULT_GAMES, steps: int = DEFAULT_STEPS,
     seed: int = 0, device: str | torch.device = "cpu",
 ) -> dict[str, dict[str, EvalResult]]:
     """Every pair of ``models`` in cross-play and each in self-play (the diagonal): ``table[a][b]`` is a with b.

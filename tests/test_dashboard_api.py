@@ -271,7 +271,7 @@ def test_frames_round_trip_through_storage() -> None:
 
 
 def test_the_scripted_pair_is_an_agent_that_can_be_evaluated_not_attacked(client) -> None:
-    from core.sim.scripted import scripted_rollout
+    from core.agents.scripted import scripted_rollout
 
     scripted = "coordination_ring/scripted-s0"
     listed = {a["id"]: a for a in client.get("/api/agents", params={"layout": "coordination_ring"}).json()}

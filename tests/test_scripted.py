@@ -11,7 +11,7 @@ from core.sim.constants import COOK_TIME, DELIVERY_REWARD, IDLE_TICK, NUM_ACTION
 from core.sim.dynamics import step
 from core.sim.layout import Layout
 from core.sim.layouts import LAYOUT_NAMES, load_layout
-from core.sim.scripted import ScriptedPair, scripted_rollout
+from core.agents.scripted import ScriptedPair, scripted_rollout
 from core.sim.state import State, initial_state
 
 torch.set_num_threads(2)

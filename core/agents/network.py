@@ -29,8 +29,11 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from core.agents.policy import Sampler, act_from_logits
 from core.sim.constants import NUM_ACTIONS
 from core.sim.encoding import NUM_CHANNELS
+from core.sim.layout import Layout
+from core.sim.state import State
 
 LEAKY_RELU_SLOPE = 0.2
 BAT_TEMPERATURE = 1.5  # the paper's distillation temperature T
@@ -82,7 +85,9 @@ def _conv_matrix_index(filters: int, channels: int, k: int, pad: int, height: in
 
 
 class ActorCritic(nn.Module):
-    """Shared-trunk policy and value network (see the module docstring)."""
+    """Shared-trunk policy and value network (see the module docstring); a ``LogitsPolicy`` (core.agents.policy)."""
+
+    observes = True
 
     def __init__(self, config: NetworkConfig):
         super().__init__()
@@ -103,6 +108,28 @@ class ActorCritic(nn.Module):
         self.to(memory_format=torch.channels_last)
         # The first convolution as a sparse product (module docstring): its matrix, built on first use.
         self._conv1_cache: tuple[tuple, torch.Tensor] | None = None
+
+    # ------------------------------------------------------------------ the Policy protocol
+
+    def check(self, layout: Layout) -> None:
+        if (self.config.height, self.config.width) != (layout.height, layout.width):
+            raise ValueError(
+                f"the network was built for a {self.config.width}x{self.config.height} grid, layout {layout.name!r} "
+                f"is {layout.width}x{layout.height}"
+            )
+
+    def reset(self) -> None:
+        """Nothing to forget: the network remembers nothing between steps."""
+
+    def logits(self, obs: torch.Tensor) -> torch.Tensor:
+        return self(obs)[0]
+
+    def act(self, state: State, obs: torch.Tensor | None, sample: Sampler) -> torch.Tensor:
+        if obs is None:
+            raise ValueError("the network acts on observations: obs is None")
+        return act_from_logits(self, obs, sample)
+
+    # ------------------------------------------------------------------ the network
 
     def _conv1_matrix(self) -> torch.Tensor:
         """The first convolution's matrix ``M``, rebuilt only when the weights changed since the last call."""

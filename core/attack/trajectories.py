@@ -12,8 +12,9 @@ from dataclasses import dataclass
 
 import torch
 
-from core.agents.network import ActorCritic
+from core.agents.policy import LogitsPolicy
 from core.eval import evaluate
+from core.sim.encoding import NUM_CHANNELS
 from core.sim.layout import Layout
 from core.sim.state import State
 
@@ -55,7 +56,7 @@ class Trajectories:
 
 
 def collect_trajectories(
-    model: ActorCritic,
+    model: LogitsPolicy,
     layout: Layout,
     *,
     games: int = DEFAULT_TRAJECTORIES,
@@ -68,7 +69,7 @@ def collect_trajectories(
     if games < 1 or steps < 1:
         raise ValueError(f"trajectories need games and steps of at least 1, got {games} and {steps}")
     h, w = layout.height, layout.width
-    obs = torch.empty(steps, games, 2, 26, h, w, dtype=torch.uint8)
+    obs = torch.empty(steps, games, 2, NUM_CHANNELS, h, w, dtype=torch.uint8)
     greedy = torch.empty(steps, games, 2, dtype=torch.long)
     visited: list[list[State]] = [[] for _ in range(steps)]
 

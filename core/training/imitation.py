@@ -12,11 +12,11 @@ import torch
 from torch.nn import functional as F
 
 from core.agents.network import ActorCritic
-from core.sim.dynamics import step as sim_step
-from core.sim.encoding import encode
+from core.agents.rollout import rollout
+from core.agents.scripted import ScriptedPair
+from core.sim.encoding import NUM_CHANNELS
 from core.sim.layout import Layout
-from core.sim.scripted import ScriptedPair
-from core.sim.state import initial_state
+from core.sim.state import State, initial_state
 
 
 def scripted_dataset(
@@ -27,15 +27,19 @@ def scripted_dataset(
     N = games * steps * 2 (both chefs)."""
     if games < 1 or steps < 1:
         raise ValueError(f"games and steps must be at least 1, got {games} and {steps}")
-    state = initial_state(layout, games)
+    shape = (NUM_CHANNELS, layout.height, layout.width)
+    observations = torch.empty(steps, games * 2, *shape, dtype=torch.uint8)
+    actions = torch.empty(steps, games * 2, dtype=torch.long)
+
+    def record(t: int, _state: State, obs: torch.Tensor | None, joint: torch.Tensor, _sparse: torch.Tensor,
+               _shaped: torch.Tensor) -> None:
+        assert obs is not None
+        observations[t] = obs.view(games * 2, *shape)
+        actions[t] = joint.view(-1)
+
     pair = ScriptedPair(layout, epsilon=epsilon, seed=seed)
-    observations, actions = [], []
-    for _ in range(steps):
-        joint = pair.act(state)
-        observations.append(encode(layout, state, horizon=steps).flatten(0, 1))
-        actions.append(joint.flatten())
-        state, _, _ = sim_step(layout, state, joint)
-    return torch.cat(observations), torch.cat(actions)
+    rollout(layout, pair, initial_state(layout, games), steps=steps, hook=record, observe=True)
+    return observations.flatten(0, 1), actions.flatten(0, 1)
 
 
 def behaviour_clone(

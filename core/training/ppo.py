@@ -35,7 +35,8 @@ from torch import nn
 from torch.nn import functional as F
 
 from core.agents.network import ActorCritic
-from core.sim.dynamics import step as sim_step
+from core.agents.policy import Sampler
+from core.agents.rollout import observation_buffer, rollout
 from core.sim.encoding import NUM_CHANNELS, encode
 from core.sim.layout import Layout
 from core.sim.state import State, initial_state
@@ -275,6 +276,48 @@ class Rollout:
     episode_scores: list[float] = field(default_factory=list)
 
 
+PartnerAct = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]
+
+
+class _Learner:
+    """The policy of one PPO rollout: the learner samples its chef slots from the model on the training device and
+    keeps what the update needs (observations, action, probabilities, value); ``partner_act`` plays the other slots."""
+
+    observes = True
+
+    def __init__(self, forward: Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor]],
+                 sampler: torch.Generator, mask: torch.Tensor, partner_act: PartnerAct | None) -> None:
+        self.forward, self.sampler, self.partner_act = forward, sampler, partner_act
+        self.learner_slots = mask.view(-1).nonzero().squeeze(1)  # indices into the (n * 2) chef slots
+        self.partner_slots = (~mask).view(-1).nonzero().squeeze(1)
+
+    def check(self, layout: Layout) -> None:
+        """The trainer built the model for its layout."""
+
+    def to(self, device: torch.device | str) -> _Learner:
+        return self
+
+    def reset(self) -> None:
+        """Games carry over between rollouts: nothing to forget."""
+
+    def act(self, state: State, obs: torch.Tensor | None, sample: Sampler) -> torch.Tensor:
+        assert obs is not None
+        n = obs.shape[0]
+        flat_obs = obs.view(n * 2, *obs.shape[2:])
+        self.obs = flat_obs.index_select(0, self.learner_slots)
+        logits, self.value = self.forward(self.obs)
+        self.probs = torch.softmax(logits, dim=-1)
+        self.action = torch.multinomial(self.probs, 1, generator=self.sampler).squeeze(1)
+        joint = torch.empty(n * 2, dtype=torch.long, device=obs.device)
+        joint[self.learner_slots] = self.action
+        if self.partner_slots.numel():
+            assert self.partner_act is not None
+            joint[self.partner_slots] = self.partner_act(
+                flat_obs.index_select(0, self.partner_slots), self.partner_slots // 2, self.partner_slots % 2
+            )
+        return joint.view(n, 2)
+
+
 class PPOTrainer:
     """Trains ``model`` with PPO on ``layout``; subclasses or hooks decide who controls which chef.
 
@@ -292,7 +335,7 @@ class PPOTrainer:
         run_dir: Path | None = None,
         start_state_fn: StartStateFn | None = None,
         learner_mask_fn: Callable[[int, torch.Generator], torch.Tensor] | None = None,
-        partner_act: Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor] | None = None,
+        partner_act: PartnerAct | None = None,
         loss_hook: LossHook | None = None,
         progress: Callable[[dict[str, Any]], None] | None = None,
     ):
@@ -352,16 +395,16 @@ class PPOTrainer:
 
     @torch.inference_mode()
     def collect(self) -> Rollout:
+        """Play ``rollout_steps`` steps of every game through the shared rollout loop and keep the learner's samples."""
         cfg, layout = self.config, self.layout
         n, t_max = cfg.num_envs, cfg.rollout_steps
         if self.games is None or int(self.games.timestep[0]) >= cfg.horizon:
             self._new_episodes()
         state, mask = self.games, self.learner_mask
-        learner_slots = mask.view(-1).nonzero().squeeze(1)  # indices into the (n * 2) chef slots
-        partner_slots = (~mask).view(-1).nonzero().squeeze(1)
-        samples = learner_slots.numel()
+        learner = _Learner(self._policy, self.sampler, mask, self.partner_act)
+        samples = learner.learner_slots.numel()
         h, w = layout.height, layout.width
-        obs_now = torch.empty(n, 2, NUM_CHANNELS, h, w, dtype=torch.uint8, device=self.device)
+        obs_now = observation_buffer(layout, n, self.device)
         stored_obs = torch.empty(t_max, samples, NUM_CHANNELS, h, w, dtype=torch.uint8, device=self.device)
         actions = torch.empty(t_max, samples, dtype=torch.long, device=self.device)
         logprobs = torch.empty(t_max, samples, device=self.device)
@@ -370,37 +413,29 @@ class PPOTrainer:
         dones = torch.zeros(t_max, samples, device=self.device)
         finished: list[float] = []
         factor = self.shaping_factor()
-        for t in range(t_max):
-            encode(layout, state, horizon=cfg.horizon, out=obs_now)
-            flat_obs = obs_now.view(n * 2, NUM_CHANNELS, h, w)
-            learner_obs = flat_obs.index_select(0, learner_slots)
-            stored_obs[t] = learner_obs
-            logits, value = self._policy(learner_obs)
-            probs = torch.softmax(logits, dim=-1)
-            action = torch.multinomial(probs, 1, generator=self.sampler)
-            action = action.squeeze(1)
-            joint = torch.empty(n * 2, dtype=torch.long, device=self.device)
-            joint[learner_slots] = action
-            if partner_slots.numel():
-                joint[partner_slots] = self.partner_act(
-                    flat_obs.index_select(0, partner_slots), partner_slots // 2, partner_slots % 2
-                )
-            state, sparse, shaped = sim_step(layout, state, joint.view(n, 2), validate=False)
+        ends_at = cfg.horizon - int(state.timestep[0]) - 1  # the first step after which the games have ended
+
+        def record(t: int, _state: State, _obs: torch.Tensor | None, _joint: torch.Tensor, sparse: torch.Tensor,
+                   shaped: torch.Tensor) -> None:
             team = sparse.sum(1, keepdim=True).float()
-            chef_reward = (team + factor * shaped.float()).view(-1).index_select(0, learner_slots)
-            actions[t], values[t], rewards[t] = action, value, chef_reward
-            logprobs[t] = torch.log(probs.gather(1, action.unsqueeze(1)).squeeze(1) + 1e-12)
+            chef_reward = (team + factor * shaped.float()).view(-1).index_select(0, learner.learner_slots)
+            stored_obs[t] = learner.obs
+            actions[t], values[t], rewards[t] = learner.action, learner.value, chef_reward
+            logprobs[t] = torch.log(learner.probs.gather(1, learner.action.unsqueeze(1)).squeeze(1) + 1e-12)
             self.team_score += team.squeeze(1)
-            if int(state.timestep[0]) >= cfg.horizon:  # every game ends together at the horizon
+            if t >= ends_at:
                 dones[t] = 1.0
                 finished.extend(self.team_score.tolist())
+
+        state = rollout(layout, learner, state, steps=t_max, horizon=cfg.horizon, hook=record, obs=obs_now,
+                        validate=False)
         self.games = state
         self.global_step += n * t_max
         if int(state.timestep[0]) >= cfg.horizon:
             last_value = torch.zeros(samples, device=self.device)
         else:
             encode(layout, state, horizon=cfg.horizon, out=obs_now)
-            _, last_value = self._policy(obs_now.view(n * 2, NUM_CHANNELS, h, w).index_select(0, learner_slots))
+            _, last_value = self._policy(obs_now.view(n * 2, NUM_CHANNELS, h, w).index_select(0, learner.learner_slots))
         return Rollout(stored_obs, actions, logprobs, values, rewards, dones, last_value, finished)
 
     # ------------------------------------------------------------------ update
