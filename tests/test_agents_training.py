@@ -229,7 +229,7 @@ def test_cross_play_puts_the_agent_on_chef_0_of_even_games_and_chef_1_of_odd_gam
     stayer = _constant_policy(ring, Action.STAY)
     with pytest.raises(ValueError, match="observer"):
         evaluate(stayer, ring, games=1, steps=1, partner=stayer, observer=lambda *a: None)
-    with pytest.raises(ValueError, match="partner was built for a 5x5 grid"):
+    with pytest.raises(ValueError, match="partner: the network was built for a 5x5 grid"):
         evaluate(_constant_policy(load_layout("cross"), 4), load_layout("cross"), games=1, steps=1, partner=stayer)
 
 
