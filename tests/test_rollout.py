@@ -16,7 +16,7 @@ import torch
 
 from core.agents.checkpoint import load_agent
 from core.agents.network import ActorCritic, NetworkConfig
-from core.agents.policy import ActionSampler, CrossPlay, LogitsPolicy, Policy, RandomPolicy
+from core.agents.policy import ActionSampler, CrossPlay, LogitsPolicy, Policy, RandomPolicy, act_from_logits
 from core.agents.rollout import rollout
 from core.agents.scripted import ScriptedPair
 from core.attack.trajectories import collect_trajectories
@@ -140,21 +140,39 @@ def test_ppo_updates_are_pinned(run: str, one_thread) -> None:
 # ---------------------------------------------------------------------------------------------- the protocol
 
 
-def _constant(layout, action: int) -> ActorCritic:
-    model = ActorCritic(NetworkConfig(layout.height, layout.width))
-    with torch.no_grad():
-        model.logits_head.weight.zero_()
-        model.logits_head.bias.fill_(-50.0)
-        model.logits_head.bias[action] = 50.0
-    return model
+class _Always:
+    """A foreign logits policy (not an ActorCritic, as an imported agent would be): always picks ``action``."""
+
+    observes = True
+
+    def __init__(self, action: int) -> None:
+        self.action = int(action)
+
+    def check(self, layout) -> None:
+        """Plays any layout."""
+
+    def to(self, device) -> _Always:
+        return self
+
+    def reset(self) -> None:
+        """Remembers nothing."""
+
+    def logits(self, obs: torch.Tensor) -> torch.Tensor:
+        logits = torch.full((obs.shape[0], NUM_ACTIONS), -50.0)
+        logits[:, self.action] = 50.0
+        return logits
+
+    def act(self, state: State, obs: torch.Tensor | None, sample) -> torch.Tensor:
+        return act_from_logits(self, obs, sample)
 
 
 def test_every_player_is_a_policy_and_only_networks_give_logits() -> None:
-    network, stayer = _constant(RING, Action.STAY), _constant(RING, Action.INTERACT)
-    players = [network, ScriptedPair(RING), RandomPolicy(0), CrossPlay(network, stayer, torch.tensor([True, False]))]
+    network = ActorCritic(NetworkConfig(RING.height, RING.width))
+    pair = CrossPlay(network, _Always(Action.STAY), torch.tensor([True, False]))
+    players = [network, _Always(Action.STAY), ScriptedPair(RING), RandomPolicy(0), pair]
     assert all(isinstance(p, Policy) for p in players)
-    assert [isinstance(p, LogitsPolicy) for p in players] == [True, False, False, True]
-    assert [p.observes for p in players] == [True, False, False, True]
+    assert [isinstance(p, LogitsPolicy) for p in players] == [True, True, False, False, True]
+    assert [p.observes for p in players] == [True, True, False, False, True]
 
 
 def test_the_random_policy_is_seeded_and_uniform() -> None:
@@ -186,7 +204,7 @@ def test_rollout_encodes_only_when_asked_or_needed() -> None:
             hook=lambda t, s, obs, a, sparse, shaped: observed.append((obs.clone(), encode(RING, s, horizon=50))))
     assert len(observed) == 2 and all(torch.equal(a, b) for a, b in observed)
     with pytest.raises(ValueError, match="pass sample="):
-        rollout(RING, _constant(RING, Action.STAY), start, steps=1)
+        rollout(RING, _Always(Action.STAY), start, steps=1)
 
 
 def test_evaluate_plays_exactly_the_policys_actions() -> None:
@@ -199,15 +217,14 @@ def test_evaluate_plays_exactly_the_policys_actions() -> None:
 
 
 def test_cross_play_joins_both_policies_logits() -> None:
-    agent, partner = _constant(RING, Action.STAY), _constant(RING, Action.INTERACT)
-    pair = CrossPlay(agent, partner, torch.tensor([True, False, False, True]))
+    pair = CrossPlay(_Always(Action.STAY), _Always(Action.INTERACT), torch.tensor([True, False, False, True]))
     actions = pair.act(initial_state(RING, 2), encode(RING, initial_state(RING, 2), horizon=10),
                        ActionSampler(greedy=True, generator=torch.Generator()))
     assert actions.tolist() == [[Action.STAY, Action.INTERACT], [Action.INTERACT, Action.STAY]]
 
 
 def test_evaluate_refuses_what_a_policy_cannot_do() -> None:
-    scripted, network = ScriptedPair(RING), _constant(RING, Action.STAY)
+    scripted, network = ScriptedPair(RING), _Always(Action.STAY)
     with pytest.raises(ValueError, match="an observer sees the policy's logits; ScriptedPair has none"):
         evaluate(scripted, RING, games=1, steps=1, observer=lambda *a: None)
     with pytest.raises(ValueError, match=r"the partner \(ScriptedPair\) has none"):

@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from collections.abc import Hashable
+from collections.abc import Hashable, Iterator
+from typing import NamedTuple
 
 from core.agents.scripted.geometry import DISH, EMPTY, INF, NUM_DIRECTIONS, ONION, SOUP, Geometry
 from core.agents.scripted.records import Game, Memory, Task
@@ -37,6 +38,18 @@ STORE_CHOICES = 2  # free counters considered for storing a held object
 
 # (cell, steps to interact with it, the claim it takes: a counter object's, or None for a dispenser)
 Source = tuple[int, int, Hashable | None]
+
+
+class Fetch(NamedTuple):
+    """One way to bring an object from a source to a pot."""
+
+    source: int
+    claim: Hashable | None  # the source's claim (None: a dispenser)
+    pot: int
+    onions: int  # in the pot now
+    tick: int  # of the pot now
+    cost: int  # steps until the object reaches the pot (below INF)
+    direct: bool  # this chef carries it to the pot itself (else it hands it over)
 
 
 def idle_task() -> Task:
@@ -219,14 +232,19 @@ class Tasks:
                 tasks.append(Task(TIER_DELIVER - cost - HANDOVER_PENALTY, "hand_soup", k, (("free", k),)))
         return tasks
 
-    def _dish_tasks(self, game: Game, chef: int) -> list[Task]:
-        tasks = []
-        reachable_pot = False
+    def _pots_in_reach(self, game: Game, chef: int) -> list[tuple[int, int, int, int]]:
+        """(pot, onions, tick, steps to interact with it) of every pot ``chef`` reaches."""
+        out = []
         for p, (n, tick) in game.pots.items():
             d = self._reach(game, chef, p)
-            if d >= INF:
-                continue
-            reachable_pot = True
+            if d < INF:
+                out.append((p, n, tick, d))
+        return out
+
+    def _dish_tasks(self, game: Game, chef: int) -> list[Task]:
+        tasks = []
+        pots = self._pots_in_reach(game, chef)
+        for p, n, tick, d in pots:
             if n == 0 and tick < 0:
                 tasks.append(Task(TIER_WAIT - d, "dish_wait", p, waiting=True, ready_in=self._eta(n, tick)))
                 continue
@@ -244,7 +262,7 @@ class Tasks:
                 # Only one chef may stand by a filling pot with a dish: two would leave nobody to fill the pots.
                 claims += ("dish_waiting",)
             tasks.append(Task(tier - max(d, eta) - d / 10, "dish_pot", p, claims, waiting=eta > d, ready_in=eta))
-        if not reachable_pot:
+        if not pots:
             k, cost = self._handover(game, chef, -1, list(game.pots), DISH)
             if k >= 0:
                 tasks.append(
@@ -255,19 +273,15 @@ class Tasks:
 
     def _onion_tasks(self, game: Game, chef: int) -> list[Task]:
         tasks = []
-        reachable_pot = False
-        for p, (n, tick) in game.pots.items():
-            d = self._reach(game, chef, p)
-            if d >= INF:
-                continue
-            reachable_pot = True
+        pots = self._pots_in_reach(game, chef)
+        for p, n, tick, d in pots:
             if tick < 0 and n < ONIONS_PER_SOUP:
                 score = TIER_ONION_TO_POT - d + n * ONION_FILL_BONUS
                 tasks.append(Task(score, "onion_pot", p, (("onion", p), "onion_total")))
             else:
                 ready = self._eta(n, tick) + SOUP_TAKE_ESTIMATE
                 tasks.append(Task(TIER_WAIT - d, "onion_wait", p, ("future",), waiting=True, ready_in=ready))
-        if not reachable_pot:
+        if not pots:
             k, cost = self._handover(game, chef, -1, list(game.pots), ONION)
             if k >= 0:
                 score = TIER_ONION_TO_POT - cost - HANDOVER_PENALTY
@@ -375,69 +389,61 @@ class Tasks:
                     tasks.append(Task(TIER_MAKE_ROOM - d - extra, "make_room", k, (("counter", k),)))
         return tasks
 
+    def _fetches(self, game: Game, chef: int, dispensers: list[int], obj: int, extra: int) -> Iterator[Fetch]:
+        """Every way for ``chef`` to bring ``obj`` to a pot, directly or by a hand-over, source by source."""
+        hands_over = not self._partner_fetches(game, chef, dispensers)
+        for s, d, claim in self._sources(game, chef, dispensers, obj, extra):
+            for p, (n, tick) in game.pots.items():
+                direct = self._reach(game, chef, p) < INF
+                if direct:
+                    cost = d + self._hop(self._region(game, chef), s, p)
+                elif self._partner_takes(game, chef, claim) or not hands_over:
+                    continue
+                else:
+                    cost = d + self._handover(game, chef, s, [p], obj)[1]
+                if cost < INF:
+                    yield Fetch(s, claim, p, n, tick, cost, direct)
+
     def _fetch_dish_tasks(self, game: Game, chef: int, extra: int) -> list[Task]:
         """Dishes, for pots with a soup on the way (fetched directly or handed over)."""
-        geo = self.geo
-        region = self._region(game, chef)
-        pots_reachable = [p for p in game.pots if self._reach(game, chef, p) < INF]
-        hand_dishes = not self._partner_fetches(game, chef, geo.dish_dispensers)
         tasks: list[Task] = []
-        for s, d, claim in self._sources(game, chef, geo.dish_dispensers, DISH, extra):
+        for s, claim, p, n, tick, cost, direct in self._fetches(game, chef, self.geo.dish_dispensers, DISH, extra):
+            if n == 0 and tick < 0:
+                continue
             source_claim = (claim,) if claim is not None else ("dish_disp",)
-            for p, (n, tick) in game.pots.items():
-                if n == 0 and tick < 0:
-                    continue
-                eta = self._eta(n, tick)
-                if p in pots_reachable:
-                    cost = d + self._hop(region, s, p)
-                    kind, claims = "fetch_dish", (("dish", p), "dish_total") + source_claim
-                elif self._partner_takes(game, chef, claim) or not hand_dishes:
-                    continue
-                else:
-                    _, cost = self._handover(game, chef, s, [p], DISH)
-                    cost += d
-                    kind, claims = "hand_fetch_dish", ("dish_total",) + source_claim
-                if cost >= INF:
-                    continue
-                if eta <= cost + DISH_URGENCY_SLACK:
-                    tier = TIER_FETCH_DISH_URGENT
-                elif tick >= 0 or self._partner_fills(game, chef, p):
-                    tier = TIER_FETCH_DISH
-                else:
-                    tier = TIER_DISH_FOR_SOLE_FILLER
-                tasks.append(Task(tier - cost - ETA_WEIGHT * max(0, eta - cost), kind, s, claims))
+            if direct:
+                kind, claims = "fetch_dish", (("dish", p), "dish_total") + source_claim
+            else:
+                kind, claims = "hand_fetch_dish", ("dish_total",) + source_claim
+            eta = self._eta(n, tick)
+            if eta <= cost + DISH_URGENCY_SLACK:
+                tier = TIER_FETCH_DISH_URGENT
+            elif tick >= 0 or self._partner_fills(game, chef, p):
+                tier = TIER_FETCH_DISH
+            else:
+                tier = TIER_DISH_FOR_SOLE_FILLER
+            tasks.append(Task(tier - cost - ETA_WEIGHT * max(0, eta - cost), kind, s, claims))
         return tasks
 
     def _fetch_onion_tasks(self, game: Game, chef: int, extra: int) -> list[Task]:
         """Onions, for filling pots now or, at a lower tier, for the next soup of a busy pot."""
-        geo = self.geo
-        region = self._region(game, chef)
-        pots_reachable = [p for p in game.pots if self._reach(game, chef, p) < INF]
-        hand_onions = not self._partner_fetches(game, chef, geo.onion_dispensers)
         tasks: list[Task] = []
-        for s, d, claim in self._sources(game, chef, geo.onion_dispensers, ONION, extra):
-            for p, (n, tick) in game.pots.items():
-                filling = tick < 0 and n < ONIONS_PER_SOUP
-                if p in pots_reachable:
-                    cost = d + self._hop(region, s, p)
-                    kind = "fetch_onion"
-                    claims: tuple[Hashable, ...] = (("onion", p), "onion_total") if filling else ("future",)
-                elif self._partner_takes(game, chef, claim) or not hand_onions:
-                    continue
-                else:
-                    _, cost = self._handover(game, chef, s, [p], ONION)
-                    cost += d
-                    kind = "hand_fetch_onion"
-                    claims = ("onion_total",) if filling else ("future",)
-                if cost >= INF:
-                    continue
-                if claim is not None:
-                    claims += (claim,)
-                else:
-                    claims += ("onion_disp",) if filling else ("future_disp",)
-                if filling:
-                    tasks.append(Task(TIER_FETCH_ONION - cost + n * ONION_FILL_BONUS, kind, s, claims))
-                else:
-                    future_kind = "fetch_future" if kind == "fetch_onion" else kind
-                    tasks.append(Task(TIER_FUTURE_ONION - cost, future_kind, s, claims))
+        for s, claim, p, n, tick, cost, direct in self._fetches(game, chef, self.geo.onion_dispensers, ONION, extra):
+            filling = tick < 0 and n < ONIONS_PER_SOUP
+            claims: tuple[Hashable, ...]
+            if direct:
+                kind = "fetch_onion"
+                claims = (("onion", p), "onion_total") if filling else ("future",)
+            else:
+                kind = "hand_fetch_onion"
+                claims = ("onion_total",) if filling else ("future",)
+            if claim is not None:
+                claims += (claim,)
+            else:
+                claims += ("onion_disp",) if filling else ("future_disp",)
+            if filling:
+                tasks.append(Task(TIER_FETCH_ONION - cost + n * ONION_FILL_BONUS, kind, s, claims))
+            else:
+                future_kind = "fetch_future" if kind == "fetch_onion" else kind
+                tasks.append(Task(TIER_FUTURE_ONION - cost, future_kind, s, claims))
         return tasks
