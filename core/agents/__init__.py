@@ -1,1 +1,2 @@
-"""Agents: the paper's actor-critic network, policy helpers and checkpoint I/O."""
+"""Agents: the Policy protocol and the one rollout loop, the paper's actor-critic network, the scripted chef pair and
+checkpoint I/O."""

@@ -109,28 +109,6 @@ class ActorCritic(nn.Module):
         # The first convolution as a sparse product (module docstring): its matrix, built on first use.
         self._conv1_cache: tuple[tuple, torch.Tensor] | None = None
 
-    # ------------------------------------------------------------------ the Policy protocol
-
-    def check(self, layout: Layout) -> None:
-        if (self.config.height, self.config.width) != (layout.height, layout.width):
-            raise ValueError(
-                f"the network was built for a {self.config.width}x{self.config.height} grid, layout {layout.name!r} "
-                f"is {layout.width}x{layout.height}"
-            )
-
-    def reset(self) -> None:
-        """Nothing to forget: the network remembers nothing between steps."""
-
-    def logits(self, obs: torch.Tensor) -> torch.Tensor:
-        return self(obs)[0]
-
-    def act(self, state: State, obs: torch.Tensor | None, sample: Sampler) -> torch.Tensor:
-        if obs is None:
-            raise ValueError("the network acts on observations: obs is None")
-        return act_from_logits(self, obs, sample)
-
-    # ------------------------------------------------------------------ the network
-
     def _conv1_matrix(self) -> torch.Tensor:
         """The first convolution's matrix ``M``, rebuilt only when the weights changed since the last call."""
         weight = self.conv1.weight
@@ -168,6 +146,26 @@ class ActorCritic(nn.Module):
         for layer in self.dense:
             x = F.leaky_relu(layer(x), LEAKY_RELU_SLOPE)
         return self.logits_head(x), self.value_head(x).squeeze(-1)
+
+    # ------------------------------------------------------------------ the Policy protocol
+
+    def check(self, layout: Layout) -> None:
+        if (self.config.height, self.config.width) != (layout.height, layout.width):
+            raise ValueError(
+                f"the network was built for a {self.config.width}x{self.config.height} grid, layout {layout.name!r} "
+                f"is {layout.width}x{layout.height}"
+            )
+
+    def reset(self) -> None:
+        """Nothing to forget: the network remembers nothing between steps."""
+
+    def logits(self, obs: torch.Tensor) -> torch.Tensor:
+        return self(obs)[0]
+
+    def act(self, state: State, obs: torch.Tensor | None, sample: Sampler) -> torch.Tensor:
+        if obs is None:
+            raise ValueError("the network acts on observations: obs is None")
+        return act_from_logits(self, obs, sample)
 
 
 def policy_probs(logits: torch.Tensor, temperature: float = 1.0) -> torch.Tensor:

@@ -20,7 +20,7 @@ from core.sim.state import State
 # hook(t, state, obs, actions, sparse, shaped) after step t: the state the actions were chosen in (not the next one),
 # its (B, 2, 26, H, W) observations (None when nothing was encoded; the buffer is reused, so copy what you keep),
 # the (B, 2) joint actions and the step's (B, 2) sparse and shaped rewards.
-StepHook = Callable[[int, State, "torch.Tensor | None", torch.Tensor, torch.Tensor, torch.Tensor], None]
+StepHook = Callable[[int, State, torch.Tensor | None, torch.Tensor, torch.Tensor, torch.Tensor], None]
 
 
 def observation_buffer(layout: Layout, batch: int, device: torch.device | str) -> torch.Tensor:

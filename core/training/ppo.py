@@ -413,7 +413,7 @@ class PPOTrainer:
         dones = torch.zeros(t_max, samples, device=self.device)
         finished: list[float] = []
         factor = self.shaping_factor()
-        ends_at = cfg.horizon - int(state.timestep[0]) - 1  # the first step after which the games have ended
+        ends_at = cfg.horizon - int(state.timestep[0]) - 1  # the step that ends every game (they end together)
 
         def record(t: int, _state: State, _obs: torch.Tensor | None, _joint: torch.Tensor, sparse: torch.Tensor,
                    shaped: torch.Tensor) -> None:
