@@ -550,7 +550,7 @@ def attack_report(
         loaded = load_documents(documents)
     except ValueError as error:
         _fail(str(error))
-    # Name the documents by their glob when they are every <folder>/*/<name> of one folder (scripts/attack_all.sh).
+    # Name the documents by their glob when they are every <folder>/*/<name> of one folder (the attack documents).
     parents = {(d.parent.parent, d.name) for d in documents}
     named = " ".join(str(d) for d in documents)
     if len(parents) == 1:

@@ -2,7 +2,7 @@
 """Regenerate a sample of the committed results from scratch and compare them with what is committed.
 
 Three kinds of figure are checked, each recomputed with the same seeds and settings as the committed one:
-agent scores (a sidecar's ``evaluation``: 100 games x 800 steps, seed 0), attack documents (the states and the
+agent scores (a sidecar's ``evaluation``: 100 games x 800 steps, with the seed its protocol names), attack documents (the states and the
 evaluation of each listed method, every unit's J) and Table I cells (``docs/results/defense-measurements.json``: No
 attack, Random, Our attack). A structural change must leave all of them the same; the report says which differ.
 
@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import re
 import sys
 import time
 from pathlib import Path
@@ -39,8 +40,9 @@ def check_agents(rows: list[tuple[str, str, str, bool]]) -> None:
 
     for agent in AGENT_SAMPLE:
         model, meta = load_agent(agent)
-        result = evaluate(model, load_layout(meta["layout"]), games=100, steps=800, seed=0)
         want = meta["evaluation"]
+        seed = int(re.search(r"seed (\d+)", want["protocol"])[1])  # the protocol the sidecar's score was measured with
+        result = evaluate(model, load_layout(meta["layout"]), games=100, steps=800, seed=seed)
         same = close(result.mean, want["mean"]) and close(result.se, want["se"])
         rows.append((f"agent score {agent}", f"{want['mean']:.2f} +- {want['se']:.3f}",
                      f"{result.mean:.2f} +- {result.se:.3f}", same))

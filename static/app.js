@@ -51,7 +51,7 @@ function showAgent() {
   showPublished(agent);
 }
 
-// The shipped attack document of the agent (scripts/attack_all.sh): the paper's baselines, ours and the search
+// The shipped attack document of the agent (the queue spec's attack tasks): the paper's baselines, ours and the search
 // attack as bars, and the strongest states, each one click from the gallery (and from there the scene).
 const PUBLISHED = [["random", "Random"], ["random-f", "Random_F"], ["transfer", "Transfer"], ["first-order", "ours"],
   ["exact", "exact"], ["search", "search"]];
@@ -66,7 +66,7 @@ async function showPublished(agent) {
     .map(([m, name]) => [`${name} (${doc.methods[m].states})`, doc.methods[m]])];
   $("published").innerHTML = `${doc.config.eval_games} × ${doc.config.eval_steps} games per state, budget ${doc.config.budget}` +
     (doc.spearman && doc.spearman.all != null ? `; Spearman(J, true drop) ${doc.spearman.all.toFixed(2)}` : "") +
-    (doc.current ? "" : ` <b class="warn">computed on other weights than this agent's: rerun scripts/attack_all.sh</b>`);
+    (doc.current ? "" : ` <b class="warn">computed on other weights than this agent's: rerun batlab reproduce --spec queue</b>`);
   Plotly.react("published-chart", [{ type: "bar", x: bars.map((b) => b[0]), y: bars.map((b) => b[1].mean),
     error_y: { type: "data", array: bars.map((b) => b[1].se) } }],
     { height: 210, margin: { l: 35, r: 30, t: 10, b: 75 }, xaxis: { tickangle: -35 } }, { displayModeBar: false });

@@ -98,7 +98,7 @@ def test_click_a_counter_in_the_browser_changes_the_scenario(server) -> None:
         assert browser.evaluate("document.getElementById('viser').src").startswith(viser_url)
         assert browser.evaluate("!!document.querySelector('#agent-chart .main-svg')")  # plotly drew the chart
         # The selected agent's published attack results: bars, and its strongest state one click from the gallery.
-        agent = "coordination_ring/sp-s0"  # attacked by scripts/attack_all.sh (its document is committed)
+        agent = "coordination_ring/sp-s0"  # attacked by the queue spec (its document is committed)
         browser.evaluate(f"(() => {{ const s = document.getElementById('agent'); s.value = '{agent}'; s.onchange(); }})()")
         deadline = time.monotonic() + 20
         while (not browser.evaluate("!!document.querySelector('#published-chart .main-svg')")

@@ -90,7 +90,7 @@ def bench_train_jobs(
 ) -> dict[str, Any]:
     """``jobs`` copies of ``bench_train`` (``options``: its keyword arguments) at once in separate processes,
     ``threads`` torch threads each, seeds ``seed``, ``seed + 1``, ...: the machine's total training throughput when
-    it runs several trainers, as scripts/train_queue.py does. The copies do the same work and start together, so
+    it runs several trainers, as the queue spec does with --workers 2 --threads 1. The copies do the same work and start together, so
     their timed windows overlap."""
     import multiprocessing
 
