@@ -19,6 +19,7 @@ from app.cli_config import fail as _fail
 from core.attack.engine import AttackConfig
 from core.defense.jobs import DefenseSpec
 from core.defense.kickstart import KickstartConfig
+from core.errors import Refused
 from core.training.ppo import PPOConfig
 
 app = typer.Typer(help="batlab: environmental-state attacks and the BAT defense for Overcooked agents.",
@@ -55,9 +56,9 @@ class Compute:
         import torch
 
         if self.threads < 1:
-            raise ValueError(f"threads must be at least 1, got {self.threads}")
+            raise Refused(f"threads must be at least 1, got {self.threads}")
         if self.device.startswith("cuda") and not torch.cuda.is_available():
-            raise ValueError(f"device {self.device!r} requested but CUDA is not available")
+            raise Refused(f"device {self.device!r} requested but CUDA is not available")
 
     def apply(self) -> None:
         """Use this many torch CPU threads from now on."""
@@ -91,7 +92,7 @@ class TrainRun:
         load_layout(self.layout)
         for name in ("threads", "eval_games", "eval_steps"):
             if getattr(self, name) < 1:
-                raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
+                raise Refused(f"{name} must be at least 1, got {getattr(self, name)}")
 
 
 COMPUTE = ConfigOptions(Compute, panel=False)

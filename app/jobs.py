@@ -12,7 +12,6 @@ is ``job-<id>:<layout>/<name>`` everywhere agents are listed.
 
 from __future__ import annotations
 
-import json
 import multiprocessing
 import threading
 import time
@@ -26,6 +25,7 @@ from sqlalchemy import select
 from app.db import JobRow, make_engine, make_sessionmaker, utcnow
 from app.service import AppService, get_row, job_dir
 from app.settings import Settings
+from core.errors import Refused
 
 RESUMABLE = ("cancelled", "interrupted", "failed")
 METRIC_KEYS = ("update", "global_step", "charts/episode_score", "losses/value", "losses/entropy", "epoch",
@@ -47,11 +47,11 @@ def build_spec(data: dict[str, Any]):
         values = data.get(name) or {}
         unknown = set(values) - {f.name for f in fields(cls)}
         if unknown:
-            raise ValueError(f"unknown {name} settings {sorted(unknown)}")
+            raise Refused(f"unknown {name} settings {sorted(unknown)}")
         data[name] = cls(**values)
     unknown = set(data) - {f.name for f in fields(DefenseSpec)}
     if unknown:
-        raise ValueError(f"unknown job settings {sorted(unknown)}")
+        raise Refused(f"unknown job settings {sorted(unknown)}")
     spec = DefenseSpec(**data)
     spec.validate()
     return spec
@@ -276,7 +276,7 @@ class JobManager:
     def create(self, spec: dict[str, Any]) -> dict[str, Any]:
         agent = spec.get("agent")
         if not isinstance(agent, str):
-            raise ValueError("the job needs the id of the agent to defend")  # noqa: TRY004 - a 400 for the client
+            raise Refused("the job needs the id of the agent to defend")  # noqa: TRY004 - a 400 for the client
         self.service.require_network(agent)
         self.service.model(agent)  # NotFound for an unknown agent, before anything is stored
         build_spec(spec)  # every setting checked before the job is stored (the agent was checked above)
@@ -287,16 +287,16 @@ class JobManager:
         cross-play with ``partner`` when given."""
         limit = self.settings.max_job_games
         if not 1 <= spec["games"] <= limit:
-            raise ValueError(f"games must be between 1 and {limit} in an evaluation job, got {spec['games']}")
+            raise Refused(f"games must be between 1 and {limit} in an evaluation job, got {spec['games']}")
         if not 1 <= spec["steps"] <= self.settings.max_steps:
-            raise ValueError(f"steps must be between 1 and {self.settings.max_steps}, got {spec['steps']}")
+            raise Refused(f"steps must be between 1 and {self.settings.max_steps}, got {spec['steps']}")
         _, meta = self.service.model(spec["agent"])
         if spec.get("partner") is not None:
             self.service.partner_model(spec["agent"], spec["partner"])
         for scenario_id in spec["scenario_ids"]:
             scenario = self.service.scenario(scenario_id)
             if scenario["layout"] != meta["layout"]:
-                raise ValueError(f"scenario {scenario_id} is on {scenario['layout']!r}; agent {spec['agent']} plays "
+                raise Refused(f"scenario {scenario_id} is on {scenario['layout']!r}; agent {spec['agent']} plays "
                                  f"{meta['layout']!r}")
         return self._insert(EVALUATE, spec)
 
@@ -306,7 +306,7 @@ class JobManager:
 
         extra = sorted(p.stem for p in self.settings.spec_dir.glob("*.toml")) if self.settings.spec_dir else []
         if spec["spec"] not in shipped_specs() + extra:
-            raise ValueError(f"unknown spec {spec['spec']!r}; this server runs {sorted(shipped_specs() + extra)}")
+            raise Refused(f"unknown spec {spec['spec']!r}; this server runs {sorted(shipped_specs() + extra)}")
         load_spec(grid_spec_path(spec["spec"], self.settings) or spec["spec"])
         return self._insert(GRID, spec)
 
@@ -336,7 +336,7 @@ class JobManager:
             elif row.status == "running":
                 row.status = "cancelling"
             else:
-                raise ValueError(f"job {job_id} is {row.status}; only queued or running jobs can be cancelled")
+                raise Refused(f"job {job_id} is {row.status}; only queued or running jobs can be cancelled")
             session.commit()
         return self.get(job_id)
 
@@ -344,7 +344,7 @@ class JobManager:
         with self.sessions() as session:
             row = get_row(session, JobRow, job_id, "job")
             if row.status not in RESUMABLE:
-                raise ValueError(f"job {job_id} is {row.status}; only {list(RESUMABLE)} jobs can be resumed")
+                raise Refused(f"job {job_id} is {row.status}; only {list(RESUMABLE)} jobs can be resumed")
             row.status, row.error, row.finished = "queued", None, None
             session.commit()
         self._wake.set()

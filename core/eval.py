@@ -24,6 +24,7 @@ import torch
 
 from core.agents.policy import ActionSampler, CrossPlay, LogitsPolicy, Policy
 from core.agents.rollout import rollout
+from core.errors import Refused
 from core.sim.layout import Layout
 from core.sim.state import State, initial_state
 
@@ -74,7 +75,7 @@ def mean_and_se(values: Sequence[float]) -> tuple[float, float]:
     """Mean and standard error of the mean (sample standard deviation / sqrt(n); 0 for a single value)."""
     n = len(values)
     if n == 0:
-        raise ValueError("no values")
+        raise Refused("no values")
     mean = sum(values) / n
     if n == 1:
         return mean, 0.0
@@ -93,19 +94,19 @@ def _check_players(policy: Policy, partner: Policy | None, layout: Layout, obser
     """Refuse, before anything is played, what ``evaluate`` cannot do with these policies."""
     policy.check(layout)
     if observer is not None and not isinstance(policy, LogitsPolicy):
-        raise ValueError(f"an observer sees the policy's logits; {type(policy).__name__} has none")
+        raise Refused(f"an observer sees the policy's logits; {type(policy).__name__} has none")
     if partner is None:
         return
     if observer is not None:
-        raise ValueError("an observer sees one policy's logits; it cannot be combined with a partner")
+        raise Refused("an observer sees one policy's logits; it cannot be combined with a partner")
     for role, player in (("agent", policy), ("partner", partner)):
         if not isinstance(player, LogitsPolicy):
-            raise ValueError(f"cross-play pairs two policies that give logits; the {role} ({type(player).__name__}) "
+            raise Refused(f"cross-play pairs two policies that give logits; the {role} ({type(player).__name__}) "
                              "has none: it plays both chefs itself")
     try:
         partner.check(layout)
     except ValueError as error:
-        raise ValueError(f"partner: {error}") from None
+        raise Refused(f"partner: {error}") from None
 
 
 @torch.inference_mode()
@@ -128,7 +129,7 @@ def evaluate(
     ``policy``, in self-play or, with ``partner``, in cross-play (see the module docstring). ``greedy`` and ``seed``
     choose how logits become actions (``ActionSampler``); policies without logits play by their own rules."""
     if games < 1 or steps < 1:
-        raise ValueError(f"games and steps must be at least 1, got {games} and {steps}")
+        raise Refused(f"games and steps must be at least 1, got {games} and {steps}")
     device = torch.device(device)
     _check_players(policy, partner, layout, observer)
     policy = policy.to(device)
@@ -136,7 +137,7 @@ def evaluate(
     states = list(start_states) if start_states is not None else [initial_state(layout, device=device)]
     for i, s in enumerate(states):
         if s.batch_size != 1:
-            raise ValueError(f"start state {i} must be a single game, got a batch of {s.batch_size}")
+            raise Refused(f"start state {i} must be a single game, got a batch of {s.batch_size}")
     sampler = ActionSampler(greedy=greedy, generator=torch.Generator(device="cpu").manual_seed(seed))
     # All (state, game) pairs in order, played in chunks of at most max_batch games.
     pairs = [(i, g) for i in range(len(states)) for g in range(games)]
@@ -196,7 +197,7 @@ def cross_play_table(
     are the same match-up with the sides of every game swapped. A model paired with itself is self-play.
     """
     if not models:
-        raise ValueError("no agents to pair")
+        raise Refused("no agents to pair")
     names = list(models)
     table: dict[str, dict[str, EvalResult]] = {name: {} for name in names}
     for i, a in enumerate(names):

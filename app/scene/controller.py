@@ -14,6 +14,7 @@ from app.scene.state import Unit, Workspace, clicked_units, heat_values, preferr
 from app.scene.style import HEAT_KINDS, MODES
 from app.scene.wiring import wire_panels
 from app.service import AppService, NotFound
+from core.errors import Refused
 from core.sim.layout import Cell, Layout
 from core.sim.layouts import PAPER_LAYOUTS
 from core.sim.perturb import units_from_json
@@ -70,7 +71,7 @@ class KitchenScene:
         with self.lock:
             _, meta = self.service.model(agent_id)
             if meta["layout"] != self.state.layout_name:
-                raise ValueError(f"agent {agent_id} plays {meta['layout']!r}, not {self.state.layout_name!r}")
+                raise Refused(f"agent {agent_id} plays {meta['layout']!r}, not {self.state.layout_name!r}")
             self.state.agent_id, self.state.attack, self.state.comparison = agent_id, None, {}
             self.redraw()
             self.refresh()
@@ -85,7 +86,7 @@ class KitchenScene:
 
     def _agent(self) -> str:
         if self.state.agent_id is None:
-            raise ValueError(f"no agent is shipped for {self.state.layout_name!r}")
+            raise Refused(f"no agent is shipped for {self.state.layout_name!r}")
         return self.state.agent_id
 
     # ------------------------------------------------------------------ placing objects
@@ -131,14 +132,14 @@ class KitchenScene:
     def set_mode(self, mode: str) -> None:
         """What a click puts: one of ``MODES``."""
         if mode not in MODES:
-            raise ValueError(f"unknown click mode {mode!r}; choose from {list(MODES)}")
+            raise Refused(f"unknown click mode {mode!r}; choose from {list(MODES)}")
         self.state.mode = mode
         self.gui.kitchen.mode_label.content = f"Click mode: **{mode}**"
 
     def set_heat_kind(self, kind: str) -> None:
         """Colour counters and pots by J of units of ``kind`` (one of ``HEAT_KINDS``; "off": by terrain)."""
         if kind not in HEAT_KINDS:
-            raise ValueError(f"unknown overlay {kind!r}; choose from {list(HEAT_KINDS)}")
+            raise Refused(f"unknown overlay {kind!r}; choose from {list(HEAT_KINDS)}")
         with self.lock:
             self.state.heat_kind = kind
             self.view.paint_heat(heat_values(self.state.attack, kind))
@@ -207,7 +208,7 @@ class KitchenScene:
         with self.lock:
             state = self.state
             if not state.replay_frames:
-                raise ValueError("nothing to replay yet: run a comparison first")
+                raise Refused("nothing to replay yet: run a comparison first")
             if state.replay_t >= len(state.replay_frames) - 1:
                 state.replay_t = 0
             state.playing = not state.playing
@@ -229,7 +230,7 @@ class KitchenScene:
     def start_bat_job(self, *, steps: int = 1_000_000, **extra: Any) -> dict[str, Any]:
         agent = self._agent()
         if self.service.jobs is None:
-            raise ValueError("this server runs no job manager")
+            raise Refused("this server runs no job manager")
         job = self.service.jobs.create({"method": "bat", "agent": agent, "steps": steps, **extra})
         self.state.job_id = job["id"]
         self.refresh()
@@ -253,7 +254,7 @@ class KitchenScene:
         """The finished job's agent and its parent on the workspace scenario."""
         job = self.current_job()
         if job is None or job["status"] != "done":
-            raise ValueError("no finished BAT job to compare yet")
+            raise Refused("no finished BAT job to compare yet")
         parent, child = job["spec"]["agent"], job["result_agent"]
         results = {name: self.service.evaluate(agent, scenario_id=self.state.scenario_id, games=games, steps=steps)
                    for name, agent in (("before", parent), ("after", child))}

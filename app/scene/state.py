@@ -11,6 +11,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
+from core.errors import Refused
 from core.sim.layout import Cell, Layout
 
 Unit = dict[str, Any]  # a unit as the service's JSON has it: kind, x, y, count
@@ -62,11 +63,11 @@ def clicked_units(units: list[Unit], mode: str, layout: Layout, cell: Cell) -> l
     occupied = len(others) != len(units)
     if mode == "remove":
         if not occupied:
-            raise ValueError(f"nothing placed at ({x}, {y}) to remove")
+            raise Refused(f"nothing placed at ({x}, {y}) to remove")
         return others
     if mode.startswith("pot"):
         if layout.terrain[y][x] != "P":
-            raise ValueError(f"refused: ({x}, {y}) is not a pot; choose onion or dish to use counters")
+            raise Refused(f"refused: ({x}, {y}) is not a pot; choose onion or dish to use counters")
         return others + [{"kind": "pot_onions", "x": x, "y": y, "count": int(mode[-1])}]
     placed = {"kind": mode, "x": x, "y": y, "count": 1}
     return others + [placed] if occupied else units + [placed]  # an occupied counter swaps its object
@@ -75,7 +76,7 @@ def clicked_units(units: list[Unit], mode: str, layout: Layout, cell: Cell) -> l
 def strongest_state(attack: dict[str, Any]) -> list[Unit]:
     """The attack's strongest start state; ValueError with the attack's reason when it has none."""
     if not attack["top_states"]:
-        raise ValueError(f"the attack found no state for {attack['agent']}: "
+        raise Refused(f"the attack found no state for {attack['agent']}: "
                          f"{attack.get('no_state', 'no state within the budget')}")
     return attack["top_states"][0]["units"]
 

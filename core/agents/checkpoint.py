@@ -20,6 +20,7 @@ from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 
 from core.agents.network import ActorCritic, NetworkConfig
+from core.errors import Refused
 
 CHECKPOINT_ROOT = Path(__file__).resolve().parents[2] / "checkpoints"
 AGENT_ID = re.compile(r"^(?P<layout>[a-z0-9_]+)/(?P<name>[a-z0-9_]+-s\d+(?:-[a-z0-9_]+)*)$")
@@ -47,7 +48,7 @@ def agent_paths(agent_id: str, *, root: Path = CHECKPOINT_ROOT) -> tuple[Path, P
     """(weights, sidecar) paths of ``<layout>/<algo>-s<seed>``; ``ValueError`` for a malformed id."""
     match = AGENT_ID.match(agent_id)
     if not match:
-        raise ValueError(f"agent id must look like '<layout>/<algo>-s<seed>' (e.g. 'cross/sp-s0'), got {agent_id!r}")
+        raise Refused(f"agent id must look like '<layout>/<algo>-s<seed>' (e.g. 'cross/sp-s0'), got {agent_id!r}")
     stem = root / match["layout"] / match["name"]
     return stem.with_suffix(".safetensors"), stem.with_suffix(".json")
 
@@ -88,25 +89,25 @@ def load_checkpoint(weights_path: Path, *, device: str | torch.device = "cpu") -
     weights_path = Path(weights_path)
     sidecar_path = weights_path.with_suffix(".json")
     if not weights_path.is_file():
-        raise ValueError(f"no checkpoint weights at {weights_path}")
+        raise Refused(f"no checkpoint weights at {weights_path}")
     if not sidecar_path.is_file():
-        raise ValueError(f"checkpoint {weights_path} has no JSON sidecar at {sidecar_path}")
+        raise Refused(f"checkpoint {weights_path} has no JSON sidecar at {sidecar_path}")
     try:
         sidecar = json.loads(sidecar_path.read_text())
     except json.JSONDecodeError as error:
-        raise ValueError(f"sidecar {sidecar_path} is not valid JSON: {error}") from error
+        raise Refused(f"sidecar {sidecar_path} is not valid JSON: {error}") from error
     expected = sidecar.get("weights_sha256")
     if expected != _sha256(weights_path):
-        raise ValueError(f"checkpoint {weights_path} does not match the SHA-256 in its sidecar (tampered or swapped)")
+        raise Refused(f"checkpoint {weights_path} does not match the SHA-256 in its sidecar (tampered or swapped)")
     try:
         tensors = load_file(str(weights_path), device="cpu")
     except (SafetensorError, OSError) as error:
-        raise ValueError(f"{weights_path} is not a safetensors file: {error}") from error
+        raise Refused(f"{weights_path} is not a safetensors file: {error}") from error
     config = NetworkConfig.from_dict(sidecar["network"])
     model = ActorCritic(config)
     missing, unexpected = model.load_state_dict(tensors, strict=False)
     if missing or unexpected:
-        raise ValueError(f"{weights_path}: weights do not fit the network (missing {missing}, unexpected {unexpected})")
+        raise Refused(f"{weights_path}: weights do not fit the network (missing {missing}, unexpected {unexpected})")
     return model.to(device), sidecar
 
 
@@ -114,7 +115,7 @@ def load_agent(agent_id: str, *, root: Path = CHECKPOINT_ROOT, device: str | tor
     """Load the shipped (or job-made) agent ``<layout>/<algo>-s<seed>``."""
     weights, _ = agent_paths(agent_id, root=root)
     if not weights.is_file():
-        raise ValueError(f"unknown agent {agent_id!r}: no file {weights}")
+        raise Refused(f"unknown agent {agent_id!r}: no file {weights}")
     return load_checkpoint(weights, device=device)
 
 

@@ -30,6 +30,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from core.agents.policy import Sampler, act_from_logits
+from core.errors import Refused
 from core.sim.constants import NUM_ACTIONS
 from core.sim.encoding import NUM_CHANNELS
 from core.sim.layout import Layout
@@ -65,7 +66,7 @@ class NetworkConfig:
     def from_dict(cls, data: dict) -> NetworkConfig:
         unknown = set(data) - set(cls.__dataclass_fields__)
         if unknown:
-            raise ValueError(f"unknown network config keys {sorted(unknown)}")
+            raise Refused(f"unknown network config keys {sorted(unknown)}")
         return cls(**{k: int(v) for k, v in data.items()})
 
 
@@ -92,7 +93,7 @@ class ActorCritic(nn.Module):
     def __init__(self, config: NetworkConfig):
         super().__init__()
         if config.height < 3 or config.width < 3:
-            raise ValueError(f"the 3x3 'valid' convolution needs a grid of at least 3x3, got {config.height}x{config.width}")
+            raise Refused(f"the 3x3 'valid' convolution needs a grid of at least 3x3, got {config.height}x{config.width}")
         self.config = config
         f = config.conv_filters
         self.conv1 = nn.Conv2d(config.in_channels, f, kernel_size=5, padding=2)
@@ -151,7 +152,7 @@ class ActorCritic(nn.Module):
 
     def check(self, layout: Layout) -> None:
         if (self.config.height, self.config.width) != (layout.height, layout.width):
-            raise ValueError(
+            raise Refused(
                 f"the network was built for a {self.config.width}x{self.config.height} grid, layout {layout.name!r} "
                 f"is {layout.width}x{layout.height}"
             )
@@ -164,14 +165,14 @@ class ActorCritic(nn.Module):
 
     def act(self, state: State, obs: torch.Tensor | None, sample: Sampler) -> torch.Tensor:
         if obs is None:
-            raise ValueError("the network acts on observations: obs is None")
+            raise Refused("the network acts on observations: obs is None")
         return act_from_logits(self, obs, sample)
 
 
 def policy_probs(logits: torch.Tensor, temperature: float = 1.0) -> torch.Tensor:
     """pi^T(a) = softmax(z / T); T = 1 is the policy itself, BAT's teacher uses T = 1.5."""
     if temperature <= 0:
-        raise ValueError(f"temperature must be positive, got {temperature}")
+        raise Refused(f"temperature must be positive, got {temperature}")
     return torch.softmax(logits / temperature, dim=-1)
 
 

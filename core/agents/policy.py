@@ -15,6 +15,7 @@ from typing import Callable, Protocol, runtime_checkable
 
 import torch
 
+from core.errors import Refused
 from core.sim.constants import NUM_ACTIONS, NUM_CHEFS
 from core.sim.layout import Layout
 from core.sim.state import State
@@ -81,7 +82,7 @@ class ActionSampler:
 
 def refuse_sampling(logits: torch.Tensor) -> torch.Tensor:
     """The ``Sampler`` of rollouts that expect policies without logits: a logits policy there is a caller's bug."""
-    raise ValueError("this rollout was given no sampler, but its policy gives logits: pass sample=")
+    raise Refused("this rollout was given no sampler, but its policy gives logits: pass sample=")
 
 
 class CrossPlay:

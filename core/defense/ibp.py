@@ -31,6 +31,7 @@ import torch
 from torch.nn import functional as F
 
 from core.agents.network import LEAKY_RELU_SLOPE, ActorCritic
+from core.errors import Refused
 from core.training.ppo import clipped_surrogate
 
 RADIAL_KAPPA = 0.5
@@ -46,7 +47,7 @@ RADIAL_EPS_MID_POINT = 0.25
 def interval_bounds(model: ActorCritic, obs: torch.Tensor, eps: float):
     """(logits_lo, logits_hi, value_lo, value_hi) for every input within eps (L-inf) of ``obs``."""
     if eps < 0:
-        raise ValueError(f"eps must be non-negative, got {eps}")
+        raise Refused(f"eps must be non-negative, got {eps}")
     x = obs.to(model.conv1.weight.dtype)
     # Every input entry has the same radius eps, so the first layer's radius is one image, the same for the whole
     # batch: |W1| applied to a single all-eps input, broadcast (the largest convolution, done once, not per sample).
@@ -103,7 +104,7 @@ def radial_epsilon(fraction: float, *, eps_max: float = RADIAL_EPS_MAX, start: f
                    mid_point: float = RADIAL_EPS_MID_POINT) -> float:
     """epsilon at ``fraction`` of training (module docstring): 0 before ``start``, ``eps_max`` from ``end`` on."""
     if not 0 <= start < end <= 1 or not 0 < mid_point < 1 or not 0 < init < eps_max:
-        raise ValueError(f"bad RADIAL schedule: start {start}, end {end}, mid point {mid_point}, init {init}, "
+        raise Refused(f"bad RADIAL schedule: start {start}, end {end}, mid point {mid_point}, init {init}, "
                          f"eps_max {eps_max}")
     if fraction <= start:
         return 0.0
@@ -141,7 +142,7 @@ def radial_loss_hook(*, kappa: float = RADIAL_KAPPA, eps_max: float = RADIAL_EPS
     ``fixed_eps``: this epsilon at every update instead of the schedule (``batlab bench train --radial`` times the
     update at eps_max, where the schedule would give 0 for its first 10%)."""
     if not 0 <= kappa <= 1:
-        raise ValueError(f"kappa must be in [0, 1], got {kappa}")
+        raise Refused(f"kappa must be in [0, 1], got {kappa}")
     if eps_max <= 0 or (fixed_eps is not None and fixed_eps <= 0):
-        raise ValueError(f"eps_max and fixed_eps must be positive, got {eps_max} and {fixed_eps}")
+        raise Refused(f"eps_max and fixed_eps must be positive, got {eps_max} and {fixed_eps}")
     return functools.partial(radial_loss, kappa=kappa, eps_max=eps_max, clip_coef=clip_coef, fixed_eps=fixed_eps)

@@ -15,6 +15,7 @@ import torch
 from torch.nn import functional as F
 
 from core.agents.network import BAT_TEMPERATURE
+from core.errors import Refused
 
 BAT_ALPHA = 0.05  # the paper's value-slack alpha
 BAT_BETA = 1.0  # the paper's weight beta of L_p
@@ -25,7 +26,7 @@ def kl_divergence(
 ) -> torch.Tensor:
     """(N,) KL(pi_teacher^T || pi_student) per sample (student at temperature 1)."""
     if temperature <= 0:
-        raise ValueError(f"temperature must be positive, got {temperature}")
+        raise Refused(f"temperature must be positive, got {temperature}")
     teacher_log = F.log_softmax(teacher_logits.float() / temperature, dim=-1)
     student_log = F.log_softmax(student_logits.float(), dim=-1)
     return (teacher_log.exp() * (teacher_log - student_log)).sum(-1)
@@ -43,7 +44,7 @@ def perturbed_loss(
 ) -> torch.Tensor:
     """L_p (scalar): KL(pi^T(.|s) || pi_s(.|s_hat)) + max(|V(s) - V_s(s_hat)| - alpha |V(s)|, 0), batch mean."""
     if alpha < 0:
-        raise ValueError(f"alpha must be non-negative, got {alpha}")
+        raise Refused(f"alpha must be non-negative, got {alpha}")
     kl = kl_divergence(teacher_logits, student_logits_hat, temperature=temperature)
     teacher_values = teacher_values.float()
     slack = (teacher_values - student_values_hat.float()).abs() - alpha * teacher_values.abs()

@@ -7,6 +7,7 @@ import multiprocessing
 from concurrent.futures import Future, ProcessPoolExecutor
 from typing import Any
 
+from core.errors import Refused
 from core.experiments.execute import execute
 
 
@@ -50,7 +51,7 @@ class LocalBackend:
 
     def __init__(self, workers: int = 1):
         if workers < 1:
-            raise ValueError(f"workers must be at least 1, got {workers}")
+            raise Refused(f"workers must be at least 1, got {workers}")
         self.workers = workers
         self.pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"))
 
@@ -71,7 +72,7 @@ class RayBackend:
         try:
             import ray
         except ImportError as error:
-            raise ValueError("the Ray backend needs ray: pip install 'ray[default]'") from error
+            raise Refused("the Ray backend needs ray: pip install 'ray[default]'") from error
         self.ray = ray
         if not ray.is_initialized():
             if address == "local":

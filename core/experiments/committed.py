@@ -14,6 +14,7 @@ from typing import Any
 
 from core.attack.results import document_path
 from core.defense.table import document_cells
+from core.errors import Refused
 
 REPO = Path(__file__).resolve().parents[2]
 MEASUREMENTS = REPO / "docs" / "results" / "defense-measurements.json"
@@ -87,7 +88,7 @@ def read_measurements(path: Path) -> dict[str, Any]:
     except FileNotFoundError:
         return {}
     except ValueError as error:
-        raise ValueError(f"the measurements file {path} is not valid JSON ({error}); fix or remove it") from None
+        raise Refused(f"the measurements file {path} is not valid JSON ({error}); fix or remove it") from None
 
 
 def export_measurements(path: Path, measured: dict[str, dict[str, Any]]) -> list[str]:

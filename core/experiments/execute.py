@@ -14,6 +14,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from core.errors import Refused
+
 Event = Callable[[dict[str, Any]], None]
 StateEvaluator = Callable[[dict[str, Any], dict[str, Any]], dict[str, Any]]
 """(the task's params, one start state's entry) -> its evaluation (``mean``, ``se``, ...)."""
@@ -30,7 +32,7 @@ def execute(kind: str, params: dict[str, Any], context: dict[str, str], *, progr
 
     runners = {"train": _train, "attack": _attack, "defend": _defend, "measure": _measure, "evaluate": _evaluate}
     if kind not in runners:
-        raise ValueError(f"unknown task kind {kind!r}; choose from {sorted(runners)}")
+        raise Refused(f"unknown task kind {kind!r}; choose from {sorted(runners)}")
     torch.set_num_threads(int(context.get("threads", 1)))
     started = time.perf_counter()
     hooks = {"progress": progress, "cancel": cancel, "evaluate_state": evaluate_state}

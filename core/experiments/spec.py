@@ -20,6 +20,7 @@ from typing import Any
 from core.attack.engine import METHODS as ATTACK_METHODS
 from core.attack.engine import AttackConfig
 from core.defense.jobs import METHODS as DEFENSE_METHODS
+from core.errors import Refused
 from core.sim.layouts import LAYOUT_NAMES
 from core.training.ppo import PPOConfig
 
@@ -139,10 +140,10 @@ class ExperimentSpec:
 
 def _check_keys(where: str, data: dict[str, Any], cls) -> None:
     if not isinstance(data, dict):
-        raise ValueError(f"spec: [{where}] must be a table, got {type(data).__name__}")  # noqa: TRY004 - a spec error
+        raise Refused(f"spec: [{where}] must be a table, got {type(data).__name__}")  # noqa: TRY004 - a spec error
     unknown = set(data) - {f.name for f in fields(cls)}
     if unknown:
-        raise ValueError(f"spec: unknown key(s) {sorted(unknown)} in [{where}]; allowed: "
+        raise Refused(f"spec: unknown key(s) {sorted(unknown)} in [{where}]; allowed: "
                          f"{sorted(f.name for f in fields(cls))}")
 
 
@@ -152,45 +153,45 @@ def _attack_config(where: str, data: dict[str, Any]) -> AttackConfig:
     try:
         config.validate()
     except ValueError as error:
-        raise ValueError(f"spec: [{where}]: {error}") from None
+        raise Refused(f"spec: [{where}]: {error}") from None
     return config
 
 
 def _positive(where: str, name: str, value: Any) -> None:
     if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-        raise ValueError(f"spec: {where}.{name} must be a positive integer, got {value!r}")
+        raise Refused(f"spec: {where}.{name} must be a positive integer, got {value!r}")
 
 
 def _seeds(where: str, seeds: Any) -> tuple[int, ...]:
     if (not isinstance(seeds, list | tuple) or not seeds
             or any(isinstance(s, bool) or not isinstance(s, int) or s < 0 for s in seeds)):
-        raise ValueError(f"spec: {where!r} must be a non-empty list of non-negative integers, got {seeds!r}")
+        raise Refused(f"spec: {where!r} must be a non-empty list of non-negative integers, got {seeds!r}")
     return tuple(seeds)
 
 
 def _share(where: str, value: Any) -> float:
     if isinstance(value, bool) or not isinstance(value, int | float) or not 0 <= value <= 1:
-        raise ValueError(f"spec: {where} must be a number between 0 and 1, got {value!r}")
+        raise Refused(f"spec: {where} must be a number between 0 and 1, got {value!r}")
     return float(value)
 
 
 def _per_layout(where: str, data: Any, layouts: tuple[str, ...]) -> dict[str, Any]:
     """A table keyed by layouts of the spec."""
     if not isinstance(data, dict):
-        raise ValueError(f"spec: {where} must be a table keyed by layout, got {type(data).__name__}")
+        raise Refused(f"spec: {where} must be a table keyed by layout, got {type(data).__name__}")
     for layout in data:
         if layout not in layouts:
-            raise ValueError(f"spec: {where} names layout {layout!r}, which is not in the spec's 'layouts' "
+            raise Refused(f"spec: {where} names layout {layout!r}, which is not in the spec's 'layouts' "
                              f"{list(layouts)}")
     return dict(data)
 
 
 def _ppo(where: str, overrides: Any) -> dict[str, Any]:
     if not isinstance(overrides, dict):
-        raise ValueError(f"spec: {where} must be a table of PPOConfig fields, got {type(overrides).__name__}")
+        raise Refused(f"spec: {where} must be a table of PPOConfig fields, got {type(overrides).__name__}")
     unknown = set(overrides) - {f.name for f in fields(PPOConfig)}
     if unknown:
-        raise ValueError(f"spec: unknown PPOConfig field(s) {sorted(unknown)} in {where}")
+        raise Refused(f"spec: unknown PPOConfig field(s) {sorted(unknown)} in {where}")
     return dict(overrides)
 
 
@@ -221,20 +222,20 @@ def _defense(defense: dict[str, Any], layouts: tuple[str, ...], algorithms: tupl
     _check_keys("defense", defense, DefenseSettings)
     for method in defense.get("methods", DefenseSettings.methods):
         if method not in DEFENSE_METHODS:
-            raise ValueError(f"spec: unknown defense method {method!r}; choose from {list(DEFENSE_METHODS)}")
+            raise Refused(f"spec: unknown defense method {method!r}; choose from {list(DEFENSE_METHODS)}")
     for algorithm in defense.get("algorithms", ("sp",)) if defense.get("methods", DefenseSettings.methods) else ():
         if algorithm not in algorithms:
-            raise ValueError(f"spec: defense.algorithms has {algorithm!r}, which the spec's 'algorithms' do not train")
+            raise Refused(f"spec: defense.algorithms has {algorithm!r}, which the spec's 'algorithms' do not train")
     if "steps" in defense:
         _positive("defense", "steps", defense["steps"])
     parents = _per_layout("defense.parents", defense.pop("parents", {}), layouts)
     for layout, names in parents.items():
         if not isinstance(names, list) or not names:
-            raise ValueError(f"spec: defense.parents.{layout} must be a non-empty list of agent names, got {names!r}")
+            raise Refused(f"spec: defense.parents.{layout} must be a non-empty list of agent names, got {names!r}")
         for name in names:
             match = AGENT_NAME.match(str(name))
             if match is None or match.group(1) not in algorithms:
-                raise ValueError(f"spec: defense.parents.{layout} has {name!r}; expected names like 'sp-s0' or "
+                raise Refused(f"spec: defense.parents.{layout} has {name!r}; expected names like 'sp-s0' or "
                                  f"'fcp-s1' of the spec's algorithms {list(algorithms)}")
     method_steps = dict(defense.pop("method_steps", {}))
     layout_steps = _per_layout("defense.layout_method_steps", defense.pop("layout_method_steps", {}), layouts)
@@ -242,14 +243,14 @@ def _defense(defense: dict[str, Any], layouts: tuple[str, ...], algorithms: tupl
             (f"defense.layout_method_steps.{layout}", steps) for layout, steps in layout_steps.items()]:
         for method, steps in dict(table).items():
             if method not in DEFENSE_METHODS:
-                raise ValueError(f"spec: {where} names unknown defense method {method!r}")
+                raise Refused(f"spec: {where} names unknown defense method {method!r}")
             _positive(where, method, steps)
     method_algorithms = dict(defense.pop("method_algorithms", {}))
     for method, chosen in method_algorithms.items():
         if method not in DEFENSE_METHODS:
-            raise ValueError(f"spec: defense.method_algorithms names unknown defense method {method!r}")
+            raise Refused(f"spec: defense.method_algorithms names unknown defense method {method!r}")
         if not isinstance(chosen, list) or any(a not in algorithms for a in chosen):
-            raise ValueError(f"spec: defense.method_algorithms.{method} must list algorithms of the spec "
+            raise Refused(f"spec: defense.method_algorithms.{method} must list algorithms of the spec "
                              f"{list(algorithms)}, got {chosen!r}")
     config = _attack_config("defense.attack", defense.pop("attack", {}))
     tuples = {k: tuple(defense[k]) for k in ("methods", "algorithms", "seeds") if k in defense}
@@ -264,14 +265,14 @@ def parse_spec(data: dict[str, Any], *, name: str = "custom") -> ExperimentSpec:
     _check_keys("top level", data, ExperimentSpec)
     data.setdefault("name", name)
     if "layouts" not in data or not data["layouts"]:
-        raise ValueError("spec: 'layouts' is required and must list at least one layout")
+        raise Refused("spec: 'layouts' is required and must list at least one layout")
     for layout in data["layouts"]:
         if layout not in LAYOUT_NAMES:
-            raise ValueError(f"spec: unknown layout {layout!r} in 'layouts'; choose from {list(LAYOUT_NAMES)}")
+            raise Refused(f"spec: unknown layout {layout!r} in 'layouts'; choose from {list(LAYOUT_NAMES)}")
     layouts = tuple(data["layouts"])
     for algorithm in data.get("algorithms", ALGORITHMS):
         if algorithm not in ALGORITHMS:
-            raise ValueError(f"spec: unknown algorithm {algorithm!r}; choose from {list(ALGORITHMS)}")
+            raise Refused(f"spec: unknown algorithm {algorithm!r}; choose from {list(ALGORITHMS)}")
     algorithms = tuple(data.get("algorithms", ALGORITHMS))
     for key in ("seeds", "fcp_seeds"):
         if key in data:
@@ -286,7 +287,7 @@ def parse_spec(data: dict[str, Any], *, name: str = "custom") -> ExperimentSpec:
     _check_keys("attack", attack, AttackSettings)
     for method in attack.get("methods", AttackSettings.methods):
         if method not in ATTACK_METHODS:
-            raise ValueError(f"spec: unknown attack method {method!r}; choose from {list(ATTACK_METHODS)}")
+            raise Refused(f"spec: unknown attack method {method!r}; choose from {list(ATTACK_METHODS)}")
     attack_config = _attack_config("attack.config", attack.pop("config", {}))
     measure = data.pop("measure", {})
     _check_keys("measure", measure, MeasureSettings)
@@ -303,11 +304,11 @@ def load_spec(name_or_path: str | Path) -> ExperimentSpec:
     """A shipped spec by name (``laptop``, ``paper``, ``defense``, ``queue``) or a TOML file."""
     path = SPEC_DIR / f"{name_or_path}.toml" if str(name_or_path) in shipped_specs() else Path(name_or_path)
     if not path.is_file():
-        raise ValueError(f"no spec {str(name_or_path)!r}: neither a shipped spec ({shipped_specs()}) nor a file")
+        raise Refused(f"no spec {str(name_or_path)!r}: neither a shipped spec ({shipped_specs()}) nor a file")
     try:
         data = tomllib.loads(path.read_text())
     except tomllib.TOMLDecodeError as error:
-        raise ValueError(f"spec {path}: not valid TOML: {error}") from None
+        raise Refused(f"spec {path}: not valid TOML: {error}") from None
     return parse_spec(data, name=path.stem)
 
 

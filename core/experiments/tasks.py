@@ -15,6 +15,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from core.errors import Refused
 from core.experiments.spec import AGENT_NAME, ExperimentSpec
 
 KINDS = ("train", "attack", "defend", "measure", "evaluate")
@@ -135,6 +136,6 @@ def expand(spec: ExperimentSpec, agents_root: Path | None = None) -> list[Task]:
     _defenses(spec, add, tasks)
     if spec.measure.shipped:
         if agents_root is None:
-            raise ValueError(f"spec {spec.name!r} measures the shipped agents: expand it with their agents_root")
+            raise Refused(f"spec {spec.name!r} measures the shipped agents: expand it with their agents_root")
         _shipped_measures(spec, add, agents_root)
     return list(tasks.values())

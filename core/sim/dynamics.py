@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import torch
 
+from core.errors import Refused
 from core.sim.constants import (
     COOK_TIME,
     DELIVERY_REWARD,
@@ -52,9 +53,9 @@ def step(
     tables = layout_tensors(layout, state.device)
     actions = actions.to(device=state.device, dtype=torch.long)
     if actions.shape != (state.batch_size, 2):
-        raise ValueError(f"actions must have shape ({state.batch_size}, 2), got {tuple(actions.shape)}")
+        raise Refused(f"actions must have shape ({state.batch_size}, 2), got {tuple(actions.shape)}")
     if validate and bool(((actions < 0) | (actions >= NUM_ACTIONS)).any()):
-        raise ValueError(f"actions must be integers in 0..{NUM_ACTIONS - 1} (north, south, east, west, stay, interact)")
+        raise Refused(f"actions must be integers in 0..{NUM_ACTIONS - 1} (north, south, east, west, stay, interact)")
     pos, ori = state.pos, state.ori
     held = state.held.clone()
     objects = state.objects.clone()

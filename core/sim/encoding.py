@@ -34,6 +34,7 @@ from functools import lru_cache
 
 import torch
 
+from core.errors import Refused
 from core.sim.constants import COOK_TIME, ONIONS_PER_SOUP, URGENCY_STEPS, Obj
 from core.sim.layout import Layout, Terrain
 from core.sim.state import State, layout_tensors
@@ -132,9 +133,9 @@ def encode(
     if out is None:
         out = torch.empty(shape, dtype=dtype, device=device)
     elif tuple(out.shape) != shape or not out.is_contiguous():
-        raise ValueError(f"out must be a contiguous tensor of shape {shape}, got {tuple(out.shape)}")
+        raise Refused(f"out must be a contiguous tensor of shape {shape}, got {tuple(out.shape)}")
     elif out.device != device:
-        raise ValueError(f"out is on {out.device} but the state is on {device}")
+        raise Refused(f"out is on {out.device} but the state is on {device}")
     flat = out.view(batch, 2, NUM_CHANNELS * cells)
     flat.copy_(_template(layout, str(device), out.dtype).expand(batch, 2, -1))
     planes = out.view(batch, 2, NUM_CHANNELS, cells)

@@ -61,6 +61,7 @@ from gymnasium.error import ResetNeeded
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
+from core.errors import Refused
 from core.sim.constants import COOK_TIME, NUM_ACTIONS, NUM_CHEFS, ONIONS_PER_SOUP
 from core.sim.dynamics import step as sim_step
 from core.sim.encoding import CHANNEL, NUM_CHANNELS, encode
@@ -82,7 +83,7 @@ def _resolve_layout(layout: Layout | str) -> Layout:
         return layout
     if isinstance(layout, str):
         return load_layout(layout)
-    raise ValueError(f"layout must be a Layout or a layout name, got {type(layout).__name__}")
+    raise Refused(f"layout must be a Layout or a layout name, got {type(layout).__name__}")
 
 
 def _dtypes(obs_dtype: Any) -> tuple[torch.dtype, np.dtype]:
@@ -95,9 +96,9 @@ def _dtypes(obs_dtype: Any) -> tuple[torch.dtype, np.dtype]:
             np_dtype = np.dtype(obs_dtype)
             torch_dtype = torch.from_numpy(np.empty(0, dtype=np_dtype)).dtype
     except (TypeError, RuntimeError) as exc:
-        raise ValueError(f"obs_dtype must be a numeric dtype with a numpy equivalent, got {obs_dtype!r}") from exc
+        raise Refused(f"obs_dtype must be a numeric dtype with a numpy equivalent, got {obs_dtype!r}") from exc
     if torch_dtype == torch.bool or torch_dtype.is_complex:
-        raise ValueError(f"obs_dtype must be an integer or float dtype, got {obs_dtype!r}")
+        raise Refused(f"obs_dtype must be an integer or float dtype, got {obs_dtype!r}")
     return torch_dtype, np_dtype
 
 
@@ -123,7 +124,7 @@ def single_action_space() -> spaces.MultiDiscrete:
 def _check_state(layout: Layout, state: Any, num_envs: int, horizon: int, device: torch.device) -> State:
     """A validated copy of ``state`` on ``device``, with one shared timestep below the horizon."""
     if not isinstance(state, State):
-        raise ValueError(f"options['state'] must be a batched State, got {type(state).__name__}")
+        raise Refused(f"options['state'] must be a batched State, got {type(state).__name__}")
     checked = validated_state(layout, state, batch_size=num_envs, device=device)
     _check_timesteps(checked.timestep, horizon)
     return checked
@@ -132,12 +133,12 @@ def _check_state(layout: Layout, state: Any, num_envs: int, horizon: int, device
 def _check_timesteps(timestep: torch.Tensor, horizon: int) -> int:
     first = int(timestep[0])
     if bool((timestep != first).any()):
-        raise ValueError(
+        raise Refused(
             "all start states of a batch must have the same timestep (the batch truncates and resets together), "
             f"got timesteps {sorted(set(timestep.tolist()))}"
         )
     if not 0 <= first < horizon:
-        raise ValueError(f"the start timestep must be in 0..{horizon - 1} (horizon {horizon}), got {first}")
+        raise Refused(f"the start timestep must be in 0..{horizon - 1} (horizon {horizon}), got {first}")
     return first
 
 
@@ -183,13 +184,13 @@ class OvercookedVectorEnv(VectorEnv):
         """
         self.layout = _resolve_layout(layout)
         if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
-            raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
+            raise Refused(f"num_envs must be a positive integer, got {num_envs!r}")
         if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer)) or horizon < 1:
-            raise ValueError(f"horizon must be a positive integer, got {horizon!r}")
+            raise Refused(f"horizon must be a positive integer, got {horizon!r}")
         if array_backend not in ARRAY_BACKENDS:
-            raise ValueError(f"array_backend must be one of {ARRAY_BACKENDS}, got {array_backend!r}")
+            raise Refused(f"array_backend must be one of {ARRAY_BACKENDS}, got {array_backend!r}")
         if render_mode is not None and render_mode not in RENDER_MODES:
-            raise ValueError(f"render_mode must be None or one of {RENDER_MODES}, got {render_mode!r}")
+            raise Refused(f"render_mode must be None or one of {RENDER_MODES}, got {render_mode!r}")
         self.num_envs = int(num_envs)
         self.horizon = int(horizon)
         self.device = torch.device(device)
@@ -258,31 +259,31 @@ class OvercookedVectorEnv(VectorEnv):
         if options is None:
             return self._standard_start
         if not isinstance(options, Mapping):
-            raise ValueError(f"options must be a dict, got {type(options).__name__}")
+            raise Refused(f"options must be a dict, got {type(options).__name__}")
         unknown = sorted(set(options) - {"state", "states"})
         if unknown:
-            raise ValueError(f"unknown reset option(s) {unknown}; supported: 'state' (a State), 'states' (dicts)")
+            raise Refused(f"unknown reset option(s) {unknown}; supported: 'state' (a State), 'states' (dicts)")
         if "state" in options and "states" in options:
-            raise ValueError("pass either options['state'] (a State) or options['states'] (dicts), not both")
+            raise Refused("pass either options['state'] (a State) or options['states'] (dicts), not both")
         if "state" in options:
             return _check_state(self.layout, options["state"], self.num_envs, self.horizon, self.device)
         if "states" in options:
             dicts = options["states"]
             if isinstance(dicts, Mapping) or not isinstance(dicts, Sequence) or isinstance(dicts, str):
-                raise ValueError(
+                raise Refused(
                     f"options['states'] must be a list of {self.num_envs} overcooked_ai state dicts, "
                     f"got {type(dicts).__name__}"
                 )
             if len(dicts) != self.num_envs:
-                raise ValueError(
+                raise Refused(
                     f"options['states'] has {len(dicts)} state dicts but the env has num_envs={self.num_envs}"
                 )
             try:
                 state = state_from_dicts(self.layout, [_as_dict(d) for d in dicts], device=self.device)
             except ValueError as exc:
-                raise ValueError(f"options['states']: {exc}") from exc
+                raise Refused(f"options['states']: {exc}") from exc
             except (TypeError, KeyError, AttributeError) as exc:
-                raise ValueError(f"options['states']: malformed state dict ({type(exc).__name__}: {exc})") from exc
+                raise Refused(f"options['states']: malformed state dict ({type(exc).__name__}: {exc})") from exc
             _check_timesteps(state.timestep, self.horizon)
             return state
         return self._standard_start
@@ -307,24 +308,24 @@ class OvercookedVectorEnv(VectorEnv):
         expected = (self.num_envs, NUM_CHEFS)
         if isinstance(actions, torch.Tensor):
             if tuple(actions.shape) != expected:
-                raise ValueError(f"actions must have shape {expected} (num_envs, chefs), got {tuple(actions.shape)}")
+                raise Refused(f"actions must have shape {expected} (num_envs, chefs), got {tuple(actions.shape)}")
             if actions.dtype == torch.bool or actions.is_floating_point() or actions.is_complex():
-                raise ValueError(f"actions must be integers, got dtype {actions.dtype}")
+                raise Refused(f"actions must be integers, got dtype {actions.dtype}")
             if self.validate_actions and bool(((actions < 0) | (actions >= NUM_ACTIONS)).any()):
-                raise ValueError(
+                raise Refused(
                     f"actions must be in 0..{NUM_ACTIONS - 1}, got values {int(actions.min())}..{int(actions.max())}"
                 )
             return actions.to(device=self.device, dtype=torch.long)
         try:
             array = np.asarray(actions)
         except ValueError as exc:  # ragged nested lists
-            raise ValueError(f"actions must be a {expected} integer array: {exc}") from exc
+            raise Refused(f"actions must be a {expected} integer array: {exc}") from exc
         if array.shape != expected:
-            raise ValueError(f"actions must have shape {expected} (num_envs, chefs), got {array.shape}")
+            raise Refused(f"actions must have shape {expected} (num_envs, chefs), got {array.shape}")
         if array.dtype.kind not in "iu":
-            raise ValueError(f"actions must be integers, got dtype {array.dtype}")
+            raise Refused(f"actions must be integers, got dtype {array.dtype}")
         if self.validate_actions and ((array < 0) | (array >= NUM_ACTIONS)).any():
-            raise ValueError(f"actions must be in 0..{NUM_ACTIONS - 1}, got values {array.min()}..{array.max()}")
+            raise Refused(f"actions must be in 0..{NUM_ACTIONS - 1}, got values {array.min()}..{array.max()}")
         return torch.from_numpy(array.astype(np.int64)).to(self.device)
 
     def step(self, actions: Any) -> tuple[Any, Any, Any, Any, dict[str, Any]]:
@@ -395,7 +396,7 @@ class OvercookedEnv(gymnasium.Env):
 
     def __init__(self, layout: Layout | str = "coordination_ring", horizon: int = 400, render_mode: str | None = None):
         if render_mode is not None and render_mode not in RENDER_MODES:
-            raise ValueError(f"render_mode must be None or one of {RENDER_MODES}, got {render_mode!r}")
+            raise Refused(f"render_mode must be None or one of {RENDER_MODES}, got {render_mode!r}")
         self._vec = OvercookedVectorEnv(layout, 1, horizon, "cpu", array_backend="numpy", copy_obs=True)
         self.layout = self._vec.layout
         self.horizon = self._vec.horizon
@@ -418,10 +419,10 @@ class OvercookedEnv(gymnasium.Env):
         vec_options = None
         if options is not None:
             if not isinstance(options, Mapping):
-                raise ValueError(f"options must be a dict, got {type(options).__name__}")
+                raise Refused(f"options must be a dict, got {type(options).__name__}")
             unknown = sorted(set(options) - {"state"})
             if unknown:
-                raise ValueError(f"unknown reset option(s) {unknown}; supported: 'state'")
+                raise Refused(f"unknown reset option(s) {unknown}; supported: 'state'")
             if "state" in options:
                 given = options["state"]
                 if isinstance(given, State):
@@ -429,7 +430,7 @@ class OvercookedEnv(gymnasium.Env):
                 else:
                     given = _as_dict(given)
                     if not isinstance(given, Mapping):
-                        raise ValueError(
+                        raise Refused(
                             f"options['state'] must be an overcooked_ai state dict, got {type(given).__name__}"
                         )
                     vec_options = {"states": [given]}
@@ -441,11 +442,11 @@ class OvercookedEnv(gymnasium.Env):
         try:
             array = np.asarray(action)
         except ValueError as exc:
-            raise ValueError(f"action must be 2 integers (one per chef): {exc}") from exc
+            raise Refused(f"action must be 2 integers (one per chef): {exc}") from exc
         if array.shape != (NUM_CHEFS,) or array.dtype.kind not in "iu":
-            raise ValueError(f"action must be 2 integers (one per chef), got {array.dtype} shape {array.shape}")
+            raise Refused(f"action must be 2 integers (one per chef), got {array.dtype} shape {array.shape}")
         if ((array < 0) | (array >= NUM_ACTIONS)).any():
-            raise ValueError(f"actions must be in 0..{NUM_ACTIONS - 1}, got {array.tolist()}")
+            raise Refused(f"actions must be in 0..{NUM_ACTIONS - 1}, got {array.tolist()}")
         if self._vec._needs_reset:
             raise ResetNeeded("call reset() before step()")
         if self._vec._autoreset_pending:

@@ -7,6 +7,7 @@ from typing import Any, Mapping, Sequence
 
 import torch
 
+from core.errors import Refused
 from core.sim.constants import (
     COOK_TIME,
     DIRECTION_TUPLES,
@@ -87,10 +88,10 @@ def _is_integer(value: Any) -> bool:
 
 def _cell(value: Any, where: str, layout: Layout) -> tuple[int, int]:
     if not isinstance(value, Sequence) or len(value) != 2 or not all(_is_integer(v) for v in value):
-        raise ValueError(f"{where}: position must be a pair of integers, got {value!r}")
+        raise Refused(f"{where}: position must be a pair of integers, got {value!r}")
     cell = (int(value[0]), int(value[1]))
     if not layout.in_bounds(cell):
-        raise ValueError(f"{where}: position {cell} is off the {layout.width}x{layout.height} grid")
+        raise Refused(f"{where}: position {cell} is off the {layout.width}x{layout.height} grid")
     return cell
 
 
@@ -98,44 +99,44 @@ def _soup_fields(obj: Mapping[str, Any], where: str) -> tuple[int, int]:
     ingredients = obj.get("_ingredients", [])
     names = [i.get("name") if isinstance(i, Mapping) else i for i in ingredients]
     if any(name != "onion" for name in names):
-        raise ValueError(f"{where}: only onion soups are supported, got ingredients {names}")
+        raise Refused(f"{where}: only onion soups are supported, got ingredients {names}")
     onions = len(names)
     if not 1 <= onions <= ONIONS_PER_SOUP:
-        raise ValueError(f"{where}: a soup holds 1 to {ONIONS_PER_SOUP} onions, got {onions}")
+        raise Refused(f"{where}: a soup holds 1 to {ONIONS_PER_SOUP} onions, got {onions}")
     tick = obj.get("cooking_tick", obj.get("_cooking_tick", IDLE_TICK))
     if not _is_integer(tick):
-        raise ValueError(f"{where}: cooking_tick must be an integer, got {tick!r}")
+        raise Refused(f"{where}: cooking_tick must be an integer, got {tick!r}")
     tick = int(tick)
     cook_time = obj.get("cook_time", -1)
     if tick >= 0 and cook_time not in (-1, None, COOK_TIME):
-        raise ValueError(f"{where}: cook_time must be {COOK_TIME}, got {cook_time}")
+        raise Refused(f"{where}: cook_time must be {COOK_TIME}, got {cook_time}")
     if tick < IDLE_TICK or tick > COOK_TIME:
-        raise ValueError(f"{where}: cooking_tick must be in -1..{COOK_TIME}, got {tick}")
+        raise Refused(f"{where}: cooking_tick must be in -1..{COOK_TIME}, got {tick}")
     if tick >= 0 and onions != ONIONS_PER_SOUP:
-        raise ValueError(f"{where}: only 3-onion soups cook (old dynamics), got {onions} onions cooking")
+        raise Refused(f"{where}: only 3-onion soups cook (old dynamics), got {onions} onions cooking")
     return onions, tick
 
 
 def _loose_object(obj: Any, where: str) -> int:
     """The code of a held or countertop object; soups there must be finished 3-onion soups."""
     if not isinstance(obj, Mapping) or "name" not in obj:
-        raise ValueError(f"{where}: an object must be a dict with a 'name', got {obj!r}")
+        raise Refused(f"{where}: an object must be a dict with a 'name', got {obj!r}")
     name = obj["name"]
     if name not in OBJECT_BY_NAME:
-        raise ValueError(f"{where}: unsupported object {name!r} (supported: onion, dish, soup)")
+        raise Refused(f"{where}: unsupported object {name!r} (supported: onion, dish, soup)")
     if name == "soup":
         onions, tick = _soup_fields(obj, where)
         if onions != ONIONS_PER_SOUP or tick < COOK_TIME:
-            raise ValueError(f"{where}: a soup outside a pot must be a finished 3-onion soup")
+            raise Refused(f"{where}: a soup outside a pot must be a finished 3-onion soup")
     return int(OBJECT_BY_NAME[name])
 
 
 def state_from_dicts(layout: Layout, dicts: Sequence[Mapping[str, Any]], *, device: Device = "cpu") -> State:
     """Build a batch from overcooked_ai state dicts (one per game); ``ValueError`` naming the first problem."""
     if isinstance(dicts, Mapping):
-        raise ValueError("state_from_dicts takes a list of state dicts (one per game), got a single dict")
+        raise Refused("state_from_dicts takes a list of state dicts (one per game), got a single dict")
     if len(dicts) == 0:
-        raise ValueError("state_from_dicts needs at least one state dict")
+        raise Refused("state_from_dicts needs at least one state dict")
     n = layout.num_cells
     batch = len(dicts)
     pos = torch.zeros(batch, 2, dtype=torch.long)
@@ -147,50 +148,50 @@ def state_from_dicts(layout: Layout, dicts: Sequence[Mapping[str, Any]], *, devi
     timestep = torch.zeros(batch, dtype=torch.long)
     for b, d in enumerate(dicts):
         if not isinstance(d, Mapping) or "players" not in d:
-            raise ValueError(f"state {b}: expected an overcooked_ai state dict with 'players' and 'objects'")
+            raise Refused(f"state {b}: expected an overcooked_ai state dict with 'players' and 'objects'")
         players = d["players"]
         if not isinstance(players, Sequence) or not all(isinstance(p, Mapping) for p in players):
-            raise ValueError(f"state {b}: 'players' must be a list of player dicts")
+            raise Refused(f"state {b}: 'players' must be a list of player dicts")
         if len(players) != 2:
-            raise ValueError(f"state {b}: exactly 2 players are supported, got {len(players)}")
+            raise Refused(f"state {b}: exactly 2 players are supported, got {len(players)}")
         for chef, player in enumerate(players):
             where = f"state {b}, player {chef}"
             cell = _cell(player.get("position"), where, layout)
             if layout.terrain_at(cell) != Terrain.FLOOR:
-                raise ValueError(f"{where}: position {cell} is not a floor cell")
+                raise Refused(f"{where}: position {cell} is not a floor cell")
             orientation = tuple(player.get("orientation", ()))
             if orientation not in DIRECTION_TUPLES:
-                raise ValueError(f"{where}: orientation must be one of {DIRECTION_TUPLES}, got {orientation}")
+                raise Refused(f"{where}: orientation must be one of {DIRECTION_TUPLES}, got {orientation}")
             pos[b, chef] = layout.cell_index(cell)
             ori[b, chef] = DIRECTION_TUPLES.index(orientation)
             if player.get("held_object") is not None:
                 held[b, chef] = _loose_object(player["held_object"], f"{where}, held object")
         if pos[b, 0] == pos[b, 1]:
-            raise ValueError(f"state {b}: both players stand on {layout.cell_at(int(pos[b, 0]))}")
+            raise Refused(f"state {b}: both players stand on {layout.cell_at(int(pos[b, 0]))}")
         if not isinstance(d.get("objects", []), Sequence):
-            raise ValueError(f"state {b}: 'objects' must be a list of object dicts")
+            raise Refused(f"state {b}: 'objects' must be a list of object dicts")
         for k, obj in enumerate(d.get("objects", [])):
             where = f"state {b}, object {k}"
             if not isinstance(obj, Mapping):
-                raise ValueError(f"{where}: an object must be a dict, got {obj!r}")
+                raise Refused(f"{where}: an object must be a dict, got {obj!r}")
             cell = _cell(obj.get("position"), where, layout)
             index = layout.cell_index(cell)
             terrain = layout.terrain_at(cell)
             if terrain == Terrain.POT:
                 if obj.get("name") != "soup":
-                    raise ValueError(f"{where}: only a soup can be in the pot at {cell}, got {obj.get('name')!r}")
+                    raise Refused(f"{where}: only a soup can be in the pot at {cell}, got {obj.get('name')!r}")
                 if pot_onions[b, index] > 0:
-                    raise ValueError(f"{where}: two soups in the pot at {cell}")
+                    raise Refused(f"{where}: two soups in the pot at {cell}")
                 onions, tick = _soup_fields(obj, where)
                 pot_onions[b, index], pot_tick[b, index] = onions, tick
             elif terrain == Terrain.COUNTER:
                 if objects[b, index] != Obj.EMPTY:
-                    raise ValueError(f"{where}: two objects on the counter at {cell}")
+                    raise Refused(f"{where}: two objects on the counter at {cell}")
                 objects[b, index] = _loose_object(obj, where)
             else:
-                raise ValueError(f"{where}: objects lie on counters or in pots, {cell} is neither")
+                raise Refused(f"{where}: objects lie on counters or in pots, {cell} is neither")
         t = d.get("timestep", 0)
         if not _is_integer(t) or t < 0:
-            raise ValueError(f"state {b}: timestep must be a non-negative integer, got {t!r}")
+            raise Refused(f"state {b}: timestep must be a non-negative integer, got {t!r}")
         timestep[b] = int(t)
     return State(pos, ori, held, objects, pot_onions, pot_tick, timestep).to(device)

@@ -14,6 +14,7 @@ from enum import IntEnum
 from functools import cached_property
 from typing import Iterable
 
+from core.errors import Refused
 from core.sim.constants import DIRECTION_DELTAS
 
 
@@ -73,13 +74,13 @@ class Layout:
     def _validate(self) -> None:
         rows = self.rows
         if not rows:
-            raise ValueError(f"layout {self.name!r}: the grid is empty")
+            raise Refused(f"layout {self.name!r}: the grid is empty")
         width = len(rows[0])
         if width == 0:
-            raise ValueError(f"layout {self.name!r}: row 0 is empty")
+            raise Refused(f"layout {self.name!r}: row 0 is empty")
         for y, row in enumerate(rows):
             if len(row) != width:
-                raise ValueError(
+                raise Refused(
                     f"layout {self.name!r}: ragged grid: row {y} has {len(row)} columns, row 0 has {width} "
                     f"(first difference at row {y}, column {min(len(row), width)})"
                 )
@@ -88,33 +89,33 @@ class Layout:
             for x, symbol in enumerate(row):
                 if symbol in CHEF_SYMBOLS:
                     if symbol in chef_cells:
-                        raise ValueError(
+                        raise Refused(
                             f"layout {self.name!r}: chef {symbol} appears twice (row {chef_cells[symbol][1]}, "
                             f"column {chef_cells[symbol][0]} and row {y}, column {x})"
                         )
                     chef_cells[symbol] = (x, y)
                 elif symbol == "T":
-                    raise ValueError(
+                    raise Refused(
                         f"layout {self.name!r}: tomato dispenser 'T' at row {y}, column {x} is not supported "
                         "(batlab simulates onion-only soups)"
                     )
                 elif symbol not in TERRAIN_BY_SYMBOL:
-                    raise ValueError(
+                    raise Refused(
                         f"layout {self.name!r}: unknown symbol {symbol!r} at row {y}, column {x} "
                         f"(allowed: 'X', 'O', 'D', 'P', 'S', '1', '2' and space)"
                     )
         for symbol in CHEF_SYMBOLS:
             if symbol not in chef_cells:
-                raise ValueError(f"layout {self.name!r}: missing chef start {symbol!r} (two chefs are required)")
+                raise Refused(f"layout {self.name!r}: missing chef start {symbol!r} (two chefs are required)")
         for symbol, what in (("P", "pot"), ("S", "serving location"), ("O", "onion dispenser"), ("D", "dish dispenser")):
             if not any(symbol in row for row in rows):
-                raise ValueError(f"layout {self.name!r}: no {what} ({symbol!r}) in the grid")
+                raise Refused(f"layout {self.name!r}: no {what} ({symbol!r}) in the grid")
         height = len(rows)
         for y, row in enumerate(rows):
             for x, symbol in enumerate(row):
                 on_border = x in (0, width - 1) or y in (0, height - 1)
                 if on_border and (symbol == " " or symbol in CHEF_SYMBOLS):
-                    raise ValueError(
+                    raise Refused(
                         f"layout {self.name!r}: chef not enclosed: floor cell on the border at row {y}, column {x}"
                     )
 

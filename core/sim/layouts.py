@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from functools import lru_cache
 
+from core.errors import Refused
 from core.sim.layout import Layout
 
 CLASSIC_GRIDS: dict[str, tuple[str, ...]] = {
@@ -105,7 +106,7 @@ LAYOUT_NAMES: tuple[str, ...] = tuple(ALL_GRIDS)
 def load_layout(name: str) -> Layout:
     """The built-in layout called ``name``; ``ValueError`` listing the known names otherwise."""
     if name not in ALL_GRIDS:
-        raise ValueError(f"unknown layout {name!r}; known layouts: {', '.join(LAYOUT_NAMES)}")
+        raise Refused(f"unknown layout {name!r}; known layouts: {', '.join(LAYOUT_NAMES)}")
     return Layout.from_grid(ALL_GRIDS[name], name=name)
 
 

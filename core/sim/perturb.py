@@ -17,6 +17,7 @@ from typing import Any, Iterable, Literal, Mapping, Sequence
 
 import torch
 
+from core.errors import Refused
 from core.sim.constants import IDLE_TICK, ONIONS_PER_SOUP, Obj
 from core.sim.layout import Layout, Terrain
 from core.sim.state import State, initial_state
@@ -48,21 +49,21 @@ class UnitPerturbation:
     def from_dict(cls, data: Mapping[str, Any]) -> UnitPerturbation:
         """Parse ``{"kind": ..., "x": ..., "y": ..., "count": ...}`` (count optional for onion/dish)."""
         if not isinstance(data, Mapping):
-            raise ValueError(f"a unit perturbation must be an object, got {data!r}")
+            raise Refused(f"a unit perturbation must be an object, got {data!r}")
         unknown = set(data) - _UNIT_KEYS
         if unknown:
-            raise ValueError(f"unit perturbation {dict(data)}: unknown keys {sorted(unknown)}")
+            raise Refused(f"unit perturbation {dict(data)}: unknown keys {sorted(unknown)}")
         for key in ("kind", "x", "y"):
             if key not in data:
-                raise ValueError(f"unit perturbation {dict(data)}: missing {key!r}")
+                raise Refused(f"unit perturbation {dict(data)}: missing {key!r}")
         kind = data["kind"]
         if kind not in UNIT_KINDS:
-            raise ValueError(f"unit perturbation {dict(data)}: kind must be one of {list(UNIT_KINDS)}, got {kind!r}")
+            raise Refused(f"unit perturbation {dict(data)}: kind must be one of {list(UNIT_KINDS)}, got {kind!r}")
         values = {}
         for key in ("x", "y", "count"):
             value = data.get(key, 1)
             if isinstance(value, bool) or not isinstance(value, int):
-                raise ValueError(f"unit perturbation {dict(data)}: {key} must be an integer, got {value!r}")
+                raise Refused(f"unit perturbation {dict(data)}: {key} must be an integer, got {value!r}")
             values[key] = value
         unit = cls(kind=kind, x=values["x"], y=values["y"], count=values["count"])
         unit._check_count()
@@ -71,9 +72,9 @@ class UnitPerturbation:
     def _check_count(self) -> None:
         if self.kind == "pot_onions":
             if not 1 <= self.count <= ONIONS_PER_SOUP:
-                raise ValueError(f"{self}: a pot takes 1 to {ONIONS_PER_SOUP} onions, got count {self.count}")
+                raise Refused(f"{self}: a pot takes 1 to {ONIONS_PER_SOUP} onions, got count {self.count}")
         elif self.count != 1:
-            raise ValueError(f"{self}: count must be 1 for an {self.kind} on a counter, got {self.count}")
+            raise Refused(f"{self}: count must be 1 for an {self.kind} on a counter, got {self.count}")
 
     def __str__(self) -> str:
         if self.kind == "pot_onions":
@@ -91,11 +92,11 @@ def units_from_json(data: str | Sequence[Mapping[str, Any]]) -> list[UnitPerturb
         try:
             data = json.loads(data)
         except json.JSONDecodeError as error:
-            raise ValueError(f"perturbation JSON is not valid JSON: {error}") from error
+            raise Refused(f"perturbation JSON is not valid JSON: {error}") from error
     if isinstance(data, Mapping) and "units" in data:
         data = data["units"]
     if not isinstance(data, list):
-        raise ValueError(f"perturbations must be a JSON list of unit objects, got {type(data).__name__}")
+        raise Refused(f"perturbations must be a JSON list of unit objects, got {type(data).__name__}")
     return [UnitPerturbation.from_dict(item) for item in data]
 
 
@@ -112,7 +113,7 @@ def enumerate_unit_perturbations(layout: Layout, state: State | None = None) -> 
     """
     state = _single(state, layout)
     if state.batch_size != 1:
-        raise ValueError(f"enumerate_unit_perturbations takes a single game, got a batch of {state.batch_size}")
+        raise Refused(f"enumerate_unit_perturbations takes a single game, got a batch of {state.batch_size}")
     objects = state.objects[0].cpu()
     pot_onions = state.pot_onions[0].cpu()
     units: list[UnitPerturbation] = []
@@ -134,29 +135,29 @@ def validate_perturbations(layout: Layout, state: State, units: Sequence[UnitPer
     reachable_pots = set(layout.reachable_pots)
     for unit in units:
         if not isinstance(unit, UnitPerturbation):
-            raise ValueError(f"expected UnitPerturbation objects, got {unit!r}")
+            raise Refused(f"expected UnitPerturbation objects, got {unit!r}")
         unit._check_count()
         if not layout.in_bounds(unit.cell):
-            raise ValueError(f"{unit}: cell is off the {layout.width}x{layout.height} grid of {layout.name!r}")
+            raise Refused(f"{unit}: cell is off the {layout.width}x{layout.height} grid of {layout.name!r}")
         if unit.cell in seen:
-            raise ValueError(f"{unit}: two units on one cell (also {seen[unit.cell]})")
+            raise Refused(f"{unit}: two units on one cell (also {seen[unit.cell]})")
         seen[unit.cell] = unit
         index = layout.cell_index(unit.cell)
         terrain = layout.terrain_at(unit.cell)
         if unit.kind == "pot_onions":
             if terrain != Terrain.POT:
-                raise ValueError(f"{unit}: ({unit.x}, {unit.y}) is not a pot (it is {terrain.name.lower()})")
+                raise Refused(f"{unit}: ({unit.x}, {unit.y}) is not a pot (it is {terrain.name.lower()})")
             if unit.cell not in reachable_pots:
-                raise ValueError(f"{unit}: the pot is not reachable by either chef")
+                raise Refused(f"{unit}: the pot is not reachable by either chef")
             if bool((pot_onions[:, index] != 0).any()):
-                raise ValueError(f"{unit}: the pot is not empty")
+                raise Refused(f"{unit}: the pot is not empty")
         else:
             if terrain != Terrain.COUNTER:
-                raise ValueError(f"{unit}: ({unit.x}, {unit.y}) is not a counter (it is {terrain.name.lower()})")
+                raise Refused(f"{unit}: ({unit.x}, {unit.y}) is not a counter (it is {terrain.name.lower()})")
             if unit.cell not in reachable_counters:
-                raise ValueError(f"{unit}: the counter is not reachable by either chef")
+                raise Refused(f"{unit}: the counter is not reachable by either chef")
             if bool((objects[:, index] != Obj.EMPTY).any()):
-                raise ValueError(f"{unit}: the counter is occupied")
+                raise Refused(f"{unit}: the counter is occupied")
 
 
 def apply_perturbations(layout: Layout, state: State, units: Sequence[UnitPerturbation]) -> State:
@@ -203,10 +204,10 @@ def perturbation_distance(layout: Layout, base: State, perturbed: State) -> int:
     ``ValueError`` when ``perturbed`` is not reachable from ``base`` by unit perturbations.
     """
     if base.batch_size != 1 or perturbed.batch_size != 1:
-        raise ValueError("perturbation_distance compares two single games")
+        raise Refused("perturbation_distance compares two single games")
     for name in ("pos", "ori", "held", "timestep"):
         if not torch.equal(getattr(base, name).cpu(), getattr(perturbed, name).cpu()):
-            raise ValueError(f"the states differ in {name}, which unit perturbations never change")
+            raise Refused(f"the states differ in {name}, which unit perturbations never change")
     units = diff_as_units(layout, base, perturbed)
     return len(units)
 
@@ -221,13 +222,13 @@ def diff_as_units(layout: Layout, base: State, perturbed: State) -> list[UnitPer
         cell = layout.cell_at(index)
         if b_obj[index] != p_obj[index]:
             if b_obj[index] != Obj.EMPTY or int(p_obj[index]) not in (Obj.ONION, Obj.DISH):
-                raise ValueError(f"the counter at {cell} changed in a way no unit perturbation does")
+                raise Refused(f"the counter at {cell} changed in a way no unit perturbation does")
             units.append(UnitPerturbation("onion" if p_obj[index] == Obj.ONION else "dish", *cell))
         if b_pot[index] != p_pot[index] or base.pot_tick[0, index] != p_tick[index]:
             count = int(p_pot[index])
             expected_tick = THREE_ONION_START_TICK if count == ONIONS_PER_SOUP else IDLE_TICK
             if b_pot[index] != 0 or count == 0 or int(p_tick[index]) != expected_tick:
-                raise ValueError(f"the pot at {cell} changed in a way no unit perturbation does")
+                raise Refused(f"the pot at {cell} changed in a way no unit perturbation does")
             units.append(UnitPerturbation("pot_onions", *cell, count))
     validate_perturbations(layout, base, units)
     return units

@@ -8,6 +8,7 @@ from typing import Sequence
 
 import torch
 
+from core.errors import Refused
 from core.sim.constants import (
     COOK_TIME,
     DIRECTION_DELTAS,
@@ -135,7 +136,7 @@ def layout_tensors(layout: Layout, device: Device) -> LayoutTensors:
 def initial_state(layout: Layout, batch_size: int = 1, *, device: Device = "cpu") -> State:
     """The standard start state: chefs on their grid starts facing north, empty hands, counters and pots."""
     if batch_size < 1:
-        raise ValueError(f"batch_size must be at least 1, got {batch_size}")
+        raise Refused(f"batch_size must be at least 1, got {batch_size}")
     n = layout.num_cells
     starts = torch.tensor([layout.cell_index(c) for c in layout.start_positions], dtype=torch.long, device=device)
     return State(
@@ -182,14 +183,14 @@ def validated_state(layout: Layout, state: State, *, batch_size: int | None = No
     for f in fields(State):
         value = getattr(state, f.name)
         if not isinstance(value, torch.Tensor):
-            raise ValueError(f"state.{f.name} must be a torch tensor, got {type(value).__name__}")
+            raise Refused(f"state.{f.name} must be a torch tensor, got {type(value).__name__}")
         if tuple(value.shape) != shapes[f.name]:
-            raise ValueError(
+            raise Refused(
                 f"state.{f.name} must have shape {shapes[f.name]} ({num_envs} games, {cells} cells in layout "
                 f"{layout.name!r}), got {tuple(value.shape)}"
             )
         if value.dtype == torch.bool or value.is_floating_point() or value.is_complex():
-            raise ValueError(f"state.{f.name} must have an integer dtype, got {value.dtype}")
+            raise Refused(f"state.{f.name} must have an integer dtype, got {value.dtype}")
         values[f.name] = value.to(device=device, dtype=torch.long)
 
     tables = layout_tensors(layout, device)
@@ -199,7 +200,7 @@ def validated_state(layout: Layout, state: State, *, batch_size: int | None = No
     def fail(mask: torch.Tensor, message: str) -> None:
         bad = mask.reshape(num_envs, -1).any(1)
         if bool(bad.any()):
-            raise ValueError(f"state {int(bad.nonzero()[0, 0])}: {message}")
+            raise Refused(f"state {int(bad.nonzero()[0, 0])}: {message}")
 
     fail((pos < 0) | (pos >= cells), f"chef positions must be cells 0..{cells - 1}")
     fail(tables.terrain[pos.clamp(0, cells - 1)] != int(Terrain.FLOOR), "a chef stands on a cell that is not floor")

@@ -15,6 +15,7 @@ import torch
 
 from core.agents.checkpoint import load_agent
 from core.agents.network import ActorCritic, NetworkConfig
+from core.errors import Refused
 from core.eval import evaluate
 from core.sim.bench import machine_info
 from core.sim.layouts import load_layout
@@ -37,7 +38,7 @@ def bench_train(
     names it under ``loss`` ("ppo" without one) and, for a ``functools.partial``, its settings under
     ``loss_settings`` (RADIAL's: kappa, eps_max, clip_coef, fixed_eps)."""
     if updates < 1 or warmup < 0:
-        raise ValueError(f"updates must be at least 1 and warmup at least 0, got {updates} and {warmup}")
+        raise Refused(f"updates must be at least 1 and warmup at least 0, got {updates} and {warmup}")
     layout = load_layout(layout_name)
     config = PPOConfig(total_steps=10**9, bf16=bf16, device=device, seed=seed)
     torch.manual_seed(seed)
@@ -95,7 +96,7 @@ def bench_train_jobs(
     import multiprocessing
 
     if jobs < 1 or threads < 1:
-        raise ValueError(f"jobs and threads must be at least 1, got {jobs} and {threads}")
+        raise Refused(f"jobs and threads must be at least 1, got {jobs} and {threads}")
     with multiprocessing.get_context("spawn").Pool(jobs) as pool:
         reports = pool.map(_bench_train_job, [(layout_name, {**options, "seed": seed + i}, threads)
                                               for i in range(jobs)])
@@ -126,12 +127,12 @@ def bench_eval(
     ``agent=None`` times a freshly initialised network on ``layout_name`` (the same compute, a weaker policy).
     """
     if repeats < 1:
-        raise ValueError(f"repeats must be at least 1, got {repeats}")
+        raise Refused(f"repeats must be at least 1, got {repeats}")
     if agent is not None:
         model, meta = load_agent(agent, device=device)
         layout = load_layout(meta["layout"])
     elif layout_name is None:
-        raise ValueError("give an agent id or a layout")
+        raise Refused("give an agent id or a layout")
     else:
         layout = load_layout(layout_name)
         torch.manual_seed(0)

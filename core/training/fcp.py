@@ -26,6 +26,7 @@ from torch.nn import functional as F
 
 from core.agents.checkpoint import CHECKPOINT_ROOT, load_agent
 from core.agents.network import LEAKY_RELU_SLOPE, ActorCritic, NetworkConfig
+from core.errors import Refused
 from core.eval import evaluate
 from core.sim.layout import Layout
 from core.sim.layouts import load_layout
@@ -52,9 +53,9 @@ class PartnerPool:
 
     def __init__(self, models: list[ActorCritic], *, device: torch.device, generator: torch.Generator):
         if not models:
-            raise ValueError("the partner pool is empty")
+            raise Refused("the partner pool is empty")
         if len({m.config for m in models}) != 1:
-            raise ValueError("the partners of one pool must share a network configuration (one layout)")
+            raise Refused("the partners of one pool must share a network configuration (one layout)")
         self.models = [m.to(device).eval() for m in models]
         self.device, self.generator = device, generator
         self.partner_of_game = torch.zeros(0, dtype=torch.long, device=device)
@@ -149,13 +150,13 @@ def train_fcp(
     to ``self_play_share`` over the first ``self_play_share_horizon`` env steps (default: the shaping horizon).
     """
     if not 0.0 <= self_play_share < 1.0:
-        raise ValueError(f"self_play_share must be in [0, 1), got {self_play_share}")
+        raise Refused(f"self_play_share must be in [0, 1), got {self_play_share}")
     share_start = self_play_share if self_play_share_start is None else self_play_share_start
     if not 0.0 <= share_start <= 1.0:
-        raise ValueError(f"self_play_share_start must be in [0, 1], got {share_start}")
+        raise Refused(f"self_play_share_start must be in [0, 1], got {share_start}")
     share_horizon = config.shaping_horizon if self_play_share_horizon is None else self_play_share_horizon
     if share_horizon < 0:
-        raise ValueError(f"self_play_share_horizon must be at least 0, got {share_horizon}")
+        raise Refused(f"self_play_share_horizon must be at least 0, got {share_horizon}")
     layout = load_layout(layout_name)
     config = with_snapshots(config)
     device = torch.device(config.device)
@@ -164,7 +165,7 @@ def train_fcp(
         for member in partner_ids(agent_id):
             model, meta = load_agent(member, root=checkpoint_root, device=device)
             if meta.get("layout", layout_name) != layout_name:
-                raise ValueError(f"partner {member} was trained on {meta['layout']!r}, not {layout_name!r}")
+                raise Refused(f"partner {member} was trained on {meta['layout']!r}, not {layout_name!r}")
             members.append(member)
             models.append(model)
     torch.manual_seed(config.seed)
@@ -184,7 +185,7 @@ def train_fcp(
         if trainer.load_state():
             pool.assign(config.num_envs)  # partner draws of the interrupted episodes are not restored
     elif (run_dir / "train_state.safetensors").exists():
-        raise ValueError(f"{run_dir} already holds a training state: pass --resume to continue it or remove it")
+        raise Refused(f"{run_dir} already holds a training state: pass --resume to continue it or remove it")
     trainer.train()
     weights = out_dir / layout_name / f"fcp-s{config.seed}.safetensors"
     finals = {agent_id: models[members.index(agent_id)] for agent_id in partners}

@@ -14,6 +14,7 @@ from torch.nn import functional as F
 from core.agents.network import ActorCritic
 from core.agents.rollout import rollout
 from core.agents.scripted import ScriptedPair
+from core.errors import Refused
 from core.sim.encoding import NUM_CHANNELS
 from core.sim.layout import Layout
 from core.sim.state import State, initial_state
@@ -26,7 +27,7 @@ def scripted_dataset(
 
     N = games * steps * 2 (both chefs)."""
     if games < 1 or steps < 1:
-        raise ValueError(f"games and steps must be at least 1, got {games} and {steps}")
+        raise Refused(f"games and steps must be at least 1, got {games} and {steps}")
     shape = (NUM_CHANNELS, layout.height, layout.width)
     observations = torch.empty(steps, games * 2, *shape, dtype=torch.uint8)
     actions = torch.empty(steps, games * 2, dtype=torch.long)
@@ -54,10 +55,10 @@ def behaviour_clone(
 ) -> list[float]:
     """Fit ``model``'s policy to (observation, action) pairs; returns the mean cross-entropy of every epoch."""
     if observations.shape[0] != actions.shape[0] or observations.shape[0] == 0:
-        raise ValueError(f"need as many actions as observations (and some), got {observations.shape[0]} and "
+        raise Refused(f"need as many actions as observations (and some), got {observations.shape[0]} and "
                          f"{actions.shape[0]}")
     if epochs < 1 or batch_size < 1 or learning_rate <= 0:
-        raise ValueError(f"epochs and batch_size must be at least 1 and the learning rate positive, got {epochs}, "
+        raise Refused(f"epochs and batch_size must be at least 1 and the learning rate positive, got {epochs}, "
                          f"{batch_size}, {learning_rate}")
     generator = torch.Generator().manual_seed(seed)
     optimizer = torch.optim.Adam(model.parameters(), lr=learning_rate)

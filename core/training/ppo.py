@@ -37,6 +37,7 @@ from torch.nn import functional as F
 from core.agents.network import ActorCritic
 from core.agents.policy import Sampler
 from core.agents.rollout import observation_buffer, rollout
+from core.errors import Refused
 from core.sim.encoding import NUM_CHANNELS, encode
 from core.sim.layout import Layout
 from core.sim.state import State, initial_state
@@ -114,21 +115,21 @@ class PPOConfig:
     def validate(self) -> None:
         for name in ("total_steps", "num_envs", "horizon", "epochs", "minibatches"):
             if getattr(self, name) < 1:
-                raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
+                raise Refused(f"{name} must be at least 1, got {getattr(self, name)}")
         if not 0 < self.gamma <= 1 or not 0 <= self.gae_lambda <= 1:
-            raise ValueError("gamma must be in (0, 1] and gae_lambda in [0, 1]")
+            raise Refused("gamma must be in (0, 1] and gae_lambda in [0, 1]")
         if not 0.0 <= self.shaping_start <= 1.0:
-            raise ValueError(f"shaping_start must be in [0, 1], got {self.shaping_start}")
+            raise Refused(f"shaping_start must be in [0, 1], got {self.shaping_start}")
         if self.learning_rate <= 0 or self.clip_coef <= 0:
-            raise ValueError("learning_rate and clip_coef must be positive")
+            raise Refused("learning_rate and clip_coef must be positive")
         if self.rollout_steps < 1 or self.horizon % self.rollout_steps:
-            raise ValueError(f"rollout_steps must divide the horizon {self.horizon}, got {self.rollout_steps}")
+            raise Refused(f"rollout_steps must divide the horizon {self.horizon}, got {self.rollout_steps}")
         if (self.num_envs * self.rollout_steps * 2) % self.minibatches:
-            raise ValueError("num_envs * rollout_steps * 2 samples must split evenly into minibatches")
+            raise Refused("num_envs * rollout_steps * 2 samples must split evenly into minibatches")
         if not 0.0 < self.collapse_fraction < 1.0:
-            raise ValueError(f"collapse_fraction must be in (0, 1), got {self.collapse_fraction}")
+            raise Refused(f"collapse_fraction must be in (0, 1), got {self.collapse_fraction}")
         if self.collapse_patience < 1 or self.collapse_max_rollbacks < 0:
-            raise ValueError("collapse_patience must be at least 1 and collapse_max_rollbacks at least 0")
+            raise Refused("collapse_patience must be at least 1 and collapse_max_rollbacks at least 0")
 
 
 class TrainingCollapsed(RuntimeError):
@@ -653,7 +654,7 @@ class PPOTrainer:
         current = {k: v for k, v in asdict(self.config).items() if k in saved}
         if saved != current:
             changed = sorted(k for k in saved if saved[k] != current.get(k))
-            raise ValueError(f"cannot resume {self.run_dir}: the configuration changed ({', '.join(changed)})")
+            raise Refused(f"cannot resume {self.run_dir}: the configuration changed ({', '.join(changed)})")
         tensors = load_file(str(self.run_dir / "train_state.safetensors"))
         main = _unpack("", tensors, self.device)
         self.model.load_state_dict(main["model"])

@@ -15,6 +15,7 @@ import torch
 
 from core.agents.checkpoint import CHECKPOINT_ROOT, code_version, load_checkpoint, save_checkpoint
 from core.agents.network import ActorCritic, NetworkConfig
+from core.errors import Refused
 from core.eval import evaluate
 from core.sim.bench import machine_info
 from core.sim.layouts import load_layout
@@ -53,7 +54,7 @@ def train_selfplay(
     if resume:
         trainer.load_state()
     elif (run_dir / "train_state.safetensors").exists():
-        raise ValueError(f"{run_dir} already holds a training state: pass --resume to continue it or remove it")
+        raise Refused(f"{run_dir} already holds a training state: pass --resume to continue it or remove it")
     trainer.train()
     weights = out_dir / layout_name / f"{algorithm}-s{config.seed}.safetensors"
     evaluate_and_save(trainer, weights, {"algorithm": algorithm}, eval_games=eval_games, eval_steps=eval_steps)
@@ -92,11 +93,11 @@ def choose_partner_snapshots(run_dir: Path) -> dict[str, Path]:
     """init / mid / final snapshot paths of one SP run (``ValueError`` when it kept no snapshots)."""
     sidecars = sorted((Path(run_dir) / "snapshots").glob("update-*.json"))
     if len(sidecars) < 2:
-        raise ValueError(f"{run_dir} kept fewer than two snapshots; train SP with snapshot_every > 0")
+        raise Refused(f"{run_dir} kept fewer than two snapshots; train SP with snapshot_every > 0")
     entries = [(p.with_suffix(".safetensors"), json.loads(p.read_text())) for p in sidecars]
     init, final = entries[0], entries[-1]
     if init[1]["update"] != 0:
-        raise ValueError(f"{run_dir}: the first snapshot is not update 0")
+        raise Refused(f"{run_dir}: the first snapshot is not update 0")
     final_score = final[1].get("training_score") or 0.0
     middle = entries[1:-1] or [final]
     mid = min(middle, key=lambda e: abs((e[1].get("training_score") or 0.0) - final_score / 2))

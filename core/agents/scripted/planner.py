@@ -13,6 +13,7 @@ from core.agents.scripted.geometry import EMPTY, INTERACT, MOVE_ACTIONS, STAY, G
 from core.agents.scripted.motion import DODGE_SLACK, OBSTACLE_RADIUS, SPACETIME_HORIZON, SPACETIME_RADIUS, Motion
 from core.agents.scripted.records import Game, Memory, Task
 from core.agents.scripted.tasks import Tasks
+from core.errors import Refused
 from core.sim.constants import DELIVERY_REWARD, NUM_ACTIONS, NUM_CHEFS
 from core.sim.layout import Layout
 from core.sim.layouts import load_layout
@@ -32,7 +33,7 @@ class ScriptedPair:
 
     def __init__(self, layout: Layout | str, *, epsilon: float = 0.0, seed: int = 0) -> None:
         if not 0.0 <= epsilon <= 1.0:
-            raise ValueError(f"epsilon must lie in [0, 1], got {epsilon}")
+            raise Refused(f"epsilon must lie in [0, 1], got {epsilon}")
         self.layout = load_layout(layout) if isinstance(layout, str) else layout
         self.epsilon = float(epsilon)
         self.seed = int(seed)
@@ -52,7 +53,7 @@ class ScriptedPair:
 
     def check(self, layout: Layout) -> None:
         if layout.name != self.layout.name:
-            raise ValueError(f"the scripted pair plays {self.layout.name!r}, not {layout.name!r}")
+            raise Refused(f"the scripted pair plays {self.layout.name!r}, not {layout.name!r}")
 
     def to(self, device: torch.device | str) -> ScriptedPair:
         return self  # plans in Python; actions come back on the state's device
