@@ -539,7 +539,7 @@ def attack(
                               progress=lambda message: typer.echo(message, err=True))
     except ValueError as error:
         _fail(str(error))
-    paths = write_outputs(document, _layout(document["layout"]), out)
+    paths = write_outputs(document, _layout(document.layout), out)
     typer.echo("\n".join(summary_lines(document)))
     typer.echo("wrote " + ", ".join(str(p) for p in paths.values()))
 

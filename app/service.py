@@ -26,8 +26,9 @@ from app.db import AttackRow, EvaluationRow, JobRow, ScenarioRow, TrajectoryRow,
 from app.settings import Settings
 from core.agents.checkpoint import AGENT_ID, agent_paths, list_agents, load_checkpoint
 from core.agents.network import ActorCritic
-from core.attack.combine import strongest_combinations
-from core.attack.engine import AttackConfig, score_units, why_no_state
+from core.attack.config import AttackConfig
+from core.attack.document import AttackResult
+from core.attack.engine import attack_model
 from core.attack.results import document_path, document_summary
 from core.eval import evaluate
 from core.sim.interop import state_to_dicts
@@ -91,6 +92,23 @@ def layout_summary(name: str) -> dict[str, Any]:
         "reachable_pots": [list(c) for c in layout.reachable_pots],
         "units": len(enumerate_unit_perturbations(layout)), "provenance": describe_layout(name),
     }
+
+
+def live_attack_json(result: AttackResult, seconds: float) -> dict[str, Any]:
+    """The dashboard's attack (``AttackPublic``, the attack cache's row) from a first-order ``AttackResult``: every
+    unit's J, frequency and filter flag, and the k strongest states with their summed J (or why there is none)."""
+    config, ours = result.config, result.methods["first-order"]
+    document = {
+        "agent": result.agent, "layout": result.layout, "budget": config.budget, "k": config.k, "seed": config.seed,
+        "trajectories": config.trajectories, "trajectory_steps": config.trajectory_steps, "p_freq": config.p_freq,
+        "clean_trajectory_score": result.clean_trajectory_score, "units": [u.to_json() for u in result.units],
+        "top_states": [{"units": [u.to_dict() for u in state.units], "summed_j": summed}
+                       for state, summed in zip(ours.states, ours.summed_j or [], strict=True)],
+        "combination": ours.combination, "seconds": round(seconds, 3),
+    }
+    if ours.no_state is not None:  # e.g. every unit dropped by the frequency filter: say why rather than show nothing
+        document["no_state"] = ours.no_state
+    return document
 
 
 class AppService:
@@ -417,7 +435,7 @@ class AppService:
             except RuntimeError as error:  # listed with its error, as an unreadable sidecar is in the agent listing
                 out.append({"agent": None, "path": str(path), "error": str(error)})
                 continue
-            agent = shipped.get(document["agent"])
+            agent = shipped.get(document.agent)
             if agent is not None and document_path(agent["id"], self.settings.attack_documents) == path:
                 out.append(document_summary(document, weights_sha256=agent.get("weights_sha256"), with_states=False))
         return out
@@ -437,15 +455,12 @@ class AppService:
         return document_summary(self._read_attack_document(path), weights_sha256=weights_sha256)
 
     @staticmethod
-    def _read_attack_document(path: Path) -> dict[str, Any]:
+    def _read_attack_document(path: Path) -> AttackResult:
+        """The attack document at ``path``; RuntimeError (a published file is ours, not the user's) otherwise."""
         try:
-            document = json.loads(path.read_text())
-        except (OSError, ValueError) as error:
-            raise RuntimeError(f"{path} is not a readable attack document: {error}") from error
-        missing = [k for k in ("agent", "layout", "methods") if not isinstance(document, dict) or k not in document]
-        if missing:
-            raise RuntimeError(f"{path} is not an attack document: it has no {', '.join(missing)}")
-        return document
+            return AttackResult.read(path)
+        except ValueError as error:
+            raise RuntimeError(str(error)) from error
 
     # ------------------------------------------------------------------ attacks
 
@@ -488,21 +503,9 @@ class AppService:
         layout = load_layout(meta["layout"])
         with self.lock:
             started = time.perf_counter()
-            scores = score_units(model, layout, config)
-            chosen, how = strongest_combinations(scores.units, scores.scores, scores.kept, budget=budget, k=k)
+            result = attack_model(model, layout, config, agent_id=agent_id, meta=meta, evaluate_states=False)
             seconds = time.perf_counter() - started
-        units = [{**u.to_dict(), "j": float(scores.scores[i]), "frequency": float(scores.frequencies[i]),
-                  "filtered": bool(scores.filtered[i])} for i, u in enumerate(scores.units)]
-        document = {
-            "agent": agent_id, "layout": meta["layout"], "budget": budget, "k": k, "seed": seed,
-            "trajectories": trajectories, "trajectory_steps": trajectory_steps, "p_freq": config.p_freq,
-            "clean_trajectory_score": scores.clean_trajectory_score, "units": units,
-            "top_states": [{"units": [scores.units[i].to_dict() for i in c],
-                            "summed_j": float(scores.scores[list(c)].sum())} for c in chosen],
-            "combination": how, "seconds": round(seconds, 3),
-        }
-        if not chosen:  # e.g. every unit dropped by the frequency filter: say why rather than show nothing
-            document["no_state"] = why_no_state("first-order", scores.units, scores.kept, config.p_freq)
+        document = live_attack_json(result, seconds)
         with self.sessions() as session:
             if session.scalars(select(AttackRow).where(AttackRow.key == key)).first() is None:
                 session.add(AttackRow(key=key, agent=agent_id, document=document))

@@ -49,7 +49,7 @@ def check_agents(rows: list[tuple[str, str, str, bool]]) -> None:
 def _attack(agent: str, methods: tuple[str, ...], config: dict) -> dict:
     from core.attack.engine import AttackConfig, run_attack
 
-    return run_attack(agent, AttackConfig(**config), methods=methods)
+    return run_attack(agent, AttackConfig(**config), methods=methods).to_json()
 
 
 def check_attacks(rows: list[tuple[str, str, str, bool]]) -> None:

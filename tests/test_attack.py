@@ -6,13 +6,15 @@ from __future__ import annotations
 import itertools
 import json
 import math
+from pathlib import Path
 
 import pytest
 import torch
 
 from core.agents.network import ActorCritic, NetworkConfig
 from core.attack.combine import random_combinations, strongest_combinations
-from core.attack.engine import AttackConfig, run_attack, spearman, states_from_document
+from core.attack.document import AttackResult, Evaluation, MethodResult, Score
+from core.attack.engine import METHODS, AttackConfig, run_attack, spearman, states_from_document
 from core.attack.first_order import (
     first_order_scores,
     probability_gradient,
@@ -196,30 +198,33 @@ def test_a_method_without_candidates_says_why_and_evaluates_nothing(monkeypatch)
     """An agent that leaves objects on every counter (clear_divider's RADIAL-PPO agent did): every unit's object is
     already at its cell in more than p_freq of its states, the filter drops them all, and the first-order attack has
     no state. The document says so instead of evaluating an empty set (which would be the clean start)."""
-    from core.attack import engine
+    from core.attack import scoring
     from core.attack.report import summary_lines
 
-    monkeypatch.setattr(engine, "unit_frequencies", lambda layout, trajectories, units: torch.ones(len(units)))
+    monkeypatch.setattr(scoring, "unit_frequencies", lambda layout, trajectories, units: torch.ones(len(units)))
     document = run_attack("coordination_ring/sp-s0", SMALL, methods=["first-order", "random-f", "random"])
-    units = len(document["units"])
-    assert all(u["filtered"] for u in document["units"])
+    units = len(document.units)
+    assert all(u.filtered for u in document.units)
     for method in ("first-order", "random-f"):
-        entry = document["methods"][method]
-        assert entry["states"] == [] and "evaluation" not in entry
-        assert entry["no_state"] == (f"the frequency filter dropped all {units} units: each one's object already "
-                                     f"lies at its cell in more than p_freq = 0.05 of the agent's recorded states")
-    assert "no_state" not in document["methods"]["random"]  # draws from every unit, filtered or not
-    assert len(document["methods"]["random"]["states"]) == SMALL.k_random
+        entry = document.methods[method]
+        assert entry.states == [] and entry.evaluation is None
+        assert entry.no_state == (f"the frequency filter dropped all {units} units: each one's object already "
+                                  f"lies at its cell in more than p_freq = 0.05 of the agent's recorded states")
+    assert document.methods["random"].no_state is None  # draws from every unit, filtered or not
+    assert len(document.methods["random"].states) == SMALL.k_random
     assert f"  first-order  no state: the frequency filter dropped all {units} units" in "\n".join(
         summary_lines(document))
 
 
 def test_attack_document_is_deterministic_and_round_trips(tmp_path) -> None:
-    first = run_attack("coordination_ring/sp-s0", SMALL, methods=["first-order", "random", "random-f", "search"],
-                       with_ground_truth=True)
+    result = run_attack("coordination_ring/sp-s0", SMALL, methods=["first-order", "random", "random-f", "search"],
+                        with_ground_truth=True)
     again = run_attack("coordination_ring/sp-s0", SMALL, methods=["first-order", "random", "random-f", "search"],
                        with_ground_truth=True)
-    assert _without_timings(first) == _without_timings(again)
+    first = result.to_json()
+    assert _without_timings(first) == _without_timings(again.to_json()) and first["version"] == 2
+    written = json.loads(json.dumps(first))  # as attack.json holds it (tuples become lists)
+    assert json.loads(json.dumps(AttackResult.from_json(written).to_json())) == written
     ring = load_layout("coordination_ring")
     for entry in first["methods"].values():
         for state in entry["states"]:
@@ -267,24 +272,19 @@ def test_top_first_order_state_hurts_more_than_random_states_on_a_shipped_agent(
     than three combined standard errors (100 games each; measured with the evaluation protocol)."""
     document = run_attack("cross/sp-s0", AttackConfig(k=1, k_random=10, eval_games=100), methods=["first-order",
                                                                                                     "random"])
-    ours = document["methods"]["first-order"]["evaluation"]
-    random = document["methods"]["random"]["evaluation"]
-    assert ours["mean"] + 3 * (ours["se"] ** 2 + random["se"] ** 2) ** 0.5 < random["mean"]
-    assert document["no_attack"]["mean"] > ours["mean"]
+    ours, random = document.evaluation("first-order"), document.evaluation("random")
+    assert ours.mean + 3 * (ours.se ** 2 + random.se ** 2) ** 0.5 < random.mean
+    assert document.no_attack.mean > ours.mean
 
 
 def test_attack_report_counts_each_paper_claim_per_agent() -> None:
     from core.attack.results import markdown_report
 
-    def cell(mean: float, se: float = 1.0) -> dict:
-        return {"evaluation": {"mean": mean, "se": se}}
-
-    paper_like = {"agent": "cross/sp-s0", "layout": "cross", "algorithm": "sp", "no_attack": {"mean": 300.0, "se": 1.0},
-                  "methods": {"random": cell(200), "random-f": cell(150), "transfer": cell(100),
-                              "first-order": cell(50), "search": cell(20)}}
+    paper_like = _scored("cross/sp-s0", 300, {"random": 200, "random-f": 150, "transfer": 100, "first-order": 50,
+                                              "search": 20})
     # ours above Random; Random_F within two combined standard errors of Random (3 < 2 * sqrt(2^2 + 2^2))
-    unlike = {"agent": "matrix/sp-s0", "layout": "matrix", "algorithm": "sp", "no_attack": {"mean": 300.0, "se": 1.0},
-              "methods": {"random": cell(200, 2), "random-f": cell(197, 2), "first-order": cell(250)}}
+    unlike = _scored("matrix/sp-s0", 300, {"random": 200, "random-f": 197, "first-order": 250},
+                     se={"random": 2, "random-f": 2})
     text = markdown_report([unlike, paper_like])
     per_agent = text.split("## Per panel")[0]
     rows = {line.split(" | ")[0][2:]: line.split(" | ") for line in per_agent.splitlines() if line.startswith("| ")}
@@ -299,11 +299,9 @@ def test_attack_report_counts_each_paper_claim_per_agent() -> None:
 def test_attack_report_pools_agents_per_panel_and_checks_claims_per_panel() -> None:
     from core.attack.results import markdown_report
 
-    def document(agent: str, clean: float, ours: float, random: float, se: float = 1.0) -> dict:
-        layout, name = agent.split("/")
-        return {"agent": agent, "layout": layout, "algorithm": name.split("-")[0], "no_attack": {"mean": clean, "se": se},
-                "methods": {"first-order": {"evaluation": {"mean": ours, "se": se}},
-                            "random": {"evaluation": {"mean": random, "se": se}}}}
+    def document(agent: str, clean: float, ours: float, random: float, se: float = 1.0) -> AttackResult:
+        return _scored(agent, clean, {"first-order": ours, "random": random},
+                       se={None: se, "first-order": se, "random": se})
 
     # Two SP seeds on cross: one where ours loses to Random, one where it wins by more; pooled, ours wins.
     documents = [document("cross/sp-s0", 300, 180, 150, se=3), document("cross/sp-s1", 200, 10, 100, se=4),
@@ -316,3 +314,67 @@ def test_attack_report_pools_agents_per_panel_and_checks_claims_per_panel() -> N
     assert sp[6] == "399.5 / 36.1 / 5.0 |"  # the paper's Table I, Extra SP on cross
     claims = {line.split(" | ")[0][2:]: line.split(" | ") for line in per_panel.splitlines() if line.startswith("| ours")}
     assert claims["ours < Random"][2:] == ["1 of 2", "cross FCP |"]
+
+
+def _scored(agent: str, clean: float, means: dict[str, float], se: dict[str | None, float] | None = None,
+            ) -> AttackResult:
+    """An attack document with only evaluations (s.e. 1 unless ``se`` says otherwise; None = the clean start)."""
+    se = se or {}
+    layout, name = agent.split("/")
+
+    def evaluation(mean: float, method: str | None) -> Evaluation:
+        return Evaluation(mean, se.get(method, 1.0), 4, 50, 1, [Score(mean, se.get(method, 1.0))], 0.0)
+
+    return AttackResult(agent, layout, name.split("-")[0], None, AttackConfig(), {}, [], 0.0,
+                        {m: MethodResult([], evaluation=evaluation(v, m)) for m, v in means.items()},
+                        no_attack=evaluation(clean, None))
+
+
+REPOSITORY = Path(__file__).resolve().parents[1]
+COMMITTED = sorted(REPOSITORY.glob("docs/results/**/attack.json"))
+
+
+def test_every_committed_attack_document_loads_and_round_trips() -> None:
+    """The version-1 documents (no version field) under docs/results/ load, and writing them back gives the same
+    content with only the version added."""
+    assert any("laptop" in str(p) for p in COMMITTED) and len(COMMITTED) >= 24
+    for path in COMMITTED:
+        document = json.loads(path.read_text())
+        result = AttackResult.from_json(document)
+        assert result.version == document.get("version", 1) == 1, path
+        assert result.to_json() == {**document, "version": 2}, path
+        assert result.layout == document["layout"] and set(result.methods) == set(document["methods"])
+
+
+def test_attack_documents_refuse_what_they_cannot_read() -> None:
+    document = json.loads(COMMITTED[0].read_text())
+    for bad, message in [
+        ({**document, "version": 3}, "version 3 is not one of"),
+        ({k: v for k, v in document.items() if k != "units"}, "has no 'units'"),
+        ({**document, "extra": 1}, r"unknown keys \['extra'\]"),
+        ({**document, "methods": {"random": {"states": [], "colour": "red"}}}, r"method 'random' has unknown keys"),
+        ({**document, "config": {**document["config"], "epsilon": 3}}, r"unknown attack settings \['epsilon'\]"),
+        ([], "an attack document must be an object"),
+    ]:
+        with pytest.raises(ValueError, match=message):
+            AttackResult.from_json(bad)
+
+
+def test_methods_come_from_the_registry_in_their_order() -> None:
+    from core.attack.methods import REGISTRY, register
+
+    assert METHODS == tuple(REGISTRY) == ("first-order", "random", "random-f", "transfer", "search", "exact")
+    assert [m for m in METHODS if REGISTRY[m].needs_exact] == ["exact"]
+    with pytest.raises(ValueError, match="registered twice"):
+        register("random")(lambda context: None)
+
+
+@pytest.mark.slow
+def test_attack_document_equals_the_one_the_engine_made_before_its_split() -> None:
+    """Every method's states, evaluations, J and the ground truth of cross/sp-s0 as the engine wrote them before the
+    registry (tests/data/attack-cross-sp-s0-small.json, written by the old ``run_attack``), timings aside."""
+    reference = json.loads((REPOSITORY / "tests" / "data" / "attack-cross-sp-s0-small.json").read_text())
+    config = AttackConfig(**reference["config"])
+    fresh = run_attack("cross/sp-s0", config, methods=list(reference["methods"]), with_ground_truth=True).to_json()
+    assert list(reference["methods"]) == list(METHODS)
+    assert _without_timings({k: v for k, v in fresh.items() if k != "version"}) == _without_timings(reference)

@@ -89,9 +89,9 @@ def test_an_attack_without_a_state_is_refused_not_replaced_by_the_clean_start(sc
     shows J, but applying or comparing with the attack's state is refused with the reason, the workspace kept."""
     import torch
 
-    from core.attack import engine
+    from core.attack import scoring
 
-    monkeypatch.setattr(engine, "unit_frequencies", lambda layout, trajectories, units: torch.ones(len(units)))
+    monkeypatch.setattr(scoring, "unit_frequencies", lambda layout, trajectories, units: torch.ones(len(units)))
     attack = scene.compute_attack()
     assert attack["top_states"] == [] and attack["units"] and all(u["filtered"] for u in attack["units"])
     assert attack["no_state"].startswith(f"the frequency filter dropped all {len(attack['units'])} units")

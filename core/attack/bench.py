@@ -11,8 +11,9 @@ import time
 from typing import Any
 
 from core.agents.checkpoint import load_agent
-from core.attack.combine import strongest_combinations
-from core.attack.engine import AttackConfig, evaluate_unit_sets, score_units
+from core.attack.config import AttackConfig
+from core.attack.evaluation import evaluate_unit_sets
+from core.attack.scoring import score_units, strongest_states
 from core.sim.bench import machine_info
 from core.sim.layouts import load_layout
 
@@ -24,7 +25,7 @@ def bench_attack(agent: str = "coordination_ring/sp-s0", config: AttackConfig = 
     score_units(model, layout, AttackConfig(trajectories=2, trajectory_steps=10), device=device)  # warm-up
     scores = score_units(model, layout, config, device=device)
     started = time.perf_counter()
-    chosen, how = strongest_combinations(scores.units, scores.scores, scores.kept, budget=config.budget, k=config.k)
+    top = strongest_states(scores, budget=config.budget, k=config.k)
     combine_s = time.perf_counter() - started
     report: dict[str, Any] = {
         "benchmark": "attack",
@@ -37,17 +38,17 @@ def bench_attack(agent: str = "coordination_ring/sp-s0", config: AttackConfig = 
         "trajectories_s": scores.seconds["trajectories"],
         "scoring_s": scores.seconds["scores"],
         "combination_s": round(combine_s, 4),
-        "combination": how,
+        "combination": top.combination,
         "score_every_unit_s": round(scores.seconds["trajectories"] + scores.seconds["scores"] + combine_s, 3),
     }
     if evaluate_states:
-        sets = [[scores.units[i] for i in c] for c in chosen]
+        sets = top.unit_sets
         result = evaluate_unit_sets(model, layout, sets, games=config.eval_games, steps=config.eval_steps,
                                     seed=config.seed, device=device)
         report.update({
             "evaluation": f"{len(sets)} states x {config.eval_games} games x {config.eval_steps} steps",
-            "evaluation_s": result["seconds"],
-            "attacked_score": round(result["mean"], 2),
+            "evaluation_s": result.seconds,
+            "attacked_score": round(result.mean, 2),
         })
     return report
 

@@ -10,49 +10,58 @@ from __future__ import annotations
 import csv
 import json
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from core.attack.document import AttackResult, ScoredUnit, as_attack_result
 from core.sim.layout import Layout
 
 PANELS = (("onion", "onion on a counter"), ("dish", "dish on a counter"), ("pot_onions", "onions in a pot"))
 
 
-def _panel_grid(layout: Layout, units: list[dict[str, Any]], kind: str) -> tuple[list, list, list]:
+def _panel_grid(layout: Layout, units: Sequence[ScoredUnit], kind: str) -> tuple[list, list, list]:
     values = [[math.nan] * layout.width for _ in range(layout.height)]
     hover = [[layout.terrain[y][x] for x in range(layout.width)] for y in range(layout.height)]
     marks = [["" for _ in range(layout.width)] for _ in range(layout.height)]
-    by_cell: dict[tuple[int, int], list[dict[str, Any]]] = {}
-    for unit in units:
-        if unit["kind"] == kind:
-            by_cell.setdefault((unit["x"], unit["y"]), []).append(unit)
+    by_cell: dict[tuple[int, int], list[ScoredUnit]] = {}
+    for scored in units:
+        if scored.unit.kind == kind:
+            by_cell.setdefault(scored.unit.cell, []).append(scored)
     for (x, y), entries in by_cell.items():
-        best = max(entries, key=lambda u: u["j"])
-        values[y][x] = best["j"]
+        best = max(entries, key=lambda u: u.j)
+        values[y][x] = best.j
         lines = []
-        for u in sorted(entries, key=lambda u: u["count"]):
-            what = f"{u['count']} onion(s)" if kind == "pot_onions" else kind
-            line = f"{what}: J={u['j']:.4g}, seen {100 * u['frequency']:.1f}%"
-            if u.get("filtered"):
+        for u in sorted(entries, key=lambda u: u.unit.count):
+            what = f"{u.unit.count} onion(s)" if kind == "pot_onions" else kind
+            line = f"{what}: J={u.j:.4g}, seen {100 * u.frequency:.1f}%"
+            if u.filtered:
                 line += " (filtered)"
-            if "true_drop" in u:
-                line += f", true drop {u['true_drop']:.1f}"
+            if u.true_drop is not None:
+                line += f", true drop {u.true_drop:.1f}"
             lines.append(line)
         hover[y][x] = f"({x}, {y})<br>" + "<br>".join(lines)
-        marks[y][x] = "F" if best.get("filtered") else ""
+        marks[y][x] = "F" if best.filtered else ""
     return values, hover, marks
 
 
-def heatmap_figure(layout: Layout, document: dict[str, Any], *, kinds: Sequence[str] | None = None):
+def _heatmap_source(document: AttackResult | Mapping[str, Any]) -> tuple[str, str, list[ScoredUnit]]:
+    """(agent, layout name, scored units) of an attack document or of the dashboard's live attack (a mapping with
+    ``agent``, ``layout`` and ``units``)."""
+    if isinstance(document, AttackResult):
+        return document.agent, document.layout, document.units
+    return document["agent"], document["layout"], [ScoredUnit.from_json(u) for u in document["units"]]
+
+
+def heatmap_figure(layout: Layout, document: AttackResult | Mapping[str, Any], *, kinds: Sequence[str] | None = None):
     """A plotly figure: J per cell, one panel per unit kind (all three, or ``kinds``), rows top to bottom as in the
-    grid."""
+    grid. ``document``: an attack document or the dashboard's live attack."""
     import plotly.graph_objects as go
     from plotly.subplots import make_subplots
 
     panels = [p for p in PANELS if kinds is None or p[0] in kinds]
-    units = document["units"]
-    finite = [u["j"] for u in units if math.isfinite(u["j"])]
+    agent, layout_name, units = _heatmap_source(document)
+    finite = [u.j for u in units if math.isfinite(u.j)]
     bound = max((abs(v) for v in finite), default=1.0) or 1.0
     figure = make_subplots(rows=1, cols=len(panels), subplot_titles=[title for _, title in panels],
                            horizontal_spacing=0.06)
@@ -71,14 +80,15 @@ def heatmap_figure(layout: Layout, document: dict[str, Any], *, kinds: Sequence[
                                           font={"color": "gray"}, row=1, col=column)
         figure.update_yaxes(autorange="reversed", scaleanchor=f"x{column}" if column > 1 else "x", row=1, col=column)
     figure.update_layout(
-        title=f"first-order attack scores J, {document['agent']} ({document['layout']}); F = frequency-filtered",
+        title=f"first-order attack scores J, {agent} ({layout_name}); F = frequency-filtered",
         height=360, width=360 * len(panels),
     )
     return figure
 
 
-def write_outputs(document: dict[str, Any], layout: Layout, out_dir: Path) -> dict[str, Path]:
+def write_outputs(document: AttackResult | Mapping[str, Any], layout: Layout, out_dir: Path) -> dict[str, Path]:
     """``units.csv``, ``heatmap.html`` and ``attack.json`` under ``out_dir``; returns their paths."""
+    result = as_attack_result(document)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = {"json": out_dir / "attack.json", "csv": out_dir / "units.csv", "heatmap": out_dir / "heatmap.html"}
@@ -86,39 +96,40 @@ def write_outputs(document: dict[str, Any], layout: Layout, out_dir: Path) -> di
     with open(paths["csv"], "w", newline="") as handle:
         writer = csv.DictWriter(handle, fieldnames=columns, extrasaction="ignore")
         writer.writeheader()
-        for unit in document["units"]:
-            writer.writerow(unit)
+        for unit in result.units:
+            writer.writerow(unit.to_json())
     # plotly.min.js beside the page (works offline; identical copies are one blob in git)
-    heatmap_figure(layout, document).write_html(paths["heatmap"], include_plotlyjs="directory", full_html=True)
+    heatmap_figure(layout, result).write_html(paths["heatmap"], include_plotlyjs="directory", full_html=True)
     # attack.json last and whole (temporary file, then rename): its presence means the document is complete, for
     # the queue that skips attacked agents and for an attack-report running beside another attack
     tmp = paths["json"].with_name("attack.json.tmp")
-    tmp.write_text(json.dumps(document, indent=1, allow_nan=False) + "\n")
+    tmp.write_text(json.dumps(result.to_json(), indent=1, allow_nan=False) + "\n")
     tmp.replace(paths["json"])
     return paths
 
 
-def summary_lines(document: dict[str, Any]) -> list[str]:
+def _method_line(method: str, entry) -> str:
+    if entry.evaluation is not None:
+        e = entry.evaluation
+        return f"  {method:<12} {e.mean:7.1f} +- {e.se:.1f}  over {e.states} states"
+    if entry.no_state is not None:
+        return f"  {method:<12} no state: {entry.no_state}"
+    return f"  {method:<12} {len(entry.states)} states (not evaluated)"
+
+
+def summary_lines(document: AttackResult | Mapping[str, Any]) -> list[str]:
     """A short human-readable summary of an attack document."""
-    lines = [f"{document['agent']} on {document['layout']}: {len(document['units'])} unit perturbations, "
-             f"{sum(not u['filtered'] for u in document['units'])} kept by the frequency filter "
-             f"(p_freq {document['config']['p_freq']})"]
-    if "no_attack" in document:
-        e = document["no_attack"]
-        lines.append(f"  {'no attack':<12} {e['mean']:7.1f} +- {e['se']:.1f}")
-    for method, entry in document["methods"].items():
-        if "evaluation" in entry:
-            e = entry["evaluation"]
-            lines.append(f"  {method:<12} {e['mean']:7.1f} +- {e['se']:.1f}  over {e['states']} states")
-        elif "no_state" in entry:
-            lines.append(f"  {method:<12} no state: {entry['no_state']}")
-        else:
-            lines.append(f"  {method:<12} {len(entry['states'])} states (not evaluated)")
-    if "ground_truth" in document:
-        g = document["ground_truth"]
-        fmt = lambda v: "n/a" if v is None else f"{v:.3f}"
-        lines.append(f"  Spearman(J, true drop): all units {fmt(g['spearman_all'])}, "
-                     f"kept units {fmt(g['spearman_kept'])}"
-                     + (f"; Spearman(J_exact, true drop) {fmt(g['spearman_exact_all'])}"
-                        if "spearman_exact_all" in g else ""))
+    result = as_attack_result(document)
+    lines = [f"{result.agent} on {result.layout}: {len(result.units)} unit perturbations, "
+             f"{sum(not u.filtered for u in result.units)} kept by the frequency filter "
+             f"(p_freq {result.config.p_freq})"]
+    if result.no_attack is not None:
+        lines.append(f"  {'no attack':<12} {result.no_attack.mean:7.1f} +- {result.no_attack.se:.1f}")
+    lines += [_method_line(method, entry) for method, entry in result.methods.items()]
+    truth = result.ground_truth
+    if truth is not None:
+        fmt = lambda v: "n/a" if v is None else f"{v:.3f}"  # noqa: E731
+        lines.append(f"  Spearman(J, true drop): all units {fmt(truth.spearman_all)}, "
+                     f"kept units {fmt(truth.spearman_kept)}"
+                     + (f"; Spearman(J_exact, true drop) {fmt(truth.spearman_exact_all)}" if truth.exact else ""))
     return lines

@@ -10,11 +10,12 @@ once per panel.
 
 from __future__ import annotations
 
-import json
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from core.attack.document import AttackResult, Evaluation, MethodResult, as_attack_result
 from core.paper import paper_cell
 
 PAPER_ATTACKS = ("No attack", "Random", "Our attack")  # Table I's attack conditions, the paper's numbers column
@@ -27,33 +28,39 @@ def document_path(agent_id: str, documents: Path = ATTACK_DOCUMENTS) -> Path:
     return Path(documents) / agent_id.replace("/", "__") / "attack.json"
 
 
-def document_summary(document: dict[str, Any], *, weights_sha256: str | None = None,
+def _brief(evaluation: Evaluation) -> dict[str, Any]:
+    return {"mean": evaluation.mean, "se": evaluation.se, "games": evaluation.games, "steps": evaluation.steps}
+
+
+def _method_summary(entry: MethodResult, with_states: bool) -> dict[str, Any]:
+    evaluation = entry.evaluation
+    summary: dict[str, Any] = {"evaluated": evaluation is not None, "states": len(entry.states)}
+    if evaluation is not None:
+        summary.update(_brief(evaluation))
+    if with_states:
+        per_state = evaluation.per_state if evaluation is not None else [None] * len(entry.states)
+        summary["start_states"] = [{"units": [u.to_dict() for u in state.units],
+                                    "mean": None if score is None else score.mean}
+                                   for state, score in zip(entry.states, per_state, strict=True)]
+    return summary
+
+
+def document_summary(document: AttackResult | Mapping[str, Any], *, weights_sha256: str | None = None,
                      with_states: bool = True) -> dict[str, Any]:
     """What a reader needs from an attack document without its per-unit table: every method's evaluation (mean, s.e.,
     states, games x steps) and, ``with_states``, its start states as unit lists with each state's own mean; the
     clean score, Spearman(J, true drop) and the settings. ``current`` says whether the document was computed on the
     weights whose hash is ``weights_sha256`` (None when no hash is given)."""
-    methods = {}
-    for name, entry in document["methods"].items():
-        evaluation = entry.get("evaluation")
-        summary: dict[str, Any] = {"evaluated": evaluation is not None, "states": len(entry.get("states", []))}
-        if evaluation:
-            summary.update({k: evaluation[k] for k in ("mean", "se", "games", "steps")})
-        if with_states:
-            per_state = (evaluation or {}).get("per_state") or [None] * len(entry.get("states", []))
-            summary["start_states"] = [{"units": state["units"], "mean": None if score is None else score["mean"]}
-                                       for state, score in zip(entry.get("states", []), per_state, strict=True)]
-        methods[name] = summary
-    truth = document.get("ground_truth") or {}
-    clean = document.get("no_attack")
+    result = as_attack_result(document)
+    truth = result.ground_truth
     return {
-        "agent": document["agent"], "layout": document["layout"], "algorithm": document.get("algorithm"),
-        "current": None if weights_sha256 is None else document.get("agent_sha256") == weights_sha256,
-        "config": document.get("config", {}),
-        "no_attack": None if clean is None else {k: clean[k] for k in ("mean", "se", "games", "steps")},
-        "methods": methods,
-        "spearman": {"all": truth.get("spearman_all"), "kept": truth.get("spearman_kept")} if truth else None,
-        "seconds": round(sum(document.get("seconds", {}).values()), 1),
+        "agent": result.agent, "layout": result.layout, "algorithm": result.algorithm,
+        "current": None if weights_sha256 is None else result.agent_sha256 == weights_sha256,
+        "config": result.config.to_json(),
+        "no_attack": None if result.no_attack is None else _brief(result.no_attack),
+        "methods": {name: _method_summary(entry, with_states) for name, entry in result.methods.items()},
+        "spearman": None if truth is None else {"all": truth.spearman_all, "kept": truth.spearman_kept},
+        "seconds": round(result.total_seconds, 1),
     }
 
 
@@ -61,67 +68,78 @@ COLUMNS = (("no attack", None), ("Random", "random"), ("Random_F", "random-f"), 
            ("ours (first-order)", "first-order"), ("exact objective", "exact"), ("search", "search"))
 
 
-def _cell(entry: dict[str, Any] | None) -> str:
-    if not entry:
+@dataclass(frozen=True)
+class Pooled:
+    """One Figure-4 bar: the agents' pooled mean and s.e., how many agents, their lowest and highest mean."""
+
+    mean: float
+    se: float
+    agents: int
+    low: float
+    high: float
+
+
+def _cell(entry: Evaluation | Pooled | None) -> str:
+    if entry is None:
         return "-"
-    return f"{entry['mean']:.1f} +- {entry['se']:.1f}"
+    return f"{entry.mean:.1f} +- {entry.se:.1f}"
 
 
-def _evaluation(document: dict[str, Any], method: str | None) -> dict[str, Any] | None:
-    if method is None:
-        return document.get("no_attack")
-    return document["methods"].get(method, {}).get("evaluation")
+def _mean_se(value: Any) -> tuple[float, float]:
+    return (value["mean"], value["se"]) if isinstance(value, Mapping) else (value.mean, value.se)
 
 
-def clearly_below(a: dict[str, Any] | None, b: dict[str, Any] | None) -> bool | None:
-    """a clearly below b: by more than two combined standard errors (None when either is missing)."""
+def clearly_below(a: Any, b: Any) -> bool | None:
+    """a clearly below b: by more than two combined standard errors (None when either is missing). Each side is an
+    ``Evaluation``, a ``Pooled`` bar or a ``{mean, se}`` mapping."""
     if not a or not b:
         return None
-    return a["mean"] + 2 * (a["se"] ** 2 + b["se"] ** 2) ** 0.5 < b["mean"]
+    (a_mean, a_se), (b_mean, b_se) = _mean_se(a), _mean_se(b)
+    return a_mean + 2 * (a_se ** 2 + b_se ** 2) ** 0.5 < b_mean
 
 
-def _panels(documents: Sequence[dict[str, Any]]) -> dict[tuple[str, str], list[dict[str, Any]]]:
+def _panels(documents: Sequence[AttackResult]) -> dict[tuple[str, str], list[AttackResult]]:
     """The documents grouped as the paper's Figure 4 panels: by (layout, algorithm)."""
-    groups: dict[tuple[str, str], list[dict[str, Any]]] = {}
+    groups: dict[tuple[str, str], list[AttackResult]] = {}
     for d in documents:
-        groups.setdefault((d["layout"], str(d.get("algorithm"))), []).append(d)
+        groups.setdefault((d.layout, str(d.algorithm)), []).append(d)
     return groups
 
 
-def _pooled(documents: Sequence[dict[str, Any]], method: str | None) -> dict[str, Any] | None:
+def _pooled(documents: Sequence[AttackResult], method: str | None) -> Pooled | None:
     """One panel's bar: the mean of its agents' means, the s.e. of that mean from theirs (sqrt(sum se^2) / n), and
     the agents' lowest and highest means (the s.e. is within-agent only; the range shows the spread across seeds).
     Agents without the method are left out; None when none has it."""
-    present = [e for e in (_evaluation(d, method) for d in documents) if e]
+    present = [e for e in (d.evaluation(method) for d in documents) if e is not None]
     if not present:
         return None
     n = len(present)
-    means = [p["mean"] for p in present]
-    return {"mean": sum(means) / n, "se": sum(p["se"] ** 2 for p in present) ** 0.5 / n, "agents": n,
-            "low": min(means), "high": max(means)}
+    means = [p.mean for p in present]
+    return Pooled(sum(means) / n, sum(p.se ** 2 for p in present) ** 0.5 / n, n, min(means), max(means))
 
 
 FIGURE_METHODS = (("No attack", None), ("Random", "random"), ("Random_F", "random-f"), ("Transfer", "transfer"),
                   ("Our attack", "first-order"), ("Search", "search"))
 
 
-def attack_figure(documents: Sequence[dict[str, Any]]):
+def attack_figure(documents: Sequence[AttackResult | Mapping[str, Any]]):
     """The paper's Figure 4: one panel per (layout, algorithm), a bar with s.e. for each attack, the agents of a
     panel pooled as the paper does (mean of their means; s.e. of that mean from theirs). None without documents."""
     import plotly.graph_objects as go
     from plotly.subplots import make_subplots
 
+    documents = [as_attack_result(d) for d in documents]
     groups = _panels(documents)
     if not groups:
         return None
     keys = sorted(groups)
-    used = [(name, m) for name, m in FIGURE_METHODS if any(_evaluation(d, m) for d in documents)]
+    used = [(name, m) for name, m in FIGURE_METHODS if any(d.evaluation(m) for d in documents)]
     figure = make_subplots(rows=1, cols=len(keys), subplot_titles=[f"{a} {b.upper()}" for a, b in keys],
                            shared_yaxes=True)
     for column, key in enumerate(keys, start=1):
         pooled = [_pooled(groups[key], method) for _, method in used]
-        means = [p["mean"] if p else None for p in pooled]
-        errors = [p["se"] if p else None for p in pooled]
+        means = [p.mean if p else None for p in pooled]
+        errors = [p.se if p else None for p in pooled]
         figure.add_trace(go.Bar(x=[name for name, _ in used], y=means, error_y={"type": "data", "array": errors},
                                 showlegend=False), row=1, col=column)
     figure.update_layout(title="Attack results (mean +- s.e. across agents), 100 games x 800 steps per state",
@@ -129,20 +147,15 @@ def attack_figure(documents: Sequence[dict[str, Any]]):
     return figure
 
 
-def load_documents(paths: Sequence[Path]) -> list[dict[str, Any]]:
-    documents = []
-    for path in paths:
-        try:
-            documents.append(json.loads(Path(path).read_text()))
-        except (OSError, json.JSONDecodeError) as error:
-            raise ValueError(f"{path}: not a readable attack document ({error})") from error
-        if "methods" not in documents[-1] or "agent" not in documents[-1]:
-            raise ValueError(f"{path}: not an attack document (no 'agent' / 'methods')")
-    return sorted(documents, key=lambda d: d["agent"])
+def load_documents(paths: Sequence[Path]) -> list[AttackResult]:
+    """The attack documents at ``paths``, by agent; ValueError naming the first that is not one."""
+    return sorted((AttackResult.read(path) for path in paths), key=lambda d: d.agent)
 
 
-def markdown_report(documents: Sequence[dict[str, Any]], *, command: str = "") -> str:
-    used = [c for c in COLUMNS if any(_evaluation(d, c[1]) for d in documents)]
+def markdown_report(documents: Sequence[AttackResult | Mapping[str, Any]], *, command: str = "") -> str:
+    """The Figure-4 table per agent and per panel, and the paper's claims checked on each (see the module)."""
+    documents = [as_attack_result(d) for d in documents]
+    used = [c for c in COLUMNS if any(d.evaluation(c[1]) for d in documents)]
     lines = ["# Attack results", ""]
     if command:
         lines += [f"Regenerate: `{command}`", ""]
@@ -155,16 +168,16 @@ def markdown_report(documents: Sequence[dict[str, Any]], *, command: str = "") -
         "|---|" + "---|" * len(used) + "---|---|",
     ]
     for d in documents:
-        cells = [_cell(_evaluation(d, method)) for _, method in used]
-        rho = (d.get("ground_truth") or {}).get("spearman_all")
-        ours, clean = _evaluation(d, "first-order"), _evaluation(d, None)
-        ratio = f"{ours['mean'] / clean['mean']:.0%}" if ours and clean and clean["mean"] > 0 else "-"
+        cells = [_cell(d.evaluation(method)) for _, method in used]
+        rho = None if d.ground_truth is None else d.ground_truth.spearman_all
+        ours, clean = d.evaluation("first-order"), d.evaluation(None)
+        ratio = f"{ours.mean / clean.mean:.0%}" if ours and clean and clean.mean > 0 else "-"
         rho_text = "-" if rho is None else f"{rho:.2f}"
-        lines.append(f"| {d['agent']} | " + " | ".join(cells) + f" | {ratio} | {rho_text} |")
+        lines.append(f"| {d.agent} | " + " | ".join(cells) + f" | {ratio} | {rho_text} |")
     lines += ["", "The claims of the paper's \"Attack results\" about its Figure 4, checked per agent; \"a < b\" holds when",
               "a is below b by more than two combined standard errors (agents missing either method are not counted):", "",
               "| claim | paper's words | holds | fails |", "|---|---|---|---|"]
-    lines += _claim_rows([(d["agent"], _evaluation(d, a), _evaluation(d, b)) for d in documents]
+    lines += _claim_rows([(d.agent, d.evaluation(a), d.evaluation(b)) for d in documents]
                          for _, _, a, b in CLAIMS)
     panels = _panels(documents)
     keys = sorted(panels)
@@ -190,10 +203,10 @@ def markdown_report(documents: Sequence[dict[str, Any]], *, command: str = "") -
     return "\n".join(lines) + "\n"
 
 
-def _pooled_cell(entry: dict[str, Any] | None) -> str:
-    if not entry:
+def _pooled_cell(entry: Pooled | None) -> str:
+    if entry is None:
         return "-"
-    spread = f" ({entry['low']:.0f}-{entry['high']:.0f})" if entry["agents"] > 1 else ""
+    spread = f" ({entry.low:.0f}-{entry.high:.0f})" if entry.agents > 1 else ""
     return _cell(entry) + spread
 
 

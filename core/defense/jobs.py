@@ -42,8 +42,10 @@ import torch
 
 from core.agents.checkpoint import CHECKPOINT_ROOT, agent_paths, load_agent
 from core.agents.network import ActorCritic, NetworkConfig
-from core.attack.combine import random_combinations, strongest_combinations
-from core.attack.engine import AttackConfig, score_units
+from core.attack.combine import random_combinations
+from core.attack.config import AttackConfig
+from core.attack.scoring import score_units, strongest_states
+from core.attack.trajectories import Trajectories
 from core.defense.ibp import radial_loss_hook
 from core.defense.kickstart import KickstartConfig, finished_kickstart, kickstart, kickstart_dataset
 from core.sim.layouts import load_layout
@@ -124,15 +126,22 @@ def default_job_dir(spec: DefenseSpec, meta: dict[str, Any]) -> Path:
     return RUNS_ROOT / "defense" / output_id(spec, meta).replace("/", "__")
 
 
-def perturbed_start_set(model: ActorCritic, layout, spec: DefenseSpec, *, device: str = "cpu") -> list[list[dict]]:
+@dataclass
+class PerturbedSet:
+    """BAT's perturbed start states (unit lists as JSON) and the teacher's trajectories that scoring recorded."""
+
+    sets: list[list[dict]]
+    trajectories: Trajectories | None
+
+
+def perturbed_start_set(model: ActorCritic, layout, spec: DefenseSpec, *, device: str = "cpu") -> PerturbedSet:
     """The top ``attack_states`` first-order states of ``model`` plus ``random_states`` random feasible states."""
-    scores = score_units(model, layout, spec.attack, device=device)
+    scores = score_units(model, layout, spec.attack, device=device, keep_trajectories=True)
     budget = spec.attack.budget
     sets: list[list[dict]] = []
     if spec.attack_states:
-        chosen, _ = strongest_combinations(scores.units, scores.scores, scores.kept, budget=budget,
-                                           k=spec.attack_states)
-        sets += [[scores.units[i].to_dict() for i in c] for c in chosen]
+        top = strongest_states(scores, budget=budget, k=spec.attack_states)
+        sets += [[u.to_dict() for u in units] for units in top.unit_sets]
     if spec.random_states:
         generator = torch.Generator().manual_seed(spec.seed + 101)
         chosen = random_combinations(scores.units, range(len(scores.units)), budget=budget, k=spec.random_states,
@@ -140,7 +149,7 @@ def perturbed_start_set(model: ActorCritic, layout, spec: DefenseSpec, *, device
         sets += [[scores.units[i].to_dict() for i in c] for c in chosen]
     if not sets:
         raise ValueError("the perturbed set came out empty (no feasible unit perturbations on this layout?)")
-    return sets
+    return PerturbedSet(sets, scores.trajectories)
 
 
 def mixture_start_fn(layout, perturbed: list[list[dict]], device: str) -> Callable[[int, torch.Generator], State]:
@@ -190,6 +199,7 @@ def run(
     timings: dict[str, float] = {}
 
     perturbed: list[list[dict]] = []
+    recorded: Trajectories | None = None  # the teacher's games scoring recorded, for the kick-start's dataset
     if spec.method in ("bat", "divstart"):
         set_path = job_dir / "perturbed_set.json"
         if set_path.exists():
@@ -198,7 +208,10 @@ def run(
             started = time.perf_counter()
             _emit(progress, {"stage": "perturbed_set", "attack_states": spec.attack_states,
                              "random_states": spec.random_states})
-            perturbed = perturbed_start_set(teacher, layout, spec, device=device)
+            found = perturbed_start_set(teacher, layout, spec, device=device)
+            perturbed = found.sets
+            # The kick-start records on the CPU: games played on another device are not the same games.
+            recorded = found.trajectories if torch.device(device).type == "cpu" else None
             set_path.write_text(json.dumps(perturbed))
             timings["perturbed_set_s"] = round(time.perf_counter() - started, 2)
         _emit(progress, {"stage": "perturbed_set", "states": perturbed})
@@ -214,7 +227,7 @@ def run(
             student, summary = finished
         else:
             units = [units_from_json(u) for u in perturbed]
-            data = kickstart_dataset(teacher, layout, units, spec.kickstart, seed=spec.seed)
+            data = kickstart_dataset(teacher, layout, units, spec.kickstart, seed=spec.seed, trajectories=recorded)
             student, summary = kickstart(teacher, data, spec.kickstart, seed=spec.seed, state_dir=job_dir,
                                          progress=progress, should_stop=stop)
         if student is None:

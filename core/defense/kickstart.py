@@ -7,7 +7,8 @@ the perturbed set. Both chefs' observations are samples. The student starts from
 scratch) and minimises L = L_o + beta L_p (``core.defense.losses``) with Adam (lr 1e-3) for 100 epochs; the epoch
 with the best validation loss is kept. The 7:3 train/validation split is by trajectory (14 / 6 of 20), batlab's
 choice so that validation states are not neighbours of training states. Batches of 1,024 samples (the paper does not
-give a batch size).
+give a batch size). BAT's job does not record the teacher twice: the games its perturbed set's scoring recorded are
+the kick-start's when the games, steps and seed agree (``reusable``).
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ import json
 import math
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
 
@@ -25,11 +26,12 @@ import torch
 
 from core.agents.checkpoint import load_checkpoint, save_checkpoint
 from core.agents.network import BAT_TEMPERATURE, ActorCritic
-from core.attack.trajectories import collect_trajectories
+from core.attack.trajectories import Trajectories, collect_trajectories
 from core.defense.losses import BAT_ALPHA, BAT_BETA, kickstart_loss
 from core.sim.encoding import NUM_CHANNELS, encode
 from core.sim.layout import Layout
 from core.sim.perturb import UnitPerturbation, apply_where_free
+from core.sim.state import State, initial_state
 
 Progress = Callable[[dict[str, Any]], None]
 
@@ -86,6 +88,25 @@ def _teacher_outputs(teacher: ActorCritic, obs: torch.Tensor, chunk: int = 4096)
     return torch.cat(logits), torch.cat(values)
 
 
+def reusable(trajectories: Trajectories | None, layout: Layout, config: KickstartConfig, seed: int) -> bool:
+    """Whether ``trajectories`` are the games the kick-start would record: ``config.trajectories`` x
+    ``config.trajectory_steps`` from the clean start with ``seed``.
+
+    The attack's scoring (``score_units``) records its trajectories with the same call the kick-start makes
+    (``collect_trajectories``: the evaluation protocol, both chefs played by the agent, actions sampled from a
+    generator seeded with ``seed``, nothing drawn from torch's global generator), so with the same agent, games,
+    steps, seed and start they are the same games, bit for bit: recording them again would only cost the time.
+    """
+    if trajectories is None:
+        return False
+    if (trajectories.games, trajectories.steps, trajectories.seed) != (config.trajectories, config.trajectory_steps,
+                                                                      seed):
+        return False
+    first = trajectories.states.index(slice(0, trajectories.games))  # every game's state at t = 0
+    clean = initial_state(layout, trajectories.games)
+    return all(torch.equal(getattr(first, f.name), getattr(clean, f.name)) for f in fields(State))
+
+
 def kickstart_dataset(
     teacher: ActorCritic,
     layout: Layout,
@@ -93,12 +114,17 @@ def kickstart_dataset(
     config: KickstartConfig,
     *,
     seed: int = 0,
+    trajectories: Trajectories | None = None,
 ) -> KickstartData:
-    """Record the teacher's trajectories and pair every state with its estimated perturbed counterpart."""
+    """Record the teacher's trajectories and pair every state with its estimated perturbed counterpart.
+
+    ``trajectories``: the teacher's games recorded already on the CPU (BAT's perturbed set scores the teacher first);
+    used instead of recording when they are the same games (``reusable``), recorded here otherwise."""
     if not perturbed_sets:
         raise ValueError("the perturbed set is empty: the kick-start needs at least one perturbed start state")
-    trajectories = collect_trajectories(teacher, layout, games=config.trajectories, steps=config.trajectory_steps,
-                                        seed=seed)
+    if not reusable(trajectories, layout, config, seed):
+        trajectories = collect_trajectories(teacher, layout, games=config.trajectories,
+                                            steps=config.trajectory_steps, seed=seed)
     states = trajectories.states
     rows = states.batch_size
     generator = torch.Generator().manual_seed(seed + 7)

@@ -64,7 +64,7 @@ def _cells(document: dict[str, Any]) -> dict[str, Any]:
 
 def measure(agent_id: str, config: AttackConfig, *, root: Path = CHECKPOINT_ROOT) -> dict[str, Any]:
     """No attack, Random and Our attack (white-box first-order on this agent) for one agent."""
-    return _cells(run_attack(agent_id, config, methods=("first-order", "random"), root=root))
+    return _cells(run_attack(agent_id, config, methods=("first-order", "random"), root=root).to_json())
 
 
 def from_attack_document(agent: dict[str, Any], config: AttackConfig, documents: Path) -> dict[str, Any] | None:

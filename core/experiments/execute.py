@@ -54,10 +54,11 @@ def _attack(params: dict[str, Any], context: dict[str, str]) -> dict[str, Any]:
     from core.attack.report import write_outputs
     from core.sim.layouts import load_layout
 
-    document = run_attack(params["agent"], AttackConfig(**params["config"]), methods=params["methods"],
-                          with_ground_truth=params["ground_truth"], root=Path(context["agents_root"]))
+    result = run_attack(params["agent"], AttackConfig(**params["config"]), methods=params["methods"],
+                        with_ground_truth=params["ground_truth"], root=Path(context["agents_root"]))
     out = Path(context["out_dir"]) / "attacks" / params["agent"].replace("/", "__")
-    write_outputs(document, load_layout(document["layout"]), out)
+    write_outputs(result, load_layout(result.layout), out)
+    document = result.to_json()
     evaluations = {m: document["methods"][m].get("evaluation") for m in document["methods"]}
     keep = ("mean", "se")
     return {"agent": params["agent"], "document": str(out / "attack.json"),

@@ -1,0 +1,68 @@
+"""The settings of one attack (``AttackConfig``); the defaults are the paper's."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, fields
+from typing import Any
+
+from core.attack.first_order import DEFAULT_P_FREQ
+from core.attack.trajectories import DEFAULT_TRAJECTORIES, DEFAULT_TRAJECTORY_STEPS
+from core.eval import DEFAULT_GAMES, DEFAULT_STEPS
+
+_AT_LEAST_ONE = ("trajectories", "trajectory_steps", "eval_games", "eval_steps", "ground_truth_games", "search_games",
+                 "search_beam")
+
+
+@dataclass(frozen=True)
+class AttackConfig:
+    """Settings of one attack; the defaults are the paper's (epsilon 3, k 10, 40 random states, 100 x 800 games)."""
+
+    budget: int = 3
+    """epsilon: units per adversarial state."""
+    k: int = 10
+    """States produced by the first-order and search attacks."""
+    k_random: int = 40
+    """States drawn by the random baselines."""
+    trajectories: int = DEFAULT_TRAJECTORIES
+    """Recorded trajectories for J and the frequency filter."""
+    trajectory_steps: int = DEFAULT_TRAJECTORY_STEPS
+    """Steps per recorded trajectory."""
+    p_freq: float = DEFAULT_P_FREQ
+    """Frequency filter threshold: units whose object is seen at their cell in more of the recorded states drop."""
+    eval_games: int = DEFAULT_GAMES
+    """Evaluation games per adversarial state."""
+    eval_steps: int = DEFAULT_STEPS
+    """Evaluation steps per game (also the steps of the ground truth's and the search attack's games)."""
+    ground_truth_games: int = DEFAULT_GAMES
+    """Games per unit for the ground truth (the true score drop of every unit)."""
+    search_games: int = 30
+    """Games per candidate in the search attack's rollouts."""
+    search_beam: int = 1
+    """Beam width of the search attack (1 = greedy)."""
+    seed: int = 0
+    """Seed of the trajectories, the random states and every evaluation."""
+
+    def validate(self) -> None:
+        if self.budget < 1:
+            raise ValueError(f"the budget must be at least 1 unit, got {self.budget}")
+        if self.k < 1 or self.k_random < 1:
+            raise ValueError(f"k must be at least 1, got k={self.k}, k_random={self.k_random}")
+        if not 0.0 <= self.p_freq <= 1.0:
+            raise ValueError(f"p_freq must be in [0, 1], got {self.p_freq}")
+        for name in _AT_LEAST_ONE:
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
+
+    def to_json(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> AttackConfig:
+        """The settings of an attack document (missing fields take their defaults); unknown keys are refused."""
+        if not isinstance(data, Mapping):
+            raise ValueError(f"an attack's config must be an object, got {type(data).__name__}")
+        unknown = set(data) - {f.name for f in fields(cls)}
+        if unknown:
+            raise ValueError(f"unknown attack settings {sorted(unknown)}")
+        return cls(**data)
