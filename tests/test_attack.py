@@ -375,6 +375,7 @@ def test_attack_document_equals_the_one_the_engine_made_before_its_split() -> No
     registry (tests/data/attack-cross-sp-s0-small.json, written by the old ``run_attack``), timings aside."""
     reference = json.loads((REPOSITORY / "tests" / "data" / "attack-cross-sp-s0-small.json").read_text())
     config = AttackConfig(**reference["config"])
-    fresh = run_attack("cross/sp-s0", config, methods=list(reference["methods"]), with_ground_truth=True).to_json()
+    result = run_attack("cross/sp-s0", config, methods=list(reference["methods"]), with_ground_truth=True)
+    fresh = json.loads(json.dumps(result.to_json()))  # as attack.json holds it (tuples become lists)
     assert list(reference["methods"]) == list(METHODS)
     assert _without_timings({k: v for k, v in fresh.items() if k != "version"}) == _without_timings(reference)

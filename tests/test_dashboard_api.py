@@ -316,14 +316,19 @@ def test_published_attack_results_summarise_the_shipped_documents(tmp_path) -> N
     sha = {a["id"]: a.get("weights_sha256") for a in list_agents()}
 
     def document(agent: str, weights_sha256: str | None) -> dict:
-        evaluation = {"mean": 12.5, "se": 1.5, "games": 4, "steps": 50, "per_state": [{"mean": 10.0}, {"mean": 15.0}]}
-        states = [{"units": [{"kind": "onion", "x": COUNTER[0], "y": COUNTER[1], "count": 1}]},
-                  {"units": [{"kind": "pot_onions", "x": POT[0], "y": POT[1], "count": 2}]}]
+        evaluation = {"mean": 12.5, "se": 1.5, "games": 4, "steps": 50, "states": 2, "seconds": 1.0,
+                      "per_state": [{"mean": 10.0, "se": 1.0}, {"mean": 15.0, "se": 2.0}]}
+        states = [{"units": [{"kind": "onion", "x": COUNTER[0], "y": COUNTER[1], "count": 1}], "overcooked_state": {}},
+                  {"units": [{"kind": "pot_onions", "x": POT[0], "y": POT[1], "count": 2}], "overcooked_state": {}}]
         return {"agent": agent, "layout": "coordination_ring", "algorithm": "sp", "agent_sha256": weights_sha256,
-                "config": {"budget": 3, "eval_games": 4, "eval_steps": 50},
-                "no_attack": {"mean": 300.0, "se": 2.0, "games": 4, "steps": 50},
+                "config": {"budget": 3, "eval_games": 4, "eval_steps": 50}, "start_state": {}, "units": [],
+                "clean_trajectory_score": 300.0,
+                "no_attack": {**evaluation, "mean": 300.0, "se": 2.0, "states": 1, "per_state": [{"mean": 300.0,
+                                                                                                  "se": 2.0}]},
                 "methods": {"first-order": {"states": states, "evaluation": evaluation}, "random": {"states": states}},
-                "ground_truth": {"spearman_all": 0.25, "spearman_kept": 0.5}, "seconds": {"a": 1.25, "b": 2.0}}
+                "ground_truth": {"games": 4, "steps": 50, "clean": {"mean": 300.0, "se": 2.0}, "spearman_all": 0.25,
+                                 "spearman_kept": 0.5, "seconds": 0.5},
+                "seconds": {"a": 1.25, "b": 2.0}}
 
     documents = tmp_path / "attacks"
     for agent, weights in ((AGENT, sha[AGENT]), ("coordination_ring/sp-s1", "0" * 64), ("cross/gone-s9", None)):

@@ -154,6 +154,54 @@ def test_kickstart_lowers_validation_loss_and_stays_close_on_clean_states() -> N
         kickstart_dataset(teacher, ring, [], TINY_KICKSTART)
 
 
+# The kick-start dataset of coordination_ring/sp-s0 from BAT's perturbed set, 4 x 100 steps, as the job made it
+# before the kick-start reused scoring's trajectories (sha256 of each tensor's bytes).
+KICKSTART_REFERENCE = {
+    "clean": "3e0d612b4c069453fe733c455342a6c50f37a715c5afcb2c2d81a83ab72774fd",
+    "perturbed": "5accb931b8cd97b4e448344b75aa42cb89bce87bbe5108d2c6aec823ae86fac7",
+    "teacher_logits": "af038724bd33cf6a75930992dc12d236c7351d6dab6c067084ca4f52ad240234",
+    "teacher_values": "3b845a8782f85f468f3477658e321fc2e7f4d05a946f75183bef2710ea266b18",
+    "trajectory": "5318f92e7eac7b53ec3a4c2f8ab27e470b22fca89a4543fd6224deb13f95fdee",
+}
+
+
+def test_the_kickstart_reuses_the_trajectories_scoring_recorded_and_builds_the_same_dataset(monkeypatch) -> None:
+    """BAT scores the teacher (perturbed_start_set) and the kick-start needs the same games: with equal games, steps
+    and seed they are not recorded again, and the dataset is bit for bit the one recorded afresh (and the one the job
+    built before the reuse); with other steps they are recorded as before."""
+    import hashlib
+
+    from core.defense import kickstart as kickstart_module
+    from core.defense.jobs import perturbed_start_set
+    from core.sim.perturb import units_from_json
+
+    spec = _tiny_spec("bat", kickstart=KickstartConfig(trajectories=4, trajectory_steps=100),
+                      attack=AttackConfig(trajectories=4, trajectory_steps=100))
+    teacher, _ = load_agent(spec.agent)
+    ring = load_layout("coordination_ring")
+    found = perturbed_start_set(teacher, ring, spec)
+    sets = [units_from_json(u) for u in found.sets]
+    recordings = []
+    record = kickstart_module.collect_trajectories
+    monkeypatch.setattr(kickstart_module, "collect_trajectories",
+                        lambda *args, **kwargs: recordings.append(kwargs) or record(*args, **kwargs))
+    reused = kickstart_dataset(teacher, ring, sets, spec.kickstart, seed=spec.seed, trajectories=found.trajectories)
+    assert recordings == []
+    fresh = kickstart_dataset(teacher, ring, sets, spec.kickstart, seed=spec.seed)
+    assert len(recordings) == 1
+    names = ("clean", "perturbed", "teacher_logits", "teacher_values", "trajectory")
+    for name in names:
+        assert torch.equal(getattr(reused, name), getattr(fresh, name)), name
+    assert {n: hashlib.sha256(getattr(reused, n).contiguous().numpy().tobytes()).hexdigest() for n in names} \
+        == KICKSTART_REFERENCE
+    longer = replace(spec.kickstart, trajectory_steps=120)
+    assert kickstart_dataset(teacher, ring, sets, longer, seed=spec.seed,
+                             trajectories=found.trajectories).clean.shape[0] == 4 * 120 * 2
+    assert len(recordings) == 2 and recordings[-1]["steps"] == 120
+    kickstart_dataset(teacher, ring, sets, spec.kickstart, seed=1, trajectories=found.trajectories)
+    assert len(recordings) == 3  # another seed: other games
+
+
 def _tiny_spec(method: str, **changes) -> DefenseSpec:
     base = dict(
         method=method, agent="coordination_ring/sp-s0", steps=4 * 20 * 3, attack_states=2, random_states=1,

@@ -169,6 +169,74 @@ def _emit(progress: Progress | None, event: dict[str, Any]) -> None:
         progress(event)
 
 
+def _open_job_dir(spec: DefenseSpec, job_dir: Path, resume: bool) -> None:
+    """Create ``job_dir`` with the spec, or check that the job it holds is this one (and may be resumed)."""
+    spec_path = job_dir / "spec.json"
+    if spec_path.exists():
+        if not resume:
+            raise ValueError(f"{job_dir} already holds a job: resume it or remove the folder")
+        if json.loads(spec_path.read_text()) != json.loads(json.dumps(spec.to_dict())):
+            raise ValueError(f"{job_dir} holds a job with a different specification; remove it to start afresh")
+    job_dir.mkdir(parents=True, exist_ok=True)
+    spec_path.write_text(json.dumps(spec.to_dict(), indent=2))
+
+
+def _perturbed_stage(teacher: ActorCritic, layout, spec: DefenseSpec, job_dir: Path, progress: Progress | None,
+                     timings: dict[str, float], device: str) -> tuple[list[list[dict]], Trajectories | None]:
+    """The perturbed set (read back from ``job_dir`` on a resume) and the teacher's games its scoring recorded on
+    the CPU (None on a resume or on another device: the kick-start records on the CPU, and other devices' games are
+    not the same games)."""
+    set_path = job_dir / "perturbed_set.json"
+    recorded = None
+    if set_path.exists():
+        perturbed = json.loads(set_path.read_text())
+    else:
+        started = time.perf_counter()
+        _emit(progress, {"stage": "perturbed_set", "attack_states": spec.attack_states,
+                         "random_states": spec.random_states})
+        found = perturbed_start_set(teacher, layout, spec, device=device)
+        perturbed = found.sets
+        recorded = found.trajectories if torch.device(device).type == "cpu" else None
+        set_path.write_text(json.dumps(perturbed))
+        timings["perturbed_set_s"] = round(time.perf_counter() - started, 2)
+    _emit(progress, {"stage": "perturbed_set", "states": perturbed})
+    return perturbed, recorded
+
+
+def _kickstart_stage(teacher: ActorCritic, layout, spec: DefenseSpec, perturbed: list[list[dict]],
+                     recorded: Trajectories | None, job_dir: Path, progress: Progress | None,
+                     stop: Callable[[], bool] | None) -> tuple[ActorCritic, dict[str, Any]]:
+    """BAT's kick-started student (a finished kick-start in ``job_dir`` is read back) and its summary."""
+    finished = finished_kickstart(job_dir, spec.kickstart)
+    if finished is not None:
+        student, summary = finished
+    else:
+        units = [units_from_json(u) for u in perturbed]
+        data = kickstart_dataset(teacher, layout, units, spec.kickstart, seed=spec.seed, trajectories=recorded)
+        student, summary = kickstart(teacher, data, spec.kickstart, seed=spec.seed, state_dir=job_dir,
+                                     progress=progress, should_stop=stop)
+    if student is None:
+        raise JobCancelled(f"cancelled during the kick-start after epoch {summary['stopped_at_epoch']}")
+    brief = {k: v for k, v in summary.items() if k != "history"}
+    brief["epoch_seconds_total"] = round(sum(r["seconds"] for r in summary["history"]), 2)
+    return student, brief
+
+
+def _ppo_config(spec: DefenseSpec, meta: dict[str, Any], device: str) -> PPOConfig:
+    if spec.method == "radial":
+        # From scratch with the entropy schedule of the SP agent it is compared with (the larger layouts need
+        # 0.1 -> 0.01 to learn at all; checkpoints/README.md), shaping over the first three quarters as for SP.
+        # Without the collapse guard: a RADIAL run's score falls as epsilon grows, by the method's own doing, and
+        # the guard would undo that and then stop the run (matrix's first run: rollbacks at 1.00M, 1.04M and 1.08M
+        # steps as epsilon passed 1e-5, then TrainingCollapsed at 1.11M; README, "Defenses").
+        parent_args = meta.get("training_args", {})
+        defaults = {"shaping_horizon": max(1, spec.steps * 3 // 4), "collapse_guard": False,
+                    **{k: parent_args[k] for k in ("ent_coef_start", "ent_coef_end") if k in parent_args}}
+    else:
+        defaults = {"shaping_start": 0.0, "learning_rate": FINETUNE_LEARNING_RATE, "vf_coef": FINETUNE_VF_COEF}
+    return PPOConfig(**{**defaults, "total_steps": spec.steps, "seed": spec.seed, "device": device, **spec.ppo})
+
+
 def run(
     spec: DefenseSpec,
     progress: Progress | None = None,
@@ -187,73 +255,30 @@ def run(
     out_root = out_root or root
     new_id = output_id(spec, meta)
     job_dir = Path(job_dir) if job_dir is not None else default_job_dir(spec, meta)
-    spec_path = job_dir / "spec.json"
-    if spec_path.exists():
-        if not resume:
-            raise ValueError(f"{job_dir} already holds a job: resume it or remove the folder")
-        if json.loads(spec_path.read_text()) != json.loads(json.dumps(spec.to_dict())):
-            raise ValueError(f"{job_dir} holds a job with a different specification; remove it to start afresh")
-    job_dir.mkdir(parents=True, exist_ok=True)
-    spec_path.write_text(json.dumps(spec.to_dict(), indent=2))
+    _open_job_dir(spec, job_dir, resume)
     stop = cancel.is_set if cancel is not None else None
     timings: dict[str, float] = {}
 
     perturbed: list[list[dict]] = []
-    recorded: Trajectories | None = None  # the teacher's games scoring recorded, for the kick-start's dataset
+    recorded: Trajectories | None = None
     if spec.method in ("bat", "divstart"):
-        set_path = job_dir / "perturbed_set.json"
-        if set_path.exists():
-            perturbed = json.loads(set_path.read_text())
-        else:
-            started = time.perf_counter()
-            _emit(progress, {"stage": "perturbed_set", "attack_states": spec.attack_states,
-                             "random_states": spec.random_states})
-            found = perturbed_start_set(teacher, layout, spec, device=device)
-            perturbed = found.sets
-            # The kick-start records on the CPU: games played on another device are not the same games.
-            recorded = found.trajectories if torch.device(device).type == "cpu" else None
-            set_path.write_text(json.dumps(perturbed))
-            timings["perturbed_set_s"] = round(time.perf_counter() - started, 2)
-        _emit(progress, {"stage": "perturbed_set", "states": perturbed})
-
+        perturbed, recorded = _perturbed_stage(teacher, layout, spec, job_dir, progress, timings, device)
     extra: dict[str, Any] = {"algorithm": f"{spec.method}_{meta['algorithm']}", "parent": spec.agent,
                              "defense": spec.method, "defense_spec": spec.to_dict()}
     if perturbed:
         extra["perturbed_set"] = perturbed
     if spec.method == "bat":
         started = time.perf_counter()
-        finished = finished_kickstart(job_dir, spec.kickstart)
-        if finished is not None:
-            student, summary = finished
-        else:
-            units = [units_from_json(u) for u in perturbed]
-            data = kickstart_dataset(teacher, layout, units, spec.kickstart, seed=spec.seed, trajectories=recorded)
-            student, summary = kickstart(teacher, data, spec.kickstart, seed=spec.seed, state_dir=job_dir,
-                                         progress=progress, should_stop=stop)
-        if student is None:
-            raise JobCancelled(f"cancelled during the kick-start after epoch {summary['stopped_at_epoch']}")
+        model, extra["kickstart"] = _kickstart_stage(teacher, layout, spec, perturbed, recorded, job_dir, progress,
+                                                     stop)
         timings["kickstart_s"] = round(time.perf_counter() - started, 2)  # this call (a resume: only what was left)
-        extra["kickstart"] = {k: v for k, v in summary.items() if k != "history"}
-        extra["kickstart"]["epoch_seconds_total"] = round(sum(r["seconds"] for r in summary["history"]), 2)
-        model = student
     elif spec.method == "radial":
         torch.manual_seed(spec.seed)
         model = ActorCritic(NetworkConfig(height=layout.height, width=layout.width))
     else:
         model = teacher
 
-    if spec.method == "radial":
-        # From scratch with the entropy schedule of the SP agent it is compared with (the larger layouts need
-        # 0.1 -> 0.01 to learn at all; checkpoints/README.md), shaping over the first three quarters as for SP.
-        # Without the collapse guard: a RADIAL run's score falls as epsilon grows, by the method's own doing, and
-        # the guard would undo that and then stop the run (matrix's first run: rollbacks at 1.00M, 1.04M and 1.08M
-        # steps as epsilon passed 1e-5, then TrainingCollapsed at 1.11M; README, "Defenses").
-        parent_args = meta.get("training_args", {})
-        defaults = {"shaping_horizon": max(1, spec.steps * 3 // 4), "collapse_guard": False,
-                    **{k: parent_args[k] for k in ("ent_coef_start", "ent_coef_end") if k in parent_args}}
-    else:
-        defaults = {"shaping_start": 0.0, "learning_rate": FINETUNE_LEARNING_RATE, "vf_coef": FINETUNE_VF_COEF}
-    config = PPOConfig(**{**defaults, "total_steps": spec.steps, "seed": spec.seed, "device": device, **spec.ppo})
+    config = _ppo_config(spec, meta, device)
     start_fn = mixture_start_fn(layout, perturbed, device) if perturbed else None
     hook = radial_loss_hook(clip_coef=config.clip_coef) if spec.method == "radial" else None
 
@@ -275,4 +300,3 @@ def run(
     sidecar = json.loads(weights.with_suffix(".json").read_text())
     _emit(progress, {"stage": "done", "agent": new_id, "evaluation": sidecar["evaluation"]})
     return new_id
-
