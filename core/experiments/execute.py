@@ -80,11 +80,11 @@ def _attack(params: dict[str, Any], context: dict[str, str], **_hooks) -> dict[s
     from core.experiments.committed import attack_summary
     from core.sim.layouts import load_layout
 
-    document = run_attack(params["agent"], AttackConfig(**params["config"]), methods=params["methods"],
-                          with_ground_truth=params["ground_truth"], root=Path(context["agents_root"]))
+    result = run_attack(params["agent"], AttackConfig(**params["config"]), methods=params["methods"],
+                        with_ground_truth=params["ground_truth"], root=Path(context["agents_root"]))
     out = Path(context["out_dir"]) / "attacks" / params["agent"].replace("/", "__")
-    write_outputs(document, load_layout(document["layout"]), out)
-    return attack_summary(document, out / "attack.json")
+    write_outputs(result, load_layout(result.layout), out)
+    return attack_summary(result.to_json(), out / "attack.json")
 
 
 def _defend(params: dict[str, Any], context: dict[str, str], *, progress: Event | None = None, cancel=None,
