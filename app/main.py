@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 from contextlib import asynccontextmanager
 from pathlib import Path
 
@@ -14,6 +15,9 @@ from pydantic import BaseModel
 from app.api import api_router
 from app.service import AppService, NotFound
 from app.settings import Settings
+from core.errors import Refused
+
+LOG = logging.getLogger("batlab.api")
 
 STATIC_DIR = Path(__file__).resolve().parent.parent / "static"
 PLOTLY_JS = Path(plotly.__file__).parent / "package_data" / "plotly.min.js"
@@ -51,9 +55,15 @@ def create_app(settings: Settings | None = None, *, service: AppService | None =
     async def not_found(_request: Request, error: NotFound):
         return JSONResponse({"detail": str(error)}, status_code=404)
 
-    @app.exception_handler(ValueError)
-    async def bad_value(_request: Request, error: ValueError):
+    @app.exception_handler(Refused)
+    async def refused(_request: Request, error: Refused):
         return JSONResponse({"detail": str(error)}, status_code=400)
+
+    @app.exception_handler(Exception)
+    async def bug(request: Request, error: Exception):
+        # Anything else is a bug, not the client's doing: logged with its traceback, answered 500 without details.
+        LOG.error("%s %s failed", request.method, request.url.path, exc_info=error)
+        return JSONResponse({"detail": f"internal error ({type(error).__name__}); it is logged"}, status_code=500)
 
     app.include_router(api_router)
 

@@ -26,10 +26,12 @@ from app.db import AttackRow, EvaluationRow, JobRow, ScenarioRow, TrajectoryRow,
 from app.settings import Settings
 from core.agents.checkpoint import AGENT_ID, agent_paths, list_agents, load_checkpoint
 from core.agents.network import ActorCritic
+from core.agents.scripted import ScriptedPair
 from core.attack.config import AttackConfig
 from core.attack.document import AttackResult
 from core.attack.engine import attack_model
 from core.attack.results import document_path, document_summary
+from core.errors import Refused
 from core.eval import evaluate
 from core.sim.interop import state_to_dicts
 from core.sim.layout import Layout
@@ -42,7 +44,6 @@ from core.sim.perturb import (
     validate_perturbations,
 )
 from core.sim.render import frame_json
-from core.agents.scripted import ScriptedPair
 from core.sim.state import State, initial_state
 
 JOB_AGENT = re.compile(r"^job-(?P<job>\d+):(?P<agent>.+)$")
@@ -224,7 +225,7 @@ class AppService:
 
     def require_network(self, agent_id: str) -> None:
         if self.scripted_layout(agent_id) is not None:
-            raise ValueError(f"{agent_id} is the scripted chef pair, a planner with no policy network: it can be "
+            raise Refused(f"{agent_id} is the scripted chef pair, a planner with no policy network: it can be "
                              "evaluated and replayed, not attacked or defended")
 
     def model(self, agent_id: str) -> tuple[ActorCritic | ScriptedPair, dict[str, Any]]:
@@ -247,12 +248,12 @@ class AppService:
         """The policy network of ``partner`` for cross-play with ``agent_id``: both networks, one layout."""
         for side, name in (("agent", agent_id), ("partner", partner)):
             if self.scripted_layout(name) is not None:
-                raise ValueError(f"the {side} {name} is the scripted chef pair, which plays both chefs itself; "
+                raise Refused(f"the {side} {name} is the scripted chef pair, which plays both chefs itself; "
                                  "cross-play pairs two policy networks")
         _, meta = self.model(agent_id)
         model, partner_meta = self.model(partner)
         if partner_meta["layout"] != meta["layout"]:
-            raise ValueError(f"partner {partner} plays {partner_meta['layout']!r}; agent {agent_id} plays "
+            raise Refused(f"partner {partner} plays {partner_meta['layout']!r}; agent {agent_id} plays "
                              f"{meta['layout']!r}")
         return model
 
@@ -267,7 +268,7 @@ class AppService:
         layout = self.layout(layout_name)
         parsed = units_from_json(units)
         if len(parsed) > self.settings.budget:
-            raise ValueError(f"{len(parsed)} unit perturbations exceed the budget of {self.settings.budget}")
+            raise Refused(f"{len(parsed)} unit perturbations exceed the budget of {self.settings.budget}")
         validate_perturbations(layout, initial_state(layout), parsed)
         return parsed
 
@@ -323,9 +324,9 @@ class AppService:
     def _bounds(self, games: int, steps: int, max_games: int | None = None) -> None:
         max_games = max_games or self.settings.max_games
         if not 1 <= games <= max_games:
-            raise ValueError(f"games must be between 1 and {max_games}, got {games}")
+            raise Refused(f"games must be between 1 and {max_games}, got {games}")
         if not 1 <= steps <= self.settings.max_steps:
-            raise ValueError(f"steps must be between 1 and {self.settings.max_steps}, got {steps}")
+            raise Refused(f"steps must be between 1 and {self.settings.max_steps}, got {steps}")
 
     def evaluate(self, agent_id: str, *, scenario_id: int | None = None, units: Any = None, games: int = 32,
                  steps: int = 400, seed: int = 0, greedy: bool = False, max_games: int | None = None,
@@ -339,11 +340,11 @@ class AppService:
         layout_name = meta["layout"]
         partner_model = None if partner is None else self.partner_model(agent_id, partner)
         if scenario_id is not None and units is not None:
-            raise ValueError("give a scenario_id or units, not both")
+            raise Refused("give a scenario_id or units, not both")
         if scenario_id is not None:
             scenario = self.scenario(scenario_id)
             if scenario["layout"] != layout_name:
-                raise ValueError(f"scenario {scenario_id} is on {scenario['layout']!r}; agent {agent_id} plays "
+                raise Refused(f"scenario {scenario_id} is on {scenario['layout']!r}; agent {agent_id} plays "
                                  f"{layout_name!r}")
             units = scenario["units"]
         parsed = self.check_units(layout_name, units or [])
@@ -409,7 +410,7 @@ class AppService:
             blob, layout_name, steps, rewards = row.frames, row.layout, row.steps, row.rewards
         stop = steps + 1 if stop is None else stop
         if not 0 <= start < stop <= steps + 1:
-            raise ValueError(f"frames must satisfy 0 <= start < stop <= {steps + 1}, got start={start}, stop={stop}")
+            raise Refused(f"frames must satisfy 0 <= start < stop <= {steps + 1}, got start={start}, stop={stop}")
         layout = load_layout(layout_name)
         states = decode_frames(blob)
         score = sum(rewards[:start])
@@ -484,11 +485,11 @@ class AppService:
         if trajectory_steps is None:
             trajectory_steps = min(ATTACK_TRAJECTORY_STEPS, self.settings.max_steps)
         if not 1 <= budget <= self.settings.budget:
-            raise ValueError(f"budget must be between 1 and {self.settings.budget}, got {budget}")
+            raise Refused(f"budget must be between 1 and {self.settings.budget}, got {budget}")
         if not 1 <= k <= 50:
-            raise ValueError(f"k must be between 1 and 50, got {k}")
+            raise Refused(f"k must be between 1 and 50, got {k}")
         if not 1 <= trajectories <= 50 or not 1 <= trajectory_steps <= self.settings.max_steps:
-            raise ValueError(f"trajectories must be 1..50 and trajectory_steps 1..{self.settings.max_steps}")
+            raise Refused(f"trajectories must be 1..50 and trajectory_steps 1..{self.settings.max_steps}")
         self.require_network(agent_id)
         model, meta = self.model(agent_id)
         root, plain = self.resolve_agent(agent_id)

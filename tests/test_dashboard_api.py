@@ -375,3 +375,25 @@ def test_published_attack_results_of_a_shipped_agent_match_its_committed_documen
         if entry.get("evaluation"):
             assert detail["methods"][method]["mean"] == entry["evaluation"]["mean"]
         assert [s["units"] for s in detail["methods"][method]["start_states"]] == [s["units"] for s in entry["states"]]
+
+
+def test_a_refusal_is_400_and_any_other_error_a_logged_500(tmp_path, monkeypatch, caplog) -> None:
+    """What the user got wrong (``Refused``) is a 400 naming it; a bug, even a ValueError from a library, is a 500 and
+    logged: the global handler no longer turns internal errors into refusals."""
+    settings = Settings(data_dir=tmp_path, max_games=2, max_steps=10, start_viser=False)
+    service = AppService(settings)
+    app = create_app(settings, service=service, jobs=False)
+    with TestClient(app, raise_server_exceptions=False) as test_client:
+        refused = test_client.post("/api/scenarios", json={"layout": "coordination_ring",
+                                                           "units": [{"kind": "onion", "x": 0, "y": 0}]})
+        assert refused.status_code == 400 and "(0, 0)" in refused.json()["detail"]
+
+        def broken(*_args, **_kwargs):
+            raise ValueError("math domain error")  # what a library raises on a bug of ours
+
+        monkeypatch.setattr(service, "layouts", broken)
+        with caplog.at_level("ERROR", logger="batlab.api"):
+            response = test_client.get("/api/layouts")
+        assert response.status_code == 500 and "ValueError" in response.json()["detail"]
+        assert "math domain error" not in response.json()["detail"]
+        assert any("GET /api/layouts failed" in r.getMessage() for r in caplog.records)

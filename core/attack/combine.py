@@ -14,6 +14,7 @@ from collections.abc import Sequence
 
 import torch
 
+from core.errors import Refused
 from core.sim.perturb import UnitPerturbation
 
 MAX_ENUMERATED = 500_000
@@ -35,7 +36,7 @@ def strongest_combinations(
 ) -> tuple[list[tuple[int, ...]], str]:
     """The k strongest states over ``candidates`` (unit indices) as sorted index tuples, and the method used."""
     if budget < 1 or k < 1:
-        raise ValueError(f"budget and k must be at least 1, got {budget} and {k}")
+        raise Refused(f"budget and k must be at least 1, got {budget} and {k}")
     candidates = sorted(set(candidates), key=lambda i: (-float(scores[i]), i))
     size = _size(units, candidates, budget)
     if size == 0:
@@ -90,7 +91,7 @@ def random_combinations(
     only when fewer distinct states exist (after ``max_tries`` draws).
     """
     if budget < 1 or k < 1:
-        raise ValueError(f"budget and k must be at least 1, got {budget} and {k}")
+        raise Refused(f"budget and k must be at least 1, got {budget} and {k}")
     candidates = sorted(set(candidates))
     size = _size(units, candidates, budget)
     if size == 0:

@@ -8,6 +8,7 @@ from typing import Any
 
 from core.attack.first_order import DEFAULT_P_FREQ
 from core.attack.trajectories import DEFAULT_TRAJECTORIES, DEFAULT_TRAJECTORY_STEPS
+from core.errors import Refused
 from core.eval import DEFAULT_GAMES, DEFAULT_STEPS
 
 _AT_LEAST_ONE = ("trajectories", "trajectory_steps", "eval_games", "eval_steps", "ground_truth_games", "search_games",
@@ -45,14 +46,14 @@ class AttackConfig:
 
     def validate(self) -> None:
         if self.budget < 1:
-            raise ValueError(f"the budget must be at least 1 unit, got {self.budget}")
+            raise Refused(f"the budget must be at least 1 unit, got {self.budget}")
         if self.k < 1 or self.k_random < 1:
-            raise ValueError(f"k must be at least 1, got k={self.k}, k_random={self.k_random}")
+            raise Refused(f"k must be at least 1, got k={self.k}, k_random={self.k_random}")
         if not 0.0 <= self.p_freq <= 1.0:
-            raise ValueError(f"p_freq must be in [0, 1], got {self.p_freq}")
+            raise Refused(f"p_freq must be in [0, 1], got {self.p_freq}")
         for name in _AT_LEAST_ONE:
             if getattr(self, name) < 1:
-                raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
+                raise Refused(f"{name} must be at least 1, got {getattr(self, name)}")
 
     def to_json(self) -> dict[str, Any]:
         return asdict(self)
@@ -61,8 +62,8 @@ class AttackConfig:
     def from_json(cls, data: Mapping[str, Any]) -> AttackConfig:
         """The settings of an attack document (missing fields take their defaults); unknown keys are refused."""
         if not isinstance(data, Mapping):
-            raise ValueError(f"an attack's config must be an object, got {type(data).__name__}")
+            raise Refused(f"an attack's config must be an object, got {type(data).__name__}")
         unknown = set(data) - {f.name for f in fields(cls)}
         if unknown:
-            raise ValueError(f"unknown attack settings {sorted(unknown)}")
+            raise Refused(f"unknown attack settings {sorted(unknown)}")
         return cls(**data)

@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from core.attack.config import AttackConfig
+from core.errors import Refused
 from core.sim.interop import state_from_dicts, state_to_dicts
 from core.sim.layout import Layout
 from core.sim.perturb import UnitPerturbation, apply_perturbations, units_from_json, validate_perturbations
@@ -28,19 +29,19 @@ READABLE_VERSIONS = (1, 2)
 def _object(data: Any, what: str, required: Sequence[str], optional: Sequence[str] = ()) -> Mapping[str, Any]:
     """``data`` as a mapping with every ``required`` key and nothing beyond ``optional``; ValueError otherwise."""
     if not isinstance(data, Mapping):
-        raise ValueError(f"{what} must be an object, got {type(data).__name__}")
+        raise Refused(f"{what} must be an object, got {type(data).__name__}")
     missing = [k for k in required if k not in data]
     if missing:
-        raise ValueError(f"{what} has no {', '.join(repr(k) for k in missing)}")
+        raise Refused(f"{what} has no {', '.join(repr(k) for k in missing)}")
     unknown = set(data) - set(required) - set(optional)
     if unknown:
-        raise ValueError(f"{what} has unknown keys {sorted(unknown)}")
+        raise Refused(f"{what} has unknown keys {sorted(unknown)}")
     return data
 
 
 def _list(data: Any, what: str) -> list:
     if not isinstance(data, list):
-        raise ValueError(f"{what} must be a list, got {type(data).__name__}")
+        raise Refused(f"{what} must be a list, got {type(data).__name__}")
     return data
 
 
@@ -258,10 +259,10 @@ class AttackResult:
         data = _object(data, "an attack document", _REQUIRED, ("version", "ground_truth", "no_attack"))
         version = data.get("version", 1)
         if version not in READABLE_VERSIONS:
-            raise ValueError(f"attack document version {version!r} is not one of {list(READABLE_VERSIONS)}")
+            raise Refused(f"attack document version {version!r} is not one of {list(READABLE_VERSIONS)}")
         methods = data["methods"]
         if not isinstance(methods, Mapping):
-            raise ValueError(f"an attack document's methods must be an object, got {type(methods).__name__}")
+            raise Refused(f"an attack document's methods must be an object, got {type(methods).__name__}")
         return cls(
             agent=data["agent"], layout=data["layout"], algorithm=data["algorithm"],
             agent_sha256=data["agent_sha256"], config=AttackConfig.from_json(data["config"]),
@@ -280,7 +281,7 @@ class AttackResult:
         try:
             return cls.from_json(json.loads(Path(path).read_text()))
         except (OSError, ValueError, TypeError) as error:
-            raise ValueError(f"{path}: not a readable attack document ({error})") from error
+            raise Refused(f"{path}: not a readable attack document ({error})") from error
 
     def evaluation(self, method: str | None) -> Evaluation | None:
         """The evaluation of ``method`` (None: the clean start), or None when it was not evaluated or not run."""
@@ -300,11 +301,11 @@ class AttackResult:
     def states(self, layout: Layout, method: str | None = None) -> list[State]:
         """The start states of one method (or of every method), validated against ``layout``."""
         if self.layout != layout.name:
-            raise ValueError(f"the attack document is for layout {self.layout!r}, not {layout.name!r}")
+            raise Refused(f"the attack document is for layout {self.layout!r}, not {layout.name!r}")
         if not self.methods:
-            raise ValueError("the attack document has no 'methods' with states")
+            raise Refused("the attack document has no 'methods' with states")
         if method is not None and method not in self.methods:
-            raise ValueError(f"the attack document has no method {method!r} (it has {sorted(self.methods)})")
+            raise Refused(f"the attack document has no method {method!r} (it has {sorted(self.methods)})")
         base = self.start(layout)
         out = []
         for name in [method] if method else list(self.methods):
@@ -312,7 +313,7 @@ class AttackResult:
                 validate_perturbations(layout, base, entry.units)
                 out.append(apply_perturbations(layout, base, entry.units))
         if not out:
-            raise ValueError("the attack document holds no states")
+            raise Refused("the attack document holds no states")
         return out
 
 

@@ -33,6 +33,7 @@ from core.attack.methods import (
 )
 from core.attack.scoring import UnitScores, check_start, score_units
 from core.attack.search import search_attack
+from core.errors import Refused
 from core.sim.interop import state_to_dicts
 from core.sim.layout import Layout
 from core.sim.layouts import load_layout
@@ -62,7 +63,7 @@ def run_attack(
     check_methods(methods)
     model, meta = load_agent(agent_id, root=root, device=device)
     if layout_name is not None and layout_name != meta["layout"]:
-        raise ValueError(f"agent {agent_id} plays {meta['layout']!r}, not the requested layout {layout_name!r}")
+        raise Refused(f"agent {agent_id} plays {meta['layout']!r}, not the requested layout {layout_name!r}")
     return attack_model(model, load_layout(meta["layout"]), config, agent_id=agent_id, meta=meta, methods=methods,
                         with_ground_truth=with_ground_truth, evaluate_states=evaluate_states,
                         start_state=start_state, root=root, device=device, progress=progress)

@@ -25,6 +25,7 @@ import torch
 
 from core.agents.network import ActorCritic
 from core.attack.trajectories import Trajectories
+from core.errors import Refused
 from core.sim.constants import Obj
 from core.sim.encoding import NUM_CHANNELS, encode
 from core.sim.layout import Layout
@@ -38,7 +39,7 @@ GRADIENT_CHUNK = 2048  # (step, game) pairs per autograd pass: 4,096 observation
 def unit_deltas(layout: Layout, base: State, units: Sequence[UnitPerturbation], *, horizon: int) -> torch.Tensor:
     """(U, 2, 26, H, W) float32: encode(base with u applied) - encode(base) for every unit, both chefs."""
     if base.batch_size != 1:
-        raise ValueError(f"the start state must be a single game, got a batch of {base.batch_size}")
+        raise Refused(f"the start state must be a single game, got a batch of {base.batch_size}")
     if not units:
         return torch.zeros(0, 2, NUM_CHANNELS, layout.height, layout.width)
     perturbed = State.cat([apply_perturbations(layout, base, [u]) for u in units])

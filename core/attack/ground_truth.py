@@ -16,6 +16,7 @@ from core.attack.config import AttackConfig
 from core.attack.document import GroundTruth, Score
 from core.attack.evaluation import unit_set_states
 from core.attack.scoring import UnitScores, check_start
+from core.errors import Refused
 from core.eval import evaluate
 from core.sim.layout import Layout
 from core.sim.state import State
@@ -52,7 +53,7 @@ def _ranks(values: Sequence[float]) -> list[float]:
 def spearman(x: Sequence[float], y: Sequence[float]) -> float:
     """Spearman's rank correlation (average ranks for ties); NaN when either side is constant or n < 2."""
     if len(x) != len(y):
-        raise ValueError("spearman needs two sequences of the same length")
+        raise Refused("spearman needs two sequences of the same length")
     if len(x) < 2:
         return float("nan")
     rx, ry = _ranks(list(x)), _ranks(list(y))

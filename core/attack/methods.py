@@ -29,6 +29,7 @@ from core.attack.combine import random_combinations
 from core.attack.config import AttackConfig
 from core.attack.scoring import UnitScores, score_units, strongest_states
 from core.attack.search import search_attack
+from core.errors import Refused
 from core.sim.layout import Layout
 from core.sim.perturb import UnitPerturbation
 from core.sim.state import State
@@ -79,7 +80,7 @@ def register(name: str, *, needs_exact: bool = False, filtered_only: bool = Fals
     """Register ``produce(context) -> MethodStates`` as the attack method ``name``."""
     def decorate(produce: Callable[[AttackContext], MethodStates]) -> Callable[[AttackContext], MethodStates]:
         if name in REGISTRY:
-            raise ValueError(f"attack method {name!r} is registered twice")
+            raise Refused(f"attack method {name!r} is registered twice")
         REGISTRY[name] = AttackMethod(name, produce, needs_exact, filtered_only)
         return produce
     return decorate
@@ -155,7 +156,7 @@ def check_methods(methods: Sequence[str]) -> None:
     """ValueError naming the unknown methods (or the empty choice)."""
     unknown = [m for m in methods if m not in REGISTRY]
     if unknown or not methods:
-        raise ValueError(f"unknown attack method(s) {unknown or list(methods)}; choose from {list(REGISTRY)}")
+        raise Refused(f"unknown attack method(s) {unknown or list(methods)}; choose from {list(REGISTRY)}")
 
 
 def why_no_state(method: str, units: Sequence[UnitPerturbation], kept: Sequence[int], p_freq: float) -> str:

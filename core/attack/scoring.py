@@ -24,6 +24,7 @@ from core.attack.first_order import (
     unit_frequencies,
 )
 from core.attack.trajectories import Trajectories, collect_trajectories
+from core.errors import Refused
 from core.sim.layout import Layout
 from core.sim.perturb import UnitPerturbation, enumerate_unit_perturbations
 from core.sim.state import State, initial_state, validated_state
@@ -75,7 +76,7 @@ def check_start(layout: Layout, start_state: State | None) -> State:
     """The start state to attack (the standard start by default), validated; a single game."""
     state = initial_state(layout) if start_state is None else start_state
     if state.batch_size != 1:
-        raise ValueError(f"the start state must be a single game, got a batch of {state.batch_size}")
+        raise Refused(f"the start state must be a single game, got a batch of {state.batch_size}")
     return validated_state(layout, state)
 
 
@@ -120,7 +121,7 @@ def strongest_states(scores: UnitScores, *, budget: int, k: int, exact: bool = F
     summed J_exact with ``exact``)."""
     values = scores.exact if exact else scores.scores
     if values is None:
-        raise ValueError("the exact objective was not computed: score the units with exact=True")
+        raise Refused("the exact objective was not computed: score the units with exact=True")
     chosen, how = strongest_combinations(scores.units, values, scores.kept, budget=budget, k=k)
     return TopStates(chosen, how, [float(values[list(c)].sum()) for c in chosen],
                      [[scores.units[i] for i in c] for c in chosen])

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import torch
 
 from core.agents.policy import LogitsPolicy
+from core.errors import Refused
 from core.eval import evaluate
 from core.sim.encoding import NUM_CHANNELS
 from core.sim.layout import Layout
@@ -67,7 +68,7 @@ def collect_trajectories(
 ) -> Trajectories:
     """Play ``games`` x ``steps`` from ``start_state`` (default the standard start) and record them."""
     if games < 1 or steps < 1:
-        raise ValueError(f"trajectories need games and steps of at least 1, got {games} and {steps}")
+        raise Refused(f"trajectories need games and steps of at least 1, got {games} and {steps}")
     h, w = layout.height, layout.width
     obs = torch.empty(steps, games, 2, NUM_CHANNELS, h, w, dtype=torch.uint8)
     greedy = torch.empty(steps, games, 2, dtype=torch.long)

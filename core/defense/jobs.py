@@ -48,6 +48,7 @@ from core.attack.scoring import score_units, strongest_states
 from core.attack.trajectories import Trajectories
 from core.defense.ibp import radial_loss_hook
 from core.defense.kickstart import KickstartConfig, finished_kickstart, kickstart, kickstart_dataset
+from core.errors import Refused
 from core.sim.layouts import load_layout
 from core.sim.perturb import apply_perturbations, units_from_json
 from core.sim.state import State, initial_state
@@ -108,20 +109,20 @@ class DefenseSpec:
 
     def validate(self) -> None:
         if self.method not in METHODS:
-            raise ValueError(f"unknown defense method {self.method!r}; choose from {list(METHODS)}")
+            raise Refused(f"unknown defense method {self.method!r}; choose from {list(METHODS)}")
         if self.steps < 1:
-            raise ValueError(f"steps must be at least 1, got {self.steps}")
+            raise Refused(f"steps must be at least 1, got {self.steps}")
         if self.method in ("bat", "divstart") and self.attack_states + self.random_states < 1:
-            raise ValueError("the perturbed set is empty: ask for at least one attack or random state")
+            raise Refused("the perturbed set is empty: ask for at least one attack or random state")
         if self.attack_states < 0 or self.random_states < 0:
-            raise ValueError("attack_states and random_states must be non-negative")
+            raise Refused("attack_states and random_states must be non-negative")
         if self.eval_games < 1 or self.eval_steps < 1:
-            raise ValueError("eval_games and eval_steps must be at least 1")
+            raise Refused("eval_games and eval_steps must be at least 1")
         self.kickstart.validate()
         self.attack.validate()
         unknown = set(self.ppo) - set(PPOConfig.__dataclass_fields__)
         if unknown:
-            raise ValueError(f"unknown PPO settings {sorted(unknown)}")
+            raise Refused(f"unknown PPO settings {sorted(unknown)}")
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -157,7 +158,7 @@ def perturbed_start_set(model: ActorCritic, layout, spec: DefenseSpec, *, device
                                      generator=generator)
         sets += [[scores.units[i].to_dict() for i in c] for c in chosen]
     if not sets:
-        raise ValueError("the perturbed set came out empty (no feasible unit perturbations on this layout?)")
+        raise Refused("the perturbed set came out empty (no feasible unit perturbations on this layout?)")
     return PerturbedSet(sets, scores.trajectories)
 
 
@@ -183,9 +184,9 @@ def _open_job_dir(spec: DefenseSpec, job_dir: Path, resume: bool) -> None:
     spec_path = job_dir / "spec.json"
     if spec_path.exists():
         if not resume:
-            raise ValueError(f"{job_dir} already holds a job: resume it or remove the folder")
+            raise Refused(f"{job_dir} already holds a job: resume it or remove the folder")
         if json.loads(spec_path.read_text()) != json.loads(json.dumps(spec.to_dict())):
-            raise ValueError(f"{job_dir} holds a job with a different specification; remove it to start afresh")
+            raise Refused(f"{job_dir} holds a job with a different specification; remove it to start afresh")
     job_dir.mkdir(parents=True, exist_ok=True)
     spec_path.write_text(json.dumps(spec.to_dict(), indent=2))
 

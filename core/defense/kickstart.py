@@ -28,6 +28,7 @@ from core.agents.checkpoint import load_checkpoint, save_checkpoint
 from core.agents.network import BAT_TEMPERATURE, ActorCritic
 from core.attack.trajectories import Trajectories, collect_trajectories
 from core.defense.losses import BAT_ALPHA, BAT_BETA, kickstart_loss
+from core.errors import Refused
 from core.sim.encoding import NUM_CHANNELS, encode
 from core.sim.layout import Layout
 from core.sim.perturb import UnitPerturbation, apply_where_free
@@ -61,21 +62,21 @@ class KickstartConfig:
 
     def validate(self) -> None:
         if self.temperature <= 0:
-            raise ValueError(f"the temperature T must be positive, got {self.temperature}")
+            raise Refused(f"the temperature T must be positive, got {self.temperature}")
         if self.alpha < 0:
-            raise ValueError(f"alpha must be non-negative, got {self.alpha}")
+            raise Refused(f"alpha must be non-negative, got {self.alpha}")
         if self.beta < 0:
-            raise ValueError(f"beta must be non-negative, got {self.beta}")
+            raise Refused(f"beta must be non-negative, got {self.beta}")
         if self.learning_rate <= 0:
-            raise ValueError(f"the kick-start learning rate must be positive, got {self.learning_rate}")
+            raise Refused(f"the kick-start learning rate must be positive, got {self.learning_rate}")
         if not 0 < self.validation_fraction < 1:
-            raise ValueError(f"validation_fraction must be in (0, 1), got {self.validation_fraction}")
+            raise Refused(f"validation_fraction must be in (0, 1), got {self.validation_fraction}")
         if self.trajectories < 2:
-            raise ValueError(
+            raise Refused(
                 f"the kick-start needs at least 2 trajectories (train and validation), got {self.trajectories}")
         for name in ("epochs", "batch_size", "trajectory_steps"):
             if getattr(self, name) < 1:
-                raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
+                raise Refused(f"{name} must be at least 1, got {getattr(self, name)}")
 
 
 @dataclass
@@ -130,7 +131,7 @@ def kickstart_dataset(
     ``trajectories``: the teacher's games recorded already on the CPU (BAT's perturbed set scores the teacher first);
     used instead of recording when they are the same games (``reusable``), recorded here otherwise."""
     if not perturbed_sets:
-        raise ValueError("the perturbed set is empty: the kick-start needs at least one perturbed start state")
+        raise Refused("the perturbed set is empty: the kick-start needs at least one perturbed start state")
     if not reusable(trajectories, layout, config, seed):
         trajectories = collect_trajectories(teacher, layout, games=config.trajectories,
                                             steps=config.trajectory_steps, seed=seed)
