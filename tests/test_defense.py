@@ -281,6 +281,28 @@ def test_defense_refuses_bad_input(tmp_path) -> None:
         assert not (tmp_path / "job").exists() and not (tmp_path / "agents").exists()
 
 
+COMMITTED_DOCUMENT = CHECKPOINT_ROOT.parent / "docs" / "results" / "attacks" / "coordination_ring__sp-s0" / "attack.json"
+
+
+def attack_document(no_attack: float, random: float | None, ours: float | None, *, why: str | None = None,
+                    **top) -> dict:
+    """A committed attack document with its three cells replaced (s.e. 1): a method with no mean is not evaluated;
+    ``why`` makes ours a method that found no state; ``top`` replaces top-level fields."""
+    document = json.loads(COMMITTED_DOCUMENT.read_text())
+
+    def evaluation(mean: float) -> dict:
+        return {**document["no_attack"], "mean": mean, "se": 1.0}
+
+    methods = {}
+    for name, mean in (("random", random), ("first-order", ours)):
+        methods[name] = {k: v for k, v in document["methods"][name].items() if k != "evaluation"}
+        if mean is not None:
+            methods[name]["evaluation"] = evaluation(mean)
+    if why is not None:
+        methods["first-order"] = {**methods["first-order"], "states": [], "no_state": why}
+    return {**document, "no_attack": evaluation(no_attack), "methods": methods, **top}
+
+
 TINY_MEASURE = {"trajectories": 2, "trajectory_steps": 40, "eval_games": 2, "eval_steps": 20, "k": 2, "k_random": 2}
 
 
@@ -370,13 +392,8 @@ def test_table_one_reads_an_agent_from_its_attack_document_when_settings_match(t
     (agent,) = list_agents(root=root)
     config = asdict(AttackConfig(**TINY_MEASURE))
 
-    def cell(mean: float) -> dict:
-        return {"mean": mean, "se": 1.0, "games": 2}
-
-    document = {"agent": agent["id"], "agent_sha256": agent["weights_sha256"],
-                "config": {**config, "search_games": 7},  # the search attack's settings do not matter here
-                "no_attack": cell(300.0), "methods": {"random": {"evaluation": cell(200.0)},
-                                                      "first-order": {"evaluation": cell(50.0)}}}
+    document = attack_document(300.0, 200.0, 50.0, agent=agent["id"], agent_sha256=agent["weights_sha256"],
+                               config={**config, "search_games": 7})  # the search attack's settings do not matter
     folder = tmp_path / "attacks" / "coordination_ring__sp-s0"
     folder.mkdir(parents=True)
     (folder / "attack.json").write_text(json.dumps(document))
@@ -436,17 +453,13 @@ def test_table_one_leaves_a_cell_empty_when_the_attack_found_no_state() -> None:
     from core.defense.table import document_cells as _cells
     from core.defense.table import markdown, pool
 
-    def cell(mean: float, se: float = 1.0) -> dict:
-        return {"mean": mean, "se": se, "games": 100}
-
     why = "the frequency filter dropped all 32 units"
-    empty = {"no_attack": cell(34.8), "methods": {"random": {"states": [1], "evaluation": cell(40.0)},
-                                                  "first-order": {"states": [], "no_state": why}}}
+    empty = attack_document(34.8, 40.0, None, why=why)
     assert _cells(empty) == {"No attack": {"mean": 34.8, "se": 1.0}, "Random": {"mean": 40.0, "se": 1.0},
                              "Our attack": None, "no_state": {"Our attack": why}}
-    with pytest.raises(KeyError):  # neither evaluated nor said why: not a document to read cells from
-        _cells({**empty, "methods": {**empty["methods"], "first-order": {"states": []}}})
-    full = _cells({**empty, "methods": {**empty["methods"], "first-order": {"states": [1], "evaluation": cell(9.0)}}})
+    with pytest.raises(ValueError, match="no evaluated 'first-order'"):  # neither evaluated nor said why
+        _cells(attack_document(34.8, 40.0, None))
+    full = _cells(attack_document(34.8, 40.0, 9.0))
     assert "no_state" not in full and full["Our attack"] == {"mean": 9.0, "se": 1.0}
     # a pooled cell with one agent lacking it is empty too, not the other agents' mean
     def attacked(mean: float) -> dict:

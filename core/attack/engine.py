@@ -49,24 +49,20 @@ def run_attack(
     agent_id: str,
     config: AttackConfig = AttackConfig(),
     *,
-    methods: Sequence[str] = ("first-order",),
     layout_name: str | None = None,
-    with_ground_truth: bool = False,
-    evaluate_states: bool = True,
-    start_state: State | None = None,
     root: Path = CHECKPOINT_ROOT,
     device: str = "cpu",
-    progress: Progress | None = None,
+    **options: Any,
 ) -> AttackResult:
-    """Attack the shipped (or ``root``'s) agent ``agent_id`` with ``methods``; see ``attack_model``."""
+    """Attack the shipped (or ``root``'s) agent ``agent_id``; ``options`` are ``attack_model``'s (methods, ground
+    truth, evaluation, start state, progress). ``layout_name``, when given, must be the agent's layout."""
     config.validate()
-    check_methods(methods)
+    check_methods(options.get("methods", ("first-order",)))
     model, meta = load_agent(agent_id, root=root, device=device)
     if layout_name is not None and layout_name != meta["layout"]:
         raise Refused(f"agent {agent_id} plays {meta['layout']!r}, not the requested layout {layout_name!r}")
-    return attack_model(model, load_layout(meta["layout"]), config, agent_id=agent_id, meta=meta, methods=methods,
-                        with_ground_truth=with_ground_truth, evaluate_states=evaluate_states,
-                        start_state=start_state, root=root, device=device, progress=progress)
+    return attack_model(model, load_layout(meta["layout"]), config, agent_id=agent_id, meta=meta, root=root,
+                        device=device, **options)
 
 
 def attack_model(

@@ -9,31 +9,35 @@ mean of their means, with s.e. sqrt(sum se^2) / n.
 
 from __future__ import annotations
 
-from collections.abc import Collection, Sequence
+from collections.abc import Collection, Mapping, Sequence
 from typing import Any
 
+from core.attack.document import AttackResult, as_attack_result
 from core.defense.claims import ATTACKS, METHOD_ALGORITHMS, ORIGINALS, claims, disagreements, fmt, no_states
+from core.errors import Refused
 from core.paper import paper_cell
 from core.sim.layouts import PAPER_LAYOUTS
 
 Measured = dict[str, dict[str, list[tuple[str, dict[str, Any]]]]]  # method -> layout -> [(agent id, cells)]
 
 
-def document_cells(document: dict[str, Any]) -> dict[str, Any]:
+def document_cells(document: AttackResult | Mapping[str, Any]) -> dict[str, Any]:
     """An attack document's three cells ({mean, se}). A method that found no state to evaluate (the engine's
     ``no_state``, e.g. every unit dropped by the frequency filter) leaves its cell None, its reason under
     ``no_state``: there is no attacked score to report, and the clean score is not put in its place."""
-    def pick(e: dict[str, Any]) -> dict[str, float]:
-        return {"mean": e["mean"], "se": e["se"]}
-
-    cells: dict[str, Any] = {"No attack": pick(document["no_attack"])}
+    result = as_attack_result(document)
+    if result.no_attack is None:
+        raise Refused(f"the attack document of {result.agent} has no evaluation of the clean start")
+    cells: dict[str, Any] = {"No attack": {"mean": result.no_attack.mean, "se": result.no_attack.se}}
     why: dict[str, str] = {}
     for attack, method in (("Random", "random"), ("Our attack", "first-order")):
-        entry = document["methods"][method]
-        if "no_state" in entry:
-            cells[attack], why[attack] = None, entry["no_state"]
+        entry = result.methods.get(method)
+        if entry is None or (entry.no_state is None and entry.evaluation is None):
+            raise Refused(f"the attack document of {result.agent} has no evaluated {method!r} method")
+        if entry.no_state is not None:
+            cells[attack], why[attack] = None, entry.no_state
         else:
-            cells[attack] = pick(entry["evaluation"])
+            cells[attack] = {"mean": entry.evaluation.mean, "se": entry.evaluation.se}
     return {**cells, "no_state": why} if why else cells
 
 

@@ -3,7 +3,7 @@
 (``docs/results/defense-measurements.json``, an export of measure tasks' results).
 
 A document or a measurement counts only for the same agent weights (its digest) and the same settings, so a
-changed checkpoint or setting is computed again. Documents are read as JSON dicts through ``read_document``.
+changed checkpoint or setting is computed again. Documents are read as typed ``AttackResult``s (``read_document``).
 """
 
 from __future__ import annotations
@@ -12,6 +12,7 @@ import json
 from pathlib import Path
 from typing import Any
 
+from core.attack.document import AttackResult
 from core.attack.results import document_path
 from core.defense.table import document_cells
 from core.errors import Refused
@@ -22,11 +23,11 @@ MEASUREMENTS = REPO / "docs" / "results" / "defense-measurements.json"
 IRRELEVANT_TO_CELLS = ("ground_truth_games", "search_games", "search_beam")
 
 
-def read_document(path: Path) -> dict[str, Any] | None:
-    """An attack document as a dict, None when there is none or it is not JSON."""
+def read_document(path: Path) -> AttackResult | None:
+    """The attack document at ``path``, None when there is none or it is not a readable one (it is then computed)."""
     try:
-        return json.loads(Path(path).read_text())
-    except (OSError, ValueError):
+        return AttackResult.read(path)
+    except Refused:
         return None
 
 
@@ -36,27 +37,29 @@ def _shown(path: Path) -> str:
     return str(path.relative_to(REPO)) if path.is_relative_to(REPO) else str(path)
 
 
-def attack_summary(document: dict[str, Any], path: Path) -> dict[str, Any]:
+def attack_summary(result: AttackResult, path: Path) -> dict[str, Any]:
     """An attack task's result: where its document is and the scores the grid report shows."""
-    evaluations = {m: document["methods"][m].get("evaluation") for m in document["methods"]}
-    keep = ("mean", "se")
-    return {"agent": document["agent"], "document": str(path),
-            "no_attack": {k: document["no_attack"][k] for k in keep},
-            "methods": {m: ({k: e[k] for k in keep} if e else None) for m, e in evaluations.items()},
-            "spearman": {k: (document.get("ground_truth") or {}).get(f"spearman_{k}") for k in ("all", "kept")}}
+    def score(evaluation) -> dict[str, float] | None:
+        return None if evaluation is None else {"mean": evaluation.mean, "se": evaluation.se}
+
+    truth = result.ground_truth
+    return {"agent": result.agent, "document": str(path), "no_attack": score(result.no_attack),
+            "methods": {name: score(entry.evaluation) for name, entry in result.methods.items()},
+            "spearman": {"all": None if truth is None else truth.spearman_all,
+                         "kept": None if truth is None else truth.spearman_kept}}
 
 
 def attack_from_document(params: dict[str, Any], weights_sha256: str | None, documents: Path) -> dict[str, Any] | None:
     """An attack task's result from the agent's document when it was computed for the same weights with the same
     settings and holds every method (and the ground truth) the task asks for; else None."""
     path = document_path(params["agent"], documents)
-    document = read_document(path)
-    if (document is None or document.get("agent") != params["agent"] or weights_sha256 is None
-            or document.get("agent_sha256") != weights_sha256 or document.get("config") != params["config"]
-            or not set(params["methods"]) <= set(document.get("methods") or {})
-            or (params["ground_truth"] and not document.get("ground_truth"))):
+    result = read_document(path)
+    if (result is None or result.agent != params["agent"] or weights_sha256 is None
+            or result.agent_sha256 != weights_sha256 or result.config.to_json() != params["config"]
+            or not set(params["methods"]) <= set(result.methods)
+            or (params["ground_truth"] and result.ground_truth is None)):
         return None
-    return {**attack_summary(document, path), "reused": True, "seconds": 0.0}
+    return {**attack_summary(result, path), "reused": True, "seconds": 0.0}
 
 
 def cells_from_document(agent_id: str, weights_sha256: str | None, config: dict[str, Any],
@@ -64,16 +67,16 @@ def cells_from_document(agent_id: str, weights_sha256: str | None, config: dict[
     """The three Table-I cells of an agent from its attack document, when there is one for the same weights with the
     same settings (``IRRELEVANT_TO_CELLS`` aside) and it evaluated both methods; else None."""
     path = document_path(agent_id, documents)
-    document = read_document(path)
-    if document is None:
+    result = read_document(path)
+    if result is None:
         return None
     wanted = {k: v for k, v in config.items() if k not in IRRELEVANT_TO_CELLS}
-    given = {k: v for k, v in (document.get("config") or {}).items() if k not in IRRELEVANT_TO_CELLS}
-    if document.get("agent") != agent_id or document.get("agent_sha256") != weights_sha256 or given != wanted:
+    given = {k: v for k, v in result.config.to_json().items() if k not in IRRELEVANT_TO_CELLS}
+    if result.agent != agent_id or result.agent_sha256 != weights_sha256 or given != wanted:
         return None
     try:
-        return {**document_cells(document), "source": _shown(path)}
-    except (KeyError, TypeError):
+        return {**document_cells(result), "source": _shown(path)}
+    except Refused:  # the document lacks one of the two methods: measured instead
         return None
 
 

@@ -84,7 +84,7 @@ def _attack(params: dict[str, Any], context: dict[str, str], **_hooks) -> dict[s
                         with_ground_truth=params["ground_truth"], root=Path(context["agents_root"]))
     out = Path(context["out_dir"]) / "attacks" / params["agent"].replace("/", "__")
     write_outputs(result, load_layout(result.layout), out)
-    return attack_summary(result.to_json(), out / "attack.json")
+    return attack_summary(result, out / "attack.json")
 
 
 def _defend(params: dict[str, Any], context: dict[str, str], *, progress: Event | None = None, cancel=None,

@@ -4,10 +4,10 @@ HTML, built only from the stored task results and the attack documents they poin
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
+from core.attack.document import AttackResult
 from core.attack.results import attack_figure, markdown_report
 from core.defense import table
 from core.experiments.spec import ExperimentSpec
@@ -19,7 +19,7 @@ def write_report(spec: ExperimentSpec, results: dict[str, dict[str, Any]], out_d
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     written = []
-    documents = [json.loads(Path(e["result"]["document"]).read_text()) for t, e in sorted(results.items())
+    documents = [AttackResult.read(Path(e["result"]["document"])) for t, e in sorted(results.items())
                  if t.startswith("attack:") and e["status"] == "done"]
     if documents:
         path = out_dir / "attack.md"
