@@ -1,1 +1,1 @@
-"""batlab application layer: the command line and (later) the FastAPI + viser dashboard."""
+"""batlab application layer: the command line and the FastAPI + viser dashboard."""

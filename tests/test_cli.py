@@ -373,9 +373,9 @@ def test_a_fields_docstring_is_its_help() -> None:
 
     assert option(["train", "sp"], "--gae-lambda").help == "GAE lambda."
     assert option(["train", "fcp"], "--lr").help == field_docs(PPOConfig)["learning_rate"]
-    shaping = option(["train", "sp"], "--shaping-horizon").help  # a docstring of two lines, joined into one
-    assert shaping == field_docs(PPOConfig)["shaping_horizon"] and shaping.startswith(
-        "Steps over which the shaped-reward factor decays linearly from shaping_start to 0 (a run whose")
+    snapshots = option(["train", "sp"], "--snapshot-every").help  # a docstring of two lines, joined into one
+    assert snapshots == field_docs(PPOConfig)["snapshot_every"] and snapshots.startswith(
+        "Also keep the policy weights every N updates, and at update 0, in run_dir/snapshots (0: never); FCP")
     assert option(["attack"], "--games").help == field_docs(AttackConfig)["eval_games"]
     assert option(["bench", "attack"], "--trajectory-steps").help == "Steps per recorded trajectory."
     assert option(["defend"], "--kickstart-lr").help == field_docs(KickstartConfig)["learning_rate"]

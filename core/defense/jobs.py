@@ -20,7 +20,7 @@ its value loss (about 60 on coordination_ring) dwarfs its policy loss (1e-4) and
 gradient clip, the value regression drives the update. With the value coefficient 0.5, Diversified Start at 5e-4 and
 BAT at 1e-4 on coordination_ring/sp-s0 lost their score over a few hundred thousand steps (119-149 down to 2-10 per
 400 steps) until the collapse guard stopped them: the lower learning rate alone only delayed it. Measurements in
-checkpoints/README.md (``scripts/finetune_probe.py``). Every fine-tune is in self-play mode, also for FCP agents.
+checkpoints/README.md. Every fine-tune is in self-play mode, also for FCP agents.
 Stages report progress as dicts (``stage``: ``perturbed_set``, ``kickstart``, ``finetune``, ``evaluate``, ``done``); a
 job stops between updates / epochs when ``cancel`` is set and continues from its job folder when run again
 (``resume``). The final agent is written as ``<layout>/<method>_<parent algo>-s<parent seed>`` with a sidecar

@@ -1,4 +1,4 @@
-"""PPO, written once and shared by every trainer (self-play, FCP, and later BAT fine-tuning and its baselines).
+"""PPO, written once and shared by every trainer (self-play, FCP, the BAT fine-tune and its baselines).
 
 Batched rollouts on the torch simulator, generalised advantage estimation, the clipped PPO objective with a value
 loss and an entropy bonus annealed linearly, gradient clipping, and reward = sparse + factor x shaped with the factor
@@ -78,8 +78,7 @@ class PPOConfig:
     max_grad_norm: float = 0.5
     """Global gradient-norm clip."""
     shaping_horizon: int = 3_000_000
-    """Steps over which the shaped-reward factor decays linearly from shaping_start to 0 (a run whose shaping ended
-    at 1M of 1.5M steps collapsed to 0 on coordination_ring; 3M of 4M trained the shipped agents)."""
+    """Steps over which the shaped-reward factor decays linearly from shaping_start to 0."""
     shaping_start: float = 1.0
     """Shaped-reward factor at step 0 (1 as in human_aware_rl; 0 when fine-tuning an agent already trained)."""
     seed: int = 0
