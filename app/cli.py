@@ -16,11 +16,10 @@ import typer
 
 from app.cli_config import ConfigOptions, config_command
 from app.cli_config import fail as _fail
-from core.attack.engine import AttackConfig
-from core.defense.jobs import DefenseSpec
-from core.defense.kickstart import KickstartConfig
+from core.attack.config import AttackConfig
+from core.defense.config import DefenseSpec, KickstartConfig
 from core.errors import Refused
-from core.training.ppo import PPOConfig
+from core.training.config import PPOConfig
 
 app = typer.Typer(help="batlab: environmental-state attacks and the BAT defense for Overcooked agents.",
                   no_args_is_help=True, add_completion=False)

@@ -38,8 +38,7 @@ GRID = "grid"  # an experiment grid (core.experiments); every other kind is a de
 def build_spec(data: dict[str, Any]):
     """A ``DefenseSpec`` from a job's JSON spec; ``ValueError`` naming an unknown or bad field."""
     from core.attack.engine import AttackConfig
-    from core.defense.jobs import DefenseSpec
-    from core.defense.kickstart import KickstartConfig
+    from core.defense.config import DefenseSpec, KickstartConfig
 
     data = dict(data)
     nested = {"kickstart": KickstartConfig, "attack": AttackConfig}

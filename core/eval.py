@@ -24,12 +24,10 @@ import torch
 
 from core.agents.policy import ActionSampler, CrossPlay, LogitsPolicy, Policy
 from core.agents.rollout import rollout
+from core.constants import DEFAULT_GAMES, DEFAULT_STEPS
 from core.errors import Refused
 from core.sim.layout import Layout
 from core.sim.state import State, initial_state
-
-DEFAULT_GAMES = 100
-DEFAULT_STEPS = 800
 
 
 @dataclass

@@ -356,8 +356,7 @@ def test_a_fields_docstring_is_its_help() -> None:
     from app.cli import app
     from app.cli_config import field_docs
     from core.attack.engine import AttackConfig
-    from core.defense.jobs import DefenseSpec
-    from core.defense.kickstart import KickstartConfig
+    from core.defense.config import DefenseSpec, KickstartConfig
     from core.training.ppo import PPOConfig
 
     for cls in (PPOConfig, AttackConfig, KickstartConfig, DefenseSpec):

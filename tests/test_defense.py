@@ -15,8 +15,9 @@ from core.agents.checkpoint import CHECKPOINT_ROOT, load_agent
 from core.agents.network import ActorCritic, NetworkConfig
 from core.attack.engine import AttackConfig
 from core.defense.ibp import interval_bounds, radial_epsilon, radial_loss_hook, worst_case_log_probs
-from core.defense.jobs import FINETUNE_LEARNING_RATE, FINETUNE_VF_COEF, CancelToken, DefenseSpec, JobCancelled, run
-from core.defense.kickstart import KickstartConfig, kickstart, kickstart_dataset, policy_kl
+from core.defense.config import FINETUNE_LEARNING_RATE, FINETUNE_VF_COEF, DefenseSpec, KickstartConfig
+from core.defense.jobs import CancelToken, JobCancelled, run
+from core.defense.kickstart import kickstart, kickstart_dataset, policy_kl
 from core.defense.losses import clean_loss, kickstart_loss, kl_divergence, perturbed_loss
 from core.sim.layouts import load_layout
 from core.sim.perturb import UnitPerturbation, apply_where_free
@@ -426,8 +427,8 @@ def test_measurements_export_keeps_entries_and_order_and_refuses_a_damaged_file(
 
 
 def test_table_one_spec_rebuilds_the_committed_table_from_committed_files(tmp_path) -> None:
-    from core.experiments.backends import NoRunBackend
     from core.defense.table import figure, markdown, pool, table_method
+    from core.experiments.backends import NoRunBackend
     from core.experiments.committed import REPO
     from core.experiments.runner import run_grid
     from core.experiments.spec import load_spec

@@ -15,12 +15,12 @@ import numpy as np
 import pytest
 import torch
 
+from core.agents.scripted import ScriptedPair
 from core.sim.dynamics import step
 from core.sim.encoding import encode
 from core.sim.interop import state_from_dicts, state_to_dicts
 from core.sim.layouts import LAYOUT_NAMES, load_layout
 from core.sim.perturb import apply_perturbations, enumerate_unit_perturbations
-from core.agents.scripted import ScriptedPair
 from core.sim.state import initial_state
 from tests.reference import (
     normalise_state_dict,

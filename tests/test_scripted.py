@@ -7,11 +7,11 @@ import random
 import pytest
 import torch
 
+from core.agents.scripted import ScriptedPair, scripted_rollout
 from core.sim.constants import COOK_TIME, DELIVERY_REWARD, IDLE_TICK, NUM_ACTIONS, ONIONS_PER_SOUP, Obj
 from core.sim.dynamics import step
 from core.sim.layout import Layout
 from core.sim.layouts import LAYOUT_NAMES, load_layout
-from core.agents.scripted import ScriptedPair, scripted_rollout
 from core.sim.state import State, initial_state
 
 torch.set_num_threads(2)

@@ -37,7 +37,6 @@ from core.sim.layout import Layout
 from core.sim.state import State
 
 LEAKY_RELU_SLOPE = 0.2
-BAT_TEMPERATURE = 1.5  # the paper's distillation temperature T
 
 
 @dataclass(frozen=True)

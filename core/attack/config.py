@@ -6,10 +6,14 @@ from collections.abc import Mapping
 from dataclasses import asdict, dataclass, fields
 from typing import Any
 
-from core.attack.first_order import DEFAULT_P_FREQ
-from core.attack.trajectories import DEFAULT_TRAJECTORIES, DEFAULT_TRAJECTORY_STEPS
+from core.constants import DEFAULT_GAMES, DEFAULT_STEPS
 from core.errors import Refused
-from core.eval import DEFAULT_GAMES, DEFAULT_STEPS
+
+DEFAULT_TRAJECTORIES = 20
+"""The agent's recorded games from which J and the frequency filter are computed."""
+DEFAULT_TRAJECTORY_STEPS = 800
+DEFAULT_P_FREQ = 0.05
+"""A unit whose object already lies at its cell in more of the recorded states than this is filtered out."""
 
 _AT_LEAST_ONE = ("trajectories", "trajectory_steps", "eval_games", "eval_steps", "ground_truth_games", "search_games",
                  "search_beam")

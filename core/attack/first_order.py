@@ -32,7 +32,6 @@ from core.sim.layout import Layout
 from core.sim.perturb import UnitPerturbation, apply_perturbations
 from core.sim.state import State
 
-DEFAULT_P_FREQ = 0.05
 GRADIENT_CHUNK = 2048  # (step, game) pairs per autograd pass: 4,096 observations
 
 

@@ -13,14 +13,12 @@ from dataclasses import dataclass
 import torch
 
 from core.agents.policy import LogitsPolicy
+from core.attack.config import DEFAULT_TRAJECTORIES, DEFAULT_TRAJECTORY_STEPS
 from core.errors import Refused
 from core.eval import evaluate
 from core.sim.encoding import NUM_CHANNELS
 from core.sim.layout import Layout
 from core.sim.state import State
-
-DEFAULT_TRAJECTORIES = 20
-DEFAULT_TRAJECTORY_STEPS = 800
 
 
 @dataclass

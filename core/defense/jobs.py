@@ -34,7 +34,7 @@ import json
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -43,11 +43,11 @@ import torch
 from core.agents.checkpoint import CHECKPOINT_ROOT, agent_paths, load_agent
 from core.agents.network import ActorCritic, NetworkConfig
 from core.attack.combine import random_combinations
-from core.attack.config import AttackConfig
 from core.attack.scoring import score_units, strongest_states
 from core.attack.trajectories import Trajectories
+from core.defense.config import FINETUNE_LEARNING_RATE, FINETUNE_VF_COEF, DefenseSpec
 from core.defense.ibp import radial_loss_hook
-from core.defense.kickstart import KickstartConfig, finished_kickstart, kickstart, kickstart_dataset
+from core.defense.kickstart import finished_kickstart, kickstart, kickstart_dataset
 from core.errors import Refused
 from core.sim.layouts import load_layout
 from core.sim.perturb import apply_perturbations, units_from_json
@@ -55,11 +55,6 @@ from core.sim.state import State, initial_state
 from core.training.ppo import PPOConfig, PPOTrainer
 from core.training.selfplay import RUNS_ROOT, evaluate_and_save
 
-METHODS = ("bat", "extra", "divstart", "radial")
-FINETUNE_LEARNING_RATE = 1e-4
-"""PPO's learning rate in every fine-tune (bat, extra, divstart; RADIAL trains from scratch at PPO's default)."""
-FINETUNE_VF_COEF = 0.05
-"""PPO's value-loss coefficient in every fine-tune (RADIAL: PPO's default)."""
 Progress = Callable[[dict[str, Any]], None]
 
 
@@ -78,54 +73,6 @@ class CancelToken:
 
 class JobCancelled(Exception):
     """Raised by ``run`` when the job stopped because its cancel token was set (it can be resumed)."""
-
-
-@dataclass(frozen=True)
-class DefenseSpec:
-    """What to defend and how; ``ppo`` overrides fields of the shared ``PPOConfig``."""
-
-    method: str
-    """The defense: bat, extra, divstart or radial."""
-    agent: str
-    """The agent to defend (radial: the SP agent it is compared with)."""
-    steps: int = 1_000_000
-    """PPO steps of the fine-tune (for ``radial``: of the whole from-scratch training). The paper used 8e6."""
-    attack_states: int = 5
-    """Top first-order attack states in the perturbed set."""
-    random_states: int = 5
-    """Random feasible states in the perturbed set."""
-    kickstart: KickstartConfig = field(default_factory=KickstartConfig)
-    """BAT's kick-start settings."""
-    attack: AttackConfig = field(default_factory=AttackConfig)
-    """How the first-order states of the perturbed set are scored."""
-    ppo: dict[str, Any] = field(default_factory=dict)
-    """PPOConfig fields that override the fine-tune's (or RADIAL's training's) PPO settings."""
-    eval_games: int = 100
-    """Games of the new agent's final evaluation."""
-    eval_steps: int = 800
-    """Steps per game of the final evaluation."""
-    seed: int = 0
-    """Seed of this run's PPO (and kick-start split); the new agent's id keeps its parent's seed."""
-
-    def validate(self) -> None:
-        if self.method not in METHODS:
-            raise Refused(f"unknown defense method {self.method!r}; choose from {list(METHODS)}")
-        if self.steps < 1:
-            raise Refused(f"steps must be at least 1, got {self.steps}")
-        if self.method in ("bat", "divstart") and self.attack_states + self.random_states < 1:
-            raise Refused("the perturbed set is empty: ask for at least one attack or random state")
-        if self.attack_states < 0 or self.random_states < 0:
-            raise Refused("attack_states and random_states must be non-negative")
-        if self.eval_games < 1 or self.eval_steps < 1:
-            raise Refused("eval_games and eval_steps must be at least 1")
-        self.kickstart.validate()
-        self.attack.validate()
-        unknown = set(self.ppo) - set(PPOConfig.__dataclass_fields__)
-        if unknown:
-            raise Refused(f"unknown PPO settings {sorted(unknown)}")
-
-    def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
 
 
 def output_id(spec: DefenseSpec, meta: dict[str, Any]) -> str:

@@ -25,9 +25,10 @@ from typing import Any
 import torch
 
 from core.agents.checkpoint import load_checkpoint, save_checkpoint
-from core.agents.network import BAT_TEMPERATURE, ActorCritic
+from core.agents.network import ActorCritic
 from core.attack.trajectories import Trajectories, collect_trajectories
-from core.defense.losses import BAT_ALPHA, BAT_BETA, kickstart_loss
+from core.defense.config import KickstartConfig
+from core.defense.losses import kickstart_loss
 from core.errors import Refused
 from core.sim.encoding import NUM_CHANNELS, encode
 from core.sim.layout import Layout
@@ -35,48 +36,6 @@ from core.sim.perturb import UnitPerturbation, apply_where_free
 from core.sim.state import State, initial_state
 
 Progress = Callable[[dict[str, Any]], None]
-
-
-@dataclass(frozen=True)
-class KickstartConfig:
-    """The paper's kick-start hyperparameters (defaults) and batlab's choices where it is silent."""
-
-    temperature: float = BAT_TEMPERATURE
-    """Distillation temperature T of the teacher's and student's action distributions."""
-    alpha: float = BAT_ALPHA
-    """Value slack alpha: the student's value may differ from the teacher's by alpha |V| unpenalised."""
-    beta: float = BAT_BETA
-    """Weight beta of the perturbed-state loss L_p in L = L_o + beta L_p."""
-    learning_rate: float = 1e-3
-    """Adam learning rate of the kick-start."""
-    epochs: int = 100
-    """Kick-start epochs (the one with the best validation loss is kept)."""
-    validation_fraction: float = 0.3
-    """Share of the recorded trajectories held out for validation (the split is by trajectory)."""
-    batch_size: int = 1024
-    """Samples per kick-start minibatch."""
-    trajectories: int = 20
-    """Trajectories of the original agent recorded for the kick-start dataset."""
-    trajectory_steps: int = 800
-    """Steps per recorded trajectory."""
-
-    def validate(self) -> None:
-        if self.temperature <= 0:
-            raise Refused(f"the temperature T must be positive, got {self.temperature}")
-        if self.alpha < 0:
-            raise Refused(f"alpha must be non-negative, got {self.alpha}")
-        if self.beta < 0:
-            raise Refused(f"beta must be non-negative, got {self.beta}")
-        if self.learning_rate <= 0:
-            raise Refused(f"the kick-start learning rate must be positive, got {self.learning_rate}")
-        if not 0 < self.validation_fraction < 1:
-            raise Refused(f"validation_fraction must be in (0, 1), got {self.validation_fraction}")
-        if self.trajectories < 2:
-            raise Refused(
-                f"the kick-start needs at least 2 trajectories (train and validation), got {self.trajectories}")
-        for name in ("epochs", "batch_size", "trajectory_steps"):
-            if getattr(self, name) < 1:
-                raise Refused(f"{name} must be at least 1, got {getattr(self, name)}")
 
 
 @dataclass

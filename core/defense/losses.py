@@ -14,11 +14,8 @@ from __future__ import annotations
 import torch
 from torch.nn import functional as F
 
-from core.agents.network import BAT_TEMPERATURE
+from core.constants import BAT_ALPHA, BAT_BETA, BAT_TEMPERATURE
 from core.errors import Refused
-
-BAT_ALPHA = 0.05  # the paper's value-slack alpha
-BAT_BETA = 1.0  # the paper's weight beta of L_p
 
 
 def kl_divergence(

@@ -93,8 +93,8 @@ def _defend(params: dict[str, Any], context: dict[str, str], *, progress: Event 
     ``out_root`` (default ``agents_root``); ``params["parent"]`` is read from ``parent_root`` (default
     ``agents_root``)."""
     from core.attack.engine import AttackConfig
-    from core.defense.jobs import DefenseSpec, run
-    from core.defense.kickstart import KickstartConfig
+    from core.defense.config import DefenseSpec, KickstartConfig
+    from core.defense.jobs import run
 
     root = Path(context.get("parent_root", context["agents_root"]))
     out_root = Path(context.get("out_root", context["agents_root"]))

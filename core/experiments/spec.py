@@ -19,7 +19,7 @@ from typing import Any
 
 from core.attack.engine import METHODS as ATTACK_METHODS
 from core.attack.engine import AttackConfig
-from core.defense.jobs import METHODS as DEFENSE_METHODS
+from core.defense.config import METHODS as DEFENSE_METHODS
 from core.errors import Refused
 from core.sim.layouts import LAYOUT_NAMES
 from core.training.ppo import PPOConfig
