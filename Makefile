@@ -3,7 +3,7 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 
-.PHONY: run test install install-test
+.PHONY: run test test-fast docs install install-test
 
 $(BIN)/activate:
 	$(PYTHON) -m venv $(VENV)
@@ -11,8 +11,12 @@ $(BIN)/activate:
 install: $(BIN)/activate
 	$(BIN)/python -m pip install --quiet -e .
 
-install-test: $(BIN)/activate
+install-test: $(VENV)/.installed-test
+
+# Reinstalled only when pyproject.toml changes, so the test targets start at once.
+$(VENV)/.installed-test: pyproject.toml | $(BIN)/activate
 	$(BIN)/python -m pip install --quiet -e '.[test]'
+	touch $@
 
 # Main job: the dashboard on the shipped checkpoints (http://127.0.0.1:8000, viser scene on :8080; Ctrl-C stops).
 run: install
@@ -21,3 +25,11 @@ run: install
 # Tests: the whole pytest suite (differential tests against overcooked==0.2.1 included).
 test: install-test
 	$(BIN)/python -m pytest -q
+
+# The fast loop after each edit (under 90 s here): every package's tests but those marked slow; CI runs them all.
+test-fast: install-test
+	$(BIN)/python -m pytest -q -m "not slow"
+
+# The documentation site, built as the test suite builds it (warnings are errors).
+docs: install-test
+	$(BIN)/mkdocs build --strict

@@ -43,6 +43,7 @@ nav:
       - Attack results (Figure 4): results/attack.md
       - Defense results (Table I): results/defense.md
       - "RADIAL-PPO: how the runs trained": results/radial-course.md
+      - "Unchanged results (regression check)": results/unchanged.md
       - "Grid laptop":
           - results/laptop/README.md
           - Attack results: results/laptop/attack.md

@@ -33,6 +33,7 @@ def test_network_shapes_and_any_dtype_input() -> None:
 
 
 @pytest.mark.parametrize(("height", "width"), [(5, 5), (7, 9), (5, 9), (3, 3), (4, 6)])
+@pytest.mark.slow
 def test_sparse_first_convolution_equals_the_convolution(height: int, width: int) -> None:
     torch.manual_seed(height * 10 + width)
     model = ActorCritic(NetworkConfig(height, width))
@@ -246,6 +247,7 @@ def test_cross_play_with_itself_is_self_play_and_the_table_holds_every_pair() ->
         cross_play_table({}, ring)
 
 
+@pytest.mark.slow
 def test_tiny_training_beats_a_random_policy_on_cramped_room() -> None:
     """Seconds of behaviour cloning on the scripted pair's games lift the evaluated score well above random."""
     from core.training.imitation import behaviour_clone, scripted_dataset
@@ -363,6 +365,7 @@ def test_collapse_guard_is_inert_on_a_healthy_run(tmp_path) -> None:
     assert with_guard.history[-1]["guard/rollbacks"] == 0 and "guard/rollbacks" not in without.history[-1]
 
 
+@pytest.mark.slow
 def test_collapse_guard_rolls_back_to_the_last_validated_weights(tmp_path) -> None:
     trainer, weights = _scripted_trainer(tmp_path / "run", COLLAPSE)
     trainer.train()
@@ -386,6 +389,7 @@ def test_collapse_guard_stops_a_run_that_keeps_collapsing(tmp_path) -> None:
         trainer.train()
 
 
+@pytest.mark.slow
 def test_collapse_guard_state_survives_a_resume(tmp_path) -> None:
     straight, _ = _scripted_trainer(tmp_path / "a", COLLAPSE)
     straight.train()
@@ -398,6 +402,7 @@ def test_collapse_guard_state_survives_a_resume(tmp_path) -> None:
     assert [r.get("guard/rolled_back_to_update") for r in resumed.history if r["update"] == 12] == [4]
 
 
+@pytest.mark.slow
 def test_a_run_resumes_with_the_guard_switched_off_only_while_it_has_rolled_nothing_back(tmp_path) -> None:
     healthy = [50.0, 60.0, 30.0, 30.0]
     straight, _ = _scripted_trainer(tmp_path / "a", healthy, guard=False)
@@ -544,6 +549,7 @@ def _shipped_agents():
 
 
 @pytest.mark.parametrize("agent", _shipped_agents(), ids=lambda a: a["id"])
+@pytest.mark.slow
 def test_every_shipped_agent_loads_and_plays(agent) -> None:
     """Each shipped checkpoint passes its SHA-256 check, fits its layout, and scores in a short evaluation."""
     from core.agents.checkpoint import load_agent

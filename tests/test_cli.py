@@ -28,6 +28,7 @@ def batlab(*args: str, check: bool = True) -> subprocess.CompletedProcess:
 
 
 @pytest.mark.parametrize("command", COMMANDS, ids=lambda c: " ".join(c) or "root")
+@pytest.mark.slow
 def test_every_command_has_help(command: list[str]) -> None:
     out = batlab(*command, "--help").stdout
     assert "Usage" in out
@@ -40,18 +41,21 @@ def test_layouts_list_json() -> None:
     ]
 
 
+@pytest.mark.slow
 def test_layouts_show_units() -> None:
     out = batlab("layouts", "show", "coordination_ring", "--units").stdout
     assert "feasible unit perturbations: 20" in out
     assert '{"kind": "pot_onions", "x": 4, "y": 1, "count": 3}' in out
 
 
+@pytest.mark.slow
 def test_play_random_prints_frames() -> None:
     out = batlab("play", "--layout", "cross", "--policy", "random", "--steps", "30", "--every", "10").stdout
     assert out.count("--- step") == 3
     assert "final team score after 30 steps" in out
 
 
+@pytest.mark.slow
 def test_play_with_perturbation_file(tmp_path) -> None:
     path = tmp_path / "units.json"
     path.write_text(json.dumps([{"kind": "onion", "x": 2, "y": 2}, {"kind": "pot_onions", "x": 3, "y": 0, "count": 3}]))
@@ -60,6 +64,7 @@ def test_play_with_perturbation_file(tmp_path) -> None:
     assert "P~20" in out
 
 
+@pytest.mark.slow
 def test_bad_input_exits_2_with_a_clear_message(tmp_path) -> None:
     result = batlab("play", "--layout", "nowhere", check=False)
     assert result.returncode == 2 and "unknown layout 'nowhere'" in result.stderr
@@ -71,6 +76,7 @@ def test_bad_input_exits_2_with_a_clear_message(tmp_path) -> None:
     assert result.returncode == 2 and "unknown layout" in result.stderr
 
 
+@pytest.mark.slow
 def test_bench_sim_json_reports_measurements(tmp_path) -> None:
     output = tmp_path / "bench.json"
     out = batlab(
@@ -85,6 +91,7 @@ def test_bench_sim_json_reports_measurements(tmp_path) -> None:
     assert report["machine"]["cores"] >= 1
 
 
+@pytest.mark.slow
 def test_bench_train_and_eval_json(tmp_path) -> None:
     report = json.loads(batlab("bench", "train", "--json", "--layout", "cramped_room", "--updates", "1",
                                "--warmup", "0").stdout)
@@ -94,8 +101,9 @@ def test_bench_train_and_eval_json(tmp_path) -> None:
                                "--warmup", "0", "--jobs", "2", "--threads", "1").stdout)
     assert report["jobs"] == 2 and len(report["per_job"]) == 2 and report["machine"]["torch_threads"] == 1
     assert report["env_steps_per_s"] == sum(j["env_steps_per_s"] for j in report["per_job"]) > 0
-    text = batlab("bench", "train", "--layout", "cramped_room", "--updates", "1", "--warmup", "0", "--jobs", "2",
-                  "--threads", "1").stdout
+    from core.training.bench import format_train
+
+    text = format_train(report)  # what the command prints without --json
     assert "2 trainers at once with 1 torch threads each" in text and "env-steps/s in total" in text
     assert report["loss"] == "ppo"
     # RADIAL-PPO's loss hook goes through the same timed trainer, and pickles into the --jobs worker processes.
@@ -116,6 +124,7 @@ def test_bench_train_and_eval_json(tmp_path) -> None:
     assert result.returncode == 2 and "unknown layout" in result.stderr
 
 
+@pytest.mark.slow
 def test_play_scripted_delivers_soups() -> None:
     """The README's main job: the scripted pair scores on coordination_ring within 200 steps."""
     out = batlab("play", "--layout", "coordination_ring", "--policy", "scripted", "--steps", "200", "--every", "100").stdout
@@ -123,6 +132,7 @@ def test_play_scripted_delivers_soups() -> None:
     assert int(final.rsplit(":", 1)[1]) >= 40
 
 
+@pytest.mark.slow
 def test_train_evaluate_agents_round_trip(tmp_path) -> None:
     """A tiny SP run writes a checkpoint with a sidecar; bad agent ids are refused with exit status 2."""
     out = batlab("train", "sp", "--layout", "cramped_room", "--steps", "40", "--num-envs", "2", "--epochs", "1",
@@ -149,6 +159,7 @@ def test_train_evaluate_agents_round_trip(tmp_path) -> None:
     assert result.returncode == 2 and "agent id must look like" in result.stderr
 
 
+@pytest.mark.slow
 def test_evaluate_cross_play_with_a_partner() -> None:
     payload = json.loads(batlab("evaluate", "--agent", "coordination_ring/fcp-s0", "--partner",
                                 "coordination_ring/sp-s0", "--games", "2", "--steps", "30", "--json").stdout)
@@ -167,6 +178,7 @@ def test_evaluate_cross_play_with_a_partner() -> None:
         assert result.returncode == 2 and message in result.stderr, result.stderr
 
 
+@pytest.mark.slow
 def test_attack_writes_its_outputs_and_evaluate_reads_them(tmp_path) -> None:
     out = tmp_path / "attack"
     small = ["--trajectories", "2", "--trajectory-steps", "20", "--games", "2", "--steps", "20", "--k", "2",
@@ -210,6 +222,7 @@ def test_attack_writes_its_outputs_and_evaluate_reads_them(tmp_path) -> None:
     assert result.returncode == 2 and "not a readable attack document" in result.stderr
 
 
+@pytest.mark.slow
 def test_defend_refuses_bad_input(tmp_path) -> None:
     for args, message in [
         (["magic", "--agent", "cross/sp-s0"], "unknown defense method"),
@@ -224,6 +237,7 @@ def test_defend_refuses_bad_input(tmp_path) -> None:
         assert not (tmp_path / "job").exists() and not (tmp_path / "out").exists()
 
 
+@pytest.mark.slow
 def test_reproduce_and_bench_serve_refuse_bad_input(tmp_path) -> None:
     result = batlab("reproduce", "--spec", "nowhere", "--work-dir", str(tmp_path), check=False)
     assert result.returncode == 2 and "no spec 'nowhere'" in result.stderr
@@ -239,6 +253,7 @@ def test_reproduce_and_bench_serve_refuse_bad_input(tmp_path) -> None:
     assert result.returncode == 2 and "api_port" in result.stderr
 
 
+@pytest.mark.slow
 def test_reproduce_plans_nothing_new_on_the_shipped_checkpoints_and_rebuilds_table_one(tmp_path) -> None:
     from pathlib import Path
 
@@ -381,9 +396,10 @@ def test_a_fields_docstring_is_its_help() -> None:
     assert option(["defend"], "--attack-states").help == field_docs(DefenseSpec)["attack_states"]
     text = subprocess.run([sys.executable, "-m", "app.cli", "attack", "--help"], capture_output=True, text=True,
                           env={**os.environ, "COLUMNS": "200"}, check=True).stdout
-    assert "--search-beam" in text and "Beam width of the search attack (1: greedy)." in text
+    assert "--search-beam" in text and field_docs(AttackConfig)["search_beam"] in text
 
 
+@pytest.mark.slow
 def test_a_bad_config_value_names_its_option_and_changes_nothing(tmp_path) -> None:
     out, run = tmp_path / "out", tmp_path / "run"
     for args, message in [

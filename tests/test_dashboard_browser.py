@@ -59,6 +59,7 @@ def _workspace_units(base: str) -> list[dict]:
     return [s for s in scenarios if s["name"] == "workspace"][-1]["units"]
 
 
+@pytest.mark.slow
 def test_click_a_counter_in_the_browser_changes_the_scenario(server) -> None:
     base, viser_url = server
     assert viser_url and viser_url.startswith("http://127.0.0.1:")

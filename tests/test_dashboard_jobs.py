@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import time
 
+import pytest
 from fastapi.testclient import TestClient
 
 from app.jobs import JobManager
@@ -36,6 +37,7 @@ def _finetune_updates(job: dict) -> list[int]:
     return [m["update"] for m in job["metrics"] if m["stage"] == "finetune"]
 
 
+@pytest.mark.slow
 def test_bat_job_lifecycle_with_cancel_resume_and_restart(tmp_path) -> None:
     settings = Settings(data_dir=tmp_path, job_poll_s=0.1, start_viser=False)
     with TestClient(create_app(settings)) as client:
@@ -72,6 +74,7 @@ def test_bat_job_lifecycle_with_cancel_resume_and_restart(tmp_path) -> None:
         assert evaluation["agent"] == done["result_agent"]
 
 
+@pytest.mark.slow
 def test_evaluation_job_runs_in_a_worker_and_stores_each_scenario(tmp_path) -> None:
     from core.sim.layouts import load_layout
 
@@ -99,6 +102,7 @@ def test_evaluation_job_runs_in_a_worker_and_stores_each_scenario(tmp_path) -> N
         assert client.get(f"/api/trajectories/{result['trajectory_id']}").json()["steps"] == 40
 
 
+@pytest.mark.slow
 def test_grid_job_reports_progress_and_its_report(tmp_path) -> None:
     """An experiment grid as a dashboard job: progress is tasks done / total, the report lands in the job folder."""
     specs = tmp_path / "specs"
@@ -136,6 +140,7 @@ methods = []
         assert (tmp_path / "agents" / "cramped_room" / "sp-s0.json").exists()
 
 
+@pytest.mark.slow
 def test_grid_job_of_the_defense_spec_rebuilds_table_one_from_committed_files(tmp_path) -> None:
     """The dashboard's grid job and the command line share one task layer: Table I from the committed measurements,
     nothing measured."""

@@ -14,8 +14,8 @@ from torch.nn import functional as F
 from core.agents.checkpoint import CHECKPOINT_ROOT, load_agent
 from core.agents.network import ActorCritic, NetworkConfig
 from core.attack.engine import AttackConfig
-from core.defense.ibp import interval_bounds, radial_epsilon, radial_loss_hook, worst_case_log_probs
 from core.defense.config import FINETUNE_LEARNING_RATE, FINETUNE_VF_COEF, DefenseSpec, KickstartConfig
+from core.defense.ibp import interval_bounds, radial_epsilon, radial_loss_hook, worst_case_log_probs
 from core.defense.jobs import CancelToken, JobCancelled, run
 from core.defense.kickstart import kickstart, kickstart_dataset, policy_kl
 from core.defense.losses import clean_loss, kickstart_loss, kl_divergence, perturbed_loss
@@ -245,6 +245,7 @@ def test_bat_job_end_to_end_with_progress_cancel_and_resume(tmp_path) -> None:
 
 
 @pytest.mark.parametrize("method", ["extra", "divstart", "radial"])
+@pytest.mark.slow
 def test_baseline_jobs_write_agents(tmp_path, method: str) -> None:
     events: list[dict] = []
     new_id = run(_tiny_spec(method), events.append, job_dir=tmp_path / "job", out_root=tmp_path / "agents")
@@ -258,6 +259,7 @@ def test_baseline_jobs_write_agents(tmp_path, method: str) -> None:
         assert any("losses/radial_worst_policy" in e for e in events if e["stage"] == "finetune")
 
 
+@pytest.mark.slow
 def test_radial_trains_with_the_entropy_schedule_of_the_agent_it_is_compared_with(tmp_path) -> None:
     spec = _tiny_spec("radial", agent="double_rings/sp-s0")
     run(spec, job_dir=tmp_path / "job", out_root=tmp_path / "agents")
@@ -320,6 +322,7 @@ def _cells_of(results: dict) -> dict:
     return {task_id: entry["result"]["cells"] for task_id, entry in results.items()}
 
 
+@pytest.mark.slow
 def test_table_one_spec_measures_tabulates_exports_and_reads_back(tmp_path) -> None:
     import shutil
 

@@ -79,6 +79,7 @@ def assert_same(layout, mdp, ours, reference_states, where: str) -> None:
 
 
 @pytest.mark.parametrize("name", LAYOUT_NAMES)
+@pytest.mark.slow
 def test_random_play_matches_reference(name: str) -> None:
     layout = load_layout(name)
     mdp = reference_mdp(layout)

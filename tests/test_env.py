@@ -535,6 +535,7 @@ def _play_against_reference(layout_name, *, num_envs, horizon, start_timestep, s
 
 
 @pytest.mark.parametrize("layout_name", LAYOUT_NAMES)
+@pytest.mark.slow
 def test_matches_overcooked_ai_from_random_start_states(layout_name):
     """~200 random joint actions from random mid-game states, crossing urgency, truncations and autoresets."""
     totals, truncations = _play_against_reference(

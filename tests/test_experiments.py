@@ -123,6 +123,7 @@ def _numbers(value):
     return value
 
 
+@pytest.mark.slow
 def test_tiny_grid_end_to_end_skips_what_is_done_and_ray_agrees(tmp_path) -> None:
     backend = LocalBackend(workers=2)
     try:
@@ -173,6 +174,7 @@ def test_tiny_grid_end_to_end_skips_what_is_done_and_ray_agrees(tmp_path) -> Non
         {k: e["result"] for k, e in results.items()})
 
 
+@pytest.mark.slow
 def test_a_failing_task_is_retried_then_reported_and_blocks_only_its_dependants(tmp_path) -> None:
     spec = replace(parse_spec({**TINY, "seeds": [0], "attack": {**TINY["attack"], "methods": ["first-order"]},
                                "defense": {**TINY["defense"], "methods": ["extra"]}}), max_attempts=2)

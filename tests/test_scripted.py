@@ -54,6 +54,7 @@ def _reachable_counters_of(layout: Layout, chef: int) -> list[int]:
 
 @pytest.mark.parametrize("epsilon", [0.0, NOISY_EPSILON])
 @pytest.mark.parametrize("name", LAYOUT_NAMES)
+@pytest.mark.slow
 def test_delivers_a_soup_within_400_steps(name: str, epsilon: float) -> None:
     result = scripted_rollout(name, steps=SOLVE_STEPS, batch=2, epsilon=epsilon, seed=7)
     assert all(score >= DELIVERY_REWARD for score in result["scores"]), result
@@ -80,6 +81,7 @@ def test_rollout_report_is_consistent() -> None:
 
 
 @pytest.mark.parametrize("name", sorted(SCORE_FLOORS))
+@pytest.mark.slow
 def test_scores_stay_near_the_reference(name: str) -> None:
     result = scripted_rollout(name, steps=SCORE_STEPS, batch=4, epsilon=NOISY_EPSILON, seed=0)
     assert result["mean"] >= SCORE_FLOORS[name], result["scores"]
@@ -191,6 +193,7 @@ def test_games_in_a_batch_are_planned_independently(name: str) -> None:
 
 
 @pytest.mark.parametrize("name", LAYOUT_NAMES)
+@pytest.mark.slow
 def test_perturbed_games_keep_delivering(name: str) -> None:
     layout = load_layout(name)
     state = _perturbed_state(layout, 6, seed=LAYOUT_NAMES.index(name))
@@ -199,6 +202,7 @@ def test_perturbed_games_keep_delivering(name: str) -> None:
 
 
 @pytest.mark.parametrize("name", LAYOUT_NAMES)
+@pytest.mark.slow
 def test_objects_on_counters_do_not_stall_the_pair(name: str) -> None:
     layout = load_layout(name)
     state = initial_state(layout)

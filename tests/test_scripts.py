@@ -7,6 +7,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
 
 
@@ -14,6 +16,7 @@ def test_scripts_hold_only_the_regression_check() -> None:
     assert sorted(p.name for p in SCRIPTS.iterdir() if p.name != "__pycache__") == ["check_unchanged.py"]
 
 
+@pytest.mark.slow
 def test_check_unchanged_explains_itself_and_refuses_unknown_options() -> None:
     run = [sys.executable, str(SCRIPTS / "check_unchanged.py")]
     shown = subprocess.run([*run, "--help"], capture_output=True, text=True, timeout=120)
