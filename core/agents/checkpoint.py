@@ -119,6 +119,12 @@ def load_agent(agent_id: str, *, root: Path = CHECKPOINT_ROOT, device: str | tor
     return load_checkpoint(weights, device=device)
 
 
+def read_sidecar(agent_id: str, *, root: Path = CHECKPOINT_ROOT) -> dict[str, Any] | None:
+    """The sidecar of ``agent_id`` under ``root`` when both its files exist (nothing is verified), else None."""
+    weights, sidecar = agent_paths(agent_id, root=root)
+    return json.loads(sidecar.read_text()) if weights.is_file() and sidecar.is_file() else None
+
+
 def list_agents(*, root: Path = CHECKPOINT_ROOT) -> list[dict[str, Any]]:
     """Every agent under ``root`` with its sidecar (unreadable sidecars are reported, not skipped)."""
     agents = []

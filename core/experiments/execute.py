@@ -8,7 +8,6 @@ their own worker process.
 
 from __future__ import annotations
 
-import json
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -40,15 +39,10 @@ def execute(kind: str, params: dict[str, Any], context: dict[str, str], *, progr
     return {**result, "seconds": round(time.perf_counter() - started, 2)}
 
 
-def _sidecar(agent: str, root: Path) -> dict[str, Any] | None:
-    from core.agents.checkpoint import agent_paths
-
-    weights, sidecar = agent_paths(agent, root=root)
-    return json.loads(sidecar.read_text()) if weights.is_file() and sidecar.is_file() else None
-
-
 def _agent_result(agent: str, root: Path) -> dict[str, Any]:
-    sidecar = _sidecar(agent, root)
+    from core.agents.checkpoint import read_sidecar
+
+    sidecar = read_sidecar(agent, root=root)
     return {"agent": agent, "reused": False, "evaluation": sidecar["evaluation"],
             "weights_sha256": sidecar.get("weights_sha256")}
 
@@ -112,6 +106,7 @@ def _defend(params: dict[str, Any], context: dict[str, str], *, progress: Event 
 
 def _measure(params: dict[str, Any], context: dict[str, str], **_hooks) -> dict[str, Any]:
     """No attack, Random and Our attack (white-box first-order on this agent): one agent's Table-I cells."""
+    from core.agents.checkpoint import read_sidecar
     from core.attack.engine import AttackConfig, run_attack
     from core.defense.table import document_cells
 
@@ -119,7 +114,7 @@ def _measure(params: dict[str, Any], context: dict[str, str], **_hooks) -> dict[
     document = run_attack(params["agent"], AttackConfig(**params["config"]), methods=("first-order", "random"),
                           root=root)
     return {"agent": params["agent"], "cells": document_cells(document),
-            "weights_sha256": (_sidecar(params["agent"], root) or {}).get("weights_sha256")}
+            "weights_sha256": (read_sidecar(params["agent"], root=root) or {}).get("weights_sha256")}
 
 
 def play_state(params: dict[str, Any], entry: dict[str, Any], *, root: Path) -> dict[str, Any]:

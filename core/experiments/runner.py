@@ -12,7 +12,6 @@ a checkpoint changes everything downstream.
 
 from __future__ import annotations
 
-import json
 import time
 import traceback
 from collections.abc import Callable
@@ -20,7 +19,7 @@ from concurrent.futures import FIRST_COMPLETED, Future, wait
 from pathlib import Path
 from typing import Any
 
-from core.agents.checkpoint import agent_paths
+from core.agents.checkpoint import read_sidecar
 from core.experiments import committed
 from core.experiments.spec import ExperimentSpec
 from core.experiments.store import ResultStore
@@ -29,17 +28,12 @@ from core.experiments.tasks import Task, expand, task_key
 Progress = Callable[[dict[str, Any]], None]
 
 
-def _sidecar(agent: str, agents_root: Path) -> dict[str, Any] | None:
-    weights, sidecar = agent_paths(agent, root=agents_root)
-    return json.loads(sidecar.read_text()) if weights.is_file() and sidecar.is_file() else None
-
-
 def existing_agent(task: Task, agents_root: Path) -> dict[str, Any] | None:
     """The result of a train or defend task whose agent already exists and may be reused, else None. It carries the
     agent's own training budget (its sidecar's ``steps``), which need not be the spec's: the report shows it."""
     if task.kind not in ("train", "defend") or not task.params.get("reuse"):
         return None
-    meta = _sidecar(task.params["agent"], agents_root)
+    meta = read_sidecar(task.params["agent"], root=agents_root)
     if meta is None:
         return None
     return {"agent": task.params["agent"], "reused": True, "evaluation": meta.get("evaluation"),
@@ -58,7 +52,7 @@ def settled(task: Task, spec: ExperimentSpec, context: dict[str, str]) -> dict[s
         return existing_agent(task, agents_root)
     if task.kind not in ("attack", "measure"):
         return None
-    meta = _sidecar(task.params["agent"], agents_root) or {}
+    meta = read_sidecar(task.params["agent"], root=agents_root) or {}
     sha = meta.get("weights_sha256")
     documents = Path(context.get("documents_dir") or Path(context["out_dir"]) / "attacks")
     if task.kind == "attack":
@@ -80,7 +74,8 @@ def export_measurements(spec: ExperimentSpec, results: dict[str, dict[str, Any]]
     for task_id, entry in results.items():
         result = entry.get("result") or {}
         if task_id.startswith("measure:") and entry["status"] == "done":
-            sha = result.get("weights_sha256") or (_sidecar(result["agent"], agents_root) or {}).get("weights_sha256")
+            sha = (result.get("weights_sha256")
+                   or (read_sidecar(result["agent"], root=agents_root) or {}).get("weights_sha256"))
             measured[committed.measurement_key(result["agent"], sha, entry["params"]["config"])] = result["cells"]
     return committed.export_measurements(path, measured)
 
