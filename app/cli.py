@@ -14,6 +14,7 @@ from typing import Annotated
 
 import typer
 
+from app.cli_agents import agents_app
 from app.cli_config import ConfigOptions, config_command
 from app.cli_config import fail as _fail
 from core.attack.config import AttackConfig
@@ -31,6 +32,19 @@ app.add_typer(bench_app, name="bench")
 reproduce_app = typer.Typer(help="Reproduce the paper's results from an experiment spec (--spec; Table I: `defense`).")
 app.add_typer(reproduce_app, name="reproduce")
 app.add_typer(train_app, name="train")
+app.add_typer(agents_app, name="agents")
+
+
+@app.callback()
+def main(allow_code: Annotated[bool, typer.Option(
+        "--allow-code", help="Let this command load imported Python policies, which runs their code.")] = False):
+    """batlab: environmental-state attacks and the BAT defense for Overcooked agents."""
+    if allow_code:
+        import os
+
+        from core.agents.registry import ALLOW_CODE_ENV
+
+        os.environ[ALLOW_CODE_ENV] = "1"
 
 
 def _layout(name: str):
@@ -455,7 +469,7 @@ def evaluate(
 ):
     """Evaluate an agent (mean +- standard error of the team score over all games of all start states), in self-play
     or with --partner in cross-play."""
-    from core.agents.checkpoint import load_agent
+    from core.agents.registry import load_agent
     from core.attack.engine import states_from_document
     from core.eval import evaluate as run_evaluation
     from core.sim.perturb import apply_perturbations, units_from_json
@@ -708,24 +722,6 @@ def defend(
     typer.echo(f"wrote {new_id}")
 
 
-@app.command()
-def agents(as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False):
-    """List the shipped (and job-made) agents with their evaluated scores."""
-    from core.agents.checkpoint import list_agents
-
-    rows = list_agents()
-    if as_json:
-        typer.echo(json.dumps(rows, indent=2))
-        return
-    if not rows:
-        typer.echo("no agents under checkpoints/ yet")
-    for row in rows:
-        ev = row.get("evaluation", {})
-        score = f"{ev['mean']:.1f} +- {ev['se']:.1f}" if "mean" in ev else "not evaluated"
-        typer.echo(f"{row['id']:<32} {row.get('steps', '?'):>10} steps  {score}")
-
-
-
 @app.command("cross-play")
 def cross_play(
     layout_name: Annotated[str, typer.Option("--layout", help="Layout name.")],
@@ -737,7 +733,7 @@ def cross_play(
     as_json: Annotated[bool, typer.Option("--json", help="Print the table as JSON.")] = False,
 ):
     """Every pair of agents in cross-play and each in self-play (the diagonal): mean team score over the games."""
-    from core.agents.checkpoint import list_agents, load_agent
+    from core.agents.registry import list_agents, load_agent
     from core.eval import cross_play_table
 
     layout = _layout(layout_name)

@@ -24,7 +24,8 @@ from sqlalchemy import select
 
 from app.db import AttackRow, EvaluationRow, JobRow, ScenarioRow, TrajectoryRow, make_engine, make_sessionmaker
 from app.settings import Settings
-from core.agents.checkpoint import AGENT_ID, agent_paths, list_agents, load_checkpoint
+from core.agents.checkpoint import AGENT_ID
+from core.agents.registry import list_agents, load_agent, locate_agent
 from core.agents.network import ActorCritic
 from core.agents.scripted import ScriptedPair
 from core.attack.config import AttackConfig
@@ -32,6 +33,7 @@ from core.attack.document import AttackResult
 from core.attack.engine import attack_model
 from core.attack.results import document_path, document_summary
 from core.errors import Refused
+from core.paths import user_agents_root
 from core.eval import evaluate
 from core.sim.interop import state_to_dicts
 from core.sim.layout import Layout
@@ -151,14 +153,21 @@ class AppService:
             self.settings.checkpoint_root, agent_id)
         if not AGENT_ID.match(plain):
             raise NotFound(f"unknown agent {agent_id!r}: ids look like 'cross/sp-s0' or 'job-3:cross/bat_sp-s0'")
-        weights, _ = agent_paths(plain, root=root)
-        if not weights.is_file():
+        try:
+            found, _ = locate_agent(plain, root=root)
+        except Refused:
+            raise NotFound(f"unknown agent {agent_id!r}") from None
+        if found != root and match:
             raise NotFound(f"unknown agent {agent_id!r}")
-        return root, plain
+        return found, plain
+
+    def _sidecar_stamp(self, agent_id: str) -> int:
+        root, plain = self.resolve_agent(agent_id)
+        return locate_agent(plain, root=root)[1].stat().st_mtime_ns
 
     def _agents_stamp(self, done_jobs: Sequence[int]) -> tuple:
         """What the agent listing depends on: every sidecar's mtime under the shipped and the job-made roots."""
-        roots = [self.settings.checkpoint_root] + [self.job_agents_root(j) for j in done_jobs]
+        roots = [self.settings.checkpoint_root, user_agents_root()] + [self.job_agents_root(j) for j in done_jobs]
         stamp = [tuple(done_jobs)]
         for root in roots:
             if not root.is_dir():
@@ -201,6 +210,9 @@ class AppService:
 
     def _list_agents(self, done_ids: Sequence[int]) -> list[dict[str, Any]]:
         found = [{**a, "source": "shipped"} for a in list_agents(root=self.settings.checkpoint_root)]
+        # Imported agents; black-box Python policies are left out: loading one runs its code (CLI only).
+        found += [{**a, "source": "imported"} for a in list_agents(root=user_agents_root())
+                  if a.get("format") != "python"]
         for job_id in done_ids:
             for agent in list_agents(root=self.job_agents_root(job_id)):
                 found.append({**agent, "id": f"job-{job_id}:{agent['id']}", "source": f"job {job_id}"})
@@ -213,7 +225,7 @@ class AppService:
                 "seed": agent.get("seed"), "steps": agent.get("steps"), "source": agent["source"],
                 "partner_checkpoint": agent["id"].endswith(("-init", "-mid")),
                 "parent": agent.get("parent"), "evaluation": agent.get("evaluation"),
-                "error": agent.get("error"),
+                "format": agent.get("format", "batlab"), "error": agent.get("error"),
             })
         return rows
 
@@ -234,12 +246,11 @@ class AppService:
             return ScriptedPair(layout), {"layout": layout, "algorithm": "scripted", "seed": 0,
                                           "note": "the scripted chef pair (BFS planner), core.agents.scripted"}
         root, plain = self.resolve_agent(agent_id)
-        weights, _ = agent_paths(plain, root=root)
-        stamp = weights.stat().st_mtime
+        stamp = self._sidecar_stamp(agent_id)
         with self.lock:
             cached = self._models.get(agent_id)
             if cached is None or cached[2] != stamp:
-                model, meta = load_checkpoint(weights)
+                model, meta = load_agent(plain, root=root, allow_code=False)
                 cached = (model.eval(), meta, stamp)
                 self._models[agent_id] = cached
         return cached[0], cached[1]
@@ -492,8 +503,7 @@ class AppService:
             raise Refused(f"trajectories must be 1..50 and trajectory_steps 1..{self.settings.max_steps}")
         self.require_network(agent_id)
         model, meta = self.model(agent_id)
-        root, plain = self.resolve_agent(agent_id)
-        stamp = agent_paths(plain, root=root)[0].stat().st_mtime_ns
+        stamp = self._sidecar_stamp(agent_id)
         key = f"{agent_id}|{stamp}|b{budget}|k{k}|s{seed}|n{trajectories}x{trajectory_steps}"
         with self.sessions() as session:
             cached = session.scalars(select(AttackRow).where(AttackRow.key == key)).first()

@@ -34,7 +34,7 @@ def close(a: float, b: float) -> bool:
 
 
 def check_agents(rows: list[tuple[str, str, str, bool]]) -> None:
-    from core.agents.checkpoint import load_agent
+    from core.agents.registry import load_agent
     from core.eval import evaluate
     from core.sim.layouts import load_layout
 

@@ -430,7 +430,7 @@ def _tiny_config(seed: int = 0) -> PPOConfig:
 
 
 def test_selfplay_ships_agent_with_init_and_mid_partners(tmp_path) -> None:
-    from core.agents.checkpoint import load_agent
+    from core.agents.registry import load_agent
     from core.training.selfplay import train_selfplay
 
     weights = train_selfplay("cramped_room", _tiny_config(), run_dir=tmp_path / "run", out_dir=tmp_path,
@@ -456,7 +456,7 @@ def test_choose_partner_snapshots_picks_half_the_final_score(tmp_path) -> None:
 
 
 def test_fcp_trains_against_a_pool_of_partner_levels(tmp_path) -> None:
-    from core.agents.checkpoint import load_agent
+    from core.agents.registry import load_agent
     from core.training.fcp import PartnerPool, train_fcp
     from core.training.selfplay import train_selfplay
 
@@ -543,7 +543,7 @@ def test_fcp_self_play_share_falls_linearly_over_its_horizon(tmp_path) -> None:
 
 
 def _shipped_agents():
-    from core.agents.checkpoint import list_agents
+    from core.agents.registry import list_agents
 
     return [a for a in list_agents() if a.get("algorithm") in ("sp", "fcp")]
 
@@ -552,7 +552,7 @@ def _shipped_agents():
 @pytest.mark.slow
 def test_every_shipped_agent_loads_and_plays(agent) -> None:
     """Each shipped checkpoint passes its SHA-256 check, fits its layout, and scores in a short evaluation."""
-    from core.agents.checkpoint import load_agent
+    from core.agents.registry import load_agent
 
     model, meta = load_agent(agent["id"])
     layout = load_layout(meta["layout"])

@@ -311,7 +311,7 @@ def test_a_database_from_before_cross_play_gains_the_partner_columns_and_keeps_i
 def test_published_attack_results_summarise_the_shipped_documents(tmp_path) -> None:
     import json
 
-    from core.agents.checkpoint import list_agents
+    from core.agents.registry import list_agents
 
     sha = {a["id"]: a.get("weights_sha256") for a in list_agents()}
 

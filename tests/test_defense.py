@@ -11,7 +11,8 @@ import pytest
 import torch
 from torch.nn import functional as F
 
-from core.agents.checkpoint import CHECKPOINT_ROOT, load_agent
+from core.agents.checkpoint import CHECKPOINT_ROOT
+from core.agents.registry import load_agent
 from core.agents.network import ActorCritic, NetworkConfig
 from core.attack.engine import AttackConfig
 from core.defense.config import FINETUNE_LEARNING_RATE, FINETUNE_VF_COEF, DefenseSpec, KickstartConfig
@@ -386,7 +387,7 @@ def test_table_one_reads_an_agent_from_its_attack_document_when_settings_match(t
     import shutil
     from dataclasses import asdict
 
-    from core.agents.checkpoint import list_agents
+    from core.agents.registry import list_agents
     from core.experiments.committed import cells_from_document
 
     root = tmp_path / "agents"

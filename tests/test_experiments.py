@@ -286,7 +286,7 @@ def test_expansion_follows_per_layout_seeds_budgets_and_parents() -> None:
 
 
 def test_evaluate_task_plays_each_state_skips_done_ones_and_stops_when_cancelled() -> None:
-    from core.agents.checkpoint import load_agent
+    from core.agents.registry import load_agent
     from core.defense.jobs import CancelToken, JobCancelled
     from core.eval import evaluate
     from core.experiments.execute import execute

@@ -14,7 +14,7 @@ import hashlib
 import pytest
 import torch
 
-from core.agents.checkpoint import load_agent
+from core.agents.registry import load_agent
 from core.agents.network import ActorCritic, NetworkConfig
 from core.agents.policy import ActionSampler, CrossPlay, LogitsPolicy, Policy, RandomPolicy, act_from_logits
 from core.agents.rollout import rollout

@@ -147,6 +147,15 @@ class ActorCritic(nn.Module):
             x = F.leaky_relu(layer(x), LEAKY_RELU_SLOPE)
         return self.logits_head(x), self.value_head(x).squeeze(-1)
 
+    # ------------------------------------------------------------------ checkpoint I/O (core.agents.checkpoint)
+
+    def sidecar_fields(self) -> dict[str, dict[str, int]]:
+        return {"network": self.config.to_dict()}
+
+    def companion_files(self) -> dict[str, bytes]:
+        """Nothing but the weights: the architecture is the sidecar's ``network``."""
+        return {}
+
     # ------------------------------------------------------------------ the Policy protocol
 
     def check(self, layout: Layout) -> None:

@@ -10,7 +10,7 @@ from __future__ import annotations
 import time
 from typing import Any
 
-from core.agents.checkpoint import load_agent
+from core.agents.registry import load_agent
 from core.attack.config import AttackConfig
 from core.attack.evaluation import evaluate_unit_sets
 from core.attack.scoring import score_units, strongest_states

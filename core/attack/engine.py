@@ -15,7 +15,8 @@ from typing import Any
 
 import torch
 
-from core.agents.checkpoint import CHECKPOINT_ROOT, load_agent
+from core.agents.checkpoint import CHECKPOINT_ROOT
+from core.agents.registry import load_agent
 from core.agents.network import ActorCritic
 from core.attack.config import AttackConfig
 from core.attack.document import AttackResult, MethodResult, StartState, states_from_document

@@ -23,7 +23,8 @@ from typing import Any
 
 import torch
 
-from core.agents.checkpoint import CHECKPOINT_ROOT, list_agents, load_agent
+from core.agents.checkpoint import CHECKPOINT_ROOT
+from core.agents.registry import list_agents, load_agent
 from core.agents.network import ActorCritic
 from core.attack.combine import random_combinations
 from core.attack.config import AttackConfig

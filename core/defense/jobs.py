@@ -40,7 +40,8 @@ from typing import Any
 
 import torch
 
-from core.agents.checkpoint import CHECKPOINT_ROOT, agent_paths, load_agent
+from core.agents.checkpoint import CHECKPOINT_ROOT, agent_paths
+from core.agents.registry import load_agent
 from core.agents.network import ActorCritic, NetworkConfig
 from core.attack.combine import random_combinations
 from core.attack.scoring import score_units, strongest_states
@@ -164,7 +165,7 @@ def _kickstart_stage(teacher: ActorCritic, layout, spec: DefenseSpec, perturbed:
                      recorded: Trajectories | None, job_dir: Path, progress: Progress | None,
                      stop: Callable[[], bool] | None) -> tuple[ActorCritic, dict[str, Any]]:
     """BAT's kick-started student (a finished kick-start in ``job_dir`` is read back) and its summary."""
-    finished = finished_kickstart(job_dir, spec.kickstart)
+    finished = finished_kickstart(job_dir, spec.kickstart, teacher)
     if finished is not None:
         student, summary = finished
     else:

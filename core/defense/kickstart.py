@@ -24,7 +24,7 @@ from typing import Any
 
 import torch
 
-from core.agents.checkpoint import load_checkpoint, save_checkpoint
+from core.agents.checkpoint import fill, read_weights, save_checkpoint
 from core.agents.network import ActorCritic
 from core.attack.trajectories import Trajectories, collect_trajectories
 from core.defense.config import KickstartConfig
@@ -138,6 +138,14 @@ def _validation_loss(student: ActorCritic, data: KickstartData, rows: torch.Tens
     return (totals / rows.numel()).tolist()
 
 
+def make_student(teacher: ActorCritic) -> ActorCritic:
+    """The kick-start's student: a trainable copy of the teacher (the student starts from the teacher)."""
+    student = copy.deepcopy(teacher)
+    for p in student.parameters():
+        p.requires_grad_(True)
+    return student
+
+
 def kickstart(
     teacher: ActorCritic,
     data: KickstartData,
@@ -154,17 +162,15 @@ def kickstart(
     resumes after the last finished epoch (Adam's moments restart: they are not saved).
     """
     config.validate()
-    student = copy.deepcopy(teacher).train()
-    for p in student.parameters():
-        p.requires_grad_(True)
+    student = make_student(teacher).train()
     teacher = teacher.eval()
     train_rows, val_rows = _split(data, config, seed)
     history: list[dict[str, float]] = []
     best_loss, best_state, start_epoch = math.inf, copy.deepcopy(student.state_dict()), 0
     if state_dir is not None and (state_dir / "kickstart_progress.json").exists():
         saved = json.loads((state_dir / "kickstart_progress.json").read_text())
-        student.load_state_dict(load_checkpoint(state_dir / "kickstart_student.safetensors")[0].state_dict())
-        best_state = load_checkpoint(state_dir / "kickstart_best.safetensors")[0].state_dict()
+        fill(student, read_weights(state_dir / "kickstart_student.safetensors")[0], state_dir)
+        best_state = read_weights(state_dir / "kickstart_best.safetensors")[0]
         history, best_loss, start_epoch = saved["history"], saved["best_loss"], saved["epoch"]
     if not history:
         initial = _validation_loss(student, data, val_rows, config)
@@ -213,7 +219,8 @@ def _summary(history: list[dict[str, Any]], best_loss: float, config: KickstartC
             "epochs": config.epochs, "history": history}
 
 
-def finished_kickstart(state_dir: Path, config: KickstartConfig) -> tuple[ActorCritic, dict[str, Any]] | None:
+def finished_kickstart(state_dir: Path, config: KickstartConfig,
+                       teacher: ActorCritic) -> tuple[ActorCritic, dict[str, Any]] | None:
     """The best student and summary of a kick-start already run to its last epoch in ``state_dir`` (else None),
     so a resumed job does not record the teacher's trajectories again."""
     progress_path = state_dir / "kickstart_progress.json"
@@ -222,7 +229,8 @@ def finished_kickstart(state_dir: Path, config: KickstartConfig) -> tuple[ActorC
     saved = json.loads(progress_path.read_text())
     if saved["epoch"] < config.epochs:
         return None
-    best, _ = load_checkpoint(state_dir / "kickstart_best.safetensors")
+    best = make_student(teacher)
+    fill(best, read_weights(state_dir / "kickstart_best.safetensors")[0], state_dir)
     return best.eval(), _summary(saved["history"], saved["best_loss"], config)
 
 

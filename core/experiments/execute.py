@@ -40,7 +40,7 @@ def execute(kind: str, params: dict[str, Any], context: dict[str, str], *, progr
 
 
 def _agent_result(agent: str, root: Path) -> dict[str, Any]:
-    from core.agents.checkpoint import read_sidecar
+    from core.agents.registry import read_sidecar
 
     sidecar = read_sidecar(agent, root=root)
     return {"agent": agent, "reused": False, "evaluation": sidecar["evaluation"],
@@ -106,7 +106,7 @@ def _defend(params: dict[str, Any], context: dict[str, str], *, progress: Event 
 
 def _measure(params: dict[str, Any], context: dict[str, str], **_hooks) -> dict[str, Any]:
     """No attack, Random and Our attack (white-box first-order on this agent): one agent's Table-I cells."""
-    from core.agents.checkpoint import read_sidecar
+    from core.agents.registry import read_sidecar
     from core.attack.engine import AttackConfig, run_attack
     from core.defense.table import document_cells
 
@@ -119,7 +119,7 @@ def _measure(params: dict[str, Any], context: dict[str, str], **_hooks) -> dict[
 
 def play_state(params: dict[str, Any], entry: dict[str, Any], *, root: Path) -> dict[str, Any]:
     """The agent of ``params`` from the clean start with ``entry["units"]`` applied, with the evaluation protocol."""
-    from core.agents.checkpoint import load_agent
+    from core.agents.registry import load_agent
     from core.eval import evaluate
     from core.sim.layouts import load_layout
     from core.sim.perturb import apply_perturbations, units_from_json

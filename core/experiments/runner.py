@@ -19,7 +19,7 @@ from concurrent.futures import FIRST_COMPLETED, Future, wait
 from pathlib import Path
 from typing import Any
 
-from core.agents.checkpoint import read_sidecar
+from core.agents.registry import read_sidecar
 from core.experiments import committed
 from core.experiments.spec import ExperimentSpec
 from core.experiments.store import ResultStore

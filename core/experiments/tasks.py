@@ -115,7 +115,7 @@ def _defenses(spec: ExperimentSpec, add, tasks: dict[str, Task]) -> None:
 def _shipped_measures(spec: ExperimentSpec, add, agents_root: Path) -> None:
     """A measure task for every agent of ``agents_root`` with a Table-I row (defended agents and their parents),
     keyed by its weights digest."""
-    from core.agents.checkpoint import list_agents
+    from core.agents.registry import list_agents
     from core.defense.table import table_agents
 
     config = asdict(spec.defense.attack)

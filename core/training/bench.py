@@ -13,7 +13,7 @@ from typing import Any
 
 import torch
 
-from core.agents.checkpoint import load_agent
+from core.agents.registry import load_agent
 from core.agents.network import ActorCritic, NetworkConfig
 from core.errors import Refused
 from core.eval import evaluate
