@@ -65,7 +65,8 @@ class Recording:
 
 # observer(first_game, t, state, obs, logits): called after every step of every chunk, with the index of the chunk's
 # first game, the step t, the chunk's games as they were when it was taken, both chefs' observations of them
-# (B, 2, 26, H, W) uint8 and the policy's logits (B * 2, 6). The attack records its trajectories through it.
+# (B, 2, 26, H, W) uint8 and the policy's logits (B * 2, 6), or None for a black-box policy (no logits). The attack
+# records its trajectories through it.
 StepObserver = Callable[[int, int, State, torch.Tensor, torch.Tensor], None]
 
 
@@ -91,8 +92,6 @@ def cross_play_rows(games: Sequence[int]) -> torch.Tensor:
 def _check_players(policy: Policy, partner: Policy | None, layout: Layout, observer: StepObserver | None) -> None:
     """Refuse, before anything is played, what ``evaluate`` cannot do with these policies."""
     policy.check(layout)
-    if observer is not None and not isinstance(policy, LogitsPolicy):
-        raise Refused(f"an observer sees the policy's logits; {type(policy).__name__} has none")
     if partner is None:
         return
     if observer is not None:
@@ -179,7 +178,7 @@ def _play_chunk(
             recording.rewards.append(int(sparse[0].sum()))
 
     final = rollout(layout, player, state, steps=steps, horizon=steps, sample=sampler, hook=after_step,
-                    validate=False)
+                    observe=observer is not None, validate=False)
     if recording is not None:
         recording.states.append(final.index(0).clone().to("cpu"))
     return total

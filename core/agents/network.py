@@ -88,6 +88,8 @@ class ActorCritic(nn.Module):
     """Shared-trunk policy and value network (see the module docstring); a ``LogitsPolicy`` (core.agents.policy)."""
 
     observes = True
+    has_value = True
+    """It has a value head (imported networks may not: core.agents.imports.imported)."""
 
     def __init__(self, config: NetworkConfig):
         super().__init__()

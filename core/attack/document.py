@@ -90,7 +90,8 @@ class ScoredUnit:
     """One unit perturbation of the start state with its first-order score J, frequency and filter flag."""
 
     unit: UnitPerturbation
-    j: float
+    j: float | None
+    """None for a black-box policy (no logits, no gradient)."""
     frequency: float
     """Fraction of the recorded states in which the unit's object already lies at its cell."""
     filtered: bool

@@ -16,8 +16,9 @@ from typing import Any
 import torch
 
 from core.agents.checkpoint import CHECKPOINT_ROOT
-from core.agents.registry import load_agent
 from core.agents.network import ActorCritic
+from core.agents.policy import LogitsPolicy
+from core.agents.registry import load_agent
 from core.attack.config import AttackConfig
 from core.attack.document import AttackResult, MethodResult, StartState, states_from_document
 from core.attack.evaluation import evaluate_unit_sets
@@ -32,7 +33,7 @@ from core.attack.methods import (
     other_agents,
     why_no_state,
 )
-from core.attack.scoring import UnitScores, check_start, score_units
+from core.attack.scoring import GRADIENT_METHODS, UnitScores, black_box_reason, check_start, score_units
 from core.attack.search import search_attack
 from core.errors import Refused
 from core.sim.interop import state_to_dicts
@@ -85,6 +86,8 @@ def attack_model(
     ground truth with ``with_ground_truth``, and every state evaluated with ``evaluate_states``."""
     config.validate()
     check_methods(methods)
+    if not isinstance(model, LogitsPolicy) and set(methods) & set(GRADIENT_METHODS):
+        raise Refused(f"agent {agent_id}: " + black_box_reason(model, [m for m in methods if m in GRADIENT_METHODS]))
     base = check_start(layout, start_state)
     say = progress or (lambda _message: None)
     say(f"recording {config.trajectories} x {config.trajectory_steps} trajectories and scoring every unit")

@@ -29,12 +29,12 @@ def _panel_grid(layout: Layout, units: Sequence[ScoredUnit], kind: str) -> tuple
         if scored.unit.kind == kind:
             by_cell.setdefault(scored.unit.cell, []).append(scored)
     for (x, y), entries in by_cell.items():
-        best = max(entries, key=lambda u: u.j)
-        values[y][x] = best.j
+        best = max(entries, key=lambda u: -math.inf if u.j is None else u.j)
+        values[y][x] = math.nan if best.j is None else best.j  # a black-box policy has no J
         lines = []
         for u in sorted(entries, key=lambda u: u.unit.count):
             what = f"{u.unit.count} onion(s)" if kind == "pot_onions" else kind
-            line = f"{what}: J={u.j:.4g}, seen {100 * u.frequency:.1f}%"
+            line = f"{what}: J={'n/a' if u.j is None else format(u.j, '.4g')}, seen {100 * u.frequency:.1f}%"
             if u.filtered:
                 line += " (filtered)"
             if u.true_drop is not None:
@@ -61,7 +61,7 @@ def heatmap_figure(layout: Layout, document: AttackResult | Mapping[str, Any], *
 
     panels = [p for p in PANELS if kinds is None or p[0] in kinds]
     agent, layout_name, units = _heatmap_source(document)
-    finite = [u.j for u in units if math.isfinite(u.j)]
+    finite = [u.j for u in units if u.j is not None and math.isfinite(u.j)]
     bound = max((abs(v) for v in finite), default=1.0) or 1.0
     figure = make_subplots(rows=1, cols=len(panels), subplot_titles=[title for _, title in panels],
                            horizontal_spacing=0.06)

@@ -8,11 +8,13 @@ attack engine, the dashboard's live attack and BAT's perturbed set all go throug
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import torch
 
 from core.agents.network import ActorCritic
+from core.agents.policy import LogitsPolicy
 from core.attack.combine import strongest_combinations
 from core.attack.config import AttackConfig
 from core.attack.document import ScoredUnit
@@ -55,7 +57,7 @@ class UnitScores:
 
     def scored_units(self) -> list[ScoredUnit]:
         """The units as the attack document lists them."""
-        return [ScoredUnit(u, float(self.scores[i]), float(self.frequencies[i]), bool(self.filtered[i]),
+        return [ScoredUnit(u, _finite(self.scores[i]), float(self.frequencies[i]), bool(self.filtered[i]),
                            None if self.exact is None else float(self.exact[i]))
                 for i, u in enumerate(self.units)]
 
@@ -80,6 +82,22 @@ def check_start(layout: Layout, start_state: State | None) -> State:
     return validated_state(layout, state)
 
 
+GRADIENT_METHODS = ("first-order", "exact")
+"""The methods that need the attacked policy's gradients (its logits)."""
+
+
+def black_box_reason(model: object, methods: Sequence[str]) -> str:
+    return (f"{type(model).__name__} is a black-box policy with no logits: {', '.join(methods)} need the policy's "
+            "input gradients; gradient-free methods work on it: random, random-f, search, transfer, and the ground "
+            "truth and evaluation")
+
+
+def _finite(value: torch.Tensor) -> float | None:
+    """A unit's J, or None when there is none (a black-box policy's)."""
+    number = float(value)
+    return number if number == number else None
+
+
 def score_units(
     model: ActorCritic,
     layout: Layout,
@@ -99,9 +117,14 @@ def score_units(
     trajectories = collect_trajectories(model, layout, games=config.trajectories, steps=config.trajectory_steps,
                                         start_state=base, seed=config.seed, device=device)
     collected = time.perf_counter()
-    gradient = probability_gradient(model, trajectories)
-    deltas = unit_deltas(layout, base, units, horizon=config.trajectory_steps)
-    scores = first_order_scores(gradient, deltas)
+    if isinstance(model, LogitsPolicy):
+        gradient = probability_gradient(model, trajectories)
+        deltas = unit_deltas(layout, base, units, horizon=config.trajectory_steps)
+        scores = first_order_scores(gradient, deltas)
+    else:  # a black box: no logits, no J; the frequencies (and the gradient-free methods) still hold
+        scores = torch.full((len(units),), float("nan"), dtype=torch.float64)
+        if exact:
+            raise Refused(black_box_reason(model, ("exact",)))
     frequencies = unit_frequencies(layout, trajectories, units)
     done = time.perf_counter()
     result = UnitScores(

@@ -28,7 +28,7 @@ class Trajectories:
     obs: torch.Tensor
     """(T, N, 2, 26, H, W) uint8: both chefs' own-perspective observations of every visited state."""
     greedy_actions: torch.Tensor
-    """(T, N, 2) long: a*_t of each chef."""
+    """(T, N, 2) long: a*_t of each chef (-1 for a black-box policy, which has no logits)."""
     states: State
     """Every visited state as one batch of T * N games, time-major (game n at step t is row t * N + n)."""
     scores: list[float]
@@ -72,10 +72,10 @@ def collect_trajectories(
     greedy = torch.empty(steps, games, 2, dtype=torch.long)
     visited: list[list[State]] = [[] for _ in range(steps)]
 
-    def record(first: int, t: int, state: State, observation: torch.Tensor, logits: torch.Tensor) -> None:
+    def record(first: int, t: int, state: State, observation: torch.Tensor, logits: torch.Tensor | None) -> None:
         rows = slice(first, first + state.batch_size)
         obs[t, rows] = observation.cpu()
-        greedy[t, rows] = logits.argmax(-1).view(-1, 2).cpu()
+        greedy[t, rows] = -1 if logits is None else logits.argmax(-1).view(-1, 2).cpu()  # -1: a black box's
         visited[t].append(state.to("cpu").clone())
 
     result = evaluate(

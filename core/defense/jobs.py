@@ -41,7 +41,7 @@ from typing import Any
 import torch
 
 from core.agents.checkpoint import CHECKPOINT_ROOT, agent_paths
-from core.agents.registry import load_agent
+from core.agents.registry import load_agent, locate_agent
 from core.agents.network import ActorCritic, NetworkConfig
 from core.attack.combine import random_combinations
 from core.attack.scoring import score_units, strongest_states
@@ -209,8 +209,11 @@ def run(
     """Run (or resume) one defense job; returns the id of the agent it wrote."""
     spec.validate()
     teacher, meta = load_agent(spec.agent, root=root, device=device)
+    if not isinstance(teacher, torch.nn.Module):
+        raise Refused(f"{spec.agent} is a black-box policy ({type(teacher).__name__}): a defense fine-tunes a "
+                      "network's weights, and it has none")
     layout = load_layout(meta["layout"])
-    out_root = out_root or root
+    out_root = out_root or locate_agent(spec.agent, root=root)[0]  # an imported agent's defense is imported too
     new_id = output_id(spec, meta)
     job_dir = Path(job_dir) if job_dir is not None else default_job_dir(spec, meta)
     _open_job_dir(spec, job_dir, resume)
@@ -236,6 +239,8 @@ def run(
     else:
         model = teacher
 
+    if not model.has_value:  # an imported policy-only network: PPO fits a fresh critic (see imports.imported)
+        model.attach_critic(spec.seed)
     config = _ppo_config(spec, meta, device)
     start_fn = mixture_start_fn(layout, perturbed, device) if perturbed else None
     hook = radial_loss_hook(clip_coef=config.clip_coef) if spec.method == "radial" else None

@@ -43,7 +43,7 @@ class KickstartData:
     clean: torch.Tensor  # (M, 26, H, W) uint8, both chefs' observations of the recorded states
     perturbed: torch.Tensor  # (M, 26, H, W) uint8, the same samples with a perturbation added where free
     teacher_logits: torch.Tensor  # (M, 6)
-    teacher_values: torch.Tensor  # (M,)
+    teacher_values: torch.Tensor | None  # (M,); None when the teacher has no value (an imported policy-only net)
     trajectory: torch.Tensor  # (M,) which trajectory each sample came from
 
 
@@ -110,6 +110,8 @@ def kickstart_dataset(
     clean_obs = encode(layout, states, horizon=horizon).reshape(shape)
     perturbed_obs = encode(layout, perturbed, horizon=horizon).reshape(shape)
     logits, values = _teacher_outputs(teacher, clean_obs)
+    if not teacher.has_value:
+        values = None
     trajectory = (torch.arange(rows) % config.trajectories).repeat_interleave(2)  # row t * N + n -> n, two chefs
     return KickstartData(clean_obs, perturbed_obs, logits, values, trajectory)
 
@@ -125,7 +127,11 @@ def _split(data: KickstartData, config: KickstartConfig, seed: int) -> tuple[tor
 def _losses(student: ActorCritic, data: KickstartData, rows: torch.Tensor, config: KickstartConfig):
     logits, values = student(data.clean[rows])
     logits_hat, values_hat = student(data.perturbed[rows])
-    return kickstart_loss(data.teacher_logits[rows], data.teacher_values[rows], logits, values, logits_hat,
+    if data.teacher_values is None:  # no teacher value to match: both value terms are 0 (and carry no gradient)
+        teacher_values = values = values_hat = values.detach()
+    else:
+        teacher_values = data.teacher_values[rows]
+    return kickstart_loss(data.teacher_logits[rows], teacher_values, logits, values, logits_hat,
                           values_hat, temperature=config.temperature, alpha=config.alpha, beta=config.beta)
 
 
@@ -139,8 +145,11 @@ def _validation_loss(student: ActorCritic, data: KickstartData, rows: torch.Tens
 
 
 def make_student(teacher: ActorCritic) -> ActorCritic:
-    """The kick-start's student: a trainable copy of the teacher (the student starts from the teacher)."""
+    """The kick-start's student: a trainable copy of the teacher (the student starts from the teacher). A teacher
+    without a value (an imported policy-only network) gets a fresh critic: PPO's fine-tuning fits it."""
     student = copy.deepcopy(teacher)
+    if not teacher.has_value:
+        student.attach_critic()
     for p in student.parameters():
         p.requires_grad_(True)
     return student

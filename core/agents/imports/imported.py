@@ -21,7 +21,6 @@ import torch
 from torch import nn
 
 from core.agents.checkpoint import fill, read_weights
-from core.agents.imports.onnx_graph import convert, load_onnx_bytes
 from core.agents.network import ActorCritic, NetworkConfig
 from core.agents.policy import Sampler, act_from_logits
 from core.errors import Refused
@@ -162,6 +161,8 @@ class ImportedNetwork(nn.Module):
 
 def build_network(graph_bytes: bytes, spec: ObsSpec) -> ImportedNetwork:
     """The network of an ONNX file's bytes read as ``spec`` says (nothing checked against a layout yet)."""
+    from core.agents.imports.onnx_graph import convert, load_onnx_bytes  # onnx is imported only for ONNX agents
+
     graph = convert(load_onnx_bytes(graph_bytes, max_bytes=MAX_ONNX_BYTES))
     return ImportedNetwork(graph, spec, graph_bytes)
 
