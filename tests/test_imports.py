@@ -13,7 +13,7 @@ import pytest
 import torch
 from safetensors.torch import save as save_safetensors
 
-from core.agents.imports.importer import ImportOptions, import_agent, import_python_agent
+from core.agents.imports.importer import import_agent, import_python_agent
 from core.agents.network import ActorCritic, NetworkConfig
 from core.agents.registry import imported_agents, load_agent, read_sidecar
 from core.attack.config import AttackConfig

@@ -7,6 +7,7 @@ attack engine, the dashboard's live attack and BAT's perturbed set all go throug
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -95,7 +96,7 @@ def black_box_reason(model: object, methods: Sequence[str]) -> str:
 def _finite(value: torch.Tensor) -> float | None:
     """A unit's J, or None when there is none (a black-box policy's)."""
     number = float(value)
-    return number if number == number else None
+    return None if math.isnan(number) else number
 
 
 def score_units(

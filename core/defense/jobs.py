@@ -41,8 +41,8 @@ from typing import Any
 import torch
 
 from core.agents.checkpoint import CHECKPOINT_ROOT, agent_paths
-from core.agents.registry import load_agent, locate_agent
 from core.agents.network import ActorCritic, NetworkConfig
+from core.agents.registry import load_agent, locate_agent
 from core.attack.combine import random_combinations
 from core.attack.scoring import score_units, strongest_states
 from core.attack.trajectories import Trajectories
