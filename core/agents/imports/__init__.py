@@ -1,0 +1,1 @@
+"""Foreign agents: ONNX models and other formats brought in by users, converted and checked before use."""
