@@ -115,7 +115,11 @@ class ImportedNetwork(nn.Module):
     def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``obs`` (N, 26, H, W) -> (logits (N, 6), value (N,))."""
         outputs = self.graph(self._graph_input(obs))
-        policy = outputs[self.spec.logits_output].reshape(obs.shape[0], NUM_ACTIONS).float()
+        policy = outputs[self.spec.logits_output]
+        if policy.numel() != obs.shape[0] * NUM_ACTIONS:
+            raise Refused(f"the network gives action outputs of shape {tuple(policy.shape)} for {obs.shape[0]} "
+                          f"observations; batlab's Overcooked has {NUM_ACTIONS} actions")
+        policy = policy.reshape(obs.shape[0], NUM_ACTIONS).float()
         if self.spec.output == "probs":
             policy = policy.clamp_min(1e-12).log()
         if self.spec.value_output is not None:
