@@ -14,7 +14,7 @@ COMMANDS = [
     [], ["layouts"], ["layouts", "list"], ["layouts", "show"], ["play"], ["bench"], ["bench", "sim"],
     ["bench", "train"], ["bench", "eval"], ["train"], ["train", "sp"], ["evaluate"], ["agents"], ["attack"],
     ["bench", "attack"], ["attack-report"], ["defend"], ["reproduce"], ["reproduce", "defense"], ["train", "fcp"],
-    ["serve"], ["bench", "serve"], ["cross-play"],
+    ["serve"], ["bench", "serve"], ["cross-play"], ["agents", "list"], ["agents", "import"], ["agents", "export"],
 ]
 
 

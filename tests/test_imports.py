@@ -335,3 +335,34 @@ def test_bat_defends_a_value_less_onnx_agent_and_the_result_is_an_onnx_agent(tmp
     session = onnxruntime.InferenceSession(str(out))
     probs = session.run(None, {session.get_inputs()[0].name: obs.permute(0, 2, 3, 1).numpy()})[0]
     assert abs(torch.from_numpy(probs) - moved).max() < 1e-5
+
+
+def _batlab(*args: str, pythonpath: str | None = None):
+    import os
+    import subprocess
+
+    env = dict(os.environ)
+    if pythonpath:
+        env["PYTHONPATH"] = os.pathsep.join([pythonpath, env.get("PYTHONPATH", "")])
+    return subprocess.run([sys.executable, "-m", "app.cli", *args], capture_output=True, text=True, timeout=300,
+                          env=env, check=False)
+
+
+@pytest.mark.slow
+def test_cli_imports_exports_and_runs_foreign_agents(tmp_path, byo_path):
+    layout = load_layout("cramped_room")
+    path = _channels_last_onnx(tmp_path, layout)
+    bad = _batlab("agents", "import", str(path), "--layout", "cramped_room", "--name", "cl")
+    assert bad.returncode == 2 and "try the other --obs-layout" in bad.stderr and _stored() == []
+    done = _batlab("agents", "import", str(path), "--layout", "cramped_room", "--name", "cl",
+                   "--obs-layout", "channels-last", "--output", "probs")
+    assert done.returncode == 0, done.stderr
+    assert "imported cramped_room/cl (onnx)" in done.stdout
+    out = tmp_path / "again.onnx"
+    assert _batlab("agents", "export", "cramped_room/cl", "--out", str(out)).returncode == 0 and out.is_file()
+    import_python_agent("byo_agents:make_scripted_agent", layout="cramped_room", name="scripted", allow_code=True)
+    run = ["evaluate", "--agent", "cramped_room/scripted", "--games", "2", "--steps", "40", "--json"]
+    blocked = _batlab(*run, pythonpath=str(DATA))
+    assert blocked.returncode == 2 and "--allow-code" in blocked.stderr
+    allowed = _batlab("--allow-code", *run, pythonpath=str(DATA))
+    assert allowed.returncode == 0 and json.loads(allowed.stdout)["mean"] > 0
