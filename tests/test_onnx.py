@@ -3,6 +3,7 @@ policies exported from torch; its refusals; batlab's ONNX exporter read back by 
 
 from __future__ import annotations
 
+import copy
 import io
 import pickle
 
@@ -404,3 +405,29 @@ def test_size_limit() -> None:
     assert load_onnx_bytes(data, max_bytes=len(data)).graph.name == "batlab_actor_critic"
     with pytest.raises(Refused, match="more than the limit"):
         load_onnx_bytes(data, max_bytes=len(data) - 1)
+
+
+def test_graphs_that_fail_on_the_input_or_ask_for_huge_tensors_are_refused_by_node() -> None:
+    fixed_batch = convert(_model([N("Reshape", ["x", "s"], ["y"], name="flat")], {"x": X4}, {"s": _i64(2, 60)}))
+    assert fixed_batch(torch.from_numpy(X4))[0].shape == (2, 60)
+    with pytest.raises(Refused, match="fails at Reshape node 'flat'"):
+        fixed_batch(torch.from_numpy(X4[:1]))
+    bomb = convert(_model([N("ConstantOfShape", ["s"], ["y"])], {}, {"s": _i64(100_000, 100_000)}))
+    with pytest.raises(Refused, match="fails at ConstantOfShape.*more than"):
+        bomb()
+    broadcast = convert(_model([N("Add", ["a", "b"], ["y"])], {"a": _floats(20_000, 1), "b": _floats(1, 20_000)}))
+    with pytest.raises(Refused, match="fails at Add.*more than"):
+        broadcast(torch.zeros(20_000, 1), torch.zeros(1, 20_000))
+
+
+def test_a_converted_module_copies_and_reloads(tmp_path) -> None:
+    """BAT keeps a frozen teacher copy and checkpoints hold state dicts: both must work on a converted module."""
+    converted = convert(actor_critic_to_onnx(ActorCritic(NetworkConfig(height=5, width=5))))
+    teacher = copy.deepcopy(converted)
+    with torch.no_grad():
+        converted.weights["logits_head_bias"] += 1.0
+    obs = _observations(3)
+    with torch.no_grad():
+        torch.testing.assert_close(converted(obs)[0] - teacher(obs)[0], torch.ones(3, 6))
+        teacher.load_state_dict(converted.state_dict())
+        torch.testing.assert_close(converted(obs)[0], teacher(obs)[0])

@@ -42,6 +42,9 @@ MIN_OPSET = 11
 MAX_OPSET = 23
 """Newest default-domain opset read; newer ones may change an operator's meaning, so they are refused."""
 DEFAULT_DOMAINS = frozenset({"", "ai.onnx"})
+MAX_ELEMENTS = 1 << 27
+"""Largest tensor an operator that can make big tensors from small inputs (broadcasting, ConstantOfShape, Expand,
+Tile, Pad) may produce: 512 MB of float32, far above a policy's needs, so a crafted file cannot exhaust memory."""
 
 # ONNX element types a tensor may have here (others, strings and float8 among them, are refused by name).
 _DTYPES: dict[int, torch.dtype] = {
@@ -97,6 +100,14 @@ def _axes(node: _Node, xs: Inputs, index: int) -> list[int] | None:
     return None if given is None else _ints(given)
 
 
+def _bounded(*shapes: Sequence[int]) -> list[int]:
+    """The broadcast of ``shapes``, refused where it exceeds MAX_ELEMENTS (checked before anything is allocated)."""
+    shape = list(torch.broadcast_shapes(*(tuple(s) for s in shapes)))
+    if math.prod(shape) > MAX_ELEMENTS:
+        raise Refused(f"the graph asks for a tensor of shape {shape}, more than {MAX_ELEMENTS:,} elements")
+    return shape
+
+
 def _dtype(onnx_type: int) -> torch.dtype:
     if onnx_type not in _DTYPES:
         raise Refused(f"ONNX element type {TensorProto.DataType.Name(onnx_type)} is not supported")
@@ -144,7 +155,11 @@ _BINARY: dict[str, Callable[[Tensor, Tensor], Tensor]] = {
 @_kernel(*_BINARY)
 def _binary(node: _Node) -> Kernel:
     fn = _BINARY[node.op]
-    return lambda xs: fn(xs[0], xs[1])
+
+    def run(xs: Inputs) -> Tensor:
+        _bounded(xs[0].shape, xs[1].shape)
+        return fn(xs[0], xs[1])
+    return run
 
 
 _SELU_ALPHA, _SELU_GAMMA = 1.67326319217681884765625, 1.05070102214813232421875
@@ -197,7 +212,10 @@ def _clip(node: _Node) -> Kernel:
 
 @_kernel("Where")
 def _where(node: _Node) -> Kernel:
-    return lambda xs: torch.where(xs[0], xs[1], xs[2])
+    def run(xs: Inputs) -> Tensor:
+        _bounded(xs[0].shape, xs[1].shape, xs[2].shape)
+        return torch.where(xs[0], xs[1], xs[2])
+    return run
 
 
 _VARIADIC: dict[str, Callable[[Sequence[Tensor]], Tensor]] = {
@@ -209,7 +227,12 @@ _VARIADIC: dict[str, Callable[[Sequence[Tensor]], Tensor]] = {
 @_kernel(*_VARIADIC)
 def _variadic(node: _Node) -> Kernel:
     fn = _VARIADIC[node.op]
-    return lambda xs: fn([x for x in xs if x is not None])
+
+    def run(xs: Inputs) -> Tensor:
+        given = [x for x in xs if x is not None]
+        _bounded(*(x.shape for x in given))
+        return fn(given)
+    return run
 
 
 @_kernel("Cast")
@@ -525,18 +548,23 @@ def _gather(node: _Node) -> Kernel:
 def _constant_of_shape(node: _Node) -> Kernel:
     value = node.attrs.get("value")
     value = torch.zeros(1) if value is None else value
-    return lambda xs: torch.full(_ints(xs[0]), value.reshape(-1)[0].item(), dtype=value.dtype, device=xs[0].device)
+    fill = value.reshape(-1)[0].item()
+    return lambda xs: torch.full(_bounded(_ints(xs[0])), fill, dtype=value.dtype, device=xs[0].device)
 
 
 @_kernel("Expand")
 def _expand(node: _Node) -> Kernel:
     # ONNX broadcasts both ways (a target dimension of 1 keeps the input's), torch's expand only one way.
-    return lambda xs: xs[0].expand(torch.broadcast_shapes(xs[0].shape, tuple(_ints(xs[1]))))
+    return lambda xs: xs[0].expand(_bounded(xs[0].shape, _ints(xs[1])))
 
 
 @_kernel("Tile")
 def _tile(node: _Node) -> Kernel:
-    return lambda xs: xs[0].repeat(_ints(xs[1]))
+    def run(xs: Inputs) -> Tensor:
+        repeats = _ints(xs[1])
+        _bounded([n * r for n, r in zip(xs[0].shape, repeats)])
+        return xs[0].repeat(repeats)
+    return run
 
 
 @_kernel("Pad")
@@ -551,6 +579,7 @@ def _pad(node: _Node) -> Kernel:
         begin, end = [0] * x.dim(), [0] * x.dim()
         for i, axis in enumerate(axes):
             begin[axis % x.dim()], end[axis % x.dim()] = pads[i], pads[i + len(axes)]
+        _bounded([n + b + e for n, b, e in zip(x.shape, begin, end)])
         return F.pad(x, _torch_pad(begin, end), value=0.0 if value is None else value.item())
     return run
 
@@ -666,6 +695,7 @@ def _key(name: str, taken: set[str]) -> str:
 class OnnxModule(nn.Module):
     """An ONNX graph evaluated with torch ops: ``forward(*inputs)`` returns the graph's outputs in graph order.
 
+    A node that fails on the inputs given (a batch size fixed at export, wrong shapes) raises Refused naming it.
     Floating-point initializers are parameters in ``weights`` (``initializer_names`` maps each key back to its
     ONNX name), the others and ``Constant`` nodes buffers in ``constants``. Inputs are cast to the declared element
     type (a float graph reads integer observations).
@@ -704,7 +734,7 @@ class OnnxModule(nn.Module):
             self.constants.register_buffer(key, value)
             self._sources[name] = (False, key)
 
-    def _build_nodes(self, graph: onnx.GraphProto, taken: set[str]) -> list[tuple[Kernel, list[str], list[str]]]:
+    def _build_nodes(self, graph: onnx.GraphProto, taken: set[str]) -> list[tuple[Kernel, list[str], list[str], str]]:
         used = {name for node in graph.node for name in node.input} | set(self.output_names)
         nodes, problems = [], []
         for index, proto in enumerate(graph.node):
@@ -714,7 +744,8 @@ class OnnxModule(nn.Module):
                     self._add_tensor(proto.output[0], _constant_value(attrs), taken, trainable=False)
                     continue
                 node = _Node(proto.op_type, attrs, self.opset, tuple(bool(o) and o in used for o in proto.output))
-                nodes.append((_KERNELS[proto.op_type](node), list(proto.input), list(proto.output)))
+                label = f"{proto.op_type} node {proto.name or index!r}"
+                nodes.append((_KERNELS[proto.op_type](node), list(proto.input), list(proto.output), label))
             except Refused as err:
                 problems.append(f"{proto.op_type} node {proto.name or index!r}: {err}")
         if problems:
@@ -732,8 +763,13 @@ class OnnxModule(nn.Module):
         for name, value, dtype in zip(self.input_names, inputs, self.input_dtypes):
             value = torch.as_tensor(value)
             env[name] = value if value.dtype == dtype else value.to(dtype)
-        for kernel, input_names, output_names in self._nodes:
-            result = kernel([env[name] if name else None for name in input_names])
+        for kernel, input_names, output_names, label in self._nodes:
+            try:
+                result = kernel([env[name] if name else None for name in input_names])
+            except Refused as err:
+                raise Refused(f"the ONNX graph fails at {label}: {err}") from None
+            except (RuntimeError, ValueError, IndexError, TypeError) as err:  # shapes or types the graph got wrong
+                raise Refused(f"the ONNX graph fails at {label}: {str(err).splitlines()[0]}") from err
             results = (result,) if isinstance(result, Tensor) else tuple(result)
             for name, value in zip(output_names, results):
                 if name:
