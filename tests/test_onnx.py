@@ -4,6 +4,7 @@ policies exported from torch; its refusals; batlab's ONNX exporter read back by 
 from __future__ import annotations
 
 import copy
+import functools
 import io
 import pickle
 
@@ -364,6 +365,7 @@ def test_unsupported_attributes_are_refused_by_node(node, message) -> None:
         convert(_model([node], {"x": X4}, pads, outputs=list(node.output)))
 
 
+@functools.cache
 def _valid_bytes() -> bytes:
     return actor_critic_to_onnx(ActorCritic(NetworkConfig(height=5, width=5))).SerializeToString()
 
