@@ -368,8 +368,8 @@ def test_bad_reset_options_raise_and_change_nothing():
         ({"states": bad_dicts(lambda ds: ds[2]["players"][1].update(orientation=(1, 1)))}, "orientation"),
         ({"states": bad_dicts(lambda ds: ds[0].pop("players"))}, "state 0"),
         ({"states": bad_dicts(lambda ds: ds[0].update(objects=[{"name": "tomato", "position": counter}]))}, "tomato"),
-        ({"states": bad_dicts(lambda ds: ds[1].update(timestep=5))}, "same timestep"),
-        ({"states": bad_dicts(lambda ds: [d.update(timestep=horizon) for d in ds])}, "start timestep"),
+        ({"states": bad_dicts(lambda ds: ds[1].update(timestep=horizon))}, "got 30 for game 1"),
+        ({"states": bad_dicts(lambda ds: [d.update(timestep=horizon) for d in ds])}, "start timesteps"),
         ({"states": [1, 2, 3]}, "state 0"),
         ({"state": initial_state(layout, n + 1)}, "shape"),
         ({"state": "not a state"}, "State"),
@@ -559,3 +559,56 @@ def test_reference_comparison_sees_deliveries():
         "cramped_room", num_envs=8, horizon=400, start_timestep=0, steps=120, seed=1, backend="numpy"
     )
     assert totals[0] > 0
+
+
+# ---------------------------------------------------------------------------------------------------- own clocks
+
+
+@pytest.mark.parametrize("backend", ["numpy", "torch"])
+def test_mixed_timestep_starts_match_each_game_stepped_alone(backend):
+    """Start states at different timesteps: each game truncates at its own horizon and autoresets alone, exactly
+    as the pure step function plays it game by game (states, rewards, infos, truncations, observations)."""
+    from core.sim.dynamics import step as sim_step
+    from core.sim.interop import state_from_dicts
+
+    layout = load_layout("cramped_room")
+    horizon = 12
+    timesteps = [0, 5, 11, 9, 11]
+    dicts = _start_dicts(layout, len(timesteps), seed=21, timestep=0)
+    for d, t in zip(dicts, timesteps):
+        d["timestep"] = t
+    env = OvercookedVectorEnv(layout, len(timesteps), horizon=horizon, array_backend=backend)
+    obs, _ = env.reset(options={"states": dicts})
+    np.testing.assert_array_equal(env.timesteps, timesteps)
+    with pytest.raises(ValueError, match="different timesteps"):
+        _ = env.timestep
+    starts = [state_from_dicts(layout, [d]) for d in dicts]
+    games = [s.clone() for s in starts]
+    pending = [False] * len(games)
+    rng = np.random.default_rng(8)
+    truncations = np.zeros(len(games), dtype=int)
+    for t in range(30):
+        actions = _random_actions(rng, len(games))
+        obs, reward, terminated, truncated, info = env.step(actions)
+        for b in range(len(games)):
+            if pending[b]:  # the autoreset step of this game alone
+                games[b], sparse, shaped, trunc = starts[b].clone(), np.zeros(2), np.zeros(2), False
+                pending[b] = False
+            else:
+                games[b], s, h = sim_step(layout, games[b], torch.as_tensor(actions[b : b + 1]))
+                sparse, shaped = s[0].numpy(), h[0].numpy()
+                trunc = pending[b] = int(games[b].timestep[0]) >= horizon
+            where = f"step {t}, game {b}"
+            assert env.state.index(b).equal(games[b]), where
+            assert env.timesteps[b] == int(games[b].timestep[0]), where
+            assert bool(_as_numpy(truncated)[b]) == trunc and not _as_numpy(terminated)[b], where
+            assert _as_numpy(reward)[b] == sparse.sum(), where
+            np.testing.assert_array_equal(_as_numpy(info["sparse_reward_by_agent"])[b], sparse, err_msg=where)
+            np.testing.assert_array_equal(_as_numpy(info["shaped_reward_by_agent"])[b], shaped, err_msg=where)
+            np.testing.assert_array_equal(
+                _as_numpy(obs)[b], encode(layout, games[b], horizon=horizon)[0].numpy(), err_msg=where
+            )
+            truncations[b] += trunc
+        np.testing.assert_array_equal(env.autoreset_pending, pending)
+    # the games' episodes have different lengths (12 - start timestep, plus one autoreset step each)
+    np.testing.assert_array_equal(truncations, [2, 3, 15, 7, 15])

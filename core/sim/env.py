@@ -11,18 +11,19 @@ Both are thin shells around ``core.sim.dynamics.step`` and ``core.sim.encoding.e
       count channels and ``COOK_TIME`` for the cook-time channel);
     * reward: the team's sparse reward (both chefs' delivery rewards summed), ``float32`` ``(num_envs,)``;
     * ``info["sparse_reward_by_agent"]`` and ``info["shaped_reward_by_agent"]``: ``float32`` ``(num_envs, 2)``;
-    * ``terminated`` is always false; ``truncated`` is true on the step whose new state has
+    * ``terminated`` is always false; ``truncated[b]`` is true on the step whose new state of game ``b`` has
       ``timestep == horizon``.
 
-    All games share one clock: every start state of a batch must have the same ``timestep`` (below the horizon),
-    so the whole batch truncates, and resets, together. The clock is kept on the host, so ``step`` never waits on
-    the device to decide truncation.
+    Every game keeps its own clock: start states may have different timesteps (each below the horizon, e.g.
+    recorded mid-game states), and each game truncates, and resets, at its own horizon. The clocks are kept on the
+    host (``timesteps``), so ``step`` never waits on the device to decide truncation.
 
-    Autoreset (``metadata["autoreset_mode"] == AutoresetMode.NEXT_STEP``, like gymnasium's built-in vector envs):
-    the step that returns ``truncated`` keeps the final state (``env.state`` is the terminal state and the
-    returned observation is its encoding). The *next* ``step`` call ignores its actions (they are still
-    validated), resets every game to the start states and returns the start observations with zero rewards (and
-    zero ``*_reward_by_agent`` infos), ``terminated`` and ``truncated`` all false.
+    Autoreset (``metadata["autoreset_mode"] == AutoresetMode.NEXT_STEP``, like gymnasium's built-in vector envs),
+    game by game: the step that returns ``truncated[b]`` keeps game ``b``'s final state (``env.state`` holds the
+    terminal state and the returned observation is its encoding). The *next* ``step`` call ignores game ``b``'s
+    actions (they are still validated), resets it to its start state and returns its start observation with zero
+    rewards (and zero ``*_reward_by_agent`` infos), ``terminated[b]`` and ``truncated[b]`` false; the other games
+    step as usual.
 
     Start states: ``reset()`` without options uses the standard start state. ``reset(options={"states": [d, ...]})``
     (overcooked_ai ``OvercookedState.to_dict()`` dicts, or ``OvercookedState`` objects, one per game) or
@@ -122,7 +123,7 @@ def single_action_space() -> spaces.MultiDiscrete:
 
 
 def _check_state(layout: Layout, state: Any, num_envs: int, horizon: int, device: torch.device) -> State:
-    """A validated copy of ``state`` on ``device``, with one shared timestep below the horizon."""
+    """A validated copy of ``state`` on ``device``, every game's timestep below the horizon."""
     if not isinstance(state, State):
         raise Refused(f"options['state'] must be a batched State, got {type(state).__name__}")
     checked = validated_state(layout, state, batch_size=num_envs, device=device)
@@ -130,16 +131,14 @@ def _check_state(layout: Layout, state: Any, num_envs: int, horizon: int, device
     return checked
 
 
-def _check_timesteps(timestep: torch.Tensor, horizon: int) -> int:
-    first = int(timestep[0])
-    if bool((timestep != first).any()):
+def _check_timesteps(timestep: torch.Tensor, horizon: int) -> None:
+    late = [(b, t) for b, t in enumerate(timestep.tolist()) if not 0 <= t < horizon]
+    if late:
+        game, first = late[0]
         raise Refused(
-            "all start states of a batch must have the same timestep (the batch truncates and resets together), "
-            f"got timesteps {sorted(set(timestep.tolist()))}"
+            f"start timesteps must be in 0..{horizon - 1} (horizon {horizon}), got {first} for game {game}"
+            + (f" ({len(late)} games in all)" if len(late) > 1 else "")
         )
-    if not 0 <= first < horizon:
-        raise Refused(f"the start timestep must be in 0..{horizon - 1} (horizon {horizon}), got {first}")
-    return first
 
 
 def _as_dict(item: Any) -> Any:
@@ -214,11 +213,11 @@ class OvercookedVectorEnv(VectorEnv):
 
         self._standard_start = initial_state(self.layout, self.num_envs, device=self.device)
         self._start_state = self._standard_start
-        self._start_timestep = 0
+        self._start_timesteps = np.zeros(self.num_envs, dtype=np.int64)
         self._state = self._standard_start
-        self._timestep = 0  # the batch's shared clock, on the host
+        self._timesteps = self._start_timesteps.copy()  # every game's clock, on the host
+        self._pending = np.zeros(self.num_envs, dtype=bool)  # games whose next step is their autoreset
         self._needs_reset = True
-        self._autoreset_pending = False
 
     # ------------------------------------------------------------------ properties
 
@@ -240,9 +239,23 @@ class OvercookedVectorEnv(VectorEnv):
         return self._state
 
     @property
+    def timesteps(self) -> np.ndarray:
+        """(num_envs,) ``int64``: the timestep each game is at (a copy of the host clocks)."""
+        return self._timesteps.copy()
+
+    @property
     def timestep(self) -> int:
-        """The timestep every game of the batch is at."""
-        return self._timestep
+        """The timestep every game is at; ``Refused`` when the games' clocks differ (read ``timesteps``)."""
+        first = int(self._timesteps[0])
+        if (self._timesteps != first).any():
+            raise Refused(f"the games are at different timesteps {sorted(set(self._timesteps.tolist()))}; "
+                          "read env.timesteps")
+        return first
+
+    @property
+    def autoreset_pending(self) -> np.ndarray:
+        """(num_envs,) bool: the games that truncated on the last step (the next ``step`` resets them)."""
+        return self._pending.copy()
 
     @property
     def uses_custom_start(self) -> bool:
@@ -293,15 +306,15 @@ class OvercookedVectorEnv(VectorEnv):
         start = self._start_from_options(options)  # validates before anything changes
         super().reset(seed=seed)
         self._start_state = start
-        self._start_timestep = int(start.timestep[0]) if start is not self._standard_start else 0
+        self._start_timesteps = start.timestep.cpu().numpy().astype(np.int64)  # one sync per reset, not per step
         self._restart()
         return self._observation(), {}
 
     def _restart(self) -> None:
         self._state = self._start_state
-        self._timestep = self._start_timestep
+        self._timesteps = self._start_timesteps.copy()
         self._needs_reset = False
-        self._autoreset_pending = False
+        self._pending = np.zeros(self.num_envs, dtype=bool)
         encode(self.layout, self._state, horizon=self.horizon, out=self._obs)
 
     def _actions(self, actions: Any) -> torch.Tensor:
@@ -334,21 +347,28 @@ class OvercookedVectorEnv(VectorEnv):
         if self._needs_reset:
             raise ResetNeeded("call reset() before step()")
         actions_t = self._actions(actions)
-        if self._autoreset_pending:
+        pending = self._pending
+        if pending.all():  # the whole batch truncated together: reset it without stepping
             self._restart()
             sparse = torch.zeros(self.num_envs, NUM_CHEFS, dtype=torch.float32, device=self.device)
             shaped = torch.zeros_like(sparse)
-            truncated = False
+            truncated = np.zeros(self.num_envs, dtype=bool)
         else:
-            self._state, sparse_i, shaped_i = sim_step(self.layout, self._state, actions_t)
-            self._timestep += 1
-            truncated = self._timestep >= self.horizon
-            self._autoreset_pending = truncated
-            encode(self.layout, self._state, horizon=self.horizon, out=self._obs)
+            state, sparse_i, shaped_i = sim_step(self.layout, self._state, actions_t)
             sparse, shaped = sparse_i.to(torch.float32), shaped_i.to(torch.float32)
+            if pending.any():  # the games that truncated last step go back to their start instead
+                mask = torch.from_numpy(pending).to(self.device)
+                state = State.where(mask, self._start_state, state)
+                sparse = sparse.masked_fill(mask[:, None], 0.0)
+                shaped = shaped.masked_fill(mask[:, None], 0.0)
+            self._state = state
+            self._timesteps = np.where(pending, self._start_timesteps, self._timesteps + 1)
+            truncated = ~pending & (self._timesteps >= self.horizon)
+            self._pending = truncated
+            encode(self.layout, self._state, horizon=self.horizon, out=self._obs)
         reward = sparse.sum(1)
         terminated_t = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
-        truncated_t = torch.full((self.num_envs,), truncated, dtype=torch.bool, device=self.device)
+        truncated_t = torch.from_numpy(truncated).to(self.device)
         info = {"sparse_reward_by_agent": self._out(sparse), "shaped_reward_by_agent": self._out(shaped)}
         return self._observation(), self._out(reward), self._out(terminated_t), self._out(truncated_t), info
 
@@ -449,7 +469,7 @@ class OvercookedEnv(gymnasium.Env):
             raise Refused(f"actions must be in 0..{NUM_ACTIONS - 1}, got {array.tolist()}")
         if self._vec._needs_reset:
             raise ResetNeeded("call reset() before step()")
-        if self._vec._autoreset_pending:
+        if self._vec._pending[0]:
             raise ResetNeeded(f"the episode reached the horizon ({self.horizon} steps); call reset()")
         obs, reward, terminated, truncated, info = self._vec.step(array[None])
         info = {key: value[0] for key, value in info.items()}

@@ -77,6 +77,16 @@ class State:
     def cat(states: Sequence[State]) -> State:
         return State(**{f.name: torch.cat([getattr(s, f.name) for s in states]) for f in fields(State)})
 
+    @staticmethod
+    def where(condition: torch.Tensor, if_true: State, if_false: State) -> State:
+        """Game by game, ``if_true``'s game where the (B,) boolean ``condition`` holds and ``if_false``'s elsewhere
+        (the vector env's per-game autoreset)."""
+        out = {}
+        for f in fields(State):
+            a, b = getattr(if_true, f.name), getattr(if_false, f.name)
+            out[f.name] = torch.where(condition.view(-1, *([1] * (a.dim() - 1))), a, b)
+        return State(**out)
+
     def equal(self, other: State) -> bool:
         """Same values and dtypes in every field."""
         return all(
