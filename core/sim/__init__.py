@@ -16,6 +16,7 @@ from core.sim.env import OvercookedEnv, OvercookedVectorEnv
 from core.sim.interop import state_from_dicts, state_to_dicts
 from core.sim.layout import Layout, Terrain
 from core.sim.layouts import LAYOUT_NAMES, PAPER_LAYOUTS, load_layout
+from core.sim.pettingzoo_env import OvercookedParallelEnv
 from core.sim.state import State, initial_state
 
 __all__ = [
@@ -34,6 +35,7 @@ __all__ = [
     "Layout",
     "Obj",
     "OvercookedEnv",
+    "OvercookedParallelEnv",
     "OvercookedVectorEnv",
     "State",
     "Terrain",
