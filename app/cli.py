@@ -177,6 +177,9 @@ def play(
     epsilon: Annotated[float, typer.Option(min=0.0, max=1.0, help="Random-action rate of the scripted pair.")] = 0.0,
     horizon: Annotated[int, typer.Option(min=1, help="Episode horizon (affects the urgency channel only).")] = 400,
     perturb: Annotated[Path | None, typer.Option(help="JSON file with unit perturbations of the start state.")] = None,
+    save_trajectory: Annotated[Path | None, typer.Option(
+        help="Also write the game to this .json file as an overcooked_ai trajectory (its StateVisualizer and "
+             "AgentEvaluator read it; the dashboard imports it).")] = None,
 ):
     """Play one game with a random or scripted chef pair and print ASCII frames."""
     from core.agents.policy import RandomPolicy
@@ -186,6 +189,9 @@ def play(
     from core.sim.render import render_text
     from core.sim.state import initial_state
 
+    if save_trajectory is not None and save_trajectory.suffix.lower() != ".json":
+        _fail(f"--save-trajectory writes overcooked_ai's trajectory JSON: the file must end in .json, got "
+              f"{save_trajectory}")
     layout = _layout(layout_name)
     state = initial_state(layout)
     if perturb is not None:
@@ -197,10 +203,15 @@ def play(
         typer.echo(f"applied {len(units)} unit perturbation(s): " + "; ".join(str(u) for u in units))
     chefs = ScriptedPair(layout, epsilon=epsilon, seed=seed) if policy is Policy.scripted else RandomPolicy(seed)
     score = 0
+    played: dict[str, list] = {"states": [], "actions": [], "rewards": []}
 
-    def add_score(_t, _state, _obs, _actions, sparse, _shaped) -> None:
+    def add_score(_t, before, _obs, actions, sparse, _shaped) -> None:
         nonlocal score
         score += int(sparse.sum())
+        if save_trajectory is not None:
+            played["states"].append(before)
+            played["actions"].append(actions[0].tolist())
+            played["rewards"].append(int(sparse.sum()))
 
     typer.echo(render_text(layout, state, legend=True))
     for start in range(0, steps, every):  # a frame every `every` steps and after the last
@@ -208,6 +219,22 @@ def play(
         typer.echo(f"\n--- step {min(start + every, steps)}, team score {score}")
         typer.echo(render_text(layout, state))
     typer.echo(f"\nfinal team score after {steps} steps: {score}")
+    if save_trajectory is not None:
+        _write_trajectory(save_trajectory, layout, played, state, horizon=horizon,
+                          metadata={"source": "batlab play", "policy": policy.value, "seed": seed, "epsilon": epsilon})
+
+
+def _write_trajectory(path: Path, layout, played: dict[str, list], final, *, horizon: int, metadata: dict) -> None:
+    """Write one played game as overcooked_ai trajectory JSON (core.sim.trajectory_files)."""
+    from core.sim.trajectory_files import trajectory_to_overcooked
+
+    document = trajectory_to_overcooked(layout, [*played["states"], final], played["actions"], played["rewards"],
+                                        metadata=metadata, horizon=horizon)
+    try:
+        path.write_text(json.dumps(document))
+    except OSError as error:
+        _fail(f"{path}: {error}")
+    typer.echo(f"wrote the game as an overcooked_ai trajectory to {path}")
 
 
 @bench_app.command("sim")

@@ -61,6 +61,8 @@ class TrajectoryRow(Base):
     steps: Mapped[int] = mapped_column(Integer)
     rewards: Mapped[list[int]] = mapped_column(JSON)
     frames: Mapped[bytes] = mapped_column(LargeBinary)
+    actions: Mapped[list[list[int]] | None] = mapped_column(JSON, nullable=True)
+    """The joint action of every step (null in games stored before actions were kept)."""
     created: Mapped[dt.datetime] = mapped_column(DateTime, default=utcnow)
 
 

@@ -45,6 +45,12 @@ from core.sim.perturb import (
 )
 from core.sim.render import frame_json
 from core.sim.state import State, initial_state
+from core.sim.trajectory_files import (
+    infer_joint_actions,
+    known_layout,
+    load_overcooked_json,
+    trajectory_to_overcooked,
+)
 
 JOB_AGENT = re.compile(r"^job-(?P<job>\d+):(?P<agent>.+)$")
 SCRIPTED = "scripted-s0"  # ``<layout>/scripted-s0``: the scripted chef pair of core.agents.scripted, on every layout
@@ -360,7 +366,8 @@ class AppService:
         with self.sessions() as session:
             trajectory = TrajectoryRow(agent=agent_id, partner=partner, layout=layout_name, units=unit_dicts,
                                        seed=seed, steps=steps, rewards=result.recorded.rewards,
-                                       frames=encode_frames(result.recorded.states))
+                                       frames=encode_frames(result.recorded.states),
+                                       actions=[list(a) for a in result.recorded.actions])
             session.add(trajectory)
             session.flush()
             row = EvaluationRow(agent=agent_id, partner=partner, layout=layout_name, scenario_id=scenario_id,
@@ -422,6 +429,34 @@ class AppService:
             if t < steps:
                 score += rewards[t]
         return out
+
+    def trajectory_overcooked(self, trajectory_id: int) -> dict[str, Any]:
+        """A stored game as an overcooked_ai trajectory (core.sim.trajectory_files); a game stored before actions
+        were kept gets joint actions reconstructed from its states (they replay it exactly)."""
+        with self.sessions() as session:
+            row = get_row(session, TrajectoryRow, trajectory_id, "trajectory")
+            layout, states = load_layout(row.layout), decode_frames(row.frames)
+            actions, rewards = row.actions, row.rewards
+            metadata = {"source": "batlab", "trajectory_id": row.id, "agent": row.agent, "partner": row.partner,
+                        "units": row.units, "seed": row.seed,
+                        "actions": "recorded" if actions is not None else "reconstructed from the states"}
+        if actions is None:
+            actions = infer_joint_actions(layout, states, rewards)
+        return trajectory_to_overcooked(layout, states, actions, rewards, metadata=metadata, horizon=len(rewards))
+
+    def import_trajectory(self, document: str | bytes, *, episode: int | None = None) -> dict[str, Any]:
+        """Store an overcooked_ai trajectory JSON document (checked by core.sim.trajectory_files, on a kitchen
+        batlab knows) for replay; nothing is stored when it is refused."""
+        file_layout, states, actions, rewards, _ = load_overcooked_json(document, episode=episode)
+        layout = known_layout(file_layout)
+        with self.sessions() as session:
+            row = TrajectoryRow(agent="imported", partner=None, layout=layout.name, units=[], seed=0,
+                                steps=len(rewards), rewards=rewards, frames=encode_frames([states]),
+                                actions=[list(a) for a in actions])
+            session.add(row)
+            session.commit()
+            trajectory_id = row.id
+        return self.trajectory(trajectory_id)
 
     # ------------------------------------------------------------------ published results
 

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import functools
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 from typing import Callable, Sequence
 
 import torch
@@ -53,11 +53,13 @@ class EvalResult:
 
 @dataclass
 class Recording:
-    """One game as played: the state before every step and after the last (``steps + 1`` one-game ``State``s) and
-    the team's sparse reward of every step. Replaying it needs no policy: the states are the game."""
+    """One game as played: the state before every step and after the last (``steps + 1`` one-game ``State``s),
+    the team's sparse reward and the joint action of every step. Replaying it needs no policy: the states are the
+    game (the actions are for files other tools replay, core.sim.trajectory_files)."""
 
     states: list[State]
     rewards: list[int]
+    actions: list[tuple[int, int]] = field(default_factory=list)
 
     def to_dict(self) -> dict:
         return {"steps": len(self.rewards), "total": sum(self.rewards)}
@@ -169,7 +171,7 @@ def _play_chunk(
     """One chunk's games through the shared rollout loop; (B,) team scores, game 0 recorded into ``recording``."""
     total = torch.zeros(state.batch_size, device=state.device)
 
-    def after_step(t: int, before: State, obs: torch.Tensor | None, _actions: torch.Tensor, sparse: torch.Tensor,
+    def after_step(t: int, before: State, obs: torch.Tensor | None, actions: torch.Tensor, sparse: torch.Tensor,
                    _shaped: torch.Tensor) -> None:
         total.add_(sparse.sum(1))
         if observer is not None:
@@ -177,6 +179,7 @@ def _play_chunk(
         if recording is not None:
             recording.states.append(before.index(0).clone().to("cpu"))
             recording.rewards.append(int(sparse[0].sum()))
+            recording.actions.append((int(actions[0, 0]), int(actions[0, 1])))
 
     final = rollout(layout, player, state, steps=steps, horizon=steps, sample=sampler, hook=after_step,
                     validate=False)
