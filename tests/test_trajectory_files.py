@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 
+from app.db import TrajectoryRow
 from app.jobs import JobManager
 from app.main import create_app
 from app.service import AppService
@@ -222,6 +223,14 @@ def test_api_export_and_import(client):
     assert again == frames  # the dashboard replays the imported game frame for frame
     assert client.get(f"/api/trajectories/{body['id']}/overcooked").json()["ep_states"] == document["ep_states"]
     assert client.get("/api/trajectories/999999/overcooked").status_code == 404
+    # a game stored before actions were kept: reconstructed actions that replay it exactly
+    service = client.app.state.service
+    with service.sessions() as session:
+        session.get(TrajectoryRow, trajectory_id).actions = None
+        session.commit()
+    old = client.get(f"/api/trajectories/{trajectory_id}/overcooked").json()
+    assert old["metadatas"][0]["actions"] == "reconstructed from the states"
+    assert old["ep_states"] == document["ep_states"] and trajectory_from_overcooked(old)[3] == old["ep_rewards"][0]
 
 
 def test_api_import_refusals_store_nothing(client, monkeypatch):
