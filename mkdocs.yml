@@ -36,6 +36,7 @@ nav:
       - Attack: attack.md
       - Defenses: defense.md
       - Experiment grid: experiments.md
+      - Bring your own agent: byo-agent.md
       - Dashboard: dashboard.md
       - Command line: cli.md
   - Results:

@@ -33,7 +33,7 @@ from core.attack.document import AttackResult
 from core.attack.engine import attack_model
 from core.attack.results import document_path, document_summary
 from core.errors import Refused
-from core.paths import user_agents_root
+from core.paths import set_user_root, user_agents_root
 from core.eval import evaluate
 from core.sim.interop import state_to_dicts
 from core.sim.layout import Layout
@@ -126,6 +126,7 @@ class AppService:
     def __init__(self, settings: Settings):
         self.settings = settings
         settings.data_dir.mkdir(parents=True, exist_ok=True)
+        set_user_root(settings.data_dir)  # imported agents and kitchens live in the dashboard's folder, as for the CLI
         self.engine = make_engine(settings.resolved_database_url)
         self.sessions = make_sessionmaker(self.engine)
         self.lock = threading.RLock()

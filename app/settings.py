@@ -9,6 +9,7 @@ from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from core.agents.checkpoint import CHECKPOINT_ROOT
 from core.attack.results import ATTACK_DOCUMENTS
+from core.paths import user_root
 
 
 class Settings(BaseSettings):
@@ -22,8 +23,9 @@ class Settings(BaseSettings):
     """FastAPI (uvicorn) port; 0 picks a free one."""
     viser_port: int = Field(8080, ge=0, le=65535)
     """viser port; 0 picks a free one."""
-    data_dir: Path = Path("var")
-    """The dashboard's own files: the SQLite database (by default), job folders and job-made agents."""
+    data_dir: Path = Field(default_factory=user_root)
+    """The dashboard's own files: the SQLite database (by default), job folders, job-made agents, and the imported
+    agents and kitchens the CLI shares (``$BATLAB_HOME``, by default ./var)."""
     database_url: str | None = None
     """SQLAlchemy URL; default ``sqlite:///<data_dir>/batlab.db``. A PostgreSQL URL works unchanged."""
     checkpoint_root: Path = CHECKPOINT_ROOT
