@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, fields
 from functools import lru_cache
 from typing import Sequence
@@ -134,9 +135,14 @@ def layout_tensors(layout: Layout, device: Device) -> LayoutTensors:
 
 
 def initial_state(layout: Layout, batch_size: int = 1, *, device: Device = "cpu") -> State:
-    """The standard start state: chefs on their grid starts facing north, empty hands, counters and pots."""
+    """The layout's start state: its ``start_state`` (from a ``.layout`` file) if it has one, otherwise the standard
+    one: chefs on their grid starts facing north, empty hands, counters and pots."""
     if batch_size < 1:
         raise Refused(f"batch_size must be at least 1, got {batch_size}")
+    if layout.start_state is not None:
+        start = _layout_start_state(layout)
+        return State(**{f.name: getattr(start, f.name).expand(batch_size, *getattr(start, f.name).shape[1:])
+                        .to(device).clone() for f in fields(State)})
     n = layout.num_cells
     starts = torch.tensor([layout.cell_index(c) for c in layout.start_positions], dtype=torch.long, device=device)
     return State(
@@ -148,6 +154,14 @@ def initial_state(layout: Layout, batch_size: int = 1, *, device: Device = "cpu"
         pot_tick=torch.full((batch_size, n), IDLE_TICK, dtype=OBJ_DTYPE, device=device),
         timestep=torch.zeros(batch_size, dtype=torch.long, device=device),
     )
+
+
+@lru_cache(maxsize=64)
+def _layout_start_state(layout: Layout) -> State:
+    """A layout's own start state (one game, on the CPU), converted once by the overcooked_ai interop."""
+    from core.sim.interop import state_from_dicts  # the interop imports this module
+
+    return state_from_dicts(layout, [json.loads(layout.start_state or "{}")])
 
 
 __all__ = ["OBJ_DTYPE", "LayoutTensors", "State", "initial_state", "layout_tensors", "validated_state"]
