@@ -15,7 +15,7 @@ from core.sim.encoding import CHANNEL, CHANNEL_NAMES, NUM_CHANNELS, encode
 from core.sim.env import OvercookedEnv, OvercookedVectorEnv
 from core.sim.interop import state_from_dicts, state_to_dicts
 from core.sim.layout import Layout, Terrain
-from core.sim.layouts import LAYOUT_NAMES, PAPER_LAYOUTS, load_layout
+from core.sim.layouts import LAYOUT_NAMES, PAPER_LAYOUTS, layout_names, load_layout
 from core.sim.state import State, initial_state
 
 __all__ = [
@@ -39,6 +39,7 @@ __all__ = [
     "Terrain",
     "encode",
     "initial_state",
+    "layout_names",
     "load_layout",
     "state_from_dicts",
     "state_to_dicts",

@@ -237,14 +237,19 @@ def parse_layout_file(text: str, *, name: str) -> Layout:
 
 
 def layout_to_file(layout: Layout) -> str:
-    """``layout`` as ``.layout`` text that overcooked_ai's loader reads with the same grid, rules and start state."""
+    """``layout`` as ``.layout`` text that overcooked_ai's loader reads with the same grid, rules and start state.
+
+    The rules are written out (old dynamics, the one order, cook time and reward). With a start state, call
+    overcooked_ai's ``Recipe.configure({})`` before ``from_layout_name``: its loader builds the start state's orders
+    before it configures recipes (its own ``old_dynamics_*_test.layout`` files need the same).
+    """
     indent = " " * len('    "grid":  """')
     grid = ("\n" + indent).join(layout.rows)
     lines = [
         "{",
         f'    "grid":  """{grid}""",',
         '    "start_bonus_orders": [],',
-        f'    "start_all_orders": [{{"ingredients": {ONION_SOUP_ORDER["ingredients"]!r}}}],',
+        f'    "start_all_orders": [{json.dumps(ONION_SOUP_ORDER)}],',
         f'    "num_items_for_soup": {ONIONS_PER_SOUP},',
         f'    "cook_time": {COOK_TIME},',
         f'    "delivery_reward": {DELIVERY_REWARD},',
