@@ -23,7 +23,8 @@ from core.training.config import PPOConfig
 
 app = typer.Typer(help="batlab: environmental-state attacks and the BAT defense for Overcooked agents.",
                   no_args_is_help=True, add_completion=False)
-layouts_app = typer.Typer(help="List and show the built-in kitchen layouts.", no_args_is_help=True)
+layouts_app = typer.Typer(help="List, show, import and export kitchen layouts (built-in and your own).",
+                          no_args_is_help=True)
 bench_app = typer.Typer(help="Benchmarks (they measure and print).", no_args_is_help=True)
 train_app = typer.Typer(help="Train agents: PPO self-play (sp) and Fictitious Co-Play (fcp).", no_args_is_help=True)
 app.add_typer(layouts_app, name="layouts")
@@ -116,11 +117,11 @@ DEFENSE = ConfigOptions(
 
 @layouts_app.command("list")
 def layouts_list(as_json: Annotated[bool, typer.Option("--json", help="Print JSON instead of a table.")] = False):
-    """List the built-in layouts with their size and provenance."""
-    from core.sim.layouts import LAYOUT_NAMES, PAPER_LAYOUTS, describe_layout, load_layout
+    """List the built-in layouts, then your own (imported or drawn), with their size and provenance."""
+    from core.sim.layouts import PAPER_LAYOUTS, describe_layout, layout_names, load_layout
 
     rows = []
-    for name in LAYOUT_NAMES:
+    for name in layout_names():
         layout = load_layout(name)
         rows.append({
             "name": name, "width": layout.width, "height": layout.height, "paper": name in PAPER_LAYOUTS,
@@ -160,6 +161,43 @@ def layouts_show(
     if units:
         for unit in feasible:
             typer.echo("  " + json.dumps(unit.to_dict()))
+
+
+@layouts_app.command("import")
+def layouts_import(
+    file: Annotated[Path, typer.Argument(help="An overcooked_ai .layout file.")],
+    name: Annotated[str | None, typer.Option(help="Name of the new kitchen ([a-z0-9_]+; default: the file's stem).")]
+    = None,
+):
+    """Import an overcooked_ai .layout file as your kitchen (saved under $BATLAB_HOME/layouts); usable at once."""
+    from core.paths import user_layouts_root
+    from core.sim.layouts import import_layout_file, read_user_sidecar
+
+    try:
+        layout = import_layout_file(file, name=name, made_by="cli")
+    except ValueError as error:
+        _fail(str(error))
+    ignored = (read_user_sidecar(layout.name) or {}).get("ignored_keys") or []
+    typer.echo(f"imported {layout.name}: {layout.width}x{layout.height}"
+               f"{', with its own start state' if layout.start_state else ''} -> {user_layouts_root()}")
+    if ignored:
+        typer.echo(f"ignored keys (they do not apply to batlab's game): {', '.join(ignored)}")
+
+
+@layouts_app.command("export")
+def layouts_export(
+    name: Annotated[str, typer.Argument(help="Layout name (see `batlab layouts list`).")],
+    out: Annotated[Path | None, typer.Option(help="File to write (default: print to stdout).")] = None,
+):
+    """Write a layout as an overcooked_ai .layout file (its loader reads it, with old dynamics)."""
+    from core.sim.layout_files import layout_to_file
+
+    text = layout_to_file(_layout(name))
+    if out is None:
+        typer.echo(text, nl=False)
+        return
+    out.write_text(text, encoding="utf-8")
+    typer.echo(f"wrote {out}")
 
 
 class Policy(str, Enum):

@@ -35,6 +35,8 @@ class LayoutPublic(BaseModel):
     reachable_pots: list[list[int]]
     units: int
     provenance: str
+    builtin: bool = True
+    """False for the user's own kitchens (imported or drawn)."""
 
 
 class AgentPublic(BaseModel):

@@ -35,7 +35,7 @@ from core.errors import Refused
 from core.eval import evaluate
 from core.sim.interop import state_to_dicts
 from core.sim.layout import Layout
-from core.sim.layouts import LAYOUT_NAMES, PAPER_LAYOUTS, describe_layout, load_layout
+from core.sim.layouts import LAYOUT_NAMES, PAPER_LAYOUTS, describe_layout, layout_names, load_layout
 from core.sim.perturb import (
     UnitPerturbation,
     apply_perturbations,
@@ -88,6 +88,7 @@ def layout_summary(name: str) -> dict[str, Any]:
     layout = load_layout(name)
     return {
         "name": name, "width": layout.width, "height": layout.height, "paper": name in PAPER_LAYOUTS,
+        "builtin": name in LAYOUT_NAMES,
         "rows": list(layout.rows), "pots": [list(c) for c in layout.pots],
         "reachable_counters": [list(c) for c in layout.reachable_counters],
         "reachable_pots": [list(c) for c in layout.reachable_pots],
@@ -131,11 +132,12 @@ class AppService:
     # ------------------------------------------------------------------ layouts
 
     def layouts(self) -> list[dict[str, Any]]:
-        return [layout_summary(name) for name in LAYOUT_NAMES]
+        return [layout_summary(name) for name in layout_names()]
 
     def layout(self, name: str) -> Layout:
-        if name not in LAYOUT_NAMES:
-            raise NotFound(f"unknown layout {name!r}; choose from {list(LAYOUT_NAMES)}")
+        names = layout_names()
+        if name not in names:
+            raise NotFound(f"unknown layout {name!r}; choose from {list(names)}")
         return load_layout(name)
 
     # ------------------------------------------------------------------ agents
@@ -206,7 +208,7 @@ class AppService:
                 found.append({**agent, "id": f"job-{job_id}:{agent['id']}", "source": f"job {job_id}"})
         rows = []
         found.extend({"id": f"{name}/{SCRIPTED}", "layout": name, "algorithm": "scripted", "seed": 0,
-                      "source": "built-in"} for name in LAYOUT_NAMES)
+                      "source": "built-in"} for name in layout_names())
         for agent in found:
             rows.append({
                 "id": agent["id"], "layout": agent.get("layout"), "algorithm": agent.get("algorithm"),
@@ -221,7 +223,7 @@ class AppService:
     def scripted_layout(agent_id: str) -> str | None:
         """The layout of a scripted-pair id, or None for any other id."""
         layout, _, name = agent_id.partition("/")
-        return layout if name == SCRIPTED and layout in LAYOUT_NAMES else None
+        return layout if name == SCRIPTED and layout in layout_names() else None
 
     def require_network(self, agent_id: str) -> None:
         if self.scripted_layout(agent_id) is not None:

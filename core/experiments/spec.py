@@ -21,7 +21,7 @@ from core.attack.engine import METHODS as ATTACK_METHODS
 from core.attack.engine import AttackConfig
 from core.defense.config import METHODS as DEFENSE_METHODS
 from core.errors import Refused
-from core.sim.layouts import LAYOUT_NAMES
+from core.sim.layouts import layout_names
 from core.training.ppo import PPOConfig
 
 SPEC_DIR = Path(__file__).resolve().parent / "specs"
@@ -267,8 +267,8 @@ def parse_spec(data: dict[str, Any], *, name: str = "custom") -> ExperimentSpec:
     if "layouts" not in data or not data["layouts"]:
         raise Refused("spec: 'layouts' is required and must list at least one layout")
     for layout in data["layouts"]:
-        if layout not in LAYOUT_NAMES:
-            raise Refused(f"spec: unknown layout {layout!r} in 'layouts'; choose from {list(LAYOUT_NAMES)}")
+        if layout not in layout_names():
+            raise Refused(f"spec: unknown layout {layout!r} in 'layouts'; choose from {list(layout_names())}")
     layouts = tuple(data["layouts"])
     for algorithm in data.get("algorithms", ALGORITHMS):
         if algorithm not in ALGORITHMS:
