@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import numbers
 from typing import Any, Mapping, Sequence
 
@@ -17,8 +18,8 @@ from core.sim.constants import (
     ONIONS_PER_SOUP,
     Obj,
 )
-from core.sim.layout import Layout, Terrain
-from core.sim.state import OBJ_DTYPE, Device, State
+from core.sim.layout import CHEF_SYMBOLS, Layout, StartState, Terrain
+from core.sim.state import OBJ_DTYPE, Device, State, initial_state
 
 ALL_ORDERS = [{"ingredients": ("onion",) * ONIONS_PER_SOUP}]
 
@@ -195,3 +196,28 @@ def state_from_dicts(layout: Layout, dicts: Sequence[Mapping[str, Any]], *, devi
             raise Refused(f"state {b}: timestep must be a non-negative integer, got {t!r}")
         timestep[b] = int(t)
     return State(pos, ori, held, objects, pot_onions, pot_tick, timestep).to(device)
+
+
+def with_start_state(layout: Layout, state_dict: Mapping[str, Any]) -> Layout:
+    """``layout`` whose games start from ``state_dict`` (an overcooked_ai state dict with the chefs on the grid's
+    ``1`` and ``2`` and timestep 0); one equal to the standard start gives the layout without a start state, so
+    equal kitchens compare equal. ``Refused`` naming the first problem."""
+    layout = dataclasses.replace(layout, start_state=None)
+    if not isinstance(state_dict, Mapping):
+        raise Refused(f"layout {layout.name!r}: start_state must be a state dict, got {type(state_dict).__name__}")
+    try:
+        state = state_from_dicts(layout, [state_dict])
+    except Refused as error:
+        raise Refused(f"layout {layout.name!r}: start_state: {error}") from None
+    if int(state.timestep[0]) != 0:
+        raise Refused(f"layout {layout.name!r}: start_state: timestep must be 0, got {int(state.timestep[0])}")
+    for chef, (symbol, cell) in enumerate(zip(CHEF_SYMBOLS, layout.start_positions)):
+        at = layout.cell_at(int(state.pos[0, chef]))
+        if at != cell:
+            raise Refused(f"layout {layout.name!r}: start_state: player {chef} stands on {at}, but the grid's chef "
+                          f"{symbol!r} starts on {cell} (move the {symbol!r} in the grid)")
+    if state.equal(initial_state(layout)):
+        return layout
+    start = StartState(**{name: tuple(int(v) for v in getattr(state, name)[0].tolist())
+                          for name in ("pos", "ori", "held", "objects", "pot_onions", "pot_tick")})
+    return dataclasses.replace(layout, start_state=start)

@@ -7,13 +7,12 @@ flat cell index used by the batched simulator is ``y * width + x``.
 
 from __future__ import annotations
 
-import json
 import textwrap
 from collections import deque
 from dataclasses import dataclass
 from enum import IntEnum
 from functools import cached_property
-from typing import Any, Iterable, Mapping
+from typing import Iterable
 
 from core.errors import Refused
 from core.sim.constants import DIRECTION_DELTAS
@@ -44,26 +43,37 @@ Cell = tuple[int, int]
 
 
 @dataclass(frozen=True)
+class StartState:
+    """One game's start state in the simulator's terms (flat cells, ``Obj``/``Direction`` codes), as tuples so a
+    ``Layout`` holding it stays hashable; the fields mean what ``core.sim.state.State``'s do, without the batch."""
+
+    pos: tuple[int, int]
+    ori: tuple[int, int]
+    held: tuple[int, int]
+    objects: tuple[int, ...]
+    pot_onions: tuple[int, ...]
+    pot_tick: tuple[int, ...]
+
+
+@dataclass(frozen=True)
 class Layout:
     """A validated kitchen. Build it with ``Layout.from_grid`` or ``load_layout``; never mutate it."""
 
     name: str
     rows: tuple[str, ...]
     """The grid as given, chef digits included."""
-    start_state: str | None = None
-    """A start state other than the standard one (chefs on their grid starts facing north, nothing anywhere): an
-    overcooked_ai state dict as canonical JSON (hashable, so the layout stays a cache key), or None. It comes from a
-    ``.layout`` file's ``start_state``; ``core.sim.state.initial_state`` builds it."""
+    start_state: StartState | None = None
+    """A start state other than the standard one (chefs on their grid starts facing north, nothing anywhere), e.g.
+    a ``.layout`` file's ``start_state``; ``core.sim.state.initial_state`` builds it. Set by
+    ``core.sim.interop.with_start_state``, which validates it."""
 
     @classmethod
-    def from_grid(cls, grid: str | Iterable[str], *, name: str = "custom",
-                  start_state: Mapping[str, Any] | None = None) -> Layout:
+    def from_grid(cls, grid: str | Iterable[str], *, name: str = "custom") -> Layout:
         """Parse and validate a grid given as one multi-line string or as a sequence of rows.
 
         A string is dedented and blank first/last lines are dropped; row contents are kept verbatim, so a
-        trailing space is floor. ``start_state`` is an overcooked_ai state dict (chefs on the grid's ``1`` and
-        ``2``, timestep 0); one equal to the standard start is dropped, so equal kitchens compare equal. Raises
-        ``Refused`` naming the row and column (or the state's field) of the first problem.
+        trailing space is floor. Raises ``ValueError`` naming the row and column of the first problem.
+        (A start state other than the standard one is added by ``core.sim.interop.with_start_state``.)
         """
         if isinstance(grid, str):
             lines = textwrap.dedent(grid).split("\n")
@@ -75,34 +85,7 @@ class Layout:
             lines = [str(row) for row in grid]
         layout = cls(name=name, rows=tuple(lines))
         layout._validate()
-        if start_state is None:
-            return layout
-        return cls(name=name, rows=layout.rows, start_state=layout._canonical_start_state(start_state))
-
-    def _canonical_start_state(self, start_state: Mapping[str, Any]) -> str | None:
-        """``start_state`` checked against this (start-state-free) layout, as canonical JSON; None if standard."""
-        # Imported here: the interop converts with torch tensors, which plain grids never need.
-        from core.sim.interop import state_from_dicts, state_to_dicts
-        from core.sim.state import initial_state
-
-        if not isinstance(start_state, Mapping):
-            raise Refused(f"layout {self.name!r}: start_state must be a state dict, got {type(start_state).__name__}")
-        try:
-            state = state_from_dicts(self, [start_state])
-        except Refused as error:
-            raise Refused(f"layout {self.name!r}: start_state: {error}") from None
-        if int(state.timestep[0]) != 0:
-            raise Refused(f"layout {self.name!r}: start_state: timestep must be 0, got {int(state.timestep[0])}")
-        for chef, (symbol, cell) in enumerate(zip(CHEF_SYMBOLS, self.start_positions)):
-            at = self.cell_at(int(state.pos[0, chef]))
-            if at != cell:
-                raise Refused(
-                    f"layout {self.name!r}: start_state: player {chef} stands on {at}, but the grid's chef "
-                    f"{symbol!r} starts on {cell} (move the {symbol!r} in the grid)"
-                )
-        if state.equal(initial_state(self)):
-            return None
-        return json.dumps(state_to_dicts(self, state)[0], sort_keys=True, separators=(",", ":"))
+        return layout
 
     # ------------------------------------------------------------------ validation
 

@@ -224,7 +224,9 @@ def read_layout_file(text: str, *, name: str) -> LayoutFile:
     except Refused as error:
         raise Refused(f"layout {name!r}: {error}") from None
     if start_state is not None:
-        layout = Layout.from_grid(layout.rows, name=name, start_state=start_state)
+        from core.sim.interop import with_start_state  # torch, needed only for a start state
+
+        layout = with_start_state(layout, start_state)
     return LayoutFile(layout=layout, ignored_keys=tuple(ignored))
 
 
@@ -257,7 +259,10 @@ def layout_to_file(layout: Layout) -> str:
         '    "rew_shaping_params": None,',
     ]
     if layout.start_state is not None:
-        state = pprint.pformat(json.loads(layout.start_state), width=112, sort_dicts=True)
+        from core.sim.interop import state_to_dicts
+        from core.sim.state import initial_state
+
+        state = pprint.pformat(state_to_dicts(layout, initial_state(layout))[0], width=112, sort_dicts=True)
         lines.append('    "start_state": ' + state.replace("\n", "\n    ") + ",")
     lines[-1] = lines[-1].rstrip(",")
     return "\n".join(lines) + "\n}\n"

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, fields
 from functools import lru_cache
 from typing import Sequence
@@ -140,9 +139,11 @@ def initial_state(layout: Layout, batch_size: int = 1, *, device: Device = "cpu"
     if batch_size < 1:
         raise Refused(f"batch_size must be at least 1, got {batch_size}")
     if layout.start_state is not None:
-        start = _layout_start_state(layout)
-        return State(**{f.name: getattr(start, f.name).expand(batch_size, *getattr(start, f.name).shape[1:])
-                        .to(device).clone() for f in fields(State)})
+        start = layout.start_state
+        return State(**{
+            name: torch.tensor(getattr(start, name), dtype=_FIELD_DTYPES[name], device=device).expand(batch_size, -1)
+            .clone() for name in ("pos", "ori", "held", "objects", "pot_onions", "pot_tick")
+        }, timestep=torch.zeros(batch_size, dtype=torch.long, device=device))
     n = layout.num_cells
     starts = torch.tensor([layout.cell_index(c) for c in layout.start_positions], dtype=torch.long, device=device)
     return State(
@@ -154,14 +155,6 @@ def initial_state(layout: Layout, batch_size: int = 1, *, device: Device = "cpu"
         pot_tick=torch.full((batch_size, n), IDLE_TICK, dtype=OBJ_DTYPE, device=device),
         timestep=torch.zeros(batch_size, dtype=torch.long, device=device),
     )
-
-
-@lru_cache(maxsize=64)
-def _layout_start_state(layout: Layout) -> State:
-    """A layout's own start state (one game, on the CPU), converted once by the overcooked_ai interop."""
-    from core.sim.interop import state_from_dicts  # the interop imports this module
-
-    return state_from_dicts(layout, [json.loads(layout.start_state or "{}")])
 
 
 __all__ = ["OBJ_DTYPE", "LayoutTensors", "State", "initial_state", "layout_tensors", "validated_state"]
