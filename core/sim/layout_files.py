@@ -28,7 +28,9 @@ key                                treatment
 ``delivery_reward``,               its value, likewise (delivery_reward, then recipe_values, then
 ``recipe_values``, ``onion_value`` 3 x onion_value): must be 20. So ``onion_value`` is not harmless: 21 makes the
                                    soup worth 63
-``tomato_value``, ``tomato_time``  ignored (named): they price tomatoes, which batlab refuses anyway
+``tomato_value``, ``tomato_time``  ignored (named): they price tomatoes, which batlab refuses anyway. As in
+                                   overcooked_ai, each needs its onion twin, and the three ways to set a value
+                                   (or a time) exclude each other
 ``rew_shaping_params``             None or overcooked_ai's defaults: matched; anything else ignored (named):
                                    batlab's shaped rewards are fixed (``core.sim.constants``)
 ``order_bonus``                    ignored (named): it multiplies bonus orders, which must be empty
@@ -43,8 +45,9 @@ import ast
 import json
 import math
 import pprint
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, Mapping
+from typing import Any
 
 from core.errors import Refused
 from core.sim.constants import COOK_TIME, DELIVERY_REWARD, ONIONS_PER_SOUP
@@ -60,6 +63,9 @@ USED_KEYS = ("grid", "start_state", "start_all_orders", "start_bonus_orders", "n
              "max_num_ingredients", "old_dynamics", "cook_time", "recipe_times", "onion_time", "delivery_reward",
              "recipe_values", "onion_value")
 IGNORED_KEYS = ("tomato_value", "tomato_time", "rew_shaping_params", "order_bonus", "layout_name")
+_PAIRED = (("onion_value", "tomato_value"), ("onion_time", "tomato_time"))  # overcooked_ai's Recipe.configure rules
+_EXCLUSIVE = (("onion_value", "delivery_reward"), ("onion_value", "recipe_values"), ("recipe_values", "delivery_reward"),
+              ("onion_time", "cook_time"), ("onion_time", "recipe_times"), ("recipe_times", "cook_time"))
 _INFINITIES = {"inf": math.inf, "-inf": -math.inf, "infinity": math.inf, "-infinity": -math.inf}
 
 
@@ -176,6 +182,13 @@ def _check_rules(params: Mapping[str, Any]) -> list[str]:
         raise Refused(f"unknown key {unknown[0]!r} = {params[unknown[0]]!r} (known keys: "
                       f"{', '.join(USED_KEYS + IGNORED_KEYS)})")
     _check_orders(params, all_key="start_all_orders", bonus_key="start_bonus_orders")
+    for first, second in _PAIRED:
+        if (first in params) != (second in params):
+            given, missing = (first, second) if first in params else (second, first)
+            raise Refused(f"{given} without {missing}: overcooked_ai needs both")
+    for first, second in _EXCLUSIVE:
+        if first in params and second in params:
+            raise Refused(f"{first} with {second}: overcooked_ai refuses the two together")
     for key in ("num_items_for_soup", "max_num_ingredients"):
         if key in params and params[key] != ONIONS_PER_SOUP:
             raise Refused(f"{key} = {params[key]!r}: batlab's soups hold {ONIONS_PER_SOUP} onions")

@@ -14,10 +14,11 @@ import json
 import os
 import re
 import tempfile
-from datetime import datetime, timezone
-from functools import lru_cache
+from collections.abc import Mapping
+from datetime import UTC, datetime
+from functools import cache
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 from core.errors import Refused
 from core.paths import user_layouts_root
@@ -121,7 +122,7 @@ SOURCE_DRAWN = "drawn"
 _user_cache: dict[tuple[str, int, int], Layout] = {}
 
 
-@lru_cache(maxsize=None)
+@cache
 def _builtin_layout(name: str) -> Layout:
     return Layout.from_grid(ALL_GRIDS[name], name=name)
 
@@ -226,7 +227,7 @@ def save_user_layout(layout: Layout, *, source: Mapping[str, Any]) -> Path:
     text = layout_to_file(layout)
     if parse_layout_file(text, name=name) != layout:
         raise Refused(f"layout {name!r} does not survive the .layout round trip; not saved")
-    sidecar = {"name": name, **source, "created": datetime.now(timezone.utc).isoformat(timespec="seconds")}
+    sidecar = {"name": name, **source, "created": datetime.now(UTC).isoformat(timespec="seconds")}
     try:
         sidecar_text = json.dumps(sidecar, indent=2, sort_keys=True) + "\n"
     except (TypeError, ValueError) as error:
