@@ -162,6 +162,8 @@ def load_layout(name: str) -> Layout:
         raise Refused(f"unknown layout {name!r}; known layouts: {', '.join(layout_names())}")
     key = (str(path), stat.st_mtime_ns, stat.st_size)
     if key not in _user_cache:
+        if len(_user_cache) >= 256:  # one entry per file version seen; tests make a new home each
+            _user_cache.clear()
         _user_cache[key] = parse_layout_file(path.read_text(encoding="utf-8"), name=name)
     return _user_cache[key]
 
