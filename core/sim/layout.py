@@ -43,12 +43,29 @@ Cell = tuple[int, int]
 
 
 @dataclass(frozen=True)
+class StartState:
+    """One game's start state in the simulator's terms (flat cells, ``Obj``/``Direction`` codes), as tuples so a
+    ``Layout`` holding it stays hashable; the fields mean what ``core.sim.state.State``'s do, without the batch."""
+
+    pos: tuple[int, int]
+    ori: tuple[int, int]
+    held: tuple[int, int]
+    objects: tuple[int, ...]
+    pot_onions: tuple[int, ...]
+    pot_tick: tuple[int, ...]
+
+
+@dataclass(frozen=True)
 class Layout:
     """A validated kitchen. Build it with ``Layout.from_grid`` or ``load_layout``; never mutate it."""
 
     name: str
     rows: tuple[str, ...]
     """The grid as given, chef digits included."""
+    start_state: StartState | None = None
+    """A start state other than the standard one (chefs on their grid starts facing north, nothing anywhere), e.g.
+    a ``.layout`` file's ``start_state``; ``core.sim.state.initial_state`` builds it. Set by
+    ``core.sim.interop.with_start_state``, which validates it."""
 
     @classmethod
     def from_grid(cls, grid: str | Iterable[str], *, name: str = "custom") -> Layout:
@@ -56,6 +73,7 @@ class Layout:
 
         A string is dedented and blank first/last lines are dropped; row contents are kept verbatim, so a
         trailing space is floor. Raises ``ValueError`` naming the row and column of the first problem.
+        (A start state other than the standard one is added by ``core.sim.interop.with_start_state``.)
         """
         if isinstance(grid, str):
             lines = textwrap.dedent(grid).split("\n")
@@ -98,6 +116,11 @@ class Layout:
                     raise Refused(
                         f"layout {self.name!r}: tomato dispenser 'T' at row {y}, column {x} is not supported "
                         "(batlab simulates onion-only soups)"
+                    )
+                elif symbol in "3456789":
+                    raise Refused(
+                        f"layout {self.name!r}: chef start {symbol!r} at row {y}, column {x}: batlab plays two chefs "
+                        "('1' and '2')"
                     )
                 elif symbol not in TERRAIN_BY_SYMBOL:
                     raise Refused(

@@ -144,9 +144,16 @@ def layout_tensors(layout: Layout, device: Device) -> LayoutTensors:
 
 
 def initial_state(layout: Layout, batch_size: int = 1, *, device: Device = "cpu") -> State:
-    """The standard start state: chefs on their grid starts facing north, empty hands, counters and pots."""
+    """The layout's start state: its ``start_state`` (from a ``.layout`` file) if it has one, otherwise the standard
+    one: chefs on their grid starts facing north, empty hands, counters and pots."""
     if batch_size < 1:
         raise Refused(f"batch_size must be at least 1, got {batch_size}")
+    if layout.start_state is not None:
+        start = layout.start_state
+        return State(**{
+            name: torch.tensor(getattr(start, name), dtype=_FIELD_DTYPES[name], device=device).expand(batch_size, -1)
+            .clone() for name in ("pos", "ori", "held", "objects", "pot_onions", "pot_tick")
+        }, timestep=torch.zeros(batch_size, dtype=torch.long, device=device))
     n = layout.num_cells
     starts = torch.tensor([layout.cell_index(c) for c in layout.start_positions], dtype=torch.long, device=device)
     return State(
