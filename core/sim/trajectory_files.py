@@ -39,7 +39,7 @@ from core.sim.constants import (
 from core.sim.dynamics import step as sim_step
 from core.sim.interop import ALL_ORDERS, state_from_dicts, state_to_dicts
 from core.sim.layout import CHEF_SYMBOLS, Layout
-from core.sim.layouts import LAYOUT_NAMES, load_layout
+from core.sim.layouts import layout_names, load_layout
 from core.sim.state import State
 
 MAX_TRAJECTORY_BYTES = 16 * 2**20
@@ -225,7 +225,7 @@ def layout_from_mdp_params(params: Any) -> Layout:
     name = name if isinstance(name, str) and name else "imported"
     terrain = params.get("terrain")
     if terrain is None:
-        if name not in LAYOUT_NAMES:
+        if name not in layout_names():
             raise Refused(f"mdp_params has no terrain and its layout_name {name!r} is not a batlab layout")
         return load_layout(name)
     if not isinstance(terrain, list) or not all(isinstance(row, (list, str)) for row in terrain):
@@ -345,13 +345,15 @@ def load_overcooked_json(text: str | bytes, *, episode: int | None = None):
 
 
 def known_layout(layout: Layout) -> Layout:
-    """The built-in layout with ``layout``'s grid (by its name first, then any), so a stored game can be replayed
-    by name; ``Refused`` when batlab has no such kitchen."""
-    names = [layout.name] if layout.name in LAYOUT_NAMES else []
-    for name in names + [n for n in LAYOUT_NAMES if n != layout.name]:
+    """The known layout (built-in or imported) with ``layout``'s grid (by its name first, then any), so a stored game
+    can be replayed by name; ``Refused`` when batlab has no such kitchen."""
+    known = layout_names()
+    names = [layout.name] if layout.name in known else []
+    for name in names + [n for n in known if n != layout.name]:
         if load_layout(name).rows == layout.rows:
             return load_layout(name)
-    raise Refused(f"the trajectory's kitchen {layout.name!r} is not a batlab layout (grid {list(layout.rows)})")
+    raise Refused(f"the trajectory's kitchen {layout.name!r} is not a batlab layout (grid {list(layout.rows)}): "
+                  "import it first (batlab layouts import FILE, or the dashboard's kitchen upload)")
 
 
 __all__ = [
