@@ -225,8 +225,9 @@ def test_cross_play_joins_both_policies_logits() -> None:
 
 def test_evaluate_refuses_what_a_policy_cannot_do() -> None:
     scripted, network = ScriptedPair(RING), _Always(Action.STAY)
-    with pytest.raises(ValueError, match="an observer sees the policy's logits; ScriptedPair has none"):
-        evaluate(scripted, RING, games=1, steps=1, observer=lambda *a: None)
+    seen = []  # a black box's observer sees the observations and no logits (the attack's frequency filter)
+    evaluate(scripted, RING, games=1, steps=2, observer=lambda *a: seen.append((a[3].shape, a[4])))
+    assert seen == [((1, 2, 26, RING.height, RING.width), None)] * 2
     with pytest.raises(ValueError, match=r"the partner \(ScriptedPair\) has none"):
         evaluate(network, RING, games=1, steps=1, partner=scripted)
     with pytest.raises(ValueError, match="the scripted pair plays 'coordination_ring', not 'cross'"):

@@ -29,12 +29,11 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from core.agents.policy import Sampler, act_from_logits
+from core.agents.policy import NetworkPolicy
 from core.errors import Refused
 from core.sim.constants import NUM_ACTIONS
 from core.sim.encoding import NUM_CHANNELS
 from core.sim.layout import Layout
-from core.sim.state import State
 
 LEAKY_RELU_SLOPE = 0.2
 
@@ -84,10 +83,9 @@ def _conv_matrix_index(filters: int, channels: int, k: int, pad: int, height: in
     return torch.where(inside, flat, filters * channels * k * k).reshape(channels * height * width, -1)
 
 
-class ActorCritic(nn.Module):
+class ActorCritic(nn.Module, NetworkPolicy):
     """Shared-trunk policy and value network (see the module docstring); a ``LogitsPolicy`` (core.agents.policy)."""
 
-    observes = True
     has_value = True
     """It has a value head (imported networks may not: core.agents.imports.imported)."""
 
@@ -166,17 +164,6 @@ class ActorCritic(nn.Module):
                 f"the network was built for a {self.config.width}x{self.config.height} grid, layout {layout.name!r} "
                 f"is {layout.width}x{layout.height}"
             )
-
-    def reset(self) -> None:
-        """Nothing to forget: the network remembers nothing between steps."""
-
-    def logits(self, obs: torch.Tensor) -> torch.Tensor:
-        return self(obs)[0]
-
-    def act(self, state: State, obs: torch.Tensor | None, sample: Sampler) -> torch.Tensor:
-        if obs is None:
-            raise Refused("the network acts on observations: obs is None")
-        return act_from_logits(self, obs, sample)
 
 
 def policy_probs(logits: torch.Tensor, temperature: float = 1.0) -> torch.Tensor:

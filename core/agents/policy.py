@@ -63,6 +63,24 @@ def act_from_logits(policy: LogitsPolicy, obs: torch.Tensor, sample: Sampler) ->
     return sample(policy.logits(obs.view(batch * NUM_CHEFS, *obs.shape[2:]))).view(batch, NUM_CHEFS)
 
 
+class NetworkPolicy:
+    """The ``LogitsPolicy`` side of a feed-forward network whose ``forward(obs)`` is ``(logits, value)`` (our
+    actor-critic, imported networks); the class adds ``check``."""
+
+    observes = True
+
+    def reset(self) -> None:
+        """Nothing to forget: the network remembers nothing between steps."""
+
+    def logits(self, obs: torch.Tensor) -> torch.Tensor:
+        return self(obs)[0]  # type: ignore[operator]
+
+    def act(self, state: State, obs: torch.Tensor | None, sample: Sampler) -> torch.Tensor:
+        if obs is None:
+            raise Refused(f"{type(self).__name__} acts on observations: obs is None")
+        return act_from_logits(self, obs, sample)  # type: ignore[arg-type]
+
+
 class ActionSampler:
     """The evaluation protocol's ``Sampler``: argmax when ``greedy``, else one draw per row from softmax(logits) with
     the seeded CPU ``generator`` (so a seed plays the same games on every device). ``logits`` keeps the last input
@@ -144,5 +162,5 @@ class RandomPolicy:
         return actions.to(state.device)
 
 
-__all__ = ["ActionSampler", "CrossPlay", "LogitsPolicy", "Policy", "RandomPolicy", "Sampler", "act_from_logits",
+__all__ = ["ActionSampler", "CrossPlay", "LogitsPolicy", "NetworkPolicy", "Policy", "RandomPolicy", "Sampler", "act_from_logits",
            "refuse_sampling"]

@@ -22,12 +22,11 @@ from torch import nn
 
 from core.agents.checkpoint import fill, read_weights
 from core.agents.network import ActorCritic, NetworkConfig
-from core.agents.policy import Sampler, act_from_logits
+from core.agents.policy import NetworkPolicy
 from core.errors import Refused
 from core.sim.constants import NUM_ACTIONS
 from core.sim.encoding import NUM_CHANNELS
 from core.sim.layout import Layout
-from core.sim.state import State
 
 OUTPUT_KINDS = ("logits", "probs", "log-probs")
 OBS_LAYOUTS = ("channels-first", "channels-last")
@@ -77,10 +76,9 @@ class ObsSpec:
         return spec
 
 
-class ImportedNetwork(nn.Module):
-    """A converted ONNX graph behind batlab's network interface (a ``LogitsPolicy``, see core.agents.policy)."""
-
-    observes = True
+class ImportedNetwork(nn.Module, NetworkPolicy):
+    """A converted ONNX graph behind batlab's network interface (a ``LogitsPolicy``, see core.agents.policy); it is
+    feed-forward: graphs with control flow (recurrent policies) are refused at conversion."""
 
     def __init__(self, graph: nn.Module, spec: ObsSpec, graph_bytes: bytes):
         super().__init__()
@@ -150,17 +148,6 @@ class ImportedNetwork(nn.Module):
         if (self.spec.height, self.spec.width) != (layout.height, layout.width):
             raise Refused(f"the imported network was imported for a {self.spec.width}x{self.spec.height} grid, "
                           f"layout {layout.name!r} is {layout.width}x{layout.height}")
-
-    def reset(self) -> None:
-        """Nothing to forget: imported graphs are feed-forward (recurrent ones are refused at import)."""
-
-    def logits(self, obs: torch.Tensor) -> torch.Tensor:
-        return self(obs)[0]
-
-    def act(self, state: State, obs: torch.Tensor | None, sample: Sampler) -> torch.Tensor:
-        if obs is None:
-            raise Refused("the imported network acts on observations: obs is None")
-        return act_from_logits(self, obs, sample)
 
 
 def build_network(graph_bytes: bytes, spec: ObsSpec) -> ImportedNetwork:
