@@ -1,8 +1,8 @@
 """Background jobs in worker processes, never in web threads: defense runs (BAT, Extra, Diversified Start, RADIAL),
-long evaluations, and experiment grids.
+self-play training for a kitchen, long evaluations, and experiment grids.
 
 The web process inserts a job row (``queued``); a dispatcher thread starts at most ``max_concurrent_jobs`` worker
-processes (``spawn``), each running its job as tasks of the task layer (``core.experiments``: a ``defend`` task in
+processes (``spawn``), each running its job as tasks of the task layer (``core.experiments``: a ``defend`` or ``train`` task in
 the job's own folder, an ``evaluate`` task whose states the application service plays and stores, a grid on the
 inline backend) and writing its progress, metrics and log into the job row. Cancelling sets ``cancelling``; the
 worker polls its row and stops at the next update, leaving a resumable folder (``cancelled``). A service restart marks the jobs that were running as
@@ -33,6 +33,8 @@ METRIC_KEYS = ("update", "global_step", "charts/episode_score", "losses/value", 
                "blocked", "running", "eta_s", "elapsed_s")
 EVALUATE = "evaluate"  # the job kind of long evaluations
 GRID = "grid"  # an experiment grid (core.experiments); every other kind is a defense method
+TRAIN = "train"  # a self-play agent trained for a kitchen with the shipped recipe
+RECIPE_SPEC = "queue"  # the spec whose [train] recipe made the shipped agents
 
 
 def build_spec(data: dict[str, Any]):
@@ -114,6 +116,40 @@ def _run_evaluation(job_id: int, spec: dict[str, Any], settings: Settings, progr
     return {"evaluations": result["evaluations"]}
 
 
+def train_params(spec: dict[str, Any], settings: Settings) -> dict[str, Any]:
+    """The ``train`` task of a train job: the shipped SP recipe for its layout (``RECIPE_SPEC``'s ``[train]``) with
+    the job's steps (default: the recipe's, capped at ``max_train_steps``) and PPO overrides; ``Refused`` naming a
+    bad setting."""
+    from core.experiments.spec import load_spec
+    from core.experiments.tasks import train_task
+    from core.training.config import PPOConfig
+
+    params = dict(train_task(load_spec(RECIPE_SPEC), spec["layout"], "sp", spec["seed"]).params)
+    steps = spec.get("steps") or min(params["steps"], settings.max_train_steps)
+    if steps > settings.max_train_steps:
+        raise Refused(f"steps must be at most {settings.max_train_steps} on this server, got {steps}")
+    ppo = {**params["ppo"], **spec.get("ppo", {})}
+    unknown = sorted((set(ppo) - {f.name for f in fields(PPOConfig)}) | (set(ppo) & {"total_steps", "seed", "device"}))
+    if unknown:
+        raise Refused(f"unknown or fixed ppo settings {unknown} (steps and seed are the job's own)")
+    PPOConfig(**{**ppo, "total_steps": steps, "seed": spec["seed"]}).validate()
+    params.pop("reuse", None)
+    return {**params, "steps": steps, "ppo": ppo, "eval_games": spec["eval_games"], "eval_steps": spec["eval_steps"]}
+
+
+def _run_train(job_id: int, spec: dict[str, Any], settings: Settings, progress, cancel) -> dict[str, Any]:
+    """A ``train`` task of the task layer in the job's folder: its run in ``work/`` (a resumed job continues from
+    its saved state), the new agent in ``agents/``, so it is ``job-<id>:<layout>/sp-s<seed>``."""
+    from core.experiments.execute import execute
+
+    folder = job_dir(settings.data_dir, job_id)
+    progress.fraction = lambda event: (event["update"] / max(event["total_updates"], 1)
+                                       if event.get("stage") == "train" else -1.0)
+    context = {"agents_root": str(folder / "agents"), "work_dir": str(folder / "work"), "threads": "1"}
+    result = execute("train", train_params(spec, settings), context, progress=progress, cancel=cancel)
+    return {"agent": f"job-{job_id}:{result['agent']}", "evaluation": result["evaluation"]}
+
+
 def grid_spec_path(name: str, settings: Settings) -> Path | None:
     """The operator's spec file ``<spec_dir>/<name>.toml`` when there is one (it wins over a shipped name)."""
     if settings.spec_dir is not None and (settings.spec_dir / f"{name}.toml").is_file():
@@ -181,7 +217,7 @@ class _Progress:
         fraction = self.fraction(event)
         if fraction >= 0:
             self.progress = fraction
-        if event.get("stage") in ("kickstart", "finetune", "evaluate", "grid"):
+        if event.get("stage") in ("kickstart", "finetune", "train", "evaluate", "grid"):
             self.pending.append({"stage": event["stage"], **{k: event[k] for k in METRIC_KEYS
                                                              if isinstance(event.get(k), (int, float))}})
         self.flush(force=event.get("stage") in ("done", "evaluate", "grid"))
@@ -204,6 +240,8 @@ def worker_main(job_id: int, settings_json: str) -> None:
     try:
         if kind == GRID:
             result = _run_grid(job_id, spec_data, settings, progress, cancel)
+        elif kind == TRAIN:
+            result = _run_train(job_id, spec_data, settings, progress, cancel)
         elif kind == EVALUATE:
             done = {m.get("scenario_id"): m["evaluation_id"] for m in metrics if m.get("stage") == "evaluate"}
             result = _run_evaluation(job_id, spec_data, settings, progress, cancel, done)
@@ -298,6 +336,13 @@ class JobManager:
                 raise Refused(f"scenario {scenario_id} is on {scenario['layout']!r}; agent {spec['agent']} plays "
                                  f"{meta['layout']!r}")
         return self._insert(EVALUATE, spec)
+
+    def create_train(self, spec: dict[str, Any]) -> dict[str, Any]:
+        """Queue a self-play agent for ``spec["layout"]`` (a built-in or the user's kitchen) with the shipped
+        recipe; every setting is checked before the job is stored."""
+        self.service.layout(spec["layout"])  # NotFound for an unknown kitchen
+        train_params(spec, self.settings)
+        return self._insert(TRAIN, spec)
 
     def create_grid(self, spec: dict[str, Any]) -> dict[str, Any]:
         """Queue an experiment grid of a shipped spec (by name: requests never name files)."""

@@ -39,6 +39,34 @@ class LayoutPublic(BaseModel):
     """False for the user's own kitchens (imported or drawn)."""
 
 
+MAX_KITCHEN_SIDE = 20
+"""Largest width and height of a drawn kitchen (the editor's bound; training and attacks scale with the cells)."""
+KitchenRow = Annotated[str, Field(max_length=MAX_KITCHEN_SIDE)]
+
+
+class KitchenGrid(Strict):
+    """A kitchen grid as drawn: one string per row, overcooked_ai's symbols (X O D P S 1 2 and space)."""
+
+    rows: list[KitchenRow] = Field(max_length=MAX_KITCHEN_SIDE)
+
+
+class KitchenCreate(KitchenGrid):
+    name: str = Field(max_length=64, description="lowercase letters, digits and underscores")
+
+
+class KitchenProblems(BaseModel):
+    ok: bool
+    problems: list[str]
+
+
+class LayoutImport(Strict):
+    """An overcooked_ai ``.layout`` file's text; the kitchen's name (default: the file's stem)."""
+
+    text: str = Field(max_length=64 * 1024)
+    name: str | None = Field(None, max_length=64)
+    filename: str | None = Field(None, max_length=200)
+
+
 class AgentPublic(BaseModel):
     id: str
     layout: str | None
@@ -46,6 +74,8 @@ class AgentPublic(BaseModel):
     seed: int | None
     steps: int | None
     source: str
+    format: str = "batlab"
+    """batlab (our network's safetensors) or onnx (an imported graph, converted to torch)."""
     partner_checkpoint: bool
     parent: str | None = None
     evaluation: dict[str, Any] | None = None
@@ -191,6 +221,18 @@ class EvaluationJobCreate(Strict):
     steps: int = Field(800, ge=1, le=100_000)
     seed: int = Field(0, ge=0, le=2**31 - 1)
     partner: str | None = Field(None, max_length=200, description="cross-play with this agent (null: self-play)")
+
+
+class TrainJobCreate(Strict):
+    """A self-play agent trained for a kitchen with the shipped recipe (``[train]`` of the queue spec)."""
+
+    layout: str = Field(max_length=64)
+    steps: int | None = Field(None, ge=1, le=100_000_000,
+                              description="environment steps (default: the recipe's, capped at max_train_steps)")
+    seed: int = Field(0, ge=0, le=2**31 - 1)
+    ppo: dict[str, Any] = Field(default_factory=dict, description="PPOConfig overrides of the recipe")
+    eval_games: int = Field(100, ge=1, le=1000)
+    eval_steps: int = Field(800, ge=1, le=10_000)
 
 
 class GridJobCreate(Strict):

@@ -14,7 +14,7 @@ import re
 import threading
 import time
 import zlib
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import fields
 from pathlib import Path
 from typing import Any
@@ -25,19 +25,30 @@ from sqlalchemy import select
 from app.db import AttackRow, EvaluationRow, JobRow, ScenarioRow, TrajectoryRow, make_engine, make_sessionmaker
 from app.settings import Settings
 from core.agents.checkpoint import AGENT_ID
-from core.agents.registry import list_agents, load_agent, locate_agent
 from core.agents.network import ActorCritic
+from core.agents.registry import list_agents, load_agent, locate_agent
 from core.agents.scripted import ScriptedPair
 from core.attack.config import AttackConfig
 from core.attack.document import AttackResult
 from core.attack.engine import attack_model
 from core.attack.results import document_path, document_summary
 from core.errors import Refused
-from core.paths import user_agents_root
 from core.eval import evaluate
+from core.paths import user_agents_root
 from core.sim.interop import state_to_dicts
+from core.sim.kitchen_check import check_kitchen
 from core.sim.layout import Layout
-from core.sim.layouts import LAYOUT_NAMES, PAPER_LAYOUTS, describe_layout, layout_names, load_layout
+from core.sim.layout_files import parse_layout_file
+from core.sim.layouts import (
+    LAYOUT_NAMES,
+    PAPER_LAYOUTS,
+    SOURCE_DRAWN,
+    describe_layout,
+    import_layout_file,
+    layout_names,
+    load_layout,
+    save_user_layout,
+)
 from core.sim.perturb import (
     UnitPerturbation,
     apply_perturbations,
@@ -129,6 +140,7 @@ class AppService:
         self._agents_checked = 0.0
         self._agents_lock = threading.Lock()
         self._agents_json: dict[str | None, bytes] = {}
+        self._catalogue_listeners: list[Callable[[], None]] = []
         self.jobs = None  # set by app.jobs.JobManager when the service runs jobs
 
     # ------------------------------------------------------------------ layouts
@@ -168,9 +180,10 @@ class AppService:
         return locate_agent(plain, root=root)[1].stat().st_mtime_ns
 
     def _agents_stamp(self, done_jobs: Sequence[int]) -> tuple:
-        """What the agent listing depends on: every sidecar's mtime under the shipped and the job-made roots."""
+        """What the agent listing depends on: every sidecar's mtime under the shipped, imported and job-made roots,
+        and the layouts (each has its scripted pair)."""
         roots = [self.settings.checkpoint_root, user_agents_root()] + [self.job_agents_root(j) for j in done_jobs]
-        stamp = [tuple(done_jobs)]
+        stamp = [tuple(done_jobs), layout_names()]
         for root in roots:
             if not root.is_dir():
                 continue
@@ -231,6 +244,19 @@ class AppService:
             })
         return rows
 
+    def on_catalogue_change(self, listener: Callable[[], None]) -> None:
+        """Call ``listener`` whenever this service adds an agent or a kitchen (the viser scene's pickers)."""
+        self._catalogue_listeners.append(listener)
+
+    def catalogue_changed(self) -> None:
+        """An agent or a kitchen was added here: drop the cached listing (listed at once, not within
+        ``AGENT_LISTING_RECHECK_S``) and tell the listeners."""
+        with self._agents_lock:
+            self._agents_cache = None
+            self._agents_json.clear()
+        for listener in list(self._catalogue_listeners):
+            listener()
+
     @staticmethod
     def scripted_layout(agent_id: str) -> str | None:
         """The layout of a scripted-pair id, or None for any other id."""
@@ -273,6 +299,47 @@ class AppService:
     def agent(self, agent_id: str) -> dict[str, Any]:
         _, meta = self.model(agent_id)
         return {"id": agent_id, **meta}
+
+    # ------------------------------------------------------------------ what users bring: agents and kitchens
+
+    def import_agent(self, data: bytes, *, filename: str | None, layout: str, name: str,
+                     options: dict[str, Any]) -> dict[str, Any]:
+        """Check and store an uploaded ONNX or safetensors agent (``core.agents.imports``); returns its listing
+        row. Python policies are refused: the dashboard never runs uploaded code. Nothing is stored on refusal."""
+        from core.agents.imports.importer import ImportOptions, import_agent
+
+        fmt = options.get("format") or None
+        if fmt == "python" or Path(filename or "").suffix.lower() == ".py":
+            raise Refused("the dashboard never runs uploaded code: Python policies are imported on the command line "
+                          "(batlab --allow-code agents import --format python)")
+        if len(data) > self.settings.max_upload_bytes:
+            raise Refused(f"{filename or 'the upload'} is over the upload limit of "
+                          f"{self.settings.max_upload_bytes / 2**20:g} MiB")
+        if fmt not in (None, "onnx", "safetensors"):
+            raise Refused(f"unknown agent format {fmt!r}; the dashboard imports onnx and safetensors files")
+        with self.lock:
+            sidecar = import_agent(data, layout=layout, name=name, options=ImportOptions(**{**options, "format": fmt}),
+                                   filename=filename, made_by="dashboard")
+        self.catalogue_changed()
+        return next(a for a in self.agents() if a["id"] == sidecar["id"])
+
+    def save_kitchen(self, name: str, rows: Sequence[str]) -> dict[str, Any]:
+        """Store a kitchen drawn in the editor (every problem of ``grid_problems`` refuses it); usable at once."""
+        layout = check_kitchen(rows, name=name)
+        save_user_layout(layout, source={"format": SOURCE_DRAWN, "made_by": "dashboard"})
+        self.catalogue_changed()
+        return layout_summary(name)
+
+    def import_layout(self, text: str, *, name: str | None, filename: str | None) -> dict[str, Any]:
+        """Store an uploaded overcooked_ai ``.layout`` file as kitchen ``name`` (default: the file's stem), refused
+        like a drawn one when no chef could ever deliver."""
+        name = name or (Path(filename).stem if filename else None)
+        if not name:
+            raise Refused("give the kitchen a name (or the file's name)")
+        check_kitchen(parse_layout_file(text, name=name).rows, name=name)
+        import_layout_file(text, name=name, made_by="dashboard")
+        self.catalogue_changed()
+        return layout_summary(name)
 
     # ------------------------------------------------------------------ scenarios
 

@@ -43,6 +43,10 @@ class Settings(BaseSettings):
     """Jobs run at once in worker processes; the rest wait in the queue."""
     job_poll_s: float = Field(0.5, gt=0)
     """How often the job dispatcher looks at the queue."""
+    max_upload_bytes: int = Field(16 * 2**20, ge=1)
+    """Largest agent file (ONNX or safetensors) the upload form accepts; larger uploads are refused unread."""
+    max_train_steps: int = Field(4_000_000, ge=1)
+    """Most environment steps of a "train a self-play agent" job (the shipped recipe's 4M; lower it for a demo)."""
     spec_dir: Path | None = None
     """More experiment specs (``<name>.toml``) the dashboard may run as grid jobs, besides the shipped ones."""
     start_viser: bool = True

@@ -1,10 +1,10 @@
-"""Jobs: defense runs (BAT and the baselines), long evaluations and experiment grids, run as tasks of the task layer
-in worker processes (``app.jobs``); create, list, get, cancel, resume."""
+"""Jobs: defense runs (BAT and the baselines), self-play training, long evaluations and experiment grids, run as
+tasks of the task layer in worker processes (``app.jobs``); create, list, get, cancel, resume."""
 
 from fastapi import APIRouter, HTTPException
 
 from app.api.deps import RowId, ServiceDep
-from app.models import ErrorPublic, EvaluationJobCreate, GridJobCreate, JobCreate, JobPublic
+from app.models import ErrorPublic, EvaluationJobCreate, GridJobCreate, JobCreate, JobPublic, TrainJobCreate
 
 router = APIRouter(prefix="/jobs", tags=["jobs"],
                    responses={503: {"model": ErrorPublic, "description": "no job manager runs"}})
@@ -26,6 +26,14 @@ def create_evaluation_job(body: EvaluationJobCreate, service: ServiceDep):
     """A long evaluation (up to ``max_job_games`` games per scenario); each scenario's result is stored as an
     evaluation with its replay, and listed in the job's metrics as it finishes."""
     return _manager(service).create_evaluation(body.model_dump())
+
+
+@router.post("/train", response_model=JobPublic, status_code=201)
+def create_train_job(body: TrainJobCreate, service: ServiceDep):
+    """Train a self-play agent for a kitchen (a drawn or imported one too) with the shipped recipe; progress is
+    updates done / planned, the metrics each update's score; cancel and resume like every job. Its agent is
+    ``job-<id>:<layout>/sp-s<seed>``."""
+    return _manager(service).create_train(body.model_dump())
 
 
 @router.post("/grids", response_model=JobPublic, status_code=201)

@@ -16,7 +16,7 @@ from app.scene.wiring import wire_panels
 from app.service import AppService, NotFound
 from core.errors import Refused
 from core.sim.layout import Cell, Layout
-from core.sim.layouts import PAPER_LAYOUTS
+from core.sim.layouts import PAPER_LAYOUTS, layout_names
 from core.sim.perturb import units_from_json
 from core.sim.render import frame_json
 
@@ -27,13 +27,18 @@ class KitchenScene:
     def __init__(self, server: viser.ViserServer, service: AppService, *, layout: str = "coordination_ring"):
         self.server, self.service = server, service
         self.lock = threading.RLock()
-        layouts = [*PAPER_LAYOUTS, *(n["name"] for n in service.layouts() if n["name"] not in PAPER_LAYOUTS)]
-        self.gui: panels.Panels = panels.build_panels(server.gui, layouts=layouts, layout=layout,
+        self.gui: panels.Panels = panels.build_panels(server.gui, layouts=self.layout_choices(), layout=layout,
                                                       limits=service.settings)
         self.state = Workspace(*self._fresh_kitchen(layout))
         self._show_kitchen()
         wire_panels(self)
         self._stop = playback.start(self)
+        service.on_catalogue_change(self.refresh)  # an uploaded agent or a new kitchen joins the dropdowns at once
+
+    @staticmethod
+    def layout_choices() -> list[str]:
+        """The paper's layouts first, then the other built-ins and the user's kitchens (imported or drawn)."""
+        return [*PAPER_LAYOUTS, *(name for name in layout_names() if name not in PAPER_LAYOUTS)]
 
     # ------------------------------------------------------------------ the kitchen, its agent and partner
 
@@ -288,7 +293,7 @@ class KitchenScene:
             state = self.state
             saved = [f"{s['id']}: {s['name']}" for s in self.service.scenarios(layout=state.layout_name)
                      if s["name"] != "workspace"]
-            panels.show_choices(self.gui, state, agents=self.agents_for_layout(),
+            panels.show_choices(self.gui, state, layouts=self.layout_choices(), agents=self.agents_for_layout(),
                                 partners=self.partners_for_layout(), saved=saved)
             panels.show_status(self.gui.status, state, self.units, self.service.settings.budget)
             panels.show_heatmap(self.gui.attack, state)

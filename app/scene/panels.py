@@ -146,9 +146,12 @@ def build_panels(gui: viser.GuiApi, *, layouts: list[str], layout: str, limits: 
 # ---------------------------------------------------------------------- views
 
 
-def show_choices(panels: Panels, state: Workspace, *, agents: list[str], partners: list[str],
+def show_choices(panels: Panels, state: Workspace, *, layouts: list[str], agents: list[str], partners: list[str],
                  saved: list[str]) -> None:
-    """The dropdowns: the layout, its agents and partners, and the saved scenarios, each showing the choice made."""
+    """The dropdowns: the layouts, the layout's agents and partners, and the saved scenarios, each showing the
+    choice made."""
+    if tuple(panels.kitchen.layout.options) != tuple(layouts):
+        panels.kitchen.layout.options = tuple(layouts)
     panels.kitchen.agent.options = tuple(agents) or (NO_CHOICE,)
     panels.kitchen.agent.value = state.agent_id or NO_CHOICE
     panels.compare.partner.options = (SELF_PLAY, *partners)

@@ -47,7 +47,12 @@ def _agent_result(agent: str, root: Path) -> dict[str, Any]:
             "weights_sha256": sidecar.get("weights_sha256")}
 
 
-def _train(params: dict[str, Any], context: dict[str, str], **_hooks) -> dict[str, Any]:
+def _train(params: dict[str, Any], context: dict[str, str], *, progress: Event | None = None, cancel=None,
+           **_hooks) -> dict[str, Any]:
+    """An SP or FCP agent trained in ``<work_dir>/runs/<agent>`` (resumed when its state is there). SP reports each
+    update to ``progress`` (stage ``train``) and stops at the next one when ``cancel`` is set (``JobCancelled``,
+    the run left resumable)."""
+    from core.defense.jobs import JobCancelled
     from core.training.fcp import train_fcp
     from core.training.ppo import PPOConfig
     from core.training.selfplay import train_selfplay
@@ -64,7 +69,14 @@ def _train(params: dict[str, Any], context: dict[str, str], **_hooks) -> dict[st
                   self_play_share=params["self_play_share"],
                   self_play_share_start=params.get("self_play_share_start"), **common)
     else:
-        train_selfplay(params["layout"], config, **common)
+        def on_update(record: dict[str, Any]) -> None:
+            progress({"stage": "train", "total_updates": config.num_updates, **record})
+
+        stop = cancel.is_set if cancel is not None else None
+        if train_selfplay(params["layout"], config, progress=on_update if progress else None, should_stop=stop,
+                          **common) is None:
+            raise JobCancelled(f"cancelled during training (of {config.num_updates} updates); its state is saved "
+                               "and resume continues it")
     return _agent_result(params["agent"], root)
 
 

@@ -36,7 +36,9 @@ def task_key(task: Task, dep_identities: dict[str, str]) -> str:
     return hashlib.sha256(payload.encode()).hexdigest()[:20]
 
 
-def _train(spec: ExperimentSpec, layout: str, algorithm: str, seed: int) -> Task:
+def train_task(spec: ExperimentSpec, layout: str, algorithm: str, seed: int) -> Task:
+    """The task training ``<layout>/<algorithm>-s<seed>`` with the spec's recipe (the dashboard's train job reads
+    the shipped one from here)."""
     train = spec.train
     ppo = {**train.ppo, **train.layout_ppo.get(layout, {})}
     steps = train.layout_sp_steps.get(layout, train.sp_steps)
@@ -64,12 +66,12 @@ def _attacks(spec: ExperimentSpec, add, tasks: dict[str, Task]) -> None:
     for layout in spec.layouts if spec.algorithms else ():
         partners = set(spec.partners(layout)) if "fcp" in spec.algorithms else set()
         for seed in sorted(set(spec.sp_seeds(layout)) | partners):
-            add(_train(spec, layout, "sp", seed))
+            add(train_task(spec, layout, "sp", seed))
         if "sp" in spec.algorithms:
             agents.append((layout, "sp", spec.sp_seeds(layout)))
         if "fcp" in spec.algorithms:
             for seed in spec.fcp_seeds_of(layout):
-                add(_train(spec, layout, "fcp", seed))
+                add(train_task(spec, layout, "fcp", seed))
             agents.append((layout, "fcp", spec.fcp_seeds_of(layout)))
     for layout, algorithm, seeds in agents:
         same = [f"train:{layout}/{algorithm}-s{s}" for s in seeds]  # the Transfer attack's sources
@@ -90,7 +92,7 @@ def _defenses(spec: ExperimentSpec, add, tasks: dict[str, Task]) -> None:
             algorithm, seed = match.group(1), int(match.group(2))
             parent = f"{layout}/{name}"
             if f"train:{parent}" not in tasks:
-                add(_train(spec, layout, algorithm, seed))
+                add(train_task(spec, layout, algorithm, seed))
             # After the agent's own attack, when the grid has one: with the same settings its document holds the
             # cells (the runner reads them from it), whichever task would have finished first.
             attack = (f"attack:{parent}",) if f"attack:{parent}" in tasks else ()

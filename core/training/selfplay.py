@@ -43,8 +43,11 @@ def train_selfplay(
     eval_games: int = 100,
     eval_steps: int = 800,
     progress: Callable[[dict[str, Any]], None] | None = None,
-) -> Path:
-    """Train an SP agent and write ``<out_dir>/<layout>/<algorithm>-s<seed>.safetensors`` (+ sidecar)."""
+    should_stop: Callable[[], bool] | None = None,
+) -> Path | None:
+    """Train an SP agent and write ``<out_dir>/<layout>/<algorithm>-s<seed>.safetensors`` (+ sidecar). When
+    ``should_stop()`` ends the run early, its training state is saved in ``run_dir`` (resume continues from that
+    update) and nothing is written: returns None."""
     layout = load_layout(layout_name)
     config = with_snapshots(config)  # FCP picks its partners' init and mid among them
     torch.manual_seed(config.seed)
@@ -55,7 +58,10 @@ def train_selfplay(
         trainer.load_state()
     elif (run_dir / "train_state.safetensors").exists():
         raise Refused(f"{run_dir} already holds a training state: pass --resume to continue it or remove it")
-    trainer.train()
+    trainer.train(should_stop=should_stop)
+    if trainer.update < config.num_updates:
+        trainer.save_state()
+        return None
     weights = out_dir / layout_name / f"{algorithm}-s{config.seed}.safetensors"
     evaluate_and_save(trainer, weights, {"algorithm": algorithm}, eval_games=eval_games, eval_steps=eval_steps)
     export_partner_checkpoints(run_dir, weights)
