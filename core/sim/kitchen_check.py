@@ -100,8 +100,8 @@ def reachability_problems(rows: Sequence[str]) -> list[str]:
         if any(symbol in row for row in rows) and starts and symbol not in reached:
             problems.append(f"no chef can reach a {what}: every {symbol!r} is walled off (a station is used from "
                             "the floor next to it)")
-    if problems or len(starts) < 2:
-        return problems
+    if problems or len(starts) < 2 or not all(any(k in row for row in rows) for k, _ in STATIONS):
+        return problems  # a missing station or chef is named already: "cannot deliver" would say it again
     one, two = (touched[s] for s in CHEF_SYMBOLS)
     shared = {c for c in one & two if rows[c[1]][c[0]] == "X"}
     teams = [kinds["1"] | kinds["2"]] if shared or starts["2"] in _room(rows, starts["1"]) else list(kinds.values())
