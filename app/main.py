@@ -28,6 +28,8 @@ class ConfigPublic(BaseModel):
     budget: int
     max_games: int
     max_steps: int
+    max_upload_bytes: int
+    max_train_steps: int
 
 
 def create_app(settings: Settings | None = None, *, service: AppService | None = None, jobs: bool = True) -> FastAPI:
@@ -70,7 +72,8 @@ def create_app(settings: Settings | None = None, *, service: AppService | None =
     @app.get("/api/config", response_model=ConfigPublic, tags=["config"])
     def config():
         return ConfigPublic(viser_url=app.state.viser_url, budget=settings.budget, max_games=settings.max_games,
-                            max_steps=settings.max_steps)
+                            max_steps=settings.max_steps, max_upload_bytes=settings.max_upload_bytes,
+                            max_train_steps=settings.max_train_steps)
 
     @app.get("/", include_in_schema=False)
     def index():

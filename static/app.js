@@ -1,6 +1,6 @@
 // batlab landing page: pickers, the agent's published attack results, jobs, the failure gallery with shareable links
 // (#scenario=ID, #trajectory=ID), a 2D replay of stored games, and the viser scene embedded beside them. Plain JS on
-// the REST API.
+// the REST API; bring.js adds the uploads, the grid editor and the train button.
 "use strict";
 const $ = (id) => document.getElementById(id);
 const api = async (path, options) => {
@@ -11,15 +11,15 @@ const api = async (path, options) => {
 const fmt = (e) => e ? `${e.mean.toFixed(1)} ± ${e.se.toFixed(1)}` : "–";
 // "agent" in self-play, "agent + partner" in cross-play (an evaluation, or an evaluation job's spec)
 const pairing = (e) => (e.partner ? `${e.agent} + ${e.partner}` : e.agent);
+const noticed = new Set();  // finished jobs' agents already in the pickers
 let layouts = [], agents = [], replay = { frames: [], t: 0, playing: false, layout: null };
 
 async function init() {
   const config = await api("/config");
   if (config.viser_url) $("viser").src = config.viser_url; else { $("viser").hidden = true; $("scene-missing").hidden = false; }
-  layouts = await api("/layouts");
-  $("layout").innerHTML = layouts.map((l) => `<option value="${l.name}">${l.name}${l.paper ? "" : " (extra)"}</option>`).join("");
-  $("layout").value = "coordination_ring";
+  await refreshLayouts("coordination_ring");
   $("layout").onchange = () => refreshLayout();
+  initBring(config);
   $("agent").onchange = () => showAgent();
   $("replay-t").oninput = () => drawFrame(+$("replay-t").value);
   $("replay-play").onclick = () => { replay.playing = !replay.playing; };
@@ -31,11 +31,23 @@ async function init() {
   await openHash();
 }
 
+// Every layout picker (the landing page's, the upload form's, the editor's "start from") from /api/layouts: the
+// built-ins, then the user's kitchens (imported or drawn). ``selected`` becomes the kitchen shown.
+async function refreshLayouts(selected) {
+  layouts = await api("/layouts");
+  const label = (l) => `${l.name}${!l.builtin ? " (yours)" : l.paper ? "" : " (extra)"}`;
+  const options = layouts.map((l) => `<option value="${l.name}">${label(l)}</option>`).join("");
+  for (const id of ["layout", "agent-layout"]) $(id).innerHTML = options;
+  $("editor-from").innerHTML = `<option value="">blank</option>` + options;
+  $("layout").value = $("agent-layout").value = selected;
+}
+
 async function refreshLayout() {
   const layout = $("layout").value;
   agents = (await api(`/agents?layout=${layout}`)).filter((a) => !a.partner_checkpoint);
   $("agent").innerHTML = agents.map((a) => `<option value="${a.id}">${a.id} (${fmt(a.evaluation)})</option>`).join("");
   showAgent();
+  $("agent-layout").value = layout;
   Plotly.react("agent-chart", [{ type: "bar", x: agents.map((a) => a.id.split("/")[1] || a.id),
     y: agents.map((a) => a.evaluation ? a.evaluation.mean : 0),
     error_y: { type: "data", array: agents.map((a) => a.evaluation ? a.evaluation.se : 0) } }],
@@ -87,15 +99,18 @@ const unitText = (u) => `${u.kind}${u.kind === "pot_onions" ? "×" + u.count : "
 async function refreshJobs() {
   const jobs = await api("/jobs").catch(() => []);
   $("jobs").querySelector("tbody").innerHTML = jobs.slice(-8).reverse().map((j) => `<tr>
-    <td>${j.id}</td><td>${j.kind}</td><td>${j.spec.agent ? pairing(j.spec) : `spec ${j.spec.spec}`}</td><td>${j.status}</td><td>${(100 * j.progress).toFixed(0)}%</td>
+    <td>${j.id}</td><td>${j.kind}</td><td>${j.spec.agent ? pairing(j.spec) : j.spec.layout ? `sp on ${j.spec.layout}` : `spec ${j.spec.spec}`}</td><td>${j.status}</td><td>${(100 * j.progress).toFixed(0)}%</td>
     <td>${["queued", "running"].includes(j.status) ? `<button data-cancel="${j.id}">cancel</button>` : ""}
         ${["cancelled", "interrupted", "failed"].includes(j.status) ? `<button data-resume="${j.id}">resume</button>` : ""}</td></tr>`).join("");
   document.querySelectorAll("[data-cancel]").forEach((b) => b.onclick = () => api(`/jobs/${b.dataset.cancel}/cancel`, { method: "POST" }).then(refreshJobs));
   document.querySelectorAll("[data-resume]").forEach((b) => b.onclick = () => api(`/jobs/${b.dataset.resume}/resume`, { method: "POST" }).then(refreshJobs));
   const last = jobs[jobs.length - 1];
-  const fine = last ? last.metrics.filter((m) => m.stage === "finetune" && "charts/episode_score" in m) : [];
+  const fine = last ? last.metrics.filter((m) => ["finetune", "train"].includes(m.stage) && "charts/episode_score" in m) : [];
   if (fine.length) Plotly.react("job-chart", [{ x: fine.map((m) => m.global_step), y: fine.map((m) => m["charts/episode_score"]), name: "score" }],
-    { height: 180, margin: { l: 35, r: 5, t: 25, b: 30 }, title: { text: `job ${last.id}: fine-tune score`, font: { size: 12 } } }, { displayModeBar: false });
+    { height: 180, margin: { l: 35, r: 5, t: 25, b: 30 }, title: { text: `job ${last.id}: ${last.kind === "train" ? "training" : "fine-tune"} score`, font: { size: 12 } } }, { displayModeBar: false });
+  const fresh = jobs.filter((j) => j.status === "done" && j.result_agent && !noticed.has(j.result_agent));
+  fresh.forEach((j) => noticed.add(j.result_agent));
+  if (fresh.length) await refreshLayout();  // a job's new agent joins the picker
 }
 
 async function refreshGallery() {
@@ -148,4 +163,6 @@ function drawFrame(t) {
   void rows;
 }
 
-init().catch((error) => { document.body.insertAdjacentHTML("afterbegin", `<p style="color:#c00">${error.message}</p>`); });
+// After every script (bring.js too) has run.
+document.addEventListener("DOMContentLoaded", () => init().catch((error) => {
+  document.body.insertAdjacentHTML("afterbegin", `<p style="color:#c00">${error.message}</p>`); }));

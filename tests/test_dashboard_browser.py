@@ -120,3 +120,68 @@ def test_click_a_counter_in_the_browser_changes_the_scenario(server) -> None:
             Path(os.environ["BATLAB_SCREENSHOT"]).write_bytes(screenshot)
     finally:
         browser.close()
+
+
+def _wait_for(browser: Browser, expression: str, *, timeout_s: float = 60.0):
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        value = browser.evaluate(expression)
+        if value:
+            return value
+        time.sleep(0.3)
+    raise AssertionError(f"never true in the page: {expression}")
+
+
+@pytest.mark.slow
+def test_upload_an_onnx_agent_and_a_layout_file_in_the_page(server, tmp_path) -> None:
+    """The page's forms: an ONNX agent and an overcooked_ai .layout file uploaded land in the pickers; the grid
+    editor lists a drawn grid's problems. BATLAB_IMPORTS_SCREENSHOT: where the screenshot of this UI goes."""
+    from tests.test_dashboard_imports import LAYOUT_FILE, onnx_bytes, small_network
+
+    base, _ = server
+    (tmp_path / "policy.onnx").write_bytes(onnx_bytes(small_network("cramped_room"), tmp_path))
+    (tmp_path / "wide_room.layout").write_text(LAYOUT_FILE)
+    browser = Browser(CHROMIUM, width=1280, height=800)
+    try:
+        browser.call("Emulation.setDeviceMetricsOverride", width=1280, height=800, deviceScaleFactor=1, mobile=False)
+        browser.navigate(base + "/", settle_s=3)
+        _wait_for(browser, "document.getElementById('agent-layout').options.length > 5")
+        browser.evaluate("document.getElementById('agent-layout').value = 'cramped_room'")
+        browser.evaluate("document.getElementById('agent-name').value = 'browser-onnx'")
+        browser.set_files("#agent-file", [str(tmp_path / "policy.onnx")])
+        browser.evaluate("document.getElementById('agent-form').requestSubmit()")
+        message = _wait_for(browser, "(t => t.startsWith('imported') || t.startsWith('refused') ? t : '')"
+                                     "(document.getElementById('agent-message').textContent)")
+        assert message.startswith("imported cramped_room/browser-onnx (onnx)"), message
+        assert browser.evaluate("document.getElementById('layout').value") == "cramped_room"
+        agent_options = browser.evaluate("[...document.getElementById('agent').options].map(o => o.value)")
+        assert "cramped_room/browser-onnx" in agent_options
+        assert browser.evaluate("document.getElementById('agent').value") == "cramped_room/browser-onnx"
+        browser.set_files("#layout-file", [str(tmp_path / "wide_room.layout")])
+        browser.evaluate("document.getElementById('layout-form').requestSubmit()")
+        message = _wait_for(browser, "(t => t.startsWith('imported') || t.startsWith('refused') ? t : '')"
+                                     "(document.getElementById('layout-message').textContent)")
+        assert message.startswith("imported wide_room (6×4)"), message
+        for picker in ("layout", "agent-layout", "editor-from"):
+            assert "wide_room" in browser.evaluate(f"[...document.getElementById('{picker}').options].map(o => o.value)")
+        assert "wide_room/scripted-s0" in browser.evaluate("[...document.getElementById('agent').options].map(o => o.value)")
+        assert {"cramped_room/browser-onnx", "wide_room/scripted-s0"} <= {a["id"] for a in _get(f"{base}/api/agents")}
+        # The grid editor: a blank 7x5 grid with a pot, an onion dispenser and chef 1 painted lists what is missing.
+        for brush, x, y in (("P", 3, 0), ("O", 0, 2), ("1", 2, 2)):
+            browser.evaluate(f"""(() => {{ document.querySelector('[data-brush="{brush}"]').click();
+                const cell = document.querySelector('#editor-grid .cell[data-x="{x}"][data-y="{y}"]');
+                cell.dispatchEvent(new MouseEvent('mousedown', {{ bubbles: true }}));
+                document.dispatchEvent(new MouseEvent('mouseup')); }})()""")
+        problems = "[...document.querySelectorAll('#editor-problems li')].map(l => l.textContent)"
+        _wait_for(browser, f"{problems}.filter(t => t.includes('chef start')).length === 1")  # checked as drawn
+        assert [p.split(" (")[0] for p in browser.evaluate(problems)] == [
+            "missing chef start '2'", "no dish dispenser", "no serving window"]
+        assert browser.evaluate("document.getElementById('editor-save').disabled")
+        browser.evaluate("document.getElementById('editor').scrollIntoView({block: 'end'})")
+        time.sleep(1)
+        screenshot = browser.screenshot()
+        assert png_colours(screenshot) > 100
+        if os.environ.get("BATLAB_IMPORTS_SCREENSHOT"):
+            Path(os.environ["BATLAB_IMPORTS_SCREENSHOT"]).write_bytes(screenshot)
+    finally:
+        browser.close()
