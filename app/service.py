@@ -34,7 +34,7 @@ from core.attack.engine import attack_model
 from core.attack.results import document_path, document_summary
 from core.errors import Refused
 from core.eval import evaluate
-from core.paths import user_agents_root
+from core.paths import set_user_root, user_agents_root
 from core.sim.interop import state_to_dicts
 from core.sim.kitchen_check import check_kitchen
 from core.sim.layout import Layout
@@ -58,6 +58,12 @@ from core.sim.perturb import (
 )
 from core.sim.render import frame_json
 from core.sim.state import State, initial_state
+from core.sim.trajectory_files import (
+    infer_joint_actions,
+    known_layout,
+    load_overcooked_json,
+    trajectory_to_overcooked,
+)
 
 JOB_AGENT = re.compile(r"^job-(?P<job>\d+):(?P<agent>.+)$")
 SCRIPTED = "scripted-s0"  # ``<layout>/scripted-s0``: the scripted chef pair of core.agents.scripted, on every layout
@@ -132,6 +138,7 @@ class AppService:
     def __init__(self, settings: Settings):
         self.settings = settings
         settings.data_dir.mkdir(parents=True, exist_ok=True)
+        set_user_root(settings.data_dir)  # imported agents and kitchens live in the dashboard's folder, as for the CLI
         self.engine = make_engine(settings.resolved_database_url)
         self.sessions = make_sessionmaker(self.engine)
         self.lock = threading.RLock()
@@ -440,7 +447,8 @@ class AppService:
         with self.sessions() as session:
             trajectory = TrajectoryRow(agent=agent_id, partner=partner, layout=layout_name, units=unit_dicts,
                                        seed=seed, steps=steps, rewards=result.recorded.rewards,
-                                       frames=encode_frames(result.recorded.states))
+                                       frames=encode_frames(result.recorded.states),
+                                       actions=[list(a) for a in result.recorded.actions])
             session.add(trajectory)
             session.flush()
             row = EvaluationRow(agent=agent_id, partner=partner, layout=layout_name, scenario_id=scenario_id,
@@ -502,6 +510,34 @@ class AppService:
             if t < steps:
                 score += rewards[t]
         return out
+
+    def trajectory_overcooked(self, trajectory_id: int) -> dict[str, Any]:
+        """A stored game as an overcooked_ai trajectory (core.sim.trajectory_files); a game stored before actions
+        were kept gets joint actions reconstructed from its states (they replay it exactly)."""
+        with self.sessions() as session:
+            row = get_row(session, TrajectoryRow, trajectory_id, "trajectory")
+            layout, states = load_layout(row.layout), decode_frames(row.frames)
+            actions, rewards = row.actions, row.rewards
+            metadata = {"source": "batlab", "trajectory_id": row.id, "agent": row.agent, "partner": row.partner,
+                        "units": row.units, "seed": row.seed,
+                        "actions": "recorded" if actions is not None else "reconstructed from the states"}
+        if actions is None:
+            actions = infer_joint_actions(layout, states, rewards)
+        return trajectory_to_overcooked(layout, states, actions, rewards, metadata=metadata, horizon=len(rewards))
+
+    def import_trajectory(self, document: str | bytes, *, episode: int | None = None) -> dict[str, Any]:
+        """Store an overcooked_ai trajectory JSON document (checked by core.sim.trajectory_files, on a kitchen
+        batlab knows) for replay; nothing is stored when it is refused."""
+        file_layout, states, actions, rewards, _ = load_overcooked_json(document, episode=episode)
+        layout = known_layout(file_layout)
+        with self.sessions() as session:
+            row = TrajectoryRow(agent="imported", partner=None, layout=layout.name, units=[], seed=0,
+                                steps=len(rewards), rewards=rewards, frames=encode_frames([states]),
+                                actions=[list(a) for a in actions])
+            session.add(row)
+            session.commit()
+            trajectory_id = row.id
+        return self.trajectory(trajectory_id)
 
     # ------------------------------------------------------------------ published results
 

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import functools
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 from typing import Callable, Sequence
 
 import torch
@@ -53,11 +53,13 @@ class EvalResult:
 
 @dataclass
 class Recording:
-    """One game as played: the state before every step and after the last (``steps + 1`` one-game ``State``s) and
-    the team's sparse reward of every step. Replaying it needs no policy: the states are the game."""
+    """One game as played: the state before every step and after the last (``steps + 1`` one-game ``State``s),
+    the team's sparse reward and the joint action of every step. Replaying it needs no policy: the states are the
+    game (the actions are for files other tools replay, core.sim.trajectory_files)."""
 
     states: list[State]
     rewards: list[int]
+    actions: list[tuple[int, int]] = field(default_factory=list)
 
     def to_dict(self) -> dict:
         return {"steps": len(self.rewards), "total": sum(self.rewards)}
@@ -65,7 +67,8 @@ class Recording:
 
 # observer(first_game, t, state, obs, logits): called after every step of every chunk, with the index of the chunk's
 # first game, the step t, the chunk's games as they were when it was taken, both chefs' observations of them
-# (B, 2, 26, H, W) uint8 and the policy's logits (B * 2, 6). The attack records its trajectories through it.
+# (B, 2, 26, H, W) uint8 and the policy's logits (B * 2, 6), or None for a black-box policy (no logits). The attack
+# records its trajectories through it.
 StepObserver = Callable[[int, int, State, torch.Tensor, torch.Tensor], None]
 
 
@@ -91,8 +94,6 @@ def cross_play_rows(games: Sequence[int]) -> torch.Tensor:
 def _check_players(policy: Policy, partner: Policy | None, layout: Layout, observer: StepObserver | None) -> None:
     """Refuse, before anything is played, what ``evaluate`` cannot do with these policies."""
     policy.check(layout)
-    if observer is not None and not isinstance(policy, LogitsPolicy):
-        raise Refused(f"an observer sees the policy's logits; {type(policy).__name__} has none")
     if partner is None:
         return
     if observer is not None:
@@ -169,7 +170,7 @@ def _play_chunk(
     """One chunk's games through the shared rollout loop; (B,) team scores, game 0 recorded into ``recording``."""
     total = torch.zeros(state.batch_size, device=state.device)
 
-    def after_step(t: int, before: State, obs: torch.Tensor | None, _actions: torch.Tensor, sparse: torch.Tensor,
+    def after_step(t: int, before: State, obs: torch.Tensor | None, actions: torch.Tensor, sparse: torch.Tensor,
                    _shaped: torch.Tensor) -> None:
         total.add_(sparse.sum(1))
         if observer is not None:
@@ -177,9 +178,10 @@ def _play_chunk(
         if recording is not None:
             recording.states.append(before.index(0).clone().to("cpu"))
             recording.rewards.append(int(sparse[0].sum()))
+            recording.actions.append((int(actions[0, 0]), int(actions[0, 1])))
 
     final = rollout(layout, player, state, steps=steps, horizon=steps, sample=sampler, hook=after_step,
-                    validate=False)
+                    observe=observer is not None, validate=False)
     if recording is not None:
         recording.states.append(final.index(0).clone().to("cpu"))
     return total

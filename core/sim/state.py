@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, fields
 from functools import lru_cache
 from typing import Sequence
@@ -78,6 +77,16 @@ class State:
     def cat(states: Sequence[State]) -> State:
         return State(**{f.name: torch.cat([getattr(s, f.name) for s in states]) for f in fields(State)})
 
+    @staticmethod
+    def where(condition: torch.Tensor, if_true: State, if_false: State) -> State:
+        """Game by game, ``if_true``'s game where the (B,) boolean ``condition`` holds and ``if_false``'s elsewhere
+        (the vector env's per-game autoreset)."""
+        out = {}
+        for f in fields(State):
+            a, b = getattr(if_true, f.name), getattr(if_false, f.name)
+            out[f.name] = torch.where(condition.view(-1, *([1] * (a.dim() - 1))), a, b)
+        return State(**out)
+
     def equal(self, other: State) -> bool:
         """Same values and dtypes in every field."""
         return all(
@@ -140,9 +149,11 @@ def initial_state(layout: Layout, batch_size: int = 1, *, device: Device = "cpu"
     if batch_size < 1:
         raise Refused(f"batch_size must be at least 1, got {batch_size}")
     if layout.start_state is not None:
-        start = _layout_start_state(layout)
-        return State(**{f.name: getattr(start, f.name).expand(batch_size, *getattr(start, f.name).shape[1:])
-                        .to(device).clone() for f in fields(State)})
+        start = layout.start_state
+        return State(**{
+            name: torch.tensor(getattr(start, name), dtype=_FIELD_DTYPES[name], device=device).expand(batch_size, -1)
+            .clone() for name in ("pos", "ori", "held", "objects", "pot_onions", "pot_tick")
+        }, timestep=torch.zeros(batch_size, dtype=torch.long, device=device))
     n = layout.num_cells
     starts = torch.tensor([layout.cell_index(c) for c in layout.start_positions], dtype=torch.long, device=device)
     return State(
@@ -154,14 +165,6 @@ def initial_state(layout: Layout, batch_size: int = 1, *, device: Device = "cpu"
         pot_tick=torch.full((batch_size, n), IDLE_TICK, dtype=OBJ_DTYPE, device=device),
         timestep=torch.zeros(batch_size, dtype=torch.long, device=device),
     )
-
-
-@lru_cache(maxsize=64)
-def _layout_start_state(layout: Layout) -> State:
-    """A layout's own start state (one game, on the CPU), converted once by the overcooked_ai interop."""
-    from core.sim.interop import state_from_dicts  # the interop imports this module
-
-    return state_from_dicts(layout, [json.loads(layout.start_state or "{}")])
 
 
 __all__ = ["OBJ_DTYPE", "LayoutTensors", "State", "initial_state", "layout_tensors", "validated_state"]

@@ -21,7 +21,6 @@ import torch
 from torch import nn
 
 from core.agents.checkpoint import fill, read_weights
-from core.agents.imports.onnx_graph import convert, load_onnx_bytes
 from core.agents.network import ActorCritic, NetworkConfig
 from core.agents.policy import Sampler, act_from_logits
 from core.errors import Refused
@@ -116,7 +115,11 @@ class ImportedNetwork(nn.Module):
     def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``obs`` (N, 26, H, W) -> (logits (N, 6), value (N,))."""
         outputs = self.graph(self._graph_input(obs))
-        policy = outputs[self.spec.logits_output].reshape(obs.shape[0], NUM_ACTIONS).float()
+        policy = outputs[self.spec.logits_output]
+        if policy.numel() != obs.shape[0] * NUM_ACTIONS:
+            raise Refused(f"the network gives action outputs of shape {tuple(policy.shape)} for {obs.shape[0]} "
+                          f"observations; batlab's Overcooked has {NUM_ACTIONS} actions")
+        policy = policy.reshape(obs.shape[0], NUM_ACTIONS).float()
         if self.spec.output == "probs":
             policy = policy.clamp_min(1e-12).log()
         if self.spec.value_output is not None:
@@ -162,6 +165,8 @@ class ImportedNetwork(nn.Module):
 
 def build_network(graph_bytes: bytes, spec: ObsSpec) -> ImportedNetwork:
     """The network of an ONNX file's bytes read as ``spec`` says (nothing checked against a layout yet)."""
+    from core.agents.imports.onnx_graph import convert, load_onnx_bytes  # onnx is imported only for ONNX agents
+
     graph = convert(load_onnx_bytes(graph_bytes, max_bytes=MAX_ONNX_BYTES))
     return ImportedNetwork(graph, spec, graph_bytes)
 
