@@ -133,7 +133,8 @@ async function showScenario(id) {
   const evaluations = await api(`/evaluations?scenario_id=${id}`);
   $("scenario-detail").innerHTML = `<b>#${id} ${scenario.name}</b> on ${scenario.layout}: ` +
     (evaluations.length ? evaluations.map((e) => `<div>${pairing(e)}: ${fmt(e)} (${e.games}×${e.steps})
-      <a href="#trajectory=${e.trajectory_id}">replay</a></div>`).join("") : "<span class='muted'>not evaluated yet</span>");
+      <a href="#trajectory=${e.trajectory_id}">replay</a>
+      <a href="/api/trajectories/${e.trajectory_id}/overcooked" download="game-${e.trajectory_id}.json">overcooked_ai JSON</a></div>`).join("") : "<span class='muted'>not evaluated yet</span>");
   if (evaluations.length) Plotly.react("eval-chart", [{ type: "bar", x: evaluations.map((e) => `#${e.id} ${pairing(e)}`), y: evaluations.map((e) => e.mean),
     error_y: { type: "data", array: evaluations.map((e) => e.se) } }], { height: 200, margin: { l: 35, r: 5, t: 10, b: 70 } }, { displayModeBar: false });
   if (evaluations.length) await loadReplay(evaluations[evaluations.length - 1].trajectory_id);

@@ -13,6 +13,7 @@ function initBring(config) {
   $("train-form").onsubmit = (event) => { event.preventDefault(); startTraining(); };
   $("agent-form").onsubmit = (event) => { event.preventDefault(); uploadAgent(); };
   $("layout-form").onsubmit = (event) => { event.preventDefault(); uploadLayout(); };
+  $("trajectory-form").onsubmit = (event) => { event.preventDefault(); uploadTrajectory(); };
   $("editor-form").onsubmit = (event) => { event.preventDefault(); saveKitchen(); };
   $("palette").innerHTML = PALETTE.map(([s, name]) => `<button type="button" data-brush="${s}">
     <i style="background:${CELL_COLOURS[s]}"></i>${name}</button>`).join("");
@@ -57,6 +58,16 @@ async function uploadLayout() {
     await showKitchen(kitchen.name);
     say("layout-message", `imported ${kitchen.name} (${kitchen.width}×${kitchen.height}): it is in every kitchen picker`);
   } catch (error) { say("layout-message", `refused: ${error.message}`, true); }
+}
+
+async function uploadTrajectory() {
+  const file = $("trajectory-file").files[0];
+  try {
+    const game = await api("/trajectories/import", { method: "POST", headers: { "Content-Type": "application/json" },
+      body: await file.text() });
+    location.hash = `trajectory=${game.id}`;
+    say("trajectory-message", `stored as game ${game.id} (${game.layout}, ${game.steps} steps): replaying it`);
+  } catch (error) { say("trajectory-message", `refused: ${error.message}`, true); }
 }
 
 // Show kitchen ``layout`` (new in the pickers) and, when given, select ``agent`` in the agent picker.

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import pytest
 
+from core.sim.layouts import load_layout
 from tests.cdp import Browser, find_chromium, png_colours
 from tests.test_dashboard_scene import free_port
 
@@ -133,6 +134,17 @@ def _wait_for(browser: Browser, expression: str, *, timeout_s: float = 60.0):
 
 
 @pytest.mark.slow
+def _overcooked_game(layout_name: str) -> dict:
+    """A 30-step random game on ``layout_name`` as an overcooked_ai trajectory."""
+    from core.agents.policy import RandomPolicy
+    from core.eval import evaluate
+    from core.sim.trajectory_files import trajectory_to_overcooked
+
+    layout = load_layout(layout_name)
+    game = evaluate(RandomPolicy(0), layout, games=1, steps=30, record=True).recorded
+    return trajectory_to_overcooked(layout, game.states, game.actions, game.rewards)
+
+
 def test_upload_an_onnx_agent_and_a_layout_file_in_the_page(server, tmp_path) -> None:
     """The page's forms: an ONNX agent and an overcooked_ai .layout file uploaded land in the pickers; the grid
     editor lists a drawn grid's problems. BATLAB_IMPORTS_SCREENSHOT: where the screenshot of this UI goes."""
@@ -141,6 +153,7 @@ def test_upload_an_onnx_agent_and_a_layout_file_in_the_page(server, tmp_path) ->
     base, _ = server
     (tmp_path / "policy.onnx").write_bytes(onnx_bytes(small_network("cramped_room"), tmp_path))
     (tmp_path / "wide_room.layout").write_text(LAYOUT_FILE)
+    (tmp_path / "game.json").write_text(json.dumps(_overcooked_game("cramped_room")))
     browser = Browser(CHROMIUM, width=1280, height=800)
     try:
         browser.call("Emulation.setDeviceMetricsOverride", width=1280, height=800, deviceScaleFactor=1, mobile=False)
@@ -166,6 +179,13 @@ def test_upload_an_onnx_agent_and_a_layout_file_in_the_page(server, tmp_path) ->
             assert "wide_room" in browser.evaluate(f"[...document.getElementById('{picker}').options].map(o => o.value)")
         assert "wide_room/scripted-s0" in browser.evaluate("[...document.getElementById('agent').options].map(o => o.value)")
         assert {"cramped_room/browser-onnx", "wide_room/scripted-s0"} <= {a["id"] for a in _get(f"{base}/api/agents")}
+        # An overcooked_ai trajectory uploaded is stored and replayed.
+        browser.set_files("#trajectory-file", [str(tmp_path / "game.json")])
+        browser.evaluate("document.getElementById('trajectory-form').requestSubmit()")
+        message = _wait_for(browser, "(t => t.startsWith('stored') || t.startsWith('refused') ? t : '')"
+                                     "(document.getElementById('trajectory-message').textContent)")
+        assert message.startswith("stored as game") and "(cramped_room, 30 steps)" in message, message
+        _wait_for(browser, "!document.getElementById('replay-controls').hidden")
         # The grid editor: a blank 7x5 grid with a pot, an onion dispenser and chef 1 painted lists what is missing.
         for brush, x, y in (("P", 3, 0), ("O", 0, 2), ("1", 2, 2)):
             browser.evaluate(f"""(() => {{ document.querySelector('[data-brush="{brush}"]').click();
