@@ -22,9 +22,10 @@ $(VENV)/.installed-test: pyproject.toml | $(BIN)/activate
 run: install
 	$(BIN)/batlab serve
 
-# Tests: the whole pytest suite (differential tests against overcooked==0.2.1 included).
+# Tests: the whole pytest suite (differential tests against overcooked==0.2.1 included), in two pytest-xdist
+# workers of one torch thread each: 932 s instead of 1035 s for the 760 tests on this 2-core machine (2026-12-17).
 test: install-test
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n 2
 
 # The fast loop after each edit (under 90 s here): every package's tests but those marked slow; CI runs them all.
 test-fast: install-test

@@ -1,13 +1,16 @@
-"""Shared fixtures: torch threads capped at 2 (the CI machine's cores), an empty BATLAB_HOME per test, layouts by name."""
+"""Shared fixtures: torch threads within the CI machine's 2 cores, an empty BATLAB_HOME per test, layouts by name."""
 
 from __future__ import annotations
+
+import os
 
 import pytest
 import torch
 
 from core.sim.layouts import load_layout
 
-torch.set_num_threads(2)
+# Two cores: one torch thread per pytest-xdist worker (two workers), two threads when the suite runs alone.
+torch.set_num_threads(1 if os.environ.get("PYTEST_XDIST_WORKER") else 2)
 
 
 @pytest.fixture(autouse=True)

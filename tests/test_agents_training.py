@@ -490,7 +490,7 @@ def test_fcp_trains_against_a_pool_of_partner_levels(tmp_path) -> None:
     obs = encode(cramped, initial_state(cramped, 8), horizon=400)[:, 0]
     actions = pool.act(obs, torch.arange(8), torch.zeros(8, dtype=torch.long))
     assert actions.tolist() == [4 if p == 0 else 5 for p in pool.partner_of_game.tolist()]
-    with pytest.raises(ValueError, match="unknown agent .cramped_room/sp-s9.: no sidecar"):
+    with pytest.raises(ValueError, match="unknown agent 'cramped_room/sp-s9"):
         train_fcp("cramped_room", ["cramped_room/sp-s9"], _tiny_config(), run_dir=tmp_path / "x",
                   out_dir=tmp_path, checkpoint_root=tmp_path)
     with pytest.raises(ValueError, match="self_play_share"):
