@@ -81,10 +81,11 @@ def import_command(
 ):
     """Import a foreign agent: it is checked on its layout, refused with the reason, or stored with a sidecar."""
     from core.agents.imports.importer import ImportOptions, import_agent, import_python_agent
+    from core.agents.registry import code_allowed
 
     try:
         if fmt == ImportFormat.python:
-            row = import_python_agent(source, layout=layout, name=name, allow_code=allow_code)
+            row = import_python_agent(source, layout=layout, name=name, allow_code=allow_code or code_allowed())
         else:
             options = ImportOptions(format=fmt.value if fmt else None, obs_layout=obs_layout.value, flatten=flatten,
                                     output=output.value, value_output=value_output,

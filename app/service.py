@@ -318,7 +318,7 @@ class AppService:
         fmt = options.get("format") or None
         if fmt == "python" or Path(filename or "").suffix.lower() == ".py":
             raise Refused("the dashboard never runs uploaded code: Python policies are imported on the command line "
-                          "(batlab --allow-code agents import --format python)")
+                          "(batlab agents import module:callable --format python --allow-code)")
         if len(data) > self.settings.max_upload_bytes:
             raise Refused(f"{filename or 'the upload'} is over the upload limit of "
                           f"{self.settings.max_upload_bytes / 2**20:g} MiB")

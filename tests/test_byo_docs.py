@@ -20,7 +20,7 @@ PAGE = ROOT / "docs" / "byo-agent.md"
 
 def page_commands() -> list[str]:
     """Every line of the page's ```bash blocks (```text blocks, e.g. `batlab serve`, are not run)."""
-    blocks = re.findall(r"```bash\n(.*?)```", PAGE.read_text(), flags=re.S)
+    blocks = re.findall(r"```bash\n(.*?)```", PAGE.read_text(), flags=re.DOTALL)
     return [line for block in blocks for line in block.splitlines() if line.strip()]
 
 

@@ -12,8 +12,8 @@ import torch
 from torch.nn import functional as F
 
 from core.agents.checkpoint import CHECKPOINT_ROOT
-from core.agents.registry import load_agent
 from core.agents.network import ActorCritic, NetworkConfig
+from core.agents.registry import load_agent
 from core.attack.engine import AttackConfig
 from core.defense.config import FINETUNE_LEARNING_RATE, FINETUNE_VF_COEF, DefenseSpec, KickstartConfig
 from core.defense.ibp import interval_bounds, radial_epsilon, radial_loss_hook, worst_case_log_probs

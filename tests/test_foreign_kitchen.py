@@ -64,7 +64,7 @@ def test_a_game_on_an_imported_kitchen_exports_and_imports_as_an_overcooked_traj
     imported = import_layout_file(REFERENCE / "five_by_five.layout", name="five", made_by="test")
     recorded = evaluate(RandomPolicy(0), imported, games=1, steps=30, record=True).recorded
     data = trajectory_to_overcooked(imported, recorded.states, recorded.actions, recorded.rewards)
-    layout, states, actions, rewards, _ = trajectory_from_overcooked(data)
+    layout, _states, _actions, rewards, _ = trajectory_from_overcooked(data)
     assert known_layout(layout).name == "five" and rewards == recorded.rewards
     stranger = Layout.from_grid(("XXPXX", "O1 2O", "X   X", "XDXSX"), name="stranger")
     with pytest.raises(Refused, match="import it first"):

@@ -208,7 +208,7 @@ def test_our_agent_through_onnx_and_back_is_the_same_agent(tmp_path):
     from core.agents.imports.export import export_agent
     from core.attack.scoring import score_units
 
-    original, meta = load_agent("coordination_ring/sp-s0")
+    original, _ = load_agent("coordination_ring/sp-s0")
     layout = load_layout("coordination_ring")
     path = export_agent("coordination_ring/sp-s0", tmp_path / "sp.onnx")
     row = import_agent(path, layout="coordination_ring", name="sp-roundtrip")

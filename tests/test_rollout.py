@@ -14,9 +14,9 @@ import hashlib
 import pytest
 import torch
 
-from core.agents.registry import load_agent
 from core.agents.network import ActorCritic, NetworkConfig
 from core.agents.policy import ActionSampler, CrossPlay, LogitsPolicy, Policy, RandomPolicy, act_from_logits
+from core.agents.registry import load_agent
 from core.agents.rollout import rollout
 from core.agents.scripted import ScriptedPair
 from core.attack.trajectories import collect_trajectories

@@ -85,7 +85,7 @@ def ground_truth(
     drops = [clean.mean - s["mean"] for s in per_unit.per_state]
     j = scores.scores.tolist()
     kept = scores.kept
-    if any(v != v for v in j):  # a black-box policy: no J, so constant ranks and no correlation (None)
+    if any(math.isnan(v) for v in j):  # a black-box policy: no J, so constant ranks and no correlation (None)
         j = [0.0] * len(j)
     summary = GroundTruth(
         games=games, steps=steps, clean=Score(clean.mean, clean.se),

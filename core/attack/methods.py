@@ -24,8 +24,8 @@ from typing import Any
 import torch
 
 from core.agents.checkpoint import CHECKPOINT_ROOT
-from core.agents.registry import list_agents, load_agent
 from core.agents.network import ActorCritic
+from core.agents.registry import list_agents, load_agent
 from core.attack.combine import random_combinations
 from core.attack.config import AttackConfig
 from core.attack.scoring import UnitScores, score_units, strongest_states

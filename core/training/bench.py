@@ -13,8 +13,8 @@ from typing import Any
 
 import torch
 
-from core.agents.registry import load_agent
 from core.agents.network import ActorCritic, NetworkConfig
+from core.agents.registry import load_agent
 from core.errors import Refused
 from core.eval import evaluate
 from core.sim.bench import machine_info

@@ -25,8 +25,8 @@ import torch
 from torch.nn import functional as F
 
 from core.agents.checkpoint import CHECKPOINT_ROOT
-from core.agents.registry import load_agent
 from core.agents.network import LEAKY_RELU_SLOPE, ActorCritic, NetworkConfig
+from core.agents.registry import load_agent
 from core.errors import Refused
 from core.eval import evaluate
 from core.sim.layout import Layout
