@@ -167,24 +167,28 @@ class AppService:
         return job_dir(self.settings.data_dir, job_id) / "agents"
 
     def resolve_agent(self, agent_id: str) -> tuple[Path, str]:
-        """(checkpoint root, plain id) of a shipped agent ``<layout>/<name>`` or a job's ``job-<n>:<layout>/<name>``.
-        Agents are named by id only: nothing in a request becomes a filesystem path unchecked."""
+        """(checkpoint root, plain id) of a shipped or imported agent ``<layout>/<name>`` or a job's
+        ``job-<n>:<layout>/<name>``. Agents are named by id only: nothing in a request becomes a path unchecked."""
+        root, plain, _ = self._locate(agent_id)
+        return root, plain
+
+    def _locate(self, agent_id: str) -> tuple[Path, str, Path]:
+        """``resolve_agent``'s (root, plain id) and the agent's sidecar path, found with one lookup."""
         match = JOB_AGENT.match(agent_id)
         root, plain = (self.job_agents_root(int(match["job"])), match["agent"]) if match else (
             self.settings.checkpoint_root, agent_id)
         if not AGENT_ID.match(plain):
             raise NotFound(f"unknown agent {agent_id!r}: ids look like 'cross/sp-s0' or 'job-3:cross/bat_sp-s0'")
         try:
-            found, _ = locate_agent(plain, root=root)
+            found, sidecar = locate_agent(plain, root=root)
         except Refused:
             raise NotFound(f"unknown agent {agent_id!r}") from None
         if found != root and match:
             raise NotFound(f"unknown agent {agent_id!r}")
-        return found, plain
+        return found, plain, sidecar
 
     def _sidecar_stamp(self, agent_id: str) -> int:
-        root, plain = self.resolve_agent(agent_id)
-        return locate_agent(plain, root=root)[1].stat().st_mtime_ns
+        return self._locate(agent_id)[2].stat().st_mtime_ns
 
     def _agents_stamp(self, done_jobs: Sequence[int]) -> tuple:
         """What the agent listing depends on: every sidecar's mtime under the shipped, imported and job-made roots,
@@ -280,8 +284,8 @@ class AppService:
         if layout is not None:
             return ScriptedPair(layout), {"layout": layout, "algorithm": "scripted", "seed": 0,
                                           "note": "the scripted chef pair (BFS planner), core.agents.scripted"}
-        root, plain = self.resolve_agent(agent_id)
-        stamp = self._sidecar_stamp(agent_id)
+        root, plain, sidecar = self._locate(agent_id)
+        stamp = sidecar.stat().st_mtime_ns
         with self.lock:
             cached = self._models.get(agent_id)
             if cached is None or cached[2] != stamp:

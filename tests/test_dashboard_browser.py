@@ -115,10 +115,7 @@ def test_click_a_counter_in_the_browser_changes_the_scenario(server) -> None:
         published = _get(f"{base}/api/results/attacks/{agent}")["methods"]["first-order"]["start_states"][0]
         scenario = _get(f"{base}/api/scenarios/{scenario_id}")
         assert scenario["name"] == f"ours #1 against {agent} (published)" and scenario["units"] == published["units"]
-        screenshot = browser.screenshot()
-        assert png_colours(screenshot) > 100
-        if os.environ.get("BATLAB_SCREENSHOT"):
-            Path(os.environ["BATLAB_SCREENSHOT"]).write_bytes(screenshot)
+        _screenshot(browser, "BATLAB_SCREENSHOT")
     finally:
         browser.close()
 
@@ -134,6 +131,14 @@ def _wait_for(browser: Browser, expression: str, *, timeout_s: float = 60.0):
 
 
 @pytest.mark.slow
+def _screenshot(browser: Browser, env_var: str) -> None:
+    """The page as drawn is not blank (over 100 colours), saved where ``env_var`` says when it is set."""
+    screenshot = browser.screenshot()
+    assert png_colours(screenshot) > 100
+    if os.environ.get(env_var):
+        Path(os.environ[env_var]).write_bytes(screenshot)
+
+
 def _overcooked_game(layout_name: str) -> dict:
     """A 30-step random game on ``layout_name`` as an overcooked_ai trajectory."""
     from core.agents.policy import RandomPolicy
@@ -199,9 +204,6 @@ def test_upload_an_onnx_agent_and_a_layout_file_in_the_page(server, tmp_path) ->
         assert browser.evaluate("document.getElementById('editor-save').disabled")
         browser.evaluate("document.getElementById('editor').scrollIntoView({block: 'end'})")
         time.sleep(1)
-        screenshot = browser.screenshot()
-        assert png_colours(screenshot) > 100
-        if os.environ.get("BATLAB_IMPORTS_SCREENSHOT"):
-            Path(os.environ["BATLAB_IMPORTS_SCREENSHOT"]).write_bytes(screenshot)
+        _screenshot(browser, "BATLAB_IMPORTS_SCREENSHOT")
     finally:
         browser.close()

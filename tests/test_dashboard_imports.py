@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import io
 import pickle
-import time
 from pathlib import Path
 
 import pytest
@@ -21,6 +20,7 @@ from core.agents.imports.onnx_export import export_actor_critic
 from core.agents.network import ActorCritic, NetworkConfig
 from core.paths import user_agents_root, user_layouts_root
 from core.sim.layouts import load_layout
+from tests.test_dashboard_jobs import _wait
 
 UPLOAD_LIMIT = 512 * 1024
 DRAWN = ["XXXPXXX",
@@ -182,16 +182,6 @@ def test_new_agents_and_kitchens_reach_the_viser_pickers_at_once(tmp_path) -> No
     finally:
         scene.close()
         server.stop()
-
-
-def _wait(client: TestClient, job_id: int, until, *, timeout_s: float = 120.0) -> dict:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        job = client.get(f"/api/jobs/{job_id}").json()
-        if until(job):
-            return job
-        time.sleep(0.2)
-    raise AssertionError(f"job {job_id} never reached the awaited state; last seen {job['status']} {job['stage']}")
 
 
 TINY_TRAIN = {"layout": "my_kitchen", "steps": 2 * 2 * 20, "eval_games": 2, "eval_steps": 20,

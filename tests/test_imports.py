@@ -134,6 +134,14 @@ def test_python_policy_needs_allow_code(byo_path):
     assert _stored() == []
 
 
+def test_a_python_logits_policy_that_is_no_torch_module_is_checked_through_its_logits(byo_path):
+    row = import_python_agent("byo_agents:make_uniform_policy", layout="cramped_room", name="uniform",
+                              allow_code=True)
+    assert row["format"] == "python"
+    policy, _ = load_agent("cramped_room/uniform", allow_code=True)
+    assert evaluate(policy, load_layout("cramped_room"), games=2, steps=20).games == 2
+
+
 def test_overcooked_agent_is_a_black_box_evaluated_and_searched_but_not_differentiated(byo_path):
     """The scripted planner behind overcooked_ai's Agent interface: it plays as the planner itself does, the
     gradient-free attack methods run on it and J is refused with the reason."""
@@ -256,7 +264,6 @@ def test_channels_last_policy_without_value_is_imported_attacked_and_evaluated(t
     ("unsupported", "Loop"),
 ])
 def test_bad_onnx_files_are_refused_and_nothing_is_stored(tmp_path, case, message, monkeypatch):
-    import onnx
     from onnx import TensorProto, helper
 
     from core.agents.imports import importer
@@ -300,7 +307,6 @@ def test_bad_onnx_files_are_refused_and_nothing_is_stored(tmp_path, case, messag
     with pytest.raises(Refused, match=message):
         import_agent(path, layout="cramped_room", name="bad", options=options)
     assert _stored() == []
-    del onnx
 
 
 @pytest.mark.slow

@@ -85,12 +85,11 @@ def ground_truth(
     drops = [clean.mean - s["mean"] for s in per_unit.per_state]
     j = scores.scores.tolist()
     kept = scores.kept
-    if any(math.isnan(v) for v in j):  # a black-box policy: no J, so constant ranks and no correlation (None)
-        j = [0.0] * len(j)
+    has_j = not any(math.isnan(v) for v in j)  # a black-box policy has no J, so nothing to correlate
     summary = GroundTruth(
         games=games, steps=steps, clean=Score(clean.mean, clean.se),
-        spearman_all=_finite_or_none(spearman(j, drops)),
-        spearman_kept=_finite_or_none(spearman([j[i] for i in kept], [drops[i] for i in kept])),
+        spearman_all=_finite_or_none(spearman(j, drops)) if has_j else None,
+        spearman_kept=_finite_or_none(spearman([j[i] for i in kept], [drops[i] for i in kept])) if has_j else None,
         seconds=round(time.perf_counter() - started, 3), exact=scores.exact is not None,
         spearman_exact_all=None if scores.exact is None else _finite_or_none(spearman(scores.exact.tolist(), drops)),
     )

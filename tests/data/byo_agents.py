@@ -48,3 +48,30 @@ def make_scripted_agent(layout_name: str) -> ScriptedOvercookedAgent:
 def make_broken_agent(layout_name: str):
     """Returns something that is neither a batlab Policy nor an overcooked_ai Agent."""
     return 42
+
+
+class UniformLogits:
+    """A batlab LogitsPolicy that is no torch module: equal logits for every action (it still has a gradient path)."""
+
+    observes = True
+
+    def check(self, layout) -> None:
+        """Plays any layout."""
+
+    def to(self, device):
+        return self
+
+    def reset(self) -> None:
+        """Nothing to forget."""
+
+    def logits(self, obs):
+        return obs.float().flatten(1)[:, :6] * 0.0
+
+    def act(self, state, obs, sample):
+        from core.agents.policy import act_from_logits
+
+        return act_from_logits(self, obs, sample)
+
+
+def make_uniform_policy(layout_name: str) -> UniformLogits:
+    return UniformLogits()

@@ -61,8 +61,9 @@ class ImportOptions:
 
 
 def refuse_pickle(data: bytes, what: str) -> None:
-    """Refuse pickles and zip archives (torch.save's format) by their first bytes: never unpickled."""
-    if data[:1] == b"\x80" or data[:2] in (b"(d", b"(l", b"}q", b"]q", b"cc"):
+    """Refuse pickles (protocol 2 and later start with 0x80) and zip archives (torch.save's format) by their first
+    bytes, with a message saying why; anything else that is not ONNX or safetensors fails their own parsers."""
+    if data[:1] == b"\x80":
         raise Refused(f"{what} is a Python pickle: batlab never unpickles user files; export ONNX or safetensors")
     if data[:4] == b"PK\x03\x04":
         raise Refused(f"{what} is a zip archive (a torch.save .pt file?): batlab never unpickles user files; "
@@ -89,9 +90,10 @@ def check_network(model: LogitsPolicy, layout: Layout) -> dict[str, Any]:
     """Refuse a network that cannot play ``layout``: what it outputs on the start state must be 6 finite logits
     per chef (and a finite value). Returns what was checked, for the sidecar."""
     model.check(layout)
+    obs = _start_obs(layout)
     with torch.no_grad():
         try:
-            logits, value = model(_start_obs(layout))
+            logits, value = model(obs) if isinstance(model, torch.nn.Module) else (model.logits(obs), obs.new_zeros(2))
         except Refused:
             raise
         except Exception as error:  # the foreign graph itself failed on our observation
