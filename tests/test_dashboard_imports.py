@@ -40,9 +40,11 @@ LAYOUT_FILE = '''{
 '''
 
 
-@pytest.fixture(scope="module")
-def client(tmp_path_factory):
-    settings = Settings(data_dir=tmp_path_factory.mktemp("dashboard"), max_games=8, max_steps=60, start_viser=False,
+@pytest.fixture
+def client(user_home):
+    """A dashboard per test whose folder is the test's own BATLAB_HOME: what one test imports is never listed in
+    another (a module-wide dashboard kept listing an earlier test's agents from its cache)."""
+    settings = Settings(data_dir=user_home, max_games=8, max_steps=60, start_viser=False,
                         max_upload_bytes=UPLOAD_LIMIT)
     service = AppService(settings)
     JobManager(service, start=False)
