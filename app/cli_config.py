@@ -199,7 +199,7 @@ class ConfigOptions:
 def _resolved(parameter: inspect.Parameter, namespace: dict[str, Any]) -> inspect.Parameter:
     annotation = parameter.annotation
     if isinstance(annotation, str):
-        annotation = eval(annotation, namespace)  # noqa: S307 - the command's own annotation, as typing would
+        annotation = eval(annotation, namespace)
     return parameter.replace(kind=inspect.Parameter.KEYWORD_ONLY, annotation=annotation)
 
 

@@ -44,6 +44,8 @@ class ScenarioRow(Base):
     layout: Mapped[str] = mapped_column(String(64))
     units: Mapped[list[dict[str, Any]]] = mapped_column(JSON)
     source: Mapped[str] = mapped_column(String(32), default="user")  # user | attack | import
+    comparison: Mapped[dict[str, int] | None] = mapped_column(JSON, nullable=True)
+    """The evaluations (clean, yours, attack: evaluation ids) of the comparison saved with the scenario."""
     created: Mapped[dt.datetime] = mapped_column(DateTime, default=utcnow)
 
 

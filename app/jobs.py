@@ -313,7 +313,7 @@ class JobManager:
     def create(self, spec: dict[str, Any]) -> dict[str, Any]:
         agent = spec.get("agent")
         if not isinstance(agent, str):
-            raise Refused("the job needs the id of the agent to defend")  # noqa: TRY004 - a 400 for the client
+            raise Refused("the job needs the id of the agent to defend")
         self.service.require_network(agent)
         self.service.model(agent)  # NotFound for an unknown agent, before anything is stored
         build_spec(spec)  # every setting checked before the job is stored (the agent was checked above)

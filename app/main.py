@@ -15,6 +15,7 @@ from pydantic import BaseModel
 from app.api import api_router
 from app.service import AppService, NotFound
 from app.settings import Settings
+from app.workspaces import Workspaces
 from core.errors import Refused
 
 LOG = logging.getLogger("batlab.api")
@@ -41,6 +42,8 @@ def create_app(settings: Settings | None = None, *, service: AppService | None =
         from app.jobs import JobManager
 
         JobManager(service)
+    if service.workspaces is None:
+        Workspaces(service, limit=settings.max_workspaces, idle_s=settings.workspace_idle_s)
 
     @asynccontextmanager
     async def lifespan(_app: FastAPI):

@@ -100,6 +100,8 @@ class ScenarioPublic(BaseModel):
     units: list[dict[str, Any]]
     source: str
     budget: int
+    comparison: dict[str, int] | None = Field(
+        None, description="the comparison saved with it: evaluation ids of the clean, your and the attack's start")
     created: str
     state: dict[str, Any] = Field(description="the start state in overcooked_ai's OvercookedState.to_dict() format")
 

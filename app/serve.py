@@ -17,7 +17,8 @@ def serve(settings: Settings) -> None:
     if settings.start_viser:
         from app.scene import start_scene
 
-        scene_server, _scene = start_scene(service, host=settings.host, port=settings.viser_port)
+        scene_server, _scene = start_scene(service, host=settings.host, port=settings.viser_port,
+                                           share_url=f"http://{settings.host}:{settings.api_port}")
         app.state.viser_url = f"http://{settings.host}:{scene_server.get_port()}"
     print(f"batlab dashboard: http://{settings.host}:{settings.api_port}  (viser scene: {app.state.viser_url}, "
           f"API docs: http://{settings.host}:{settings.api_port}/docs)", flush=True)

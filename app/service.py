@@ -149,6 +149,7 @@ class AppService:
         self._agents_json: dict[str | None, bytes] = {}
         self._catalogue_listeners: list[Callable[[], None]] = []
         self.jobs = None  # set by app.jobs.JobManager when the service runs jobs
+        self.workspaces = None  # set by app.workspaces.Workspaces: every viewer's kitchen
 
     # ------------------------------------------------------------------ layouts
 
@@ -367,10 +368,13 @@ class AppService:
         layout = self.layout(layout_name)
         return apply_perturbations(layout, initial_state(layout), units)
 
-    def create_scenario(self, layout: str, units: Any, *, name: str = "", source: str = "user") -> dict[str, Any]:
+    def create_scenario(self, layout: str, units: Any, *, name: str = "", source: str = "user",
+                        comparison: dict[str, int] | None = None) -> dict[str, Any]:
+        """Store a scenario; ``comparison``: the evaluation ids (clean, yours, attack) of a comparison of it."""
         parsed = self.check_units(layout, units)
         with self.sessions() as session:
-            row = ScenarioRow(name=name, layout=layout, units=[u.to_dict() for u in parsed], source=source)
+            row = ScenarioRow(name=name, layout=layout, units=[u.to_dict() for u in parsed], source=source,
+                              comparison=comparison)
             session.add(row)
             session.commit()
             return self._scenario_public(row)
@@ -389,7 +393,7 @@ class AppService:
         layout = load_layout(row.layout)
         state = apply_perturbations(layout, initial_state(layout), units_from_json(row.units))
         return {"id": row.id, "name": row.name, "layout": row.layout, "units": row.units, "source": row.source,
-                "budget": self.settings.budget, "created": row.created.isoformat() + "Z",
+                "budget": self.settings.budget, "comparison": row.comparison, "created": row.created.isoformat() + "Z",
                 "state": state_to_dicts(layout, state)[0]}
 
     def scenario(self, scenario_id: int) -> dict[str, Any]:

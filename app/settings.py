@@ -51,6 +51,10 @@ class Settings(BaseSettings):
     """Most environment steps of a "train a self-play agent" job (the shipped recipe's 4M; lower it for a demo)."""
     spec_dir: Path | None = None
     """More experiment specs (``<name>.toml``) the dashboard may run as grid jobs, besides the shipped ones."""
+    max_workspaces: int = Field(32, ge=1)
+    """Viewers' workspaces (a kitchen each, in memory) held at once; a new viewer beyond it is refused."""
+    workspace_idle_s: float = Field(1800.0, gt=0)
+    """A workspace no browser has shown or changed for this long expires (its saved scenarios stay)."""
     start_viser: bool = True
     """Start the viser scene beside the API (tests of the API alone turn it off)."""
 

@@ -13,18 +13,52 @@ const fmt = (e) => e ? `${e.mean.toFixed(1)} ± ${e.se.toFixed(1)}` : "–";
 const pairing = (e) => (e.partner ? `${e.agent} + ${e.partner}` : e.agent);
 const noticed = new Set();  // finished jobs' agents already in the pickers
 let layouts = [], agents = [], replay = { frames: [], t: 0, playing: false, layout: null };
+// This tab's workspace (its kitchen, shared by this page and its scene): {id, key}, kept in sessionStorage so a
+// reload keeps it and another tab gets its own; ``following``: the presenter's workspace id (#follow=ID, read-only).
+let workspace = null, following = null, shown = { version: -1 };
+window.batlabWorkspace = { layout: "coordination_ring", agent: null, units: [] };
+const json = (method, body, headers = {}) => ({ method, headers: { "Content-Type": "application/json", ...headers },
+  body: JSON.stringify(body) });
+const change = (path, method, body) => api(`/workspaces/${workspace.id}${path}`,
+  json(method, body || {}, { "X-Workspace-Key": workspace.key }));
+
+async function openWorkspace() {
+  const follow = location.hash.match(/^#follow=([A-Za-z0-9_-]+)$/);
+  if (follow) { following = follow[1]; return api(`/workspaces/${following}`); }
+  const kept = JSON.parse(sessionStorage.getItem("batlab-workspace") || "null");
+  if (kept) {
+    try { const found = await api(`/workspaces/${kept.id}`); workspace = kept; return found; }
+    catch (error) { notice(`your earlier kitchen is gone (${error.message}); this is a fresh one`); }
+  }
+  const created = await api("/workspaces", json("POST", { layout: "coordination_ring" }));
+  workspace = { id: created.id, key: created.key };
+  sessionStorage.setItem("batlab-workspace", JSON.stringify(workspace));
+  return created;
+}
+function notice(text) { $("notice").textContent = text; $("notice").hidden = !text; }
+
+// The scene connects its WebSocket to /w/<id>/<key> (this tab's kitchen) or /f/<id> (following), via viser's
+// ?websocket= parameter, so the server gives it this tab's workspace.
+function sceneUrl(viserUrl) {
+  const path = following ? `/f/${following}` : `/w/${workspace.id}/${workspace.key}`;
+  return `${viserUrl}/?websocket=${encodeURIComponent(viserUrl.replace(/^http/, "ws") + path)}`;
+}
 
 async function init() {
   const config = await api("/config");
-  if (config.viser_url) $("viser").src = config.viser_url; else { $("viser").hidden = true; $("scene-missing").hidden = false; }
-  await refreshLayouts("coordination_ring");
-  $("layout").onchange = () => refreshLayout();
+  const opened = await openWorkspace();
+  if (config.viser_url) $("viser").src = sceneUrl(config.viser_url); else { $("viser").hidden = true; $("scene-missing").hidden = false; }
+  await refreshLayouts(opened.layout);
+  $("layout").onchange = () => change("", "PUT", { layout: $("layout").value }).then(syncWorkspace).catch((e) => notice(e.message));
   initBring(config);
-  $("agent").onchange = () => showAgent();
+  $("agent").onchange = () => change("", "PUT", { agent: $("agent").value }).then(syncWorkspace).catch((e) => notice(e.message));
+  initPresenter();
   $("replay-t").oninput = () => drawFrame(+$("replay-t").value);
   $("replay-play").onclick = () => { replay.playing = !replay.playing; };
   setInterval(() => { if (replay.playing && replay.t < replay.frames.length - 1) drawFrame(replay.t + 1); }, 150);
   await refreshLayout();
+  await syncWorkspace(opened);
+  setInterval(() => syncWorkspace().catch((e) => notice(e.message)), 1000);
   await refreshJobs();
   setInterval(refreshJobs, 2000);
   window.onhashchange = openHash;
@@ -42,10 +76,41 @@ async function refreshLayouts(selected) {
   $("layout").value = $("agent-layout").value = selected;
 }
 
+// The page follows its workspace: a change made in the scene (or by the presenter) shows here within a second.
+async function syncWorkspace(known) {
+  const current = known || await api(`/workspaces/${following || workspace.id}`);
+  window.batlabWorkspace = { id: current.id, layout: current.layout, agent: current.agent, units: current.units };
+  if (current.version === shown.version) return;
+  const layoutChanged = current.layout !== shown.layout;
+  shown = current;
+  if (layoutChanged) { $("layout").value = current.layout; await refreshLayout(); }
+  if (current.agent && $("agent").value !== current.agent) { $("agent").value = current.agent; showAgent(); }
+  const task = current.task;
+  $("task").textContent = task ? `working (${task.stage}/${task.stages}): ${task.what}, ${task.elapsed_s.toFixed(0)} s so far` +
+    (task.estimate_left_s == null ? "" : `, about ${task.estimate_left_s.toFixed(0)} s left`) : "";
+  await refreshGallery();
+}
+
+// Presenting: the link that lets others follow this tab's kitchen live, read-only; following: a banner, no pickers.
+function initPresenter() {
+  if (following) {
+    notice(`following the presenter's kitchen ${following} (read-only); open / for a kitchen of your own`);
+    for (const id of ["layout", "agent"]) $(id).disabled = true;
+    return;
+  }
+  $("present").hidden = false;
+  $("present").onclick = () => {
+    const link = `${location.origin}/#follow=${workspace.id}`;
+    $("present-link").innerHTML = `others follow your kitchen at <a href="${link}" target="_blank">${link}</a>`;
+    if (navigator.clipboard) navigator.clipboard.writeText(link).catch(() => {});
+  };
+}
+
 async function refreshLayout() {
   const layout = $("layout").value;
   agents = (await api(`/agents?layout=${layout}`)).filter((a) => !a.partner_checkpoint);
   $("agent").innerHTML = agents.map((a) => `<option value="${a.id}">${a.id} (${fmt(a.evaluation)})</option>`).join("");
+  if (shown.layout === layout && shown.agent) $("agent").value = shown.agent;
   showAgent();
   $("agent-layout").value = layout;
   Plotly.react("agent-chart", [{ type: "bar", x: agents.map((a) => a.id.split("/")[1] || a.id),
@@ -71,7 +136,9 @@ async function showPublished(agent) {
   $("published-states").innerHTML = ""; Plotly.purge("published-chart");
   if (!agent) { $("published").textContent = ""; return; }
   let doc, failure;
-  try { doc = await api(`/results/attacks/${agent.id}`); } catch (error) { failure = error.message; }
+  try { doc = await api(`/results/attacks/${agent.id}`); } catch (error) {
+    failure = `no published attack results for ${agent.id}: only the shipped agents have them (batlab reproduce ` +
+      `--spec queue writes them); compute the attack in the scene instead`; void error; }
   if ($("agent").value !== agent.id) return;  // the user picked another agent meanwhile
   if (!doc) { $("published").textContent = failure; return; }
   const bars = [["No attack", doc.no_attack], ...PUBLISHED.filter(([m]) => doc.methods[m] && doc.methods[m].evaluated)
@@ -121,21 +188,35 @@ async function refreshGallery() {
 }
 
 async function openHash() {
-  const match = location.hash.match(/^#(scenario|trajectory)=(\d+)$/);
+  const match = location.hash.match(/^#(scenario|trajectory)=(\d+)$/);  // (#follow=ID is read once, at start)
   if (!match) return;
   if (match[1] === "scenario") return showScenario(+match[2]);
   return loadReplay(+match[2]);
 }
 
+// A share link (#scenario=ID): the scenario, its saved comparison (clean / yours / attack) and other evaluations,
+// "open in my scene" (the kitchen and the comparison's games side by side) and "evaluate" with the chosen agent.
 async function showScenario(id) {
   const scenario = await api(`/scenarios/${id}`).catch((e) => { $("scenario-detail").textContent = e.message; });
   if (!scenario) return;
-  const evaluations = await api(`/evaluations?scenario_id=${id}`);
-  $("scenario-detail").innerHTML = `<b>#${id} ${scenario.name}</b> on ${scenario.layout}: ` +
-    (evaluations.length ? evaluations.map((e) => `<div>${pairing(e)}: ${fmt(e)} (${e.games}×${e.steps})
+  const saved = await Promise.all(Object.entries(scenario.comparison || {}).map(async ([name, e]) => ({ ...(await api(`/evaluations/${e}`)), name })));
+  const others = (await api(`/evaluations?scenario_id=${id}`)).map((e) => ({ ...e, name: `#${e.id}` }));
+  const evaluations = [...saved, ...others];
+  const row = (e) => `<div>${e.name}: ${pairing(e)} ${fmt(e)} (${e.games}×${e.steps})
       <a href="#trajectory=${e.trajectory_id}">replay</a>
-      <a href="/api/trajectories/${e.trajectory_id}/overcooked" download="game-${e.trajectory_id}.json">overcooked_ai JSON</a></div>`).join("") : "<span class='muted'>not evaluated yet</span>");
-  if (evaluations.length) Plotly.react("eval-chart", [{ type: "bar", x: evaluations.map((e) => `#${e.id} ${pairing(e)}`), y: evaluations.map((e) => e.mean),
+      <a href="/api/trajectories/${e.trajectory_id}/overcooked" download="game-${e.trajectory_id}.json">overcooked_ai JSON</a></div>`;
+  $("scenario-detail").innerHTML = `<b>#${id} ${scenario.name}</b> on ${scenario.layout}: ${scenario.units.map(unitText).join(", ") || "clean"}` +
+    (evaluations.length ? evaluations.map(row).join("") : "<div class='muted'>not evaluated yet</div>") +
+    `<div class="row">${following ? "" : `<button id="scenario-open">Open in my scene</button>`}
+      <button id="scenario-evaluate">Evaluate with ${$("agent").value || "the agent"} (32 × 400)</button></div>`;
+  if ($("scenario-open")) $("scenario-open").onclick = () => change(`/scenario/${id}`, "POST").then(syncWorkspace).catch((e) => notice(e.message));
+  $("scenario-evaluate").onclick = async () => {
+    $("scenario-evaluate").disabled = true; $("scenario-evaluate").textContent = "evaluating...";
+    await api("/evaluations", json("POST", { agent: $("agent").value, scenario_id: id, games: 32, steps: 400 }))
+      .catch((e) => notice(e.message));
+    await showScenario(id);
+  };
+  if (evaluations.length) Plotly.react("eval-chart", [{ type: "bar", x: evaluations.map((e) => `${e.name} ${pairing(e)}`), y: evaluations.map((e) => e.mean),
     error_y: { type: "data", array: evaluations.map((e) => e.se) } }], { height: 200, margin: { l: 35, r: 5, t: 10, b: 70 } }, { displayModeBar: false });
   if (evaluations.length) await loadReplay(evaluations[evaluations.length - 1].trajectory_id);
 }

@@ -1,9 +1,9 @@
-"""The viser scene: the kitchen drawn with our own primitives, hand placement of objects, the attack heatmap overlay,
-the live human-versus-attack comparison, replays, BAT jobs and the scenario gallery.
+"""The viser scene: each browser's own workspace drawn as a kitchen with our own primitives; hand placement of
+objects, the attack heatmap overlay, the live comparison, replays side by side, BAT jobs and the gallery.
 
-``state`` holds the workspace, ``kitchen`` and ``panels`` build the 3D nodes and the GUI once and update them in
-place, ``wiring`` connects the GUI to ``controller.KitchenScene`` (plain methods that tests drive), ``playback`` runs
-the background threads. One shared workspace per server: every browser tab sees and edits the same kitchen.
+``app.workspaces`` holds each viewer's workspace; ``kitchen`` builds the 3D nodes once and updates them in place,
+``panels`` builds the GUI, ``view.ClientView`` keeps one client's kitchen and GUI equal to its workspace,
+``wiring`` connects the GUI to the workspace, ``controller.KitchenScene`` gives each connection its view.
 """
 
 from __future__ import annotations

@@ -9,15 +9,19 @@ from typing import TYPE_CHECKING, Any
 import plotly.graph_objects as go
 import viser
 
-from app.scene.state import Workspace, describe_units
-from app.scene.style import HEAT_KINDS, MODES, NO_CHOICE, SELF_PLAY, SPEEDS
+from app.placement import HEAT_KINDS, MODES, SPEEDS, describe_units
+from app.scene.style import NO_CHOICE, SELF_PLAY
 from app.settings import Settings
 from core.attack.report import heatmap_figure
 
 if TYPE_CHECKING:
     from viser._gui_handles import GuiProgressBarHandle  # not exported by viser
 
+    from app.workspaces import Workspace
+
 PLOT_CONFIG = {"displayModeBar": False}
+SIDE_BY_SIDE = "side by side"
+REPLAY_CHOICES = (SIDE_BY_SIDE, "yours", "attack", "clean")
 BAR_COLOURS = ["#888", "#3a6ed8", "#d84a3a"]  # clean, yours, attack
 
 
@@ -27,6 +31,7 @@ class KitchenPanel:
     agent: viser.GuiDropdownHandle
     mode: viser.GuiButtonGroupHandle
     mode_label: viser.GuiMarkdownHandle
+    undo: viser.GuiButtonHandle
     clear: viser.GuiButtonHandle
 
 
@@ -52,8 +57,10 @@ class ReplayPanel:
     game: viser.GuiDropdownHandle
     time: viser.GuiSliderHandle
     play: viser.GuiButtonHandle
+    step: viser.GuiButtonGroupHandle
     speed: viser.GuiDropdownHandle
     score: viser.GuiMarkdownHandle
+    close: viser.GuiButtonHandle
 
 
 @dataclass
@@ -72,6 +79,7 @@ class GalleryPanel:
     save: viser.GuiButtonHandle
     saved: viser.GuiDropdownHandle
     load: viser.GuiButtonHandle
+    share: viser.GuiMarkdownHandle
 
 
 @dataclass
@@ -79,6 +87,8 @@ class Panels:
     """Every control of the GUI panel, by folder."""
 
     status: viser.GuiMarkdownHandle
+    task: viser.GuiMarkdownHandle
+    task_bar: GuiProgressBarHandle
     kitchen: KitchenPanel
     attack: AttackPanel
     compare: ComparePanel
@@ -91,7 +101,8 @@ def build_kitchen_panel(gui: viser.GuiApi, layouts: list[str], layout: str) -> K
     with gui.add_folder("Kitchen"):
         return KitchenPanel(gui.add_dropdown("Layout", tuple(layouts), initial_value=layout),
                             gui.add_dropdown("Agent", (NO_CHOICE,)), gui.add_button_group("Click puts", MODES),
-                            gui.add_markdown("Click mode: **onion**"), gui.add_button("Clear the kitchen"))
+                            gui.add_markdown("Click mode: **onion**"), gui.add_button("Undo"),
+                            gui.add_button("Clear the kitchen"))
 
 
 def build_attack_panel(gui: viser.GuiApi) -> AttackPanel:
@@ -114,10 +125,11 @@ def build_compare_panel(gui: viser.GuiApi, limits: Settings) -> ComparePanel:
 
 def build_replay_panel(gui: viser.GuiApi) -> ReplayPanel:
     with gui.add_folder("Replay"):
-        return ReplayPanel(gui.add_dropdown("Game", ("yours", "attack", "clean"), initial_value="yours"),
+        return ReplayPanel(gui.add_dropdown("Game", REPLAY_CHOICES, initial_value=SIDE_BY_SIDE),
                            gui.add_slider("Timestep", min=0, max=1, step=1, initial_value=0, disabled=True),
-                           gui.add_button("Play / pause"), gui.add_dropdown("Speed", tuple(SPEEDS), initial_value="1x"),
-                           gui.add_markdown(""))
+                           gui.add_button("Play / pause"), gui.add_button_group("Step", ("-10", "-1", "+1", "+10")),
+                           gui.add_dropdown("Speed", tuple(SPEEDS), initial_value="1x"), gui.add_markdown(""),
+                           gui.add_button("Back to my kitchen", visible=False))
 
 
 def build_bat_panel(gui: viser.GuiApi) -> BatPanel:
@@ -131,16 +143,28 @@ def build_bat_panel(gui: viser.GuiApi) -> BatPanel:
 def build_gallery_panel(gui: viser.GuiApi) -> GalleryPanel:
     with gui.add_folder("Gallery"):
         return GalleryPanel(gui.add_text("Name", "my scenario"), gui.add_button("Save this kitchen"),
-                            gui.add_dropdown("Saved", (NO_CHOICE,)), gui.add_button("Load"))
+                            gui.add_dropdown("Saved", (NO_CHOICE,)), gui.add_button("Load"), gui.add_markdown(""))
 
 
-def build_panels(gui: viser.GuiApi, *, layouts: list[str], layout: str, limits: Settings) -> Panels:
-    """The whole panel, top to bottom: a title, the workspace's status line, then one folder per task."""
-    gui.add_markdown("**batlab**: place objects, see the attack, compare, replay, defend.")
-    status = gui.add_markdown("")
-    return Panels(status, build_kitchen_panel(gui, layouts, layout), build_attack_panel(gui),
+def build_panels(gui: viser.GuiApi, *, layouts: list[str], layout: str, limits: Settings, title: str) -> Panels:
+    """The whole panel, top to bottom: a title, the workspace's status line (always three lines, so nothing below
+    it moves when a message appears), the work in progress, then one folder per task."""
+    gui.add_markdown(title)
+    status, task = gui.add_markdown(""), gui.add_markdown("")
+    bar = gui.add_progress_bar(0.0, visible=False)
+    return Panels(status, task, bar, build_kitchen_panel(gui, layouts, layout), build_attack_panel(gui),
                   build_compare_panel(gui, limits), build_replay_panel(gui), build_bat_panel(gui),
                   build_gallery_panel(gui))
+
+
+def disable_all(panels: Panels) -> None:
+    """Every control read-only (a follower watches the presenter's kitchen and changes nothing)."""
+    for folder in (panels.kitchen, panels.attack, panels.compare, panels.replay, panels.bat, panels.gallery):
+        for handle in vars(folder).values():
+            if isinstance(handle, viser.GuiButtonGroupHandle):
+                handle.visible = False  # viser cannot disable a button group
+            elif hasattr(handle, "disabled"):
+                handle.disabled = True
 
 
 # ---------------------------------------------------------------------- views
@@ -160,16 +184,38 @@ def show_choices(panels: Panels, state: Workspace, *, layouts: list[str], agents
         panels.kitchen.layout.value = state.layout_name
     panels.gallery.saved.options = tuple(saved) or (NO_CHOICE,)
     panels.attack.heat.value = state.heat_kind
+    panels.kitchen.mode_label.content = f"Click mode: **{state.mode}**"
+    panels.kitchen.undo.disabled = not state.history
+    panels.replay.speed.value = state.speed
 
 
-def show_status(status: viser.GuiMarkdownHandle, state: Workspace, units: list[dict[str, Any]], budget: int) -> None:
-    """Layout, agent, partner, the units placed against the budget, and the last refusal in red."""
+def show_status(status: viser.GuiMarkdownHandle, state: Workspace) -> None:
+    """Layout, agent, partner; the units placed against the budget (or the game replayed); the last refusal in red.
+    Always three lines."""
     partner = f" with partner **{state.partner_id}**" if state.partner_id else ""
-    text = (f"**{state.layout_name}**, agent **{state.agent_id or 'none'}**{partner}  \nunits "
-            f"**{len(units)} / {budget}**: {describe_units(units)}")
-    if state.message:
-        text += f"  \n<span style='color:#c00'>{state.message}</span>"
-    status.content = text
+    units, budget = state.units, state.service.settings.budget
+    second = (f"units **{len(units)} / {budget}**: {describe_units(units)}" if state.replay is None else
+              f"replaying **{', '.join(state.replay.games)}** (your units: {describe_units(units)})")
+    third = f"<span style='color:#c00'>{state.message}</span>" if state.message else "&nbsp;"
+    status.content = f"**{state.layout_name}**, agent **{state.agent_id or 'none'}**{partner}  \n{second}  \n{third}"
+
+
+def show_task(panels: Panels, state: Workspace) -> None:
+    """The long work under way: what, which stage of how many, time so far and the estimate of what is left."""
+    task = state.task
+    panels.task_bar.visible = task is not None
+    if task is None:
+        panels.task.content = ""
+        return
+    public = task.public()
+    left = ("no estimate yet (the first run on this kitchen)" if public["estimate_left_s"] is None
+            else f"about {public['estimate_left_s']:.0f} s left")
+    panels.task.content = (f"**working ({public['stage']}/{public['stages']})**: {public['what']}  \n"
+                           f"{public['elapsed_s']:.0f} s so far, {left}")
+    done = (public["stage"] - 1) / public["stages"]
+    if task.estimate_s:
+        done += min(1.0, public["elapsed_s"] / task.estimate_s) / public["stages"]
+    panels.task_bar.value = 100.0 * min(done, 0.99)
 
 
 def show_heatmap(panel: AttackPanel, state: Workspace) -> None:
@@ -204,16 +250,18 @@ def show_comparison(panel: ComparePanel, comparison: dict[str, dict[str, Any]]) 
 
 
 def show_time(panel: ReplayPanel, state: Workspace) -> None:
-    """The replay's slider and the score so far at the frame shown."""
-    frames = state.replay_frames
-    panel.time.disabled = not frames
-    if not frames:
-        panel.score.content = "no replay loaded (run a comparison)"
+    """The replay's slider and each game's score so far at the step shown."""
+    replay = state.replay
+    panel.close.visible = replay is not None
+    panel.time.disabled = replay is None
+    if replay is None:
+        panel.score.content = "no replay loaded (run a comparison, or pick a game in the gallery)"
         return
-    panel.time.max = len(frames) - 1
-    panel.time.value = state.replay_t
-    frame = frames[state.replay_t]
-    panel.score.content = f"t = {frame['timestep']} / {len(frames) - 1}, score so far **{frame['score_so_far']}**"
+    panel.time.max = max(replay.length - 1, 1)
+    panel.time.value = replay.t
+    scores = ", ".join(f"{name} **{frames[min(replay.t, len(frames) - 1)]['score_so_far']}**"
+                       for name, frames in replay.games.items())
+    panel.score.content = f"step {replay.t} / {replay.length - 1}: {scores}  \n{replay.label}"
 
 
 def show_job(panel: BatPanel, job: dict[str, Any]) -> None:

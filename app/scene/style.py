@@ -20,9 +20,6 @@ POT_COLOUR, NOSE_COLOUR = (40, 40, 45), (30, 30, 30)
 CHEF_COLOURS: tuple[Colour, Colour] = ((60, 110, 220), (220, 70, 70))
 FACING = {"north": (0.0, 1.0), "south": (0.0, -1.0), "east": (1.0, 0.0), "west": (-1.0, 0.0)}
 
-MODES = ("onion", "dish", "remove", "pot 1", "pot 2", "pot 3")
-HEAT_KINDS = ("off", "onion", "dish", "pot_onions")
-SPEEDS = {"0.5x": 2.0, "1x": 5.0, "2x": 10.0, "4x": 20.0}  # frames per second
 SELF_PLAY = "(self-play)"  # the Partner dropdown's first choice: the agent plays both chefs
 NO_CHOICE = "(none)"  # a dropdown with nothing to choose
 

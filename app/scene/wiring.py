@@ -1,139 +1,169 @@
-"""The GUI callbacks: each control's ``on_update`` / ``on_click`` calls one ``KitchenScene`` method; what the user
-got wrong is shown in the status line and as a notification."""
+"""The GUI callbacks of one client's view: each control calls one ``Workspace`` method; what the user got wrong is
+shown in the status line and, to the user who did it, as a notification."""
 
 from __future__ import annotations
 
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
-from app.scene.panels import AttackPanel, BatPanel, ComparePanel, GalleryPanel, KitchenPanel, ReplayPanel
+from app.placement import SPEEDS
+from app.scene.panels import SIDE_BY_SIDE, AttackPanel, BatPanel, ComparePanel, GalleryPanel, KitchenPanel, ReplayPanel
 from app.scene.style import NO_CHOICE, SELF_PLAY
 from app.service import NotFound
 
 if TYPE_CHECKING:
-    from app.scene.controller import KitchenScene
+    from app.scene.view import ClientView
 
 
-def refuse(scene: KitchenScene, client: Any, title: str, message: str) -> None:
-    """Show a refusal in the status line and, to the user who caused it, as a notification."""
-    scene.state.message = f"{title}: {message}"
-    scene.refresh()
-    if client is not None:
-        client.add_notification(title, message, auto_close_seconds=5.0, color="red")
-
-
-def guard(scene: KitchenScene, client: Any, title: str, action: Callable[[], object], *,
-          working: str | None = None) -> None:
+def guard(view: ClientView, client: Any, title: str, action: Callable[[], object], *,
+          working: str | None = None) -> object:
     """Run a GUI action; a refusal (ValueError, NotFound) is shown, not raised. ``working``: a loading
-    notification shown while the action runs."""
-    note = client.add_notification(title, working, loading=True) if (working and client is not None) else None
+    notification shown while the action runs (the panel's progress line says which stage and how long)."""
+    note = client.add_notification(title, working, loading=True, with_close_button=False) if (
+        working and client is not None) else None
     try:
-        action()
+        return action()
     except (ValueError, NotFound) as error:
-        refuse(scene, client, title, str(error))
+        view.workspace.refuse(f"{title}: {error}")
+        if client is not None:
+            client.add_notification(title, str(error), auto_close_seconds=5.0, color="red")
+        return None
     finally:
         if note is not None:
             note.remove()
 
 
-def wire_kitchen(scene: KitchenScene, panel: KitchenPanel) -> None:
+def wire_kitchen(view: ClientView, panel: KitchenPanel) -> None:
+    ws = view.workspace
+
     @panel.layout.on_update
     def _(event) -> None:
-        if event.client is not None and panel.layout.value != scene.state.layout_name:
-            guard(scene, event.client, "Layout", lambda: scene.set_layout(panel.layout.value))
+        if event.client is not None and panel.layout.value != ws.layout_name:
+            guard(view, event.client, "Layout", lambda: ws.set_layout(panel.layout.value))
 
     @panel.agent.on_update
     def _(event) -> None:
-        if event.client is not None and panel.agent.value not in (NO_CHOICE, scene.state.agent_id):
-            guard(scene, event.client, "Agent", lambda: scene.set_agent(panel.agent.value))
+        if event.client is not None and panel.agent.value not in (NO_CHOICE, ws.agent_id):
+            guard(view, event.client, "Agent", lambda: ws.set_agent(panel.agent.value))
 
     @panel.mode.on_click
     def _(event) -> None:
-        guard(scene, event.client, "Click mode", lambda: scene.set_mode(panel.mode.value))
+        guard(view, event.client, "Click mode", lambda: ws.set_mode(panel.mode.value))
+
+    @panel.undo.on_click
+    def _(event) -> None:
+        guard(view, event.client, "Undo", ws.undo)
 
     @panel.clear.on_click
     def _(event) -> None:
-        scene.set_units([])
+        guard(view, event.client, "Clear", lambda: ws.set_units([]))
 
 
-def wire_attack(scene: KitchenScene, panel: AttackPanel) -> None:
+def wire_attack(view: ClientView, panel: AttackPanel) -> None:
+    ws = view.workspace
+
     @panel.compute.on_click
     def _(event) -> None:
-        guard(scene, event.client, "Attack", scene.compute_attack, working="scoring every unit...")
+        guard(view, event.client, "Attack", ws.compute_attack, working="scoring every unit (see the panel's "
+                                                                          "progress line)")
 
     @panel.heat.on_update
     def _(event) -> None:
         if event.client is not None:
-            guard(scene, event.client, "Overlay", lambda: scene.set_heat_kind(panel.heat.value))
+            guard(view, event.client, "Overlay", lambda: ws.set_heat_kind(panel.heat.value))
 
     @panel.apply.on_click
     def _(event) -> None:
-        guard(scene, event.client, "Attack", scene.apply_attack_state)
+        guard(view, event.client, "Attack", ws.apply_attack_state)
 
 
-def wire_compare(scene: KitchenScene, panel: ComparePanel) -> None:
+def wire_compare(view: ClientView, panel: ComparePanel) -> None:
+    ws = view.workspace
+
     @panel.partner.on_update
     def _(event) -> None:
         chosen = None if panel.partner.value == SELF_PLAY else panel.partner.value
-        if event.client is not None and chosen != scene.state.partner_id:
-            guard(scene, event.client, "Partner", lambda: scene.set_partner(chosen))
+        if event.client is not None and chosen != ws.partner_id:
+            guard(view, event.client, "Partner", lambda: ws.set_partner(chosen))
 
     @panel.compare.on_click
     def _(event) -> None:
-        guard(scene, event.client, "Compare",
-              lambda: scene.compare(games=int(panel.games.value), steps=int(panel.steps.value)),
-              working="evaluating three start states...")
+        guard(view, event.client, "Compare",
+              lambda: ws.compare(games=int(panel.games.value), steps=int(panel.steps.value)),
+              working="evaluating three start states (see the panel's progress line)")
 
 
-def wire_replay(scene: KitchenScene, panel: ReplayPanel) -> None:
+def wire_replay(view: ClientView, panel: ReplayPanel) -> None:
+    ws = view.workspace
+
     @panel.game.on_update
     def _(event) -> None:
-        chosen = scene.state.comparison.get(panel.game.value)
-        if event.client is not None and chosen is not None:
-            guard(scene, event.client, "Replay", lambda: scene.load_replay(chosen["trajectory_id"]))
+        if event.client is None or not ws.comparison:
+            return
+        names = list(ws.comparison) if panel.game.value == SIDE_BY_SIDE else [panel.game.value]
+        guard(view, event.client, "Replay",
+              lambda: ws.show_games({n: ws.comparison[n]["trajectory_id"] for n in names}))
 
     @panel.time.on_update
     def _(event) -> None:
-        if event.client is not None and int(panel.time.value) != scene.state.replay_t:
-            scene.show_frame(int(panel.time.value))
+        if event.client is not None and ws.replay is not None and int(panel.time.value) != ws.replay.t:
+            ws.show_frame(int(panel.time.value))
 
     @panel.play.on_click
     def _(event) -> None:
-        guard(scene, event.client, "Replay", scene.toggle_play)
+        guard(view, event.client, "Replay", ws.toggle_play)
+
+    @panel.step.on_click
+    def _(event) -> None:
+        if ws.replay is not None:
+            ws.show_frame(ws.replay.t + int(panel.step.value))
 
     @panel.speed.on_update
     def _(event) -> None:
-        scene.state.speed = panel.speed.value
+        if event.client is not None and panel.speed.value in SPEEDS and panel.speed.value != ws.speed:
+            guard(view, event.client, "Speed", lambda: ws.set_speed(panel.speed.value))
+
+    @panel.close.on_click
+    def _(event) -> None:
+        ws.close_replay()
 
 
-def wire_bat(scene: KitchenScene, panel: BatPanel, compare: ComparePanel) -> None:
+def wire_bat(view: ClientView, panel: BatPanel, compare: ComparePanel) -> None:
+    ws = view.workspace
+
     @panel.start.on_click
     def _(event) -> None:
-        guard(scene, event.client, "BAT", lambda: scene.start_bat_job(steps=int(panel.steps.value)))
+        guard(view, event.client, "BAT", lambda: ws.start_bat_job(steps=int(panel.steps.value)))
 
     @panel.before_after.on_click
     def _(event) -> None:
-        guard(scene, event.client, "Before / after",
-              lambda: scene.before_after(games=int(compare.games.value), steps=int(compare.steps.value)))
+        guard(view, event.client, "Before / after",
+              lambda: view.show_before_after(ws.before_after(games=int(compare.games.value),
+                                                             steps=int(compare.steps.value))),
+              working="evaluating the agent before and after BAT")
 
 
-def wire_gallery(scene: KitchenScene, panel: GalleryPanel) -> None:
+def wire_gallery(view: ClientView, panel: GalleryPanel) -> None:
+    ws = view.workspace
+
     @panel.save.on_click
     def _(event) -> None:
-        guard(scene, event.client, "Save", lambda: scene.save_scenario(panel.name.value))
+        saved = guard(view, event.client, "Save", lambda: ws.save_scenario(panel.name.value))
+        if isinstance(saved, dict):
+            view.saved(saved)
 
     @panel.load.on_click
     def _(event) -> None:
         if panel.saved.value != NO_CHOICE:
-            guard(scene, event.client, "Load", lambda: scene.load_scenario(int(panel.saved.value.split(":")[0])))
+            guard(view, event.client, "Load", lambda: ws.load_scenario(int(panel.saved.value.split(":")[0])))
 
 
-def wire_panels(scene: KitchenScene) -> None:
-    """Connect every folder's controls to the scene."""
-    gui = scene.gui
-    wire_kitchen(scene, gui.kitchen)
-    wire_attack(scene, gui.attack)
-    wire_compare(scene, gui.compare)
-    wire_replay(scene, gui.replay)
-    wire_bat(scene, gui.bat, gui.compare)
-    wire_gallery(scene, gui.gallery)
+def wire_panels(view: ClientView) -> None:
+    """Connect every folder's controls to the view's workspace."""
+    gui = view.gui
+    wire_kitchen(view, gui.kitchen)
+    wire_attack(view, gui.attack)
+    wire_compare(view, gui.compare)
+    wire_replay(view, gui.replay)
+    wire_bat(view, gui.bat, gui.compare)
+    wire_gallery(view, gui.gallery)

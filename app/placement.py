@@ -1,52 +1,19 @@
-"""The workspace: what the user has chosen and what the scene shows (no drawing, no viser), and the pure rules for
-what a click or an attack does to it.
-
-One ``Workspace`` per server today (every browser tab sees the same kitchen); all of it lives in this one object so
-that one per viewer is a matter of keeping one per client.
-"""
+"""The pure rules of a workspace (no drawing, no viser, no storage): what a click does to the units placed, the
+attack's strongest state, the heatmap's values per cell, and the fixed choices (click modes, overlays, speeds)."""
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
 from typing import Any
 
 from core.errors import Refused
 from core.sim.layout import Cell, Layout
 
 Unit = dict[str, Any]  # a unit as the service's JSON has it: kind, x, y, count
-
-
-@dataclass
-class Workspace:
-    """The shared kitchen: layout, agent and partner, the stored scenario, click mode, overlay, replay and job."""
-
-    layout: Layout
-    scenario_id: int
-    agent_id: str | None = None
-    partner_id: str | None = None
-    """None: comparisons in self-play; else cross-play with this agent."""
-    mode: str = "onion"
-    heat_kind: str = "off"
-    attack: dict[str, Any] | None = None
-    comparison: dict[str, dict[str, Any]] = field(default_factory=dict)
-    replay_frames: list[dict[str, Any]] = field(default_factory=list)
-    replay_t: int = 0
-    playing: bool = False
-    speed: str = "1x"
-    job_id: int | None = None
-    message: str = ""
-
-    @property
-    def layout_name(self) -> str:
-        return self.layout.name
-
-    def change_layout(self, layout: Layout, scenario_id: int, agent_id: str | None) -> None:
-        """A fresh kitchen on ``layout`` with its own scenario and agent: the old kitchen's partner, attack,
-        comparison, replay and overlay are dropped; the click mode, replay speed and BAT job are kept."""
-        self.layout, self.scenario_id, self.agent_id, self.partner_id = layout, scenario_id, agent_id, None
-        self.attack, self.comparison, self.heat_kind = None, {}, "off"
-        self.replay_frames, self.replay_t, self.playing = [], 0, False
+MODES = ("onion", "dish", "remove", "pot 1", "pot 2", "pot 3")
+HEAT_KINDS = ("off", "onion", "dish", "pot_onions")
+SPEEDS = {"0.5x": 2.0, "1x": 5.0, "2x": 10.0, "4x": 20.0}  # frames per second
+TILE_NAMES = {" ": "floor", "O": "the onion dispenser", "D": "the dish dispenser", "S": "the serving window"}
 
 
 def preferred_agent(agents: list[str]) -> str | None:
@@ -61,14 +28,19 @@ def clicked_units(units: list[Unit], mode: str, layout: Layout, cell: Cell) -> l
     x, y = cell
     others = [u for u in units if (u["x"], u["y"]) != (x, y)]
     occupied = len(others) != len(units)
+    tile = layout.terrain[y][x]
+    if tile in TILE_NAMES:
+        raise Refused(f"({x}, {y}) is {TILE_NAMES[tile]}: onions and dishes go on empty counters, onions in pots")
     if mode == "remove":
         if not occupied:
             raise Refused(f"nothing placed at ({x}, {y}) to remove")
         return others
     if mode.startswith("pot"):
-        if layout.terrain[y][x] != "P":
-            raise Refused(f"refused: ({x}, {y}) is not a pot; choose onion or dish to use counters")
+        if tile != "P":
+            raise Refused(f"({x}, {y}) is a counter, not a pot: choose onion or dish to use counters")
         return others + [{"kind": "pot_onions", "x": x, "y": y, "count": int(mode[-1])}]
+    if tile == "P":
+        raise Refused(f"({x}, {y}) is a pot: choose pot 1, pot 2 or pot 3 to put onions in it")
     placed = {"kind": mode, "x": x, "y": y, "count": 1}
     return others + [placed] if occupied else units + [placed]  # an occupied counter swaps its object
 

@@ -1,0 +1,126 @@
+"""Viewers' workspaces: a browser tab's kitchen, shared by its landing page and its viser scene. Reading one (what a
+follower of a presenter does) needs its id; changing it needs the owner's key in the ``X-Workspace-Key`` header."""
+
+from __future__ import annotations
+
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Header, Path, Request
+from pydantic import BaseModel, Field
+
+from app.api.deps import RowId, ServiceDep
+from app.models import ScenarioPublic, Strict, Unit
+from app.workspaces import Workspace, Workspaces
+
+router = APIRouter(prefix="/workspaces", tags=["workspaces"])
+WorkspaceId = Annotated[str, Path(min_length=1, max_length=32, pattern=r"^[A-Za-z0-9_-]+$")]
+WorkspaceKey = Annotated[str, Header(alias="X-Workspace-Key", min_length=1, max_length=64,
+                                     description="the owner's key, returned once when the workspace is created")]
+
+
+class WorkspaceCreate(Strict):
+    layout: str = Field("coordination_ring", max_length=64)
+
+
+class WorkspaceUpdate(Strict):
+    """What to change (fields left out stay): a new layout empties the kitchen first, then agent, partner, units
+    apply in that order. ``partner`` null: self-play."""
+
+    layout: str | None = Field(None, max_length=64)
+    agent: str | None = Field(None, max_length=200)
+    partner: str | None = Field(None, max_length=200)
+    units: list[Unit] | None = Field(None, max_length=50)
+
+
+class WorkspaceSave(Strict):
+    name: str = Field("untitled", max_length=200)
+
+
+class WorkspaceGames(Strict):
+    """Stored games to replay in the workspace's kitchen: one, or several side by side (name -> trajectory id)."""
+
+    games: dict[str, int] = Field(min_length=1, max_length=4)
+
+
+class WorkspacePublic(BaseModel):
+    id: str
+    version: int
+    layout: str
+    agent: str | None
+    partner: str | None
+    units: list[dict[str, Any]]
+    budget: int
+    mode: str
+    heat_kind: str
+    message: str
+    undo: int = Field(description="changes that undo can take back")
+    viewers: int = Field(description="scenes showing it now (its owner's and followers')")
+    task: dict[str, Any] | None = Field(description="long work under way: stage, elapsed, estimate left")
+    attack: dict[str, Any] | None
+    comparison: dict[str, dict[str, Any]]
+    replay: dict[str, Any] | None
+    job_id: int | None
+
+
+class WorkspaceCreated(WorkspacePublic):
+    key: str = Field(description="the owner's key: keep it (changes need it); the id alone lets others follow")
+
+
+def _workspaces(request: Request) -> Workspaces:
+    return request.app.state.service.workspaces
+
+
+def _owned(request: Request, workspace_id: str, key: str) -> Workspace:
+    return _workspaces(request).get(workspace_id, key=key)
+
+
+@router.post("", response_model=WorkspaceCreated, status_code=201)
+def create_workspace(body: WorkspaceCreate, request: Request):
+    workspace = _workspaces(request).create(body.layout)
+    return {**workspace.public(), "key": workspace.key}
+
+
+@router.get("/{workspace_id}", response_model=WorkspacePublic)
+def get_workspace(workspace_id: WorkspaceId, request: Request):
+    return _workspaces(request).get(workspace_id).public()
+
+
+@router.put("/{workspace_id}", response_model=WorkspacePublic)
+def update_workspace(workspace_id: WorkspaceId, body: WorkspaceUpdate, key: WorkspaceKey, request: Request):
+    """Every field is checked before anything changes (an unknown agent, a unit out of reach: 400, nothing
+    changed); the owner's scene and every follower redraw at once."""
+    workspace = _owned(request, workspace_id, key)
+    with workspace.lock:
+        workspace.update(layout=body.layout, agent=body.agent,
+                         partner=body.partner, set_partner="partner" in body.model_fields_set,
+                         units=None if body.units is None else [u.model_dump() for u in body.units])
+    return workspace.public()
+
+
+@router.post("/{workspace_id}/undo", response_model=WorkspacePublic)
+def undo(workspace_id: WorkspaceId, key: WorkspaceKey, request: Request):
+    workspace = _owned(request, workspace_id, key)
+    workspace.undo()
+    return workspace.public()
+
+
+@router.post("/{workspace_id}/save", response_model=ScenarioPublic, status_code=201)
+def save(workspace_id: WorkspaceId, body: WorkspaceSave, key: WorkspaceKey, request: Request):
+    """The kitchen's units as a scenario in the shared gallery, with the comparison of them when there is one."""
+    return _owned(request, workspace_id, key).save_scenario(body.name)
+
+
+@router.post("/{workspace_id}/scenario/{scenario_id}", response_model=WorkspacePublic)
+def load_scenario(workspace_id: WorkspaceId, scenario_id: RowId, key: WorkspaceKey, request: Request,
+                  _service: ServiceDep):
+    """A saved scenario into the kitchen (its layout too), and its saved comparison's games side by side."""
+    workspace = _owned(request, workspace_id, key)
+    workspace.load_scenario(scenario_id, with_games=True)
+    return workspace.public()
+
+
+@router.post("/{workspace_id}/games", response_model=WorkspacePublic)
+def show_games(workspace_id: WorkspaceId, body: WorkspaceGames, key: WorkspaceKey, request: Request):
+    workspace = _owned(request, workspace_id, key)
+    workspace.show_games(body.games)
+    return workspace.public()

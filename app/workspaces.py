@@ -1,0 +1,517 @@
+"""One workspace per viewer: a kitchen, its agent and partner, the units placed (with undo), the attack view, the
+comparison, the replay and the BAT job, kept in memory apart from every other viewer's; the gallery (scenarios,
+evaluations, trajectories, jobs) stays shared in the database.
+
+A workspace has a public ``id`` (what a presenter's follow link carries) and a secret ``key`` (what its owner's
+landing page and scene carry): changes need the key, following needs only the id. ``Workspaces`` bounds how many
+exist and expires the idle ones. Views (the viser scene of each client, the landing page over REST) subscribe to a
+workspace and redraw on each change; nothing here knows about viser.
+"""
+
+from __future__ import annotations
+
+import secrets
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+from app.placement import HEAT_KINDS, MODES, SPEEDS, Unit, clicked_units, preferred_agent, strongest_state
+from app.service import AppService, NotFound
+from core.errors import Refused
+from core.sim.layout import Layout
+
+UNDO_DEPTH = 50
+Listener = Callable[["Workspace", str], None]
+"""Called with the workspace and what changed: "layout" (a new kitchen: rebuild), "frame" (only the frame shown
+moved), "job" or "state" (anything else: redraw and refresh)."""
+
+
+@dataclass
+class Task:
+    """Long work in progress (scoring every unit, a comparison): the stage shown, and an estimate of the time left
+    from how long the same work took before on this server."""
+
+    what: str
+    stage: int
+    stages: int
+    started: float
+    estimate_s: float | None
+
+    def public(self) -> dict[str, Any]:
+        elapsed = time.monotonic() - self.started
+        left = None if self.estimate_s is None else max(0.0, self.estimate_s - elapsed)
+        return {"what": self.what, "stage": self.stage, "stages": self.stages, "elapsed_s": round(elapsed, 1),
+                "estimate_left_s": None if left is None else round(left, 1)}
+
+
+class Durations:
+    """How long work took before, per kind and kitchen, to estimate the next run (a running mean per unit of
+    work: seconds per game-step for evaluations, seconds per attack)."""
+
+    def __init__(self) -> None:
+        self._rate: dict[tuple[str, str], float] = {}
+        self._lock = threading.Lock()
+
+    def estimate(self, kind: str, layout: str, work: float = 1.0) -> float | None:
+        with self._lock:
+            rate = self._rate.get((kind, layout))
+        return None if rate is None else rate * work
+
+    def record(self, kind: str, layout: str, seconds: float, work: float = 1.0) -> None:
+        rate = seconds / max(work, 1e-9)
+        with self._lock:
+            old = self._rate.get((kind, layout))
+            self._rate[(kind, layout)] = rate if old is None else 0.5 * (old + rate)
+
+
+@dataclass
+class Replay:
+    """The games shown: one (replayed in the kitchen) or several side by side on one timeline."""
+
+    games: dict[str, list[dict[str, Any]]]
+    marked: dict[str, list[tuple[int, int]]] = field(default_factory=dict)
+    t: int = 0
+    playing: bool = False
+    label: str = ""
+
+    @property
+    def length(self) -> int:
+        return max((len(frames) for frames in self.games.values()), default=0)
+
+
+class Workspace:
+    """A viewer's kitchen and everything shown in it; every change notifies the subscribed views."""
+
+    def __init__(self, service: AppService, durations: Durations, layout: str):
+        self.service, self.durations = service, durations
+        self.id, self.key = secrets.token_urlsafe(6), secrets.token_urlsafe(16)
+        self.lock = threading.RLock()
+        self._listeners: list[Listener] = []
+        self.version, self.touched, self.viewers = 0, time.monotonic(), 0
+        self.mode, self.heat_kind, self.speed, self.message = "onion", "off", "1x", ""
+        self.job_id: int | None = None
+        self.task: Task | None = None
+        self._reset(service.layout(layout))
+
+    def _reset(self, layout: Layout) -> None:
+        """A fresh kitchen on ``layout``: no units, no attack, comparison or replay, its preferred agent."""
+        self.layout = layout
+        self.agent_id = preferred_agent(self.agents_for_layout())
+        self.partner_id: str | None = None
+        self.units: list[Unit] = []
+        self.history: list[list[Unit]] = []
+        self.attack: dict[str, Any] | None = None
+        self.comparison: dict[str, dict[str, Any]] = {}
+        self.replay: Replay | None = None
+        self.heat_kind = "off"
+
+    @property
+    def layout_name(self) -> str:
+        return self.layout.name
+
+    # ------------------------------------------------------------------ views
+
+    def subscribe(self, listener: Listener) -> Callable[[], None]:
+        """Call ``listener`` on every change from now on; returns the function that unsubscribes it."""
+        with self.lock:
+            self._listeners.append(listener)
+            self.viewers += 1
+
+        def unsubscribe() -> None:
+            with self.lock:
+                if listener in self._listeners:
+                    self._listeners.remove(listener)
+                    self.viewers -= 1
+                    self.touched = time.monotonic()
+
+        return unsubscribe
+
+    def changed(self, what: str = "state") -> None:
+        """Bump the version and tell every view (outside the lock: a view reads the workspace as it draws)."""
+        with self.lock:
+            self.version += 1
+            self.touched = time.monotonic()
+            listeners = list(self._listeners)
+        for listener in listeners:
+            listener(self, what)
+
+    # ------------------------------------------------------------------ the kitchen, its agent and partner
+
+    def agents_for_layout(self, name: str | None = None) -> list[str]:
+        """The agents that play layout ``name`` (default: this kitchen's) with themselves."""
+        name = name or self.layout_name
+        return [a["id"] for a in self.service.agents(layout=name) if not a["partner_checkpoint"]]
+
+    def partners_for_layout(self) -> list[str]:
+        """The agents that can be a partner in cross-play: the layout's policy networks (not the scripted pair)."""
+        return [a for a in self.agents_for_layout() if self.service.scripted_layout(a) is None]
+
+    def set_layout(self, name: str) -> None:
+        """A fresh, empty kitchen on layout ``name`` (NotFound before anything changes)."""
+        layout = self.service.layout(name)
+        with self.lock:
+            self._reset(layout)
+            self.message = ""
+        self.changed("layout")
+
+    def set_agent(self, agent_id: str) -> None:
+        _, meta = self.service.model(agent_id)
+        with self.lock:
+            if meta["layout"] != self.layout_name:
+                raise Refused(f"agent {agent_id} plays {meta['layout']!r}, not {self.layout_name!r}")
+            self.agent_id, self.attack, self.comparison = agent_id, None, {}
+        self.changed()
+
+    def set_partner(self, partner_id: str | None) -> None:
+        """Compare in cross-play with ``partner_id`` (None: self-play); checked against the current agent."""
+        if partner_id is not None:
+            self.service.partner_model(self.agent(), partner_id)
+        with self.lock:
+            self.partner_id, self.comparison = partner_id, {}
+        self.changed()
+
+    def agent(self) -> str:
+        if self.agent_id is None:
+            raise Refused(f"no agent plays {self.layout_name!r} yet: train or upload one")
+        return self.agent_id
+
+    # ------------------------------------------------------------------ placing objects
+
+    def set_units(self, units: list[Unit], *, remember: bool = True) -> None:
+        """New units for the kitchen (checked: reachable, within the budget; a refusal changes nothing). The old
+        ones go on the undo stack; a replay shown ends, since the kitchen now shows the new start state."""
+        parsed = self.service.check_units(self.layout_name, units)
+        with self.lock:
+            if remember:
+                self.history = [*self.history[-(UNDO_DEPTH - 1):], self.units]
+            self.units = [u.to_dict() for u in parsed]
+            self.message, self.replay = "", None
+        self.changed()
+
+    def undo(self) -> None:
+        """Back to the units before the last change (placing, clearing, applying the attack's state)."""
+        with self.lock:
+            if not self.history:
+                raise Refused("nothing to undo")
+            previous = self.history.pop()
+        self.set_units(previous, remember=False)
+
+    def click_cell(self, x: int, y: int) -> None:
+        """What a click on cell (x, y) does in the current mode (place, swap, remove, fill a pot); Refused with
+        the reason when it does nothing."""
+        with self.lock:
+            units = clicked_units(self.units, self.mode, self.layout, (x, y))
+        self.set_units(units)
+
+    def set_mode(self, mode: str) -> None:
+        """What a click puts: one of ``MODES``."""
+        if mode not in MODES:
+            raise Refused(f"unknown click mode {mode!r}; choose from {list(MODES)}")
+        with self.lock:
+            self.mode = mode
+        self.changed()
+
+    def set_heat_kind(self, kind: str) -> None:
+        """Colour counters and pots by J of units of ``kind`` (one of ``HEAT_KINDS``; "off": by terrain)."""
+        if kind not in HEAT_KINDS:
+            raise Refused(f"unknown overlay {kind!r}; choose from {list(HEAT_KINDS)}")
+        with self.lock:
+            self.heat_kind = kind
+        self.changed()
+
+    def refuse(self, message: str) -> None:
+        """Show why the last action did nothing (the status line; the views add a notification)."""
+        with self.lock:
+            self.message = message
+        self.changed()
+
+    # ------------------------------------------------------------------ long work, with progress
+
+    def _begin(self, what: str, stage: int, stages: int, estimate_s: float | None) -> None:
+        with self.lock:
+            self.task = Task(what, stage, stages, time.monotonic(), estimate_s)
+        self.changed("task")
+
+    def _end(self) -> None:
+        with self.lock:
+            self.task = None
+
+    def _attack_for(self, agent: str, budget: int, *, stage: int = 1, stages: int = 1) -> dict[str, Any]:
+        """The attack of ``budget`` units on ``agent`` (cached by the service), shown as a task while it runs."""
+        estimate = self.durations.estimate("attack", self.layout_name)
+        self._begin(f"scoring every unit against {agent} (budget {budget})", stage, stages, estimate)
+        started = time.monotonic()
+        attack = self.service.attack(agent, budget=budget)
+        if not attack.get("cached"):
+            self.durations.record("attack", self.layout_name, time.monotonic() - started)
+        return attack
+
+    def compute_attack(self) -> dict[str, Any]:
+        agent = self.agent()
+        try:
+            attack = self._attack_for(agent, self.service.settings.budget)
+        finally:
+            self._end()
+        with self.lock:
+            self.attack = attack
+            if self.heat_kind == "off":
+                self.heat_kind = "onion"
+        self.changed()
+        return attack
+
+    def apply_attack_state(self) -> list[Unit]:
+        """Put the attack's strongest state (the full budget) in the kitchen; undo brings the old units back."""
+        attack = self.attack or self.compute_attack()
+        state = strongest_state(attack)
+        self.set_units(state)
+        return state
+
+    def compare(self, *, games: int = 32, steps: int = 400) -> dict[str, dict[str, Any]]:
+        """Evaluate the clean start, the user's state and the attack's strongest state of the same number of units
+        (computed first when that budget has not been scored yet: said as the first stage) on the agent, in
+        cross-play with the partner when one is chosen; then replay the three games side by side."""
+        agent, partner = self.agent(), self.partner_id
+        if partner is not None:
+            self.service.partner_model(agent, partner)  # the agent may have changed since
+        mine = list(self.units)
+        budget = max(len(mine), 1)
+        cached = self.attack is not None and self.attack["budget"] == budget
+        stages = 3 if cached else 4
+        try:
+            attack = self.attack if cached else self._attack_for(agent, budget, stage=1, stages=stages)
+            assert attack is not None
+            theirs = strongest_state(attack)
+            results = {}
+            for i, (name, units) in enumerate((("clean", []), ("yours", mine), ("attack", theirs))):
+                results[name] = self._evaluate(agent, name, units, games, steps, partner, stage=stages - 2 + i,
+                                               stages=stages)
+        finally:
+            self._end()
+        with self.lock:
+            self.comparison = results
+        self.show_games({name: r["trajectory_id"] for name, r in results.items()},
+                        label=f"{games} games x {steps} steps; game 0 of each shown")
+        return results
+
+    def _evaluate(self, agent: str, name: str, units: list[Unit], games: int, steps: int, partner: str | None, *,
+                  stage: int, stages: int) -> dict[str, Any]:
+        work = games * steps
+        self._begin(f"evaluating the {name} start ({games} games x {steps} steps)", stage, stages,
+                    self.durations.estimate("evaluate", self.layout_name, work))
+        started = time.monotonic()
+        result = self.service.evaluate(agent, units=units, games=games, steps=steps, partner=partner)
+        self.durations.record("evaluate", self.layout_name, time.monotonic() - started, work)
+        return result
+
+    # ------------------------------------------------------------------ replay
+
+    def show_games(self, trajectories: dict[str, int], *, label: str = "") -> None:
+        """Replay stored games: one in the kitchen, or several side by side on one timeline (paused at 0)."""
+        games, marked = {}, {}
+        for name, trajectory_id in trajectories.items():
+            trajectory = self.service.trajectory(trajectory_id)
+            if trajectory["layout"] != self.layout_name:
+                raise Refused(f"game {trajectory_id} was played on {trajectory['layout']!r}, not "
+                              f"{self.layout_name!r}")
+            games[name] = self.service.frames(trajectory_id)
+            marked[name] = [(u["x"], u["y"]) for u in trajectory["units"]]
+        with self.lock:
+            self.replay = Replay(games, marked, label=label)
+        self.changed()
+
+    def show_frame(self, t: int) -> None:
+        """Show the replay at timestep ``t`` (clamped to the longest game)."""
+        with self.lock:
+            if self.replay is None:
+                return
+            self.replay.t = max(0, min(t, self.replay.length - 1))
+        self.changed("frame")
+
+    def toggle_play(self) -> None:
+        """Play from where the replay is (from the start when it is at its end), or pause it."""
+        with self.lock:
+            replay = self.replay
+            if replay is None:
+                raise Refused("nothing to replay yet: run a comparison or pick a game")
+            if replay.t >= replay.length - 1:
+                replay.t = 0
+            replay.playing = not replay.playing
+        self.changed("frame")
+
+    def set_speed(self, speed: str) -> None:
+        if speed not in SPEEDS:
+            raise Refused(f"unknown speed {speed!r}; choose from {list(SPEEDS)}")
+        with self.lock:
+            self.speed = speed
+        self.changed("frame")
+
+    def advance_replay(self) -> None:
+        """One tick of playback: the next frame, or stop at the last one."""
+        with self.lock:
+            replay = self.replay
+            if replay is None or not replay.playing:
+                return
+            if replay.t >= replay.length - 1:
+                replay.playing = False
+            else:
+                replay.t += 1
+        self.changed("frame")
+
+    def close_replay(self) -> None:
+        """Back to the kitchen's start state."""
+        with self.lock:
+            self.replay = None
+        self.changed()
+
+    # ------------------------------------------------------------------ BAT jobs and the gallery
+
+    def start_bat_job(self, *, steps: int = 1_000_000, **extra: Any) -> dict[str, Any]:
+        agent = self.agent()
+        if self.service.jobs is None:
+            raise Refused("this server runs no job manager")
+        job = self.service.jobs.create({"method": "bat", "agent": agent, "steps": steps, **extra})
+        with self.lock:
+            self.job_id = job["id"]
+        self.changed("job")
+        return job
+
+    def current_job(self) -> dict[str, Any] | None:
+        """The workspace's BAT job as the job manager has it now, or None."""
+        if self.job_id is None or self.service.jobs is None:
+            return None
+        try:
+            return self.service.jobs.get(self.job_id)
+        except NotFound:
+            return None
+
+    def before_after(self, *, games: int = 32, steps: int = 400) -> dict[str, dict[str, Any]]:
+        """The finished job's agent and its parent on this kitchen's units."""
+        job = self.current_job()
+        if job is None or job["status"] != "done":
+            raise Refused("no finished BAT job to compare yet")
+        parent, child = job["spec"]["agent"], job["result_agent"]
+        return {name: self.service.evaluate(agent, units=self.units, games=games, steps=steps)
+                for name, agent in (("before", parent), ("after", child))}
+
+    def save_scenario(self, name: str) -> dict[str, Any]:
+        """Store the kitchen's units as a named scenario; the comparison of these units, when there is one, goes
+        with it (its share link shows the three scores and games)."""
+        comparison = None
+        with self.lock:
+            units, layout = list(self.units), self.layout_name
+            if self.comparison and self.comparison["yours"]["units"] == units:
+                comparison = {name: result["id"] for name, result in self.comparison.items()}
+        saved = self.service.create_scenario(layout, units, name=name or "untitled", comparison=comparison)
+        self.changed()
+        return saved
+
+    def load_scenario(self, scenario_id: int, *, with_games: bool = False) -> None:
+        """A saved scenario into the kitchen (its layout first); ``with_games``: its saved comparison too (agent,
+        partner, the three scores and their games side by side)."""
+        scenario = self.service.scenario(scenario_id)
+        saved = {name: self.service.evaluation(i) for name, i in (scenario["comparison"] or {}).items()}
+        if scenario["layout"] != self.layout_name:
+            self.set_layout(scenario["layout"])
+        self.set_units(scenario["units"])
+        if with_games and saved:
+            first = next(iter(saved.values()))
+            self.update(agent=first["agent"], partner=first["partner"], set_partner=True)
+            with self.lock:
+                self.comparison = saved
+            self.show_games({name: e["trajectory_id"] for name, e in saved.items()},
+                            label=f"saved comparison of #{scenario_id}, {first['games']} games x {first['steps']} "
+                                  "steps; game 0 of each shown")
+
+    def update(self, *, layout: str | None = None, agent: str | None = None, partner: str | None = None,
+               set_partner: bool = False, units: list[Unit] | None = None) -> None:
+        """Several changes at once, all checked before any is made (a refusal changes nothing): a new layout
+        (an empty kitchen), then the agent, the partner (None with ``set_partner``: self-play), the units."""
+        new_layout = self.layout if layout is None else self.service.layout(layout)
+        agent_id = agent if agent is not None else (self.agent_id if layout is None else None)
+        if agent is not None:
+            _, meta = self.service.model(agent)
+            if meta["layout"] != new_layout.name:
+                raise Refused(f"agent {agent} plays {meta['layout']!r}, not {new_layout.name!r}")
+        if set_partner and partner is not None:
+            self.service.partner_model(agent_id or self.agent(), partner)
+        if units is not None:
+            self.service.check_units(new_layout.name, units)
+        if layout is not None and layout != self.layout_name:
+            self.set_layout(layout)
+        if agent is not None and agent != self.agent_id:
+            self.set_agent(agent)
+        if set_partner and partner != self.partner_id:
+            self.set_partner(partner)
+        if units is not None and units != self.units:
+            self.set_units(units)
+
+    # ------------------------------------------------------------------ REST
+
+    def public(self) -> dict[str, Any]:
+        """What the landing page shows and polls (by version)."""
+        with self.lock:
+            replay = self.replay
+            return {
+                "id": self.id, "version": self.version, "layout": self.layout_name, "agent": self.agent_id,
+                "partner": self.partner_id, "units": self.units, "budget": self.service.settings.budget,
+                "mode": self.mode, "heat_kind": self.heat_kind, "message": self.message, "undo": len(self.history),
+                "viewers": self.viewers, "task": None if self.task is None else self.task.public(),
+                "attack": None if self.attack is None else {
+                    "agent": self.attack["agent"], "budget": self.attack["budget"],
+                    "top_state": self.attack["top_states"][0]["units"] if self.attack["top_states"] else None},
+                "comparison": {name: {k: r[k] for k in ("id", "mean", "se", "units", "trajectory_id", "games",
+                                                       "steps", "partner")}
+                               for name, r in self.comparison.items()},
+                "replay": None if replay is None else {"games": list(replay.games), "t": replay.t,
+                                                       "length": replay.length, "playing": replay.playing},
+                "job_id": self.job_id}
+
+
+class Workspaces:
+    """Every viewer's workspace by id: at most ``limit`` at once; one with no view attached and untouched for
+    ``idle_s`` seconds expires (its saved scenarios and games stay in the gallery)."""
+
+    def __init__(self, service: AppService, *, limit: int, idle_s: float):
+        self.service, self.limit, self.idle_s = service, limit, idle_s
+        service.workspaces = self
+        self.durations = Durations()
+        self._by_id: dict[str, Workspace] = {}
+        self._lock = threading.Lock()
+
+    def create(self, layout: str = "coordination_ring") -> Workspace:
+        """A new workspace (idle ones expire first); Refused when ``limit`` are in use."""
+        self.expire()
+        with self._lock:
+            if len(self._by_id) >= self.limit:
+                raise Refused(f"this server already holds {self.limit} viewers' workspaces, all in use; "
+                              f"try again when one has been idle for {self.idle_s:.0f} s")
+        workspace = Workspace(self.service, self.durations, layout)
+        with self._lock:
+            self._by_id[workspace.id] = workspace
+        return workspace
+
+    def get(self, workspace_id: str, key: str | None = None) -> Workspace:
+        """The workspace ``workspace_id``; with ``key``, only if it is the owner's key (changes need it)."""
+        with self._lock:
+            workspace = self._by_id.get(workspace_id)
+        if workspace is None:
+            raise NotFound(f"no workspace {workspace_id!r} (it may have expired after {self.idle_s:.0f} s idle)")
+        if key is not None and not secrets.compare_digest(key, workspace.key):
+            raise Refused(f"the key does not open workspace {workspace_id!r}: only its owner can change it")
+        workspace.touched = time.monotonic()
+        return workspace
+
+    def all(self) -> list[Workspace]:
+        with self._lock:
+            return list(self._by_id.values())
+
+    def expire(self, now: float | None = None) -> list[str]:
+        """Drop the workspaces with no view attached and untouched for ``idle_s``; returns their ids."""
+        now = time.monotonic() if now is None else now
+        with self._lock:
+            gone = [i for i, w in self._by_id.items() if w.viewers == 0 and now - w.touched > self.idle_s]
+            for workspace_id in gone:
+                del self._by_id[workspace_id]
+        return gone
