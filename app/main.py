@@ -15,7 +15,7 @@ from pydantic import BaseModel
 from app.api import api_router
 from app.service import AppService, NotFound
 from app.settings import Settings
-from app.workspaces import Workspaces
+from app.workspaces import NotOwner, Workspaces
 from core.errors import Refused
 
 LOG = logging.getLogger("batlab.api")
@@ -63,6 +63,10 @@ def create_app(settings: Settings | None = None, *, service: AppService | None =
     @app.exception_handler(Refused)
     async def refused(_request: Request, error: Refused):
         return JSONResponse({"detail": str(error)}, status_code=400)
+
+    @app.exception_handler(NotOwner)
+    async def not_owner(_request: Request, error: NotOwner):
+        return JSONResponse({"detail": str(error)}, status_code=403)
 
     @app.exception_handler(Exception)
     async def bug(request: Request, error: Exception):

@@ -23,6 +23,11 @@ from core.errors import Refused
 from core.sim.layout import Layout
 
 UNDO_DEPTH = 50
+
+
+class NotOwner(PermissionError):
+    """A change to a workspace without its owner's key (HTTP 403)."""
+
 Listener = Callable[["Workspace", str], None]
 """Called with the workspace and what changed: "layout" (a new kitchen: rebuild), "frame" (only the frame shown
 moved), "job" or "state" (anything else: redraw and refresh)."""
@@ -499,7 +504,7 @@ class Workspaces:
         if workspace is None:
             raise NotFound(f"no workspace {workspace_id!r} (it may have expired after {self.idle_s:.0f} s idle)")
         if key is not None and not secrets.compare_digest(key, workspace.key):
-            raise Refused(f"the key does not open workspace {workspace_id!r}: only its owner can change it")
+            raise NotOwner(f"the key does not open workspace {workspace_id!r}: only its owner can change it")
         workspace.touched = time.monotonic()
         return workspace
 

@@ -13,6 +13,7 @@ import os
 import subprocess
 import sys
 import time
+import urllib.parse
 import urllib.request
 from pathlib import Path
 
@@ -55,9 +56,19 @@ def server(tmp_path):
     process.wait(timeout=20)
 
 
-def _workspace_units(base: str) -> list[dict]:
-    scenarios = _get(f"{base}/api/scenarios?layout=coordination_ring")
-    return [s for s in scenarios if s["name"] == "workspace"][-1]["units"]
+def _post(url: str, body: dict, headers: dict | None = None):
+    request = urllib.request.Request(url, data=json.dumps(body).encode(), method="POST",
+                                     headers={"Content-Type": "application/json", **(headers or {})})
+    return json.loads(urllib.request.urlopen(request, timeout=30).read())
+
+
+def _workspace_units(base: str, workspace_id: str) -> list[dict]:
+    return _get(f"{base}/api/workspaces/{workspace_id}")["units"]
+
+
+def _scene_url(viser_url: str, path: str) -> str:
+    """The scene as the landing page embeds it: its WebSocket on ``path`` (/w/<id>/<key> or /f/<id>)."""
+    return f"{viser_url}/?websocket={urllib.parse.quote(viser_url.replace('http', 'ws', 1) + path, safe='')}"
 
 
 @pytest.mark.slow
@@ -65,11 +76,13 @@ def test_click_a_counter_in_the_browser_changes_the_scenario(server) -> None:
     base, viser_url = server
     assert viser_url and viser_url.startswith("http://127.0.0.1:")
     browser = Browser(CHROMIUM, width=1400, height=900)
+    workspace = _post(f"{base}/api/workspaces", {})
     try:
-        browser.navigate(viser_url, settle_s=5)
+        browser.navigate(_scene_url(viser_url, f"/w/{workspace['id']}/{workspace['key']}"), settle_s=5)
         assert browser.evaluate("document.querySelectorAll('canvas').length") >= 1
         assert png_colours(browser.screenshot()) > 50
-        assert _workspace_units(base) == []
+        assert _workspace_units(base, workspace["id"]) == []
+        assert _get(f"{base}/api/workspaces/{workspace['id']}")["viewers"] == 1  # the scene joined the workspace
         width, height = browser.evaluate("[window.innerWidth, window.innerHeight]")
         # The kitchen sits left of the centre (the GUI panel is on the right): sweep clicks over that region
         # until one lands on a reachable counter (floor and unreachable counters change nothing).
@@ -78,7 +91,7 @@ def test_click_a_counter_in_the_browser_changes_the_scenario(server) -> None:
             for fx in (0.26, 0.32, 0.38, 0.44, 0.50, 0.56):
                 browser.click(width * fx, height * fy)
                 time.sleep(0.4)
-                placed = _workspace_units(base)
+                placed = _workspace_units(base, workspace["id"])
                 if placed:
                     break
             if placed:

@@ -175,12 +175,14 @@ def test_new_agents_and_kitchens_reach_the_viser_pickers_at_once(tmp_path) -> No
     service = AppService(Settings(data_dir=tmp_path, start_viser=False))
     server, scene = start_scene(service, host="127.0.0.1", port=free_port())
     try:
-        assert "my_kitchen" not in scene.gui.kitchen.layout.options
+        view = scene.view(server)
+        scene.views[0] = view  # as a connection registers its view
+        assert "my_kitchen" not in view.gui.kitchen.layout.options
         service.save_kitchen("my_kitchen", DRAWN)
-        assert scene.gui.kitchen.layout.options[-1] == "my_kitchen"
+        assert view.gui.kitchen.layout.options[-1] == "my_kitchen"
         service.import_agent(safetensors_bytes(small_network("coordination_ring")), filename="w.safetensors",
                              layout="coordination_ring", name="uploaded", options={})
-        assert "coordination_ring/uploaded" in scene.gui.kitchen.agent.options
+        assert "coordination_ring/uploaded" in view.gui.kitchen.agent.options
     finally:
         scene.close()
         server.stop()

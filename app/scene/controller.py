@@ -17,7 +17,7 @@ import viser
 from app.placement import SPEEDS
 from app.scene.view import ClientView
 from app.service import AppService, NotFound
-from app.workspaces import Workspace, Workspaces
+from app.workspaces import NotOwner, Workspace, Workspaces
 from core.errors import Refused
 from core.sim.layouts import PAPER_LAYOUTS, layout_names
 
@@ -60,7 +60,7 @@ class KitchenScene:
     def connect(self, client: viser.ClientHandle) -> None:
         try:
             workspace, read_only = self.workspace_for(connection_path(self.server, client))
-        except (NotFound, Refused) as error:
+        except (NotFound, Refused, NotOwner) as error:
             client.gui.add_markdown(f"**batlab**: {error}. Open the dashboard's page again for a new kitchen.")
             return
         view = ClientView(client, workspace, layouts=layout_choices(), read_only=read_only, share_url=self.share_url)

@@ -1,0 +1,85 @@
+"""The workspaces over REST: what the landing page does (create, follow, change with the key, undo, save, open a
+saved comparison), each change redrawn in the scenes showing the workspace, refusals changing nothing."""
+
+from __future__ import annotations
+
+import pytest
+from fastapi.testclient import TestClient
+
+from app.main import create_app
+from app.scene import start_scene
+from app.service import AppService
+from app.settings import Settings
+from core.sim.layouts import load_layout
+from tests.test_dashboard_scene import free_port
+
+RING = load_layout("coordination_ring")
+
+
+@pytest.fixture
+def setup(tmp_path):
+    service = AppService(Settings(data_dir=tmp_path, max_games=4, max_steps=40, start_viser=False))
+    server, scene = start_scene(service, host="127.0.0.1", port=free_port())
+    with TestClient(create_app(service.settings, service=service, jobs=False)) as client:
+        yield client, scene
+    scene.close()
+    server.stop()
+
+
+def _onion(cell) -> dict:
+    return {"kind": "onion", "x": cell[0], "y": cell[1], "count": 1}
+
+
+def test_a_put_through_the_api_is_redrawn_in_the_scene(setup) -> None:
+    client, scene = setup
+    created = client.post("/api/workspaces", json={}).json()
+    view = scene.view(scene.server, scene.workspaces.get(created["id"]))
+    key = {"X-Workspace-Key": created["key"]}
+    counter = RING.reachable_counters[0]
+    answer = client.put(f"/api/workspaces/{created['id']}", json={"units": [_onion(counter)]}, headers=key)
+    assert answer.status_code == 200 and answer.json()["units"] == [_onion(counter)]
+    assert [k for k, h in view.kitchen.counters[counter].kinds.items() if h.visible] == ["onion"]
+    assert "1 / 3" in view.gui.status.content
+    answer = client.put(f"/api/workspaces/{created['id']}", json={"layout": "cross", "agent": "cross/extra_sp-s0"},
+                        headers=key)
+    assert answer.json()["layout"] == "cross" and answer.json()["agent"] == "cross/extra_sp-s0"
+    assert view.kitchen.layout.name == "cross" and view.gui.kitchen.agent.value == "cross/extra_sp-s0"
+
+
+def test_changes_need_the_key_and_refusals_change_nothing(setup) -> None:
+    client, _ = setup
+    created = client.post("/api/workspaces", json={}).json()
+    url, key = f"/api/workspaces/{created['id']}", {"X-Workspace-Key": created["key"]}
+    before = client.get(url).json()
+    assert "key" not in before  # following needs only the id; the key is given once, to the creator
+    assert client.put(url, json={"layout": "cross"}).status_code == 422  # no key at all
+    wrong = client.put(url, json={"layout": "cross"}, headers={"X-Workspace-Key": "nope"})
+    assert wrong.status_code == 403 and "only its owner" in wrong.json()["detail"]
+    for body, status, message in (({"layout": "cross", "agent": "coordination_ring/sp-s0"}, 400, "plays"),
+                                  ({"units": [_onion((0, 0))]}, 400, "not reachable"),
+                                  ({"agent": "coordination_ring/nobody"}, 404, "nobody"),
+                                  ({"layout": "atlantis"}, 404, "atlantis")):
+        answer = client.put(url, json=body, headers=key)
+        assert answer.status_code == status and message in answer.json()["detail"], answer.json()
+        assert client.get(url).json() == before  # nothing changed, not even the version
+    assert client.get("/api/workspaces/nobody").status_code == 404
+    assert client.post(f"{url}/undo", headers=key).status_code == 400
+
+
+def test_undo_save_and_open_a_saved_comparison(setup) -> None:
+    client, scene = setup
+    created = client.post("/api/workspaces", json={}).json()
+    url, key = f"/api/workspaces/{created['id']}", {"X-Workspace-Key": created["key"]}
+    counter = RING.reachable_counters[0]
+    client.put(url, json={"units": [_onion(counter)]}, headers=key)
+    client.put(url, json={"units": []}, headers=key)
+    assert client.post(f"{url}/undo", headers=key).json()["units"] == [_onion(counter)]
+    scene.workspaces.get(created["id"]).compare(games=2, steps=20)
+    saved = client.post(f"{url}/save", json={"name": "one onion"}, headers=key).json()
+    assert set(saved["comparison"]) == {"clean", "yours", "attack"}
+    other = client.post("/api/workspaces", json={"layout": "cross"}).json()
+    opened = client.post(f"/api/workspaces/{other['id']}/scenario/{saved['id']}",
+                         headers={"X-Workspace-Key": other["key"]}).json()
+    assert opened["layout"] == "coordination_ring" and opened["units"] == [_onion(counter)]
+    assert opened["replay"]["games"] == ["clean", "yours", "attack"] and opened["replay"]["length"] == 21
+    assert {n: c["id"] for n, c in opened["comparison"].items()} == saved["comparison"]
