@@ -601,7 +601,8 @@ class AppService:
                      "created": r.created.isoformat() + "Z"} for r in session.scalars(query).all()]
 
     def attack(self, agent_id: str, *, budget: int | None = None, k: int = 10, seed: int = 0,
-               trajectories: int = ATTACK_TRAJECTORIES, trajectory_steps: int | None = None) -> dict[str, Any]:
+               trajectories: int = ATTACK_TRAJECTORIES, trajectory_steps: int | None = None,
+               progress: Callable[[str], None] | None = None) -> dict[str, Any]:
         """Every unit's first-order J, frequency and filter flag, and the k strongest states within the budget;
         cached in the database per agent file and settings. Trajectories are 20 x 800 steps by default (the
         attack issue's protocol), shortened to ``max_steps`` where that is lower."""
@@ -627,7 +628,8 @@ class AppService:
         layout = load_layout(meta["layout"])
         with self.lock:
             started = time.perf_counter()
-            result = attack_model(model, layout, config, agent_id=agent_id, meta=meta, evaluate_states=False)
+            result = attack_model(model, layout, config, agent_id=agent_id, meta=meta, evaluate_states=False,
+                                  progress=progress)
             seconds = time.perf_counter() - started
         document = live_attack_json(result, seconds)
         with self.sessions() as session:

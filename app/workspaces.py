@@ -43,11 +43,14 @@ class Task:
     stages: int
     started: float
     estimate_s: float | None
+    detail: str = ""
+    """The engine's own word on where it is (e.g. "recording 20 x 800 trajectories and scoring every unit")."""
 
     def public(self) -> dict[str, Any]:
         elapsed = time.monotonic() - self.started
         left = None if self.estimate_s is None else max(0.0, self.estimate_s - elapsed)
-        return {"what": self.what, "stage": self.stage, "stages": self.stages, "elapsed_s": round(elapsed, 1),
+        return {"what": self.what, "detail": self.detail, "stage": self.stage, "stages": self.stages,
+                "elapsed_s": round(elapsed, 1),
                 "estimate_left_s": None if left is None else round(left, 1)}
 
 
@@ -239,6 +242,13 @@ class Workspace:
             self.task = Task(what, stage, stages, time.monotonic(), estimate_s)
         self.changed("task")
 
+    def _say(self, message: str) -> None:
+        """The attack engine's own progress messages, as the task's description."""
+        with self.lock:
+            if self.task is not None:
+                self.task.detail = message
+        self.changed("task")
+
     def _end(self) -> None:
         with self.lock:
             self.task = None
@@ -248,7 +258,7 @@ class Workspace:
         estimate = self.durations.estimate("attack", self.layout_name)
         self._begin(f"scoring every unit against {agent} (budget {budget})", stage, stages, estimate)
         started = time.monotonic()
-        attack = self.service.attack(agent, budget=budget)
+        attack = self.service.attack(agent, budget=budget, progress=self._say)
         if not attack.get("cached"):
             self.durations.record("attack", self.layout_name, time.monotonic() - started)
         return attack

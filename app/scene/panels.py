@@ -210,7 +210,8 @@ def show_task(panels: Panels, state: Workspace) -> None:
     public = task.public()
     left = ("no estimate yet (the first run on this kitchen)" if public["estimate_left_s"] is None
             else f"about {public['estimate_left_s']:.0f} s left")
-    panels.task.content = (f"**working ({public['stage']}/{public['stages']})**: {public['what']}  \n"
+    detail = f" ({public['detail']})" if public["detail"] else ""
+    panels.task.content = (f"**working ({public['stage']}/{public['stages']})**: {public['what']}{detail}  \n"
                            f"{public['elapsed_s']:.0f} s so far, {left}")
     done = (public["stage"] - 1) / public["stages"]
     if task.estimate_s:

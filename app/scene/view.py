@@ -152,10 +152,10 @@ class ClientView:
 
 
 def camera_on(target: Target, layout: Layout) -> None:
-    """Look down at a point right of the kitchen's centre, so the kitchen sits left of the GUI panel: this client's
+    """Look down at the kitchen's centre (the GUI panel is docked beside the canvas, never over it): this client's
     camera, or (on the server) the camera every new client starts with."""
-    centre_x = (layout.width - 1) / 2 + 0.25 * layout.width
-    position = (centre_x, -(layout.height - 1) / 2 - 0.1, max(layout.width, layout.height) * 1.5)
-    look_at = (centre_x, -(layout.height - 1) / 2, 0.0)
+    centre = ((layout.width - 1) / 2, -(layout.height - 1) / 2)
+    position = (centre[0], centre[1] - 0.1, max(layout.width, layout.height * 1.6) * 1.05)
+    look_at = (centre[0], centre[1], 0.0)
     camera = target.camera if isinstance(target, viser.ClientHandle) else target.initial_camera
     camera.position, camera.look_at = position, look_at
