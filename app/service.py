@@ -33,7 +33,7 @@ from core.attack.document import AttackResult
 from core.attack.engine import attack_model
 from core.attack.results import document_path, document_summary
 from core.errors import Refused
-from core.eval import evaluate
+from core.eval import Recording, evaluate
 from core.paths import set_user_root, user_agents_root
 from core.sim.interop import state_to_dicts
 from core.sim.kitchen_check import check_kitchen
@@ -631,3 +631,22 @@ class AppService:
                 session.add(AttackRow(key=key, agent=agent_id, document=document))
                 session.commit()
         return {**document, "cached": False}
+
+    # ------------------------------------------------------------------ games people play (app.play)
+
+    def store_game(self, *, agent: str, partner: str | None, layout: str, units: Sequence[dict[str, Any]],
+                   seed: int, recording: Recording) -> dict[str, Any]:
+        """Store one finished game (a person's beside an agent, app.play) as a trajectory in one transaction, as
+        ``evaluate`` stores its recorded game: ``agent`` played chef 0 and ``partner`` chef 1."""
+        if len(recording.states) != len(recording.rewards) + 1:
+            raise Refused(f"a game of {len(recording.rewards)} steps has {len(recording.states)} states, not "
+                          f"{len(recording.rewards) + 1}: it is not finished")
+        self.check_units(layout, list(units))
+        with self.sessions() as session:
+            row = TrajectoryRow(agent=agent, partner=partner, layout=layout, units=list(units), seed=seed,
+                                steps=len(recording.rewards), rewards=recording.rewards,
+                                frames=encode_frames(recording.states), actions=[list(a) for a in recording.actions])
+            session.add(row)
+            session.commit()
+            trajectory_id = row.id
+        return self.trajectory(trajectory_id)

@@ -49,6 +49,8 @@ class Settings(BaseSettings):
     """Largest agent file (ONNX or safetensors) the upload form accepts; larger uploads are refused unread."""
     max_train_steps: int = Field(4_000_000, ge=1)
     """Most environment steps of a "train a self-play agent" job (the shipped recipe's 4M; lower it for a demo)."""
+    max_play_sessions: int = Field(4, ge=1)
+    """Games people may play beside an agent at once ("play it yourself", app.play); further starts are refused."""
     spec_dir: Path | None = None
     """More experiment specs (``<name>.toml``) the dashboard may run as grid jobs, besides the shipped ones."""
     start_viser: bool = True

@@ -17,8 +17,8 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, fields
-from typing import Callable, Sequence
 
 import torch
 
@@ -63,6 +63,16 @@ class Recording:
 
     def to_dict(self) -> dict:
         return {"steps": len(self.rewards), "total": sum(self.rewards)}
+
+    def add(self, before: State, actions: torch.Tensor, sparse: torch.Tensor, *, game: int = 0) -> None:
+        """Record one step of game ``game`` of a batch: the state it was taken in, its team reward and joint action."""
+        self.states.append(before.index(game).clone().to("cpu"))
+        self.rewards.append(int(sparse[game].sum()))
+        self.actions.append((int(actions[game, 0]), int(actions[game, 1])))
+
+    def end(self, final: State, *, game: int = 0) -> None:
+        """Record the state after the last step."""
+        self.states.append(final.index(game).clone().to("cpu"))
 
 
 # observer(first_game, t, state, obs, logits): called after every step of every chunk, with the index of the chunk's
@@ -176,14 +186,12 @@ def _play_chunk(
         if observer is not None:
             observer(t, before, obs, sampler.logits)
         if recording is not None:
-            recording.states.append(before.index(0).clone().to("cpu"))
-            recording.rewards.append(int(sparse[0].sum()))
-            recording.actions.append((int(actions[0, 0]), int(actions[0, 1])))
+            recording.add(before, actions, sparse)
 
     final = rollout(layout, player, state, steps=steps, horizon=steps, sample=sampler, hook=after_step,
                     observe=observer is not None, validate=False)
     if recording is not None:
-        recording.states.append(final.index(0).clone().to("cpu"))
+        recording.end(final)
     return total
 
 

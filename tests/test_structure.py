@@ -11,7 +11,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 # The data flow of STYLE.md: a package may import only packages of the same or a lower rank.
-RANKS = {"core.errors": 0, "core.constants": 0, "core.paths": 0, "core.sim": 0, "core.agents": 1, "core.paper": 1, "core.eval": 2, "core.training": 3, "core.attack": 4,
+RANKS = {"core.errors": 0, "core.constants": 0, "core.paths": 0, "core.sim": 0, "core.agents": 1, "core.paper": 1, "core.eval": 2, "core.play": 2, "core.training": 3, "core.attack": 4,
          "core.defense": 5, "core.experiments": 6, "app": 7}
 MAX_FUNCTION_LINES = 80
 
