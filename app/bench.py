@@ -8,6 +8,7 @@ concurrent keep-alive clients (asyncio, in this process, so they do not share th
 from __future__ import annotations
 
 import asyncio
+import itertools
 import json
 import os
 import socket
@@ -103,6 +104,7 @@ def bench_serve(*, agent: str = "coordination_ring/sp-s0", games: int = 32, step
         path = f"/api/agents?layout={layout}"
         asyncio.run(_load(port, path, 5, 5))  # warm-up
         gets, wall = asyncio.run(_load(port, path, clients, requests_per_client))
+        play = bench_play(port, agent=agent)
     finally:
         process.terminate()
         process.wait(timeout=20)
@@ -113,6 +115,7 @@ def bench_serve(*, agent: str = "coordination_ring/sp-s0", games: int = 32, step
         "attack_cached": {**_summary(cached)},
         "get_under_load": {"clients": clients, "requests": len(gets), "route": f"GET {path}",
                            **_summary(gets), "requests_per_s": round(len(gets) / wall, 1), "goal_p95_s": 0.05},
+        "play": play,
     }
 
 
@@ -127,4 +130,46 @@ def format_serve(report: dict[str, Any]) -> str:
         (f"  GET under {g['clients']} concurrent clients: median {1000 * g['median_s']:.1f} ms, p95 "
          f"{1000 * g['p95_s']:.1f} ms (goal <= 50 ms), {g['requests_per_s']:.0f} requests/s"),
     ]
+    if "play" in report:
+        lines.append(format_play(report["play"]))
     return "\n".join(lines)
+
+
+PLAY_PRESSES = ("up", "right", "down", "left", "interact", "stay")
+
+
+def bench_play(port: int, *, agent: str, steps: int = 90, tick_hz: float = 15.0) -> dict[str, Any]:
+    """Human-play tick latency over a running server's WebSocket (/api/play): one game of ``steps`` ticks with a key
+    press after every frame, as a person plays. The agent's action and the whole tick as the server timed them
+    (p50/p95 ms), and the interval between frames as the client saw them (the tick rate kept or not)."""
+    from websockets.sync.client import connect
+
+    from app.play import percentiles
+
+    start = {"type": "start", "agent": agent, "steps": steps, "tick_hz": tick_hz}
+    agent_ms, arrivals = [], []
+    with connect(f"ws://127.0.0.1:{port}/api/play", open_timeout=30) as websocket:
+        websocket.send(json.dumps(start))
+        while True:
+            message = json.loads(websocket.recv(timeout=120))
+            if message["type"] == "error":
+                raise RuntimeError(f"/api/play refused the benchmark's game: {message['detail']}")
+            if message["type"] == "done":
+                break
+            arrivals.append(time.perf_counter())
+            if message["agent_ms"] is not None:
+                agent_ms.append(message["agent_ms"])
+            if message["step"] < steps:
+                press = PLAY_PRESSES[message["step"] % len(PLAY_PRESSES)]
+                websocket.send(json.dumps({"type": "action", "action": press}))
+    intervals = [1000 * (b - a) for a, b in itertools.pairwise(arrivals)]
+    return {"agent": agent, "steps": steps, "tick_hz": tick_hz, "agent_ms": percentiles(agent_ms),
+            "tick_ms": message["latency_ms"]["tick"], "frame_interval_ms": percentiles(intervals),
+            "target_interval_ms": round(1000 / tick_hz, 1), "goal_agent_ms": 20.0}
+
+
+def format_play(report: dict[str, Any]) -> str:
+    a, t, f = report["agent_ms"], report["tick_ms"], report["frame_interval_ms"]
+    return (f"  human play at {report['tick_hz']:g} Hz, {report['steps']} ticks: agent action p50 {a['p50']:.2f} ms, "
+            f"p95 {a['p95']:.2f} ms (goal < {report['goal_agent_ms']:g} ms); whole tick p50 {t['p50']:.2f} ms; "
+            f"frames every {f['p50']:.0f} ms (p95 {f['p95']:.0f}; target {report['target_interval_ms']:g})")
