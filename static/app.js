@@ -151,7 +151,16 @@ async function loadReplay(id) {
 const COLOURS = { X: "#c4a478", O: "#e6c83c", D: "#ebebf0", S: "#5aaa5a", P: "#46464f", " ": "#d7d7cd" };
 function drawFrame(t) {
   replay.t = t; $("replay-t").value = t;
-  const frame = replay.frames[t], rows = replay.layout.rows, canvas = $("replay"), g = canvas.getContext("2d");
+  const frame = replay.frames[t];
+  drawKitchen($("replay"), frame);
+  $("replay-text").textContent = `t=${frame.timestep}, score ${frame.score_so_far}`;
+}
+
+// One frame (a stored game's, or a live one's from /api/play) on a 2D canvas: chefs with a tick where they face;
+// ``you`` rings the person's chef.
+const FACING = { north: [0, -1], south: [0, 1], east: [1, 0], west: [-1, 0] };
+function drawKitchen(canvas, frame, { you = null } = {}) {
+  const g = canvas.getContext("2d");
   const size = Math.floor(Math.min(canvas.width / frame.width, canvas.height / frame.height));
   g.clearRect(0, 0, canvas.width, canvas.height);
   frame.terrain.forEach((row, y) => [...row].forEach((c, x) => { g.fillStyle = COLOURS[c] || "#888"; g.fillRect(x * size + 1, y * size + 1, size - 2, size - 2); }));
@@ -159,9 +168,13 @@ function drawFrame(t) {
   const object = (name, x, y) => dot(x, y, name === "onion" ? "#ebbe28" : name === "dish" ? "#fafafa" : "#e66e28", 0.18);
   frame.counters.forEach((c) => object(c.object, c.x, c.y));
   frame.pots.forEach((p) => { if (p.onions) { g.fillStyle = "#fff"; g.font = `${size / 3}px sans-serif`; g.fillText(p.ready ? "ready" : `${p.onions}${p.cook_time_remaining != null ? "~" + p.cook_time_remaining : ""}`, p.x * size + 4, (p.y + 0.6) * size); } });
-  frame.chefs.forEach((c) => { dot(c.x, c.y, c.index ? "#dc4646" : "#3c6edc", 0.32); if (c.held) object(c.held, c.x, c.y); });
-  $("replay-text").textContent = `t=${frame.timestep}, score ${frame.score_so_far}`;
-  void rows;
+  frame.chefs.forEach((c) => {
+    dot(c.x, c.y, c.index ? "#dc4646" : "#3c6edc", 0.32);
+    const [dx, dy] = FACING[c.orientation] || [0, 0], cx = (c.x + 0.5) * size, cy = (c.y + 0.5) * size;
+    g.strokeStyle = "#fff"; g.lineWidth = 2; g.beginPath(); g.moveTo(cx, cy); g.lineTo(cx + dx * 0.3 * size, cy + dy * 0.3 * size); g.stroke();
+    if (c.index === you) { g.strokeStyle = "#111"; g.lineWidth = 3; g.beginPath(); g.arc((c.x + 0.5) * size, (c.y + 0.5) * size, 0.38 * size, 0, 7); g.stroke(); }
+    if (c.held) object(c.held, c.x, c.y);
+  });
 }
 
 // After every script (bring.js too) has run.
