@@ -321,3 +321,55 @@ def test_the_comparison_is_evaluated_once_per_kitchen_and_an_unfinished_game_is_
     assert first["agent_and_agent"] == again["agent_and_agent"] and again["you_and_agent"] == 40
     clean = service.evaluate(AGENT, games=4, steps=5, seed=9)
     assert first["agent_and_agent"]["clean"]["mean"] == clean["mean"]
+
+
+@pytest.mark.slow
+def test_play_with_the_keyboard_in_the_browser(tmp_path) -> None:
+    """The landing page's panel in headless Chromium: key presses on the canvas reach the game in order, the page
+    does not scroll, and the result links the stored game."""
+    import socket
+    import threading
+
+    import uvicorn
+
+    from tests.cdp import Browser, find_chromium
+
+    chromium = find_chromium()
+    if chromium is None:
+        pytest.skip("chromium is not installed")
+    settings = Settings(data_dir=tmp_path, start_viser=False, max_games=4)
+    service = AppService(settings)
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    server = uvicorn.Server(uvicorn.Config(create_app(settings, service=service, jobs=False), host="127.0.0.1",
+                                           port=port, log_level="warning"))
+    threading.Thread(target=server.run, daemon=True).start()
+    while not server.started:
+        time.sleep(0.05)
+    browser = Browser(chromium, width=1280, height=800)
+    try:
+        browser.navigate(f"http://127.0.0.1:{port}/", settle_s=2)
+        browser.evaluate("$('play-steps').value = 12; $('play-hz').value = 15; $('play-chef').value = '1'; "
+                         "$('play').scrollIntoView(); $('play-start').click()")
+        time.sleep(0.2)
+        assert browser.evaluate("document.activeElement.id") == "play-canvas"
+        scrolled = browser.evaluate("$('side').scrollTop")
+        keys = [("ArrowLeft", "ArrowLeft", 37), (" ", "Space", 32), ("ArrowDown", "ArrowDown", 40)]
+        for key, code, number in keys:
+            for kind in ("keyDown", "keyUp"):
+                browser.call("Input.dispatchKeyEvent", type=kind, key=key, code=code, windowsVirtualKeyCode=number)
+        deadline = time.monotonic() + 60
+        while not browser.evaluate("$('play-result').innerText") and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert "you + agent" in browser.evaluate("$('play-result').innerText")
+        assert browser.evaluate("$('side').scrollTop") == scrolled
+        trajectory_id = int(browser.evaluate("$('play-result').querySelector('a').hash.split('=')[1]"))
+        actions = [a[1] for a in _stored(service, trajectory_id).actions]
+        first = next(t for t, action in enumerate(actions) if action != STAY)  # ticks may run before the first key
+        assert len(actions) == 12 and actions[first:first + 3] == [int(Action.WEST), int(Action.INTERACT),
+                                                                   int(Action.SOUTH)]
+        assert set(actions[:first] + actions[first + 3:]) == {STAY}
+    finally:
+        browser.close()
+        server.should_exit = True
