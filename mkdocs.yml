@@ -38,6 +38,7 @@ nav:
       - Experiment grid: experiments.md
       - Bring your own agent: byo-agent.md
       - Dashboard: dashboard.md
+      - Play it yourself: play.md
       - Command line: cli.md
   - Results:
       - results.md

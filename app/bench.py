@@ -2,7 +2,8 @@
 
 Measured: evaluating a scenario (POST /api/evaluations, 32 games x 400 steps by default), the attack heatmap
 (POST /api/attacks) cold (a fresh seed each time, so nothing is cached) and cached, and GET latency with 50
-concurrent keep-alive clients (asyncio, in this process, so they do not share the server's interpreter).
+concurrent keep-alive clients (asyncio, in this process, so they do not share the server's interpreter), and a
+game of human play over the WebSocket (``bench_play``: the agent's action per tick).
 """
 
 from __future__ import annotations

@@ -20,7 +20,7 @@ import weakref
 from collections import deque
 from collections.abc import Awaitable, Callable
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import torch
@@ -250,7 +250,7 @@ class PlayManager:
             service.partner_model(spec.agent, spec.partner)
         parsed = service.check_units(layout_name, spec.units)
         units = [u.to_dict() for u in parsed]
-        spec = PlaySpec(**{**spec.__dict__, "units": units, "layout": layout_name})
+        spec = replace(spec, units=units, layout=layout_name)
         game = HumanGame(load_layout(layout_name), service.start_state(layout_name, parsed), model,
                          human_index=spec.human_index, steps=spec.steps, seed=spec.seed)
         self.executor.submit(game.warm_up).result()  # in the thread that will tick it
