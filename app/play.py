@@ -43,7 +43,8 @@ DEFAULT_STEPS = 400
 COMPARISON_GAMES = 16
 """Games of the agent + agent evaluation each finished game is set beside (fewer where ``max_games`` is lower)."""
 COMPARISON_CACHE = 256
-START_FIELDS = ("type", "agent", "partner", "layout", "units", "human_index", "steps", "tick_hz", "queue", "seed")
+START_FIELDS = ("type", "agent", "partner", "layout", "units", "human_index", "steps", "tick_hz", "queue", "seed",
+                "workspace", "workspace_key")
 
 Frame = dict[str, Any]
 Listener = Callable[[Frame], None]
@@ -91,6 +92,9 @@ class PlaySpec:
     queue: int
     seed: int
     layout: str = ""
+    workspace: str = ""
+    """The player's workspace (id and owner's key): its 3D kitchen shows the game live."""
+    workspace_key: str = ""
 
     @property
     def stored_pair(self) -> tuple[str, str]:
@@ -128,6 +132,9 @@ def parse_start(message: Any, *, max_steps: int) -> PlaySpec:
         raise Refused(f"partner must be an agent id or null, got {partner!r}")
     if not isinstance(layout, str):
         raise Refused(f"layout must be a layout name, got {layout!r}")
+    workspace, workspace_key = message.get("workspace", ""), message.get("workspace_key", "")
+    if not all(isinstance(v, str) and len(v) <= 64 for v in (workspace, workspace_key)):
+        raise Refused("workspace and workspace_key must be the workspace's id and key (strings)")
     units = message.get("units") or []
     if not isinstance(units, list):
         raise Refused(f"units must be a JSON list of unit objects, got {type(units).__name__}")
@@ -135,7 +142,8 @@ def parse_start(message: Any, *, max_steps: int) -> PlaySpec:
                     human_index=_integer(message, "human_index", 0, 0, 1),
                     steps=_integer(message, "steps", min(DEFAULT_STEPS, max_steps), 1, max_steps),
                     tick_hz=_tick_hz(message), queue=_integer(message, "queue", DEFAULT_QUEUE, 1, MAX_QUEUE),
-                    seed=_integer(message, "seed", 0, 0, 2**31 - 1), layout=layout)
+                    seed=_integer(message, "seed", 0, 0, 2**31 - 1), layout=layout, workspace=workspace,
+                    workspace_key=workspace_key)
 
 
 @dataclass
@@ -262,6 +270,9 @@ class PlayManager:
         for listener in list(self._start_listeners):
             try:
                 listener(session)
+            except (ValueError, LookupError, PermissionError):  # the start message named a bad workspace
+                self.release(session)
+                raise
             except Exception:
                 LOG.exception("a play start listener failed")
         return session

@@ -17,6 +17,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
+from app.play import PlaySession, play_manager
 from app.placement import HEAT_KINDS, MODES, SPEEDS, Unit, clicked_units, preferred_agent, strongest_state
 from app.service import AppService, NotFound
 from core.errors import Refused
@@ -113,6 +114,8 @@ class Workspace:
         self.attack: dict[str, Any] | None = None
         self.comparison: dict[str, dict[str, Any]] = {}
         self.replay: Replay | None = None
+        self.live: dict[str, Any] | None = None
+        """The frame of a person's game being played in this kitchen (shown instead of the start state)."""
         self.heat_kind = "off"
 
     @property
@@ -195,7 +198,7 @@ class Workspace:
             if remember:
                 self.history = [*self.history[-(UNDO_DEPTH - 1):], self.units]
             self.units = [u.to_dict() for u in parsed]
-            self.message, self.replay = "", None
+            self.message, self.replay, self.live = "", None, None
         self.changed()
 
     def undo(self) -> None:
@@ -320,7 +323,13 @@ class Workspace:
         self.durations.record("evaluate", self.layout_name, time.monotonic() - started, work)
         return result
 
-    # ------------------------------------------------------------------ replay
+    # ------------------------------------------------------------------ replay and live play
+
+    def show_live(self, frame: dict[str, Any]) -> None:
+        """A frame of the person's game being played here (the play session calls it every tick)."""
+        with self.lock:
+            self.live, self.replay = frame, None
+        self.changed("frame")
 
     def show_games(self, trajectories: dict[str, int], *, label: str = "") -> None:
         """Replay stored games: one in the kitchen, or several side by side on one timeline (paused at 0)."""
@@ -333,7 +342,7 @@ class Workspace:
             games[name] = self.service.frames(trajectory_id)
             marked[name] = [(u["x"], u["y"]) for u in trajectory["units"]]
         with self.lock:
-            self.replay = Replay(games, marked, label=label)
+            self.replay, self.live = Replay(games, marked, label=label), None
         self.changed()
 
     def show_frame(self, t: int) -> None:
@@ -491,6 +500,7 @@ class Workspaces:
     def __init__(self, service: AppService, *, limit: int, idle_s: float):
         self.service, self.limit, self.idle_s = service, limit, idle_s
         service.workspaces = self
+        play_manager(service).on_start(self._play_started)
         self.durations = Durations()
         self._by_id: dict[str, Workspace] = {}
         self._lock = threading.Lock()
@@ -517,6 +527,16 @@ class Workspaces:
             raise NotOwner(f"the key does not open workspace {workspace_id!r}: only its owner can change it")
         workspace.touched = time.monotonic()
         return workspace
+
+    def _play_started(self, session: PlaySession) -> None:
+        """A person's game in a workspace (its owner's key given) is shown live in its 3D kitchen."""
+        spec = session.spec
+        if not spec.workspace:
+            return
+        workspace = self.get(spec.workspace, key=spec.workspace_key)
+        if workspace.layout_name != spec.layout:
+            raise Refused(f"the game is on {spec.layout!r}, the workspace's kitchen is {workspace.layout_name!r}")
+        session.subscribe(workspace.show_live)
 
     def all(self) -> list[Workspace]:
         with self._lock:

@@ -79,7 +79,8 @@ async function refreshLayouts(selected) {
 // The page follows its workspace: a change made in the scene (or by the presenter) shows here within a second.
 async function syncWorkspace(known) {
   const current = known || await api(`/workspaces/${following || workspace.id}`);
-  window.batlabWorkspace = { id: current.id, layout: current.layout, agent: current.agent, units: current.units };
+  window.batlabWorkspace = { id: current.id, key: workspace ? workspace.key : null, layout: current.layout,
+    agent: current.agent, partner: current.partner, units: current.units };
   if (current.version === shown.version) return;
   const layoutChanged = current.layout !== shown.layout;
   shown = current;

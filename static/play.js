@@ -41,7 +41,8 @@ function initPlay(config) {
 function playWorkspace() {
   const workspace = window.batlabWorkspace;
   if (workspace && workspace.agent) return { agent: workspace.agent, partner: workspace.partner || null,
-    layout: workspace.layout, units: workspace.units || [] };
+    layout: workspace.layout, units: workspace.units || [], workspace: workspace.key ? workspace.id : null,
+    key: workspace.key };
   return { agent: $("agent").value, partner: null, layout: $("layout").value, units: [] };
 }
 
@@ -62,6 +63,7 @@ function startPlay() {
   const start = { type: "start", agent: where.agent, layout: where.layout, units: perturbed ? where.units : [],
     human_index: play.human, steps: +$("play-steps").value, tick_hz: +$("play-hz").value };
   if (where.partner) start.partner = where.partner;
+  if (where.workspace) Object.assign(start, { workspace: where.workspace, workspace_key: where.key });  // shown live in 3D
   if (play.socket) play.socket.close();
   const socket = new WebSocket(`${location.protocol === "https:" ? "wss" : "ws"}://${location.host}/api/play`);
   play.socket = socket;

@@ -373,3 +373,32 @@ def test_play_with_the_keyboard_in_the_browser(tmp_path) -> None:
     finally:
         browser.close()
         server.should_exit = True
+
+
+def test_a_game_played_in_a_workspace_is_shown_live_in_its_3d_kitchen(tmp_path) -> None:
+    """The page sends its workspace's id and key: every tick's frame reaches the workspace's scene; a wrong key is
+    refused before the game starts."""
+    from app.scene import start_scene
+    from tests.test_dashboard_scene import free_port
+
+    settings = Settings(data_dir=tmp_path, max_games=2, max_steps=20, start_viser=False)
+    service = AppService(settings)
+    server, scene = start_scene(service, host="127.0.0.1", port=free_port())
+    try:
+        with TestClient(create_app(settings, service=service, jobs=False)) as client:
+            view = scene.view(server)
+            ws = view.workspace
+            shown: list[dict] = []
+            ws.subscribe(lambda w, what: shown.append(w.live) if what == "frame" and w.live else None)
+            start = {"agent": AGENT, "steps": 6, "workspace": ws.id}
+            with client.websocket_connect("/api/play") as socket:
+                frames, done = _play(socket, {**start, "workspace_key": "wrong"})
+                assert frames == [] and done["type"] == "error" and "only its owner" in done["detail"]
+            with client.websocket_connect("/api/play") as socket:
+                frames, done = _play(socket, {**start, "workspace_key": ws.key}, ["up", "interact"])
+            assert done["type"] == "done" and [f["step"] for f in shown] == list(range(7))
+            chef = shown[-1]["chefs"][0]
+            assert tuple(view.kitchen.chefs[0].body.position)[:2] == pytest.approx((chef["x"], -chef["y"]))
+    finally:
+        scene.close()
+        server.stop()

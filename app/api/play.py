@@ -51,7 +51,7 @@ class Connection:
             text = await self.websocket.receive_text()
             try:
                 await self.handle(self._parse(text))
-            except (Refused, NotFound) as error:
+            except (Refused, NotFound, PermissionError) as error:  # PermissionError: not the workspace's key
                 await self.send({"type": "error", "detail": str(error)})
 
     @staticmethod

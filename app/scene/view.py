@@ -96,6 +96,9 @@ class ClientView:
         """The replay's frame at its timestep (the first game of several), else the kitchen's start state."""
         with self.lock, self.workspace.lock:
             ws = self.workspace
+            if ws.live is not None:
+                self.kitchen.show_frame(ws.live)
+                return
             if ws.replay is None:
                 start = ws.service.start_state(ws.layout_name, units_from_json(ws.units))
                 self.kitchen.show_frame(frame_json(ws.layout, start))
