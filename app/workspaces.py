@@ -17,8 +17,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from app.play import PlaySession, play_manager
 from app.placement import HEAT_KINDS, MODES, SPEEDS, Unit, clicked_units, preferred_agent, strongest_state
+from app.play import PlaySession, play_manager
 from app.service import AppService, NotFound
 from core.errors import Refused
 from core.sim.layout import Layout
