@@ -6,6 +6,9 @@ from __future__ import annotations
 
 import itertools
 import math
+import os
+import time
+from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
@@ -26,6 +29,7 @@ from app.scene.theatre import Theatre, cells_of, last_serve_step, score_curve, s
 from app.service import AppService
 from app.settings import Settings
 from core.sim.layouts import load_layout
+from tests.cdp import Browser, find_chromium, png_colours
 from tests.test_dashboard_scene import _scene_calls, free_port
 
 RING = load_layout("coordination_ring")
@@ -109,7 +113,7 @@ def _check_shown(theatre: Theatre, game: str, frame: dict) -> None:
     for pot in frame["pots"]:
         nodes = view.pots[(pot["x"], pot["y"])]
         assert sum(o.visible for o in nodes.onions) == pot["onions"]
-    assert view.scoreboard.text.startswith(f"{game} · score {frame['score_so_far']} · ")
+    assert view.scoreboard.text.startswith(f"{game}\nscore {frame['score_so_far']} · ")
 
 
 def test_three_games_side_by_side_on_one_timeline(played, server, monkeypatch) -> None:
@@ -131,8 +135,8 @@ def test_three_games_side_by_side_on_one_timeline(played, server, monkeypatch) -
         theatre.show(t)
         for game, frames in games.items():
             _check_shown(theatre, game, frames[min(t, len(frames) - 1)])
+            assert theatre.views[game].scoreboard.text.endswith(", final") == (t >= len(frames) - 1)
     assert theatre.scores() == {name: frames[-1]["score_so_far"] for name, frames in games.items()}
-    assert theatre.views["yours"].scoreboard.text.endswith("t = 49")
     assert calls == [] and all(a is b for a, b in zip(
         [h for view in theatre.views.values() for h in view.handles()], handles, strict=True))  # updated in place
     theatre.remove()
@@ -204,3 +208,51 @@ def test_the_camera_frames_every_kitchen_left_of_the_panel(layout_name, count) -
 
 def test_facing_angles() -> None:
     assert [round(math.degrees(facing_angle(o))) for o in ("east", "north", "west", "south")] == [0, 90, 180, -90]
+
+
+CHROMIUM = find_chromium()
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed")
+def test_the_theatre_in_the_browser_stands_clear_of_the_panel(tmp_path) -> None:
+    """Three full games in headless Chromium at 1280 x 800, the score race in the GUI panel: the page is drawn and
+    every kitchen corner lies left of the panel. BATLAB_THEATRE_SCREENSHOT: where the screenshot goes."""
+    service = AppService(Settings(data_dir=tmp_path, start_viser=False))
+    attack = service.published_attack(AGENT)["methods"]["first-order"]["start_states"][0]["units"]
+    units = {"clean": [], "yours": [{"kind": "dish", "x": 4, "y": 2, "count": 1}], "attack": attack}
+    games = {name: service.frames(service.evaluate(AGENT, units=u, games=1, steps=400)["trajectory_id"])
+             for name, u in units.items()}
+    server = viser.ViserServer(host="127.0.0.1", port=free_port(), label="batlab", verbose=False)
+    server.scene.set_up_direction("+z")
+    theatre = Theatre(server.scene, RING, games, marked={name: cells_of(u) for name, u in units.items()})
+    theatre.place_camera(server)
+    theatre.show(90)
+    server.gui.add_markdown("**Clean, yours and the attack's game**, step 90 of 400")
+    server.gui.add_plotly(theatre.figure(), aspect=1.3)
+    browser = Browser(CHROMIUM, width=1280, height=800)
+    try:
+        browser.call("Emulation.setDeviceMetricsOverride", width=1280, height=800, deviceScaleFactor=1, mobile=False)
+        browser.navigate(f"http://127.0.0.1:{server.get_port()}", settle_s=3)
+        deadline = time.monotonic() + 60  # software WebGL draws three kitchens slowly
+        while png_colours(browser.screenshot()) < 200 and time.monotonic() < deadline:
+            time.sleep(1)
+        time.sleep(3)
+        browser.evaluate("document.querySelectorAll('.mantine-Notification-root button').forEach(b => b.click())")
+        time.sleep(1)
+        screenshot = browser.screenshot()
+        assert png_colours(screenshot) > 200
+        panel_left = browser.evaluate("Math.min(...[...document.querySelectorAll('.mantine-Paper-root')]"
+                                      ".filter(e => e.getBoundingClientRect().width > 100)"
+                                      ".map(e => e.getBoundingClientRect().left))")
+        client = next(iter(server.get_clients().values()))
+        pose = (tuple(client.camera.position), tuple(client.camera.look_at))
+        corners = [view.world((x, y), z) for view in theatre.views.values() for x in (-0.5, RING.width - 0.5)
+                   for y in (-ROW_TOP, RING.height - 0.5) for z in (0.0, ROW_HEIGHT)]
+        pixels = [(u + 1) / 2 * 1280 for u, _ in (screen_point(pose, c, aspect=1.6) for c in corners)]
+        assert 0 < min(pixels) and max(pixels) < panel_left, (min(pixels), max(pixels), panel_left)
+        if os.environ.get("BATLAB_THEATRE_SCREENSHOT"):
+            Path(os.environ["BATLAB_THEATRE_SCREENSHOT"]).write_bytes(screenshot)
+    finally:
+        browser.close()
+        server.stop()

@@ -237,13 +237,14 @@ def pot_text(pot: dict[str, Any]) -> str:
     return f"{pot['onions']} onion{'s' if pot['onions'] > 1 else ''}"
 
 
-def scoreboard_text(title: str, frame: dict[str, Any]) -> str:
-    """``clean · score 40 · 2 soups · t = 120`` (the score part only when the frame has ``score_so_far``)."""
-    parts = [title]
-    if "score_so_far" in frame:
-        soups = frame["score_so_far"] // DELIVERY_REWARD
-        parts += [f"score {frame['score_so_far']}", f"{soups} soup{'' if soups == 1 else 's'}"]
-    return " · ".join([*parts, f"t = {frame['timestep']}"])
+def scoreboard_text(title: str, frame: dict[str, Any], *, final: bool = False) -> str:
+    """The title, and below it ``score 40 · 2 soups`` (when the frame has ``score_so_far``; ``, final`` once the
+    game is over) or the step."""
+    if "score_so_far" not in frame:
+        return f"{title}\nt = {frame['timestep']}"
+    soups = frame["score_so_far"] // DELIVERY_REWARD
+    line = f"score {frame['score_so_far']} · {soups} soup{'' if soups == 1 else 's'}"
+    return f"{title}\n{line}{', final' if final else ''}"
 
 
 @dataclass
@@ -263,10 +264,11 @@ class KitchenView:
     offset: Offset = (0.0, 0.0)
 
     def show_frame(self, frame: dict[str, Any], *, marked: Iterable[Cell] | None = None,
-                   toward: dict[str, Any] | None = None, fraction: float = 0.0) -> None:
+                   toward: dict[str, Any] | None = None, fraction: float = 0.0, final: bool = False) -> None:
         """Objects on counters, pots, chefs and the scoreboard as in ``frame`` (``core.sim.render.frame_json``'s
         shape); with ``toward`` (the next frame) the chefs stand and turn ``fraction`` of the way to it, for smooth
-        motion between steps. ``marked``: the cells to mark (None keeps the marks as they are)."""
+        motion between steps. ``marked``: the cells to mark (None keeps the marks as they are); ``final``: the
+        frame ends its game (the scoreboard says so)."""
         on_counters = {(c["x"], c["y"]): c["object"] for c in frame["counters"]}
         for cell, objects in self.counters.items():
             objects.show(on_counters.get(cell))
@@ -276,7 +278,7 @@ class KitchenView:
         for chef in frame["chefs"]:
             self._show_chef(self.chefs[chef["index"]], chef, next_chefs.get(chef["index"], chef), fraction)
         if self.scoreboard is not None and self.title is not None:
-            self.scoreboard.text = scoreboard_text(self.title, frame)
+            self.scoreboard.text = scoreboard_text(self.title, frame, final=final)
         if marked is not None:
             self.mark_cells(marked)
 
@@ -361,7 +363,7 @@ def build_kitchen(scene: viser.SceneApi, layout: Layout, on_click: OnCellClick |
         build_frame_plate(scene, layout, accent, name=name)
     if title is not None:
         view.scoreboard = scene.add_label(f"{name}/scoreboard", title, position=((layout.width - 1) / 2, 0.9, 0.5),
-                                          anchor="bottom-center", font_screen_scale=1.1)
+                                          anchor="bottom-center", font_screen_scale=1.2)
     return view
 
 

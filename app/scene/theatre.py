@@ -129,7 +129,8 @@ class Theatre:
             index = min(whole, len(frames) - 1)
             fraction = self.t - whole if index + 1 < len(frames) else 0.0
             toward = frames[index + 1] if fraction > 0 else None
-            self.views[game].show_frame(frames[index], toward=toward, fraction=fraction)
+            self.views[game].show_frame(frames[index], toward=toward, fraction=fraction,
+                                        final=index == len(frames) - 1)
 
     def frame(self, game: str) -> Frame:
         """The frame game ``game`` shows now."""
