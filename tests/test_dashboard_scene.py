@@ -146,12 +146,18 @@ def test_heatmap_overlay_attack_state_compare_and_replay(view) -> None:
     assert view.gui.compare.bars.visible and ws.replay is not None and ws.replay.length == 21
     assert list(ws.replay.games) == ["clean", "yours", "attack"]
     assert "replaying" in view.gui.status.content  # the panel says a game is shown, not the units' start state
+    # The three games side by side in 3D (the workspace's kitchen hidden meanwhile), with their score race.
+    assert view.theatre is not None and list(view.theatre.views) == ["clean", "yours", "attack"]
+    assert not view.kitchen.root.visible and view.gui.replay.race.visible
+    assert view.theatre.views["yours"].marked == {counter} and view.theatre.views["clean"].marked == set()
     ws.show_frame(20)
     assert ws.replay.t == 20 and "step 20 / 20" in view.gui.replay.score.content
     ws.show_frame(500)
     assert ws.replay.t == 20
+    assert view.theatre.t == 20
     ws.close_replay()
     assert ws.replay is None and "units **1 / 3**" in view.gui.status.content
+    assert view.theatre is None and view.kitchen.root.visible and view.kitchen.marked == {counter}
 
 
 def test_long_work_shows_its_stage_and_an_estimate(view, monkeypatch) -> None:

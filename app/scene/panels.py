@@ -10,7 +10,7 @@ import plotly.graph_objects as go
 import viser
 
 from app.placement import HEAT_KINDS, MODES, SPEEDS, describe_units
-from app.scene.style import NO_CHOICE, SELF_PLAY
+from app.scene.style import NO_CHOICE, SELF_PLAY, game_colour
 from app.settings import Settings
 from core.attack.report import heatmap_figure
 
@@ -22,7 +22,6 @@ if TYPE_CHECKING:
 PLOT_CONFIG = {"displayModeBar": False}
 SIDE_BY_SIDE = "side by side"
 REPLAY_CHOICES = (SIDE_BY_SIDE, "yours", "attack", "clean")
-BAR_COLOURS = ["#888", "#3a6ed8", "#d84a3a"]  # clean, yours, attack
 
 
 @dataclass
@@ -60,6 +59,7 @@ class ReplayPanel:
     step: viser.GuiButtonGroupHandle
     speed: viser.GuiDropdownHandle
     score: viser.GuiMarkdownHandle
+    race: viser.GuiPlotlyHandle
     close: viser.GuiButtonHandle
 
 
@@ -129,6 +129,7 @@ def build_replay_panel(gui: viser.GuiApi) -> ReplayPanel:
                            gui.add_slider("Timestep", min=0, max=1, step=1, initial_value=0, disabled=True),
                            gui.add_button("Play / pause"), gui.add_button_group("Step", ("-10", "-1", "+1", "+10")),
                            gui.add_dropdown("Speed", tuple(SPEEDS), initial_value="1x"), gui.add_markdown(""),
+                           gui.add_plotly(go.Figure(), aspect=1.5, visible=False, config=PLOT_CONFIG),
                            gui.add_button("Back to my kitchen", visible=False))
 
 
@@ -240,7 +241,7 @@ def show_comparison(panel: ComparePanel, comparison: dict[str, dict[str, Any]]) 
     figure = go.Figure(go.Bar(
         x=names, y=[comparison[n]["mean"] for n in names],
         error_y={"type": "data", "array": [comparison[n]["se"] for n in names]},
-        marker_color=BAR_COLOURS[: len(names)],
+        marker_color=[game_colour(n, i) for i, n in enumerate(names)],
         hovertext=[", ".join(f"{u['kind']}@({u['x']},{u['y']})" for u in comparison[n]["units"]) or "no units"
                    for n in names]))
     first = comparison[names[0]]

@@ -11,12 +11,14 @@ import viser
 
 from app.placement import heat_values
 from app.scene import panels
-from app.scene.kitchen import KitchenView, build_kitchen
+from app.scene.kitchen import KitchenView, build_kitchen, place_camera
+from app.scene.theatre import Theatre, cells_of
 from app.scene.wiring import wire_panels
-from app.workspaces import Workspace
-from core.sim.layout import Layout
+from app.workspaces import Replay, Workspace
 from core.sim.perturb import units_from_json
 from core.sim.render import frame_json
+
+RACE_EVERY = 10  # while a replay plays, the score race is redrawn every this many steps (it is a whole figure)
 
 
 class Target(Protocol):
@@ -38,6 +40,8 @@ class ClientView:
         self.gui = panels.build_panels(target.gui, layouts=layouts, layout=workspace.layout_name,
                                        limits=workspace.service.settings, title=title)
         self.layouts = layouts
+        self.theatre: Theatre | None = None
+        self._theatre_games: dict | None = None
         self.kitchen: KitchenView = self._build_kitchen()
         if read_only:
             panels.disable_all(self.gui)
@@ -54,7 +58,7 @@ class ClientView:
     def _build_kitchen(self) -> KitchenView:
         layout = self.workspace.layout
         kitchen = build_kitchen(self.target.scene, layout, self.on_cell_click)
-        camera_on(self.target, layout)
+        place_camera(self.target, layout)
         return kitchen
 
     # ------------------------------------------------------------------ the workspace changed
@@ -62,6 +66,7 @@ class ClientView:
     def on_change(self, _workspace: Workspace, what: str) -> None:
         with self.lock:
             if what == "layout":
+                self._show_theatre(None)
                 self.kitchen.remove()
                 self.kitchen = self._build_kitchen()
                 self.render()
@@ -93,19 +98,50 @@ class ClientView:
                 panels.disable_all(self.gui)
 
     def show_frame(self) -> None:
-        """The replay's frame at its timestep (the first game of several), else the kitchen's start state."""
+        """What the kitchen shows now: a person's game being played, the replay at its step (several games side
+        by side in a theatre, with their score race), or the start state with the placed units marked."""
         with self.lock, self.workspace.lock:
             ws = self.workspace
+            replay = ws.replay
+            self._show_theatre(replay if replay is not None and len(replay.games) > 1 else None)
             if ws.live is not None:
-                self.kitchen.show_frame(ws.live)
-                return
-            if ws.replay is None:
+                self.kitchen.show_frame(ws.live, marked=cells_of(ws.units))
+            elif replay is None:
                 start = ws.service.start_state(ws.layout_name, units_from_json(ws.units))
-                self.kitchen.show_frame(frame_json(ws.layout, start))
-                return
-            frames = next(iter(ws.replay.games.values()))
-            self.kitchen.show_frame(frames[min(ws.replay.t, len(frames) - 1)])
+                self.kitchen.show_frame(frame_json(ws.layout, start), marked=cells_of(ws.units))
+            elif self.theatre is not None:
+                self.theatre.show(replay.t)
+                if not replay.playing or replay.t % RACE_EVERY == 0 or replay.t == replay.length - 1:
+                    self.gui.replay.race.figure = self.theatre.figure()
+            else:
+                name, frames = next(iter(replay.games.items()))
+                self.kitchen.show_frame(frames[min(replay.t, len(frames) - 1)], marked=replay.marked.get(name, []),
+                                        final=replay.t >= len(frames) - 1)
             panels.show_time(self.gui.replay, ws)
+
+    def _show_theatre(self, replay: Replay | None) -> None:
+        """Build the theatre for ``replay``'s games (hiding the kitchen) when they are new; None: remove it and
+        show the kitchen again."""
+        if replay is not None and self.theatre is not None and self._theatre_games is replay.games:
+            return
+        if self.theatre is not None:
+            self.theatre.remove()
+            self.theatre, self._theatre_games = None, None
+            self.kitchen.root.visible = True
+            place_camera(self.target, self.workspace.layout)
+        self.gui.replay.race.visible = replay is not None
+        if replay is None:
+            return
+        self.kitchen.root.visible = False
+        self.theatre = Theatre(self.target.scene, self.workspace.layout, replay.games, marked=replay.marked)
+        self._theatre_games = replay.games
+        self.theatre.place_camera(self.target, aspect=self._aspect())
+
+    def _aspect(self) -> float:
+        """The client's canvas width / height (1.6 before the browser has said)."""
+        client = self.client
+        aspect = getattr(client.camera, "aspect", None) if client is not None else None
+        return float(aspect) if aspect else 1.6
 
     def share_text(self) -> str:
         if self.share_url is None:
@@ -153,12 +189,3 @@ class ClientView:
         """Stop following the workspace (the client is gone)."""
         self._unsubscribe()
 
-
-def camera_on(target: Target, layout: Layout) -> None:
-    """Look down at the kitchen's centre (the GUI panel is docked beside the canvas, never over it): this client's
-    camera, or (on the server) the camera every new client starts with."""
-    centre = ((layout.width - 1) / 2, -(layout.height - 1) / 2)
-    position = (centre[0], centre[1] - 0.1, max(layout.width, layout.height * 1.6) * 1.05)
-    look_at = (centre[0], centre[1], 0.0)
-    camera = target.camera if isinstance(target, viser.ClientHandle) else target.initial_camera
-    camera.position, camera.look_at = position, look_at
