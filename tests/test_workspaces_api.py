@@ -74,7 +74,9 @@ def test_undo_save_and_open_a_saved_comparison(setup) -> None:
     client.put(url, json={"units": [_onion(counter)]}, headers=key)
     client.put(url, json={"units": []}, headers=key)
     assert client.post(f"{url}/undo", headers=key).json()["units"] == [_onion(counter)]
-    scene.workspaces.get(created["id"]).compare(games=2, steps=20)
+    compared = client.post(f"{url}/compare", json={"games": 2, "steps": 20}, headers=key).json()
+    assert set(compared["comparison"]) == {"clean", "yours", "attack"} and compared["replay"]["length"] == 21
+    assert client.post(f"{url}/compare", json={"games": 5, "steps": 20}, headers=key).status_code == 400  # max 4
     saved = client.post(f"{url}/save", json={"name": "one onion"}, headers=key).json()
     assert set(saved["comparison"]) == {"clean", "yours", "attack"}
     other = client.post("/api/workspaces", json={"layout": "cross"}).json()

@@ -124,3 +124,26 @@ def show_games(workspace_id: WorkspaceId, body: WorkspaceGames, key: WorkspaceKe
     workspace = _owned(request, workspace_id, key)
     workspace.show_games(body.games)
     return workspace.public()
+
+
+class WorkspaceCompare(Strict):
+    games: int = Field(32, ge=1, le=10_000)
+    steps: int = Field(400, ge=1, le=100_000)
+
+
+@router.post("/{workspace_id}/attack", response_model=WorkspacePublic)
+def compute_attack(workspace_id: WorkspaceId, key: WorkspaceKey, request: Request):
+    """Score every unit against the workspace's agent (the heatmap overlay; cached per agent); the progress is the
+    workspace's ``task`` meanwhile."""
+    workspace = _owned(request, workspace_id, key)
+    workspace.compute_attack()
+    return workspace.public()
+
+
+@router.post("/{workspace_id}/compare", response_model=WorkspacePublic)
+def compare(workspace_id: WorkspaceId, body: WorkspaceCompare, key: WorkspaceKey, request: Request):
+    """The scene's "Compare": the clean start, the workspace's units and the attack's strongest state of as many
+    units, evaluated (games and steps within the server's bounds), then replayed side by side."""
+    workspace = _owned(request, workspace_id, key)
+    workspace.compare(games=body.games, steps=body.steps)
+    return workspace.public()
