@@ -1,8 +1,9 @@
 """``batlab bench serve``: the dashboard's latencies over real HTTP (``batlab serve`` in a subprocess).
 
 Measured: evaluating a scenario (POST /api/evaluations, 32 games x 400 steps by default), the attack heatmap
-(POST /api/attacks) cold (a fresh seed each time, so nothing is cached) and cached, and GET latency with 50
-concurrent keep-alive clients (asyncio, in this process, so they do not share the server's interpreter).
+(POST /api/attacks) cold (a fresh seed each time, so nothing is cached) and cached, GET latency with 50
+concurrent keep-alive clients (asyncio, in this process, so they do not share the server's interpreter), and
+exporting a stored game as an MP4 (GET /api/trajectories/{id}/video), in game steps written per second.
 """
 
 from __future__ import annotations
@@ -67,6 +68,21 @@ async def _load(port: int, path: str, clients: int, per_client: int) -> tuple[li
     return [t for batch in results for t in batch], time.perf_counter() - started
 
 
+def bench_video_export(base: str, agent: str, *, steps: int = 400, runs: int = 3) -> dict[str, Any]:
+    """Play one ``steps``-step game over the API, then time downloading it as an MP4 ``runs`` times (drawing every
+    frame and encoding H.264 happen per request; nothing is cached)."""
+    _, evaluation = _request(f"{base}/evaluations", {"agent": agent, "games": 1, "steps": steps, "seed": 7})
+    url = f"{base}/trajectories/{evaluation['trajectory_id']}/video?format=mp4"
+    seconds, size = [], 0
+    for _ in range(runs):
+        started = time.perf_counter()
+        with urllib.request.urlopen(url, timeout=300) as response:
+            size = len(response.read())
+        seconds.append(time.perf_counter() - started)
+    return {"steps": steps, "bytes": size, **_summary(seconds),
+            "steps_per_s": round(steps / statistics.median(seconds), 1)}
+
+
 def bench_serve(*, agent: str = "coordination_ring/sp-s0", games: int = 32, steps: int = 400, runs: int = 10,
                 cold_runs: int = 3, clients: int = 50, requests_per_client: int = 40) -> dict[str, Any]:
     """Start ``batlab serve`` (API only) in a subprocess on a fresh data folder and measure it over HTTP."""
@@ -103,6 +119,7 @@ def bench_serve(*, agent: str = "coordination_ring/sp-s0", games: int = 32, step
         path = f"/api/agents?layout={layout}"
         asyncio.run(_load(port, path, 5, 5))  # warm-up
         gets, wall = asyncio.run(_load(port, path, clients, requests_per_client))
+        video = bench_video_export(base, agent, steps=steps)
     finally:
         process.terminate()
         process.wait(timeout=20)
@@ -113,6 +130,7 @@ def bench_serve(*, agent: str = "coordination_ring/sp-s0", games: int = 32, step
         "attack_cached": {**_summary(cached)},
         "get_under_load": {"clients": clients, "requests": len(gets), "route": f"GET {path}",
                            **_summary(gets), "requests_per_s": round(len(gets) / wall, 1), "goal_p95_s": 0.05},
+        "video_export": video,
     }
 
 
@@ -127,4 +145,8 @@ def format_serve(report: dict[str, Any]) -> str:
         (f"  GET under {g['clients']} concurrent clients: median {1000 * g['median_s']:.1f} ms, p95 "
          f"{1000 * g['p95_s']:.1f} ms (goal <= 50 ms), {g['requests_per_s']:.0f} requests/s"),
     ]
+    if "video_export" in report:
+        v = report["video_export"]
+        lines.append(f"  export a {v['steps']}-step game as MP4: median {v['median_s']:.2f} s, "
+                     f"{v['steps_per_s']:.0f} steps/s ({v['bytes'] // 1024} KiB)")
     return "\n".join(lines)

@@ -17,6 +17,7 @@ import typer
 from app.cli_agents import agents_app
 from app.cli_config import ConfigOptions, config_command
 from app.cli_config import fail as _fail
+from app.cli_export import export_app
 from core.attack.config import AttackConfig
 from core.defense.config import DefenseSpec, KickstartConfig
 from core.errors import Refused
@@ -34,6 +35,7 @@ reproduce_app = typer.Typer(help="Reproduce the paper's results from an experime
 app.add_typer(reproduce_app, name="reproduce")
 app.add_typer(train_app, name="train")
 app.add_typer(agents_app, name="agents")
+app.add_typer(export_app, name="export")
 
 
 @app.callback()

@@ -198,6 +198,18 @@ class TrajectoryPublic(BaseModel):
     score_so_far: list[int]
 
 
+class CardCreate(Strict):
+    """A failure card: the agent, your units, and how the three scores are measured (bounded by the dashboard's
+    max_games and max_steps)."""
+
+    agent: str = Field(max_length=200)
+    units: list[Unit] = Field(default_factory=list, max_length=50)
+    partner: str | None = Field(None, max_length=200, description="an agent of the same layout (null: self-play)")
+    games: int = Field(32, ge=1, le=10_000)
+    steps: int = Field(400, ge=1, le=100_000)
+    seed: int = Field(0, ge=0, le=2**31 - 1)
+
+
 class JobCreate(Strict):
     method: Literal["bat", "extra", "divstart", "radial"]
     agent: str = Field(max_length=200)

@@ -7,11 +7,11 @@ above the limit) gets 400; both with ``{"detail": "<what is wrong>"}``.
 
 from fastapi import APIRouter
 
-from app.api import agents, attacks, evaluations, jobs, layouts, results, scenarios, trajectories
+from app.api import agents, attacks, evaluations, exports, jobs, layouts, results, scenarios, trajectories
 from app.models import ErrorPublic
 
 ERRORS = {400: {"model": ErrorPublic, "description": "refused: the detail names the problem"},
           404: {"model": ErrorPublic, "description": "no such resource"}}
 api_router = APIRouter(prefix="/api", responses=ERRORS)
-for module in (layouts, agents, scenarios, evaluations, attacks, results, trajectories, jobs):
+for module in (layouts, agents, scenarios, evaluations, attacks, results, trajectories, jobs, exports):
     api_router.include_router(module.router)

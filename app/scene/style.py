@@ -1,23 +1,24 @@
-"""How the kitchen looks: tile heights and colours, object and chef colours, the GUI's fixed choices."""
+"""How the kitchen looks in 3D: tile heights, the colours (kept in core.sim.palette, which the 2D drawings share),
+the GUI's fixed choices."""
 
 from __future__ import annotations
 
-Colour = tuple[int, int, int]
+from core.sim.palette import (  # noqa: F401 (the scene's modules import the colours from here)
+    CHEF_COLOURS,
+    DISH_COLOUR,
+    NOSE_COLOUR,
+    ONION_COLOUR,
+    POT_COLOUR,
+    SOUP_COLOUR,
+    TERRAIN_COLOUR,
+    TILE_LABELS,
+    UNKNOWN_TERRAIN_COLOUR,
+    Colour,
+    heat_colour,
+    terrain_colour,
+)
 
 TILE_HEIGHT = {"X": 0.5, "O": 0.5, "D": 0.5, "S": 0.5, "P": 0.5, " ": 0.04}
-TERRAIN_COLOUR: dict[str, Colour] = {
-    "X": (196, 164, 120),  # counter: wood
-    "O": (230, 200, 60),  # onion dispenser
-    "D": (235, 235, 240),  # dish dispenser
-    "S": (90, 170, 90),  # serving window
-    "P": (70, 70, 80),  # pot stand
-    " ": (215, 215, 205),  # floor
-}
-UNKNOWN_TERRAIN_COLOUR: Colour = (128, 128, 128)
-TILE_LABELS = {"O": "onions", "D": "dishes", "S": "serve"}
-ONION_COLOUR, DISH_COLOUR, SOUP_COLOUR = (235, 190, 40), (250, 250, 250), (230, 110, 40)
-POT_COLOUR, NOSE_COLOUR = (40, 40, 45), (30, 30, 30)
-CHEF_COLOURS: tuple[Colour, Colour] = ((60, 110, 220), (220, 70, 70))
 FACING = {"north": (0.0, 1.0), "south": (0.0, -1.0), "east": (1.0, 0.0), "west": (-1.0, 0.0)}
 
 MODES = ("onion", "dish", "remove", "pot 1", "pot 2", "pot 3")
@@ -26,14 +27,3 @@ SPEEDS = {"0.5x": 2.0, "1x": 5.0, "2x": 10.0, "4x": 20.0}  # frames per second
 SELF_PLAY = "(self-play)"  # the Partner dropdown's first choice: the agent plays both chefs
 NO_CHOICE = "(none)"  # a dropdown with nothing to choose
 
-
-def terrain_colour(char: str) -> Colour:
-    return TERRAIN_COLOUR.get(char, UNKNOWN_TERRAIN_COLOUR)
-
-
-def heat_colour(value: float, bound: float) -> Colour:
-    """Blue (J < 0) through white to red (J > 0), as the plotly heatmap's RdBu_r."""
-    t = max(-1.0, min(1.0, value / bound)) if bound > 0 else 0.0
-    if t >= 0:
-        return (255, int(255 * (1 - t)), int(255 * (1 - t)))
-    return (int(255 * (1 + t)), int(255 * (1 + t)), 255)

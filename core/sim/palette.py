@@ -1,0 +1,34 @@
+"""The kitchen's colours, in one place: the 3D scene (app/scene) and the 2D drawings of videos and cards
+(core.sim.draw) both read them, so a game looks the same wherever it is shown."""
+
+from __future__ import annotations
+
+Colour = tuple[int, int, int]
+
+TERRAIN_COLOUR: dict[str, Colour] = {
+    "X": (196, 164, 120),  # counter: wood
+    "O": (230, 200, 60),  # onion dispenser
+    "D": (235, 235, 240),  # dish dispenser
+    "S": (90, 170, 90),  # serving window
+    "P": (70, 70, 80),  # pot stand
+    " ": (215, 215, 205),  # floor
+}
+UNKNOWN_TERRAIN_COLOUR: Colour = (128, 128, 128)
+TILE_LABELS = {"O": "onions", "D": "dishes", "S": "serve"}
+ONION_COLOUR, DISH_COLOUR, SOUP_COLOUR = (235, 190, 40), (250, 250, 250), (230, 110, 40)
+POT_COLOUR, NOSE_COLOUR = (40, 40, 45), (30, 30, 30)
+CHEF_COLOURS: tuple[Colour, Colour] = ((60, 110, 220), (220, 70, 70))
+MARK_COLOUR: Colour = (200, 30, 200)
+"""The outline of a cell where a unit perturbation was placed (magenta: no tile, object or heat colour is)."""
+
+
+def terrain_colour(char: str) -> Colour:
+    return TERRAIN_COLOUR.get(char, UNKNOWN_TERRAIN_COLOUR)
+
+
+def heat_colour(value: float, bound: float) -> Colour:
+    """Blue (J < 0) through white to red (J > 0), as the plotly heatmap's RdBu_r."""
+    t = max(-1.0, min(1.0, value / bound)) if bound > 0 else 0.0
+    if t >= 0:
+        return (255, int(255 * (1 - t)), int(255 * (1 - t)))
+    return (int(255 * (1 + t)), int(255 * (1 + t)), 255)
