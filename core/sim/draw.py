@@ -123,12 +123,12 @@ def _chefs(draw: ImageDraw.ImageDraw, frame: Mapping[str, Any], cell_px: int) ->
         cx, cy = _centre((chef["x"], chef["y"]), cell_px, 0)
         dx, dy = FACING[chef["orientation"]]
         _circle(draw, (cx, cy), 0.3 * cell_px, CHEF_COLOURS[chef["index"]])
-        nose = 0.08 * cell_px
-        nx, ny = cx + 0.3 * cell_px * dx, cy + 0.3 * cell_px * dy
-        draw.rectangle((nx - nose, ny - nose, nx + nose, ny + nose), fill=NOSE_COLOUR)
         draw.text((cx - 0.15 * cell_px * dx, cy - 0.15 * cell_px * dy), str(chef["index"] + 1), fill=POT_TEXT,
                   font=font, anchor="mm")
         _object(draw, chef["held"], (cx + 0.12 * cell_px * dx, cy + 0.12 * cell_px * dy), cell_px, scale=0.75)
+        nose = 0.08 * cell_px  # drawn last: where a chef faces stays visible whatever it holds
+        nx, ny = cx + 0.3 * cell_px * dx, cy + 0.3 * cell_px * dy
+        draw.rectangle((nx - nose, ny - nose, nx + nose, ny + nose), fill=NOSE_COLOUR)
 
 
 def _legend(width: int, heat: Mapping[Cell, float], cell_px: int) -> Image.Image:
