@@ -8,7 +8,8 @@ it pixel for pixel (GIF stores at most 256 colours per frame).
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping, Sequence
+import functools
+from collections.abc import Iterable, Mapping
 from typing import Any
 
 from PIL import Image, ImageDraw, ImageFont
@@ -37,6 +38,7 @@ FACING = {"north": (0, -1), "south": (0, 1), "east": (1, 0), "west": (-1, 0)}  #
 LEGEND_STEPS = 64
 
 
+@functools.lru_cache(maxsize=16)
 def _font(size: int) -> ImageFont.FreeTypeFont | ImageFont.ImageFont:
     return ImageFont.load_default(size=size)
 
@@ -47,8 +49,8 @@ def _circle(draw: ImageDraw.ImageDraw, centre: tuple[float, float], radius: floa
     draw.ellipse((x - radius, y - radius, x + radius, y + radius), fill=fill, outline=outline)
 
 
-def _centre(cell: Cell, cell_px: int, top: int) -> tuple[float, float]:
-    return (cell[0] + 0.5) * cell_px, top + (cell[1] + 0.5) * cell_px
+def _centre(cell: Cell, cell_px: int) -> tuple[float, float]:
+    return (cell[0] + 0.5) * cell_px, (cell[1] + 0.5) * cell_px
 
 
 def _object(draw: ImageDraw.ImageDraw, what: str | None, centre: tuple[float, float], cell_px: int,
@@ -62,10 +64,11 @@ def _object(draw: ImageDraw.ImageDraw, what: str | None, centre: tuple[float, fl
             _circle(draw, centre, 0.16 * cell_px * scale, SOUP_COLOUR)
 
 
-def wrap_text(text: str, font, width: int) -> list[str]:
-    """``text`` broken at spaces into lines no wider than ``width`` pixels (a longer word stays whole); a newline
-    in ``text`` always breaks."""
-    lines: list[str] = []
+@functools.lru_cache(maxsize=256)
+def wrap_text(text: str, size: int, width: int) -> tuple[str, ...]:
+    """``text`` broken at spaces into lines no wider than ``width`` pixels in the font of ``size`` (a longer word
+    stays whole); a newline in ``text`` always breaks. Cached: a video's heads-up lines repeat."""
+    font, lines = _font(size), []
     for paragraph in text.split("\n"):
         line = ""
         for word in paragraph.split(" "):
@@ -76,36 +79,57 @@ def wrap_text(text: str, font, width: int) -> list[str]:
             else:
                 line = candidate
         lines.append(line)
-    return lines
+    return tuple(lines)
 
 
-def _text_strip(lines: Sequence[str], font, width: int, line_px: int, background: Colour,
-                colour: Colour) -> Image.Image:
-    strip = Image.new("RGB", (width, len(lines) * line_px + 6), background)
-    draw = ImageDraw.Draw(strip)
+def _line_px(size: int) -> int:
+    """The height of a line of text in the font of ``size``, descenders included."""
+    return int(size * 1.3) + 1
+
+
+@functools.lru_cache(maxsize=256)
+def _text_line(line: str, size: int, width: int, background: Colour, colour: Colour) -> Image.Image:
+    image = Image.new("RGB", (width, _line_px(size)), background)
+    draw = ImageDraw.Draw(image)
     draw.fontmode = "1"
+    draw.text((5, 0), line, fill=colour, font=_font(size))
+    return image
+
+
+def _text_strip(text: str, size: int, width: int, background: Colour, colour: Colour) -> Image.Image:
+    """``text`` wrapped to ``width`` on a ``background`` strip."""
+    lines = wrap_text(text, size, width - 10)
+    strip = Image.new("RGB", (width, len(lines) * _line_px(size) + 6), background)
     for i, line in enumerate(lines):
-        draw.text((5, 3 + i * line_px), line, fill=colour, font=font)
+        strip.paste(_text_line(line, size, width, background, colour), (0, 3 + i * _line_px(size)))
     return strip
 
 
-def _tiles(draw: ImageDraw.ImageDraw, frame: Mapping[str, Any], cell_px: int, heat: Mapping[Cell, float]) -> None:
-    bound = max((abs(v) for v in heat.values()), default=0.0)
+@functools.lru_cache(maxsize=32)
+def _background(terrain: tuple[str, ...], cell_px: int, heat: tuple[tuple[Cell, float], ...]) -> Image.Image:
+    """The tiles (heat-painted where ``heat`` has a value) and their labels: the same in every frame of a game, so
+    drawn once and copied."""
+    values = dict(heat)
+    bound = max((abs(v) for v in values.values()), default=0.0)
     font = _font(max(8, cell_px // 4))
-    for y, row in enumerate(frame["terrain"]):
+    image = Image.new("RGB", (len(terrain[0]) * cell_px, len(terrain) * cell_px), GAP_COLOUR)
+    draw = ImageDraw.Draw(image)
+    draw.fontmode = "1"
+    for y, row in enumerate(terrain):
         for x, char in enumerate(row):
-            colour = heat_colour(heat[(x, y)], bound) if (x, y) in heat else terrain_colour(char)
+            colour = heat_colour(values[(x, y)], bound) if (x, y) in values else terrain_colour(char)
             draw.rectangle((x * cell_px + 1, y * cell_px + 1, (x + 1) * cell_px - 2, (y + 1) * cell_px - 2),
                            fill=colour)
             if char in TILE_LABELS:
-                draw.text(_centre((x, y), cell_px, 0), TILE_LABELS[char], fill=LABEL_TEXT, font=font, anchor="mm")
+                draw.text(_centre((x, y), cell_px), TILE_LABELS[char], fill=LABEL_TEXT, font=font, anchor="mm")
+    return image
 
 
 def _pots(draw: ImageDraw.ImageDraw, frame: Mapping[str, Any], cell_px: int) -> None:
     """Each pot, its onions (orange once cooking) and its timer (``12 left``) or ``ready``."""
     font = _font(max(8, cell_px // 4))
     for pot in frame["pots"]:
-        cx, cy = _centre((pot["x"], pot["y"]), cell_px, 0)
+        cx, cy = _centre((pot["x"], pot["y"]), cell_px)
         _circle(draw, (cx, cy), 0.34 * cell_px, POT_COLOUR)
         colour = SOUP_COLOUR if pot["cooking_tick"] >= 0 else ONION_COLOUR
         for i in range(pot["onions"]):
@@ -120,7 +144,7 @@ def _chefs(draw: ImageDraw.ImageDraw, frame: Mapping[str, Any], cell_px: int) ->
     """Each chef: a disc in its colour, a dark nose on the side it faces, its number behind and what it holds."""
     font = _font(max(8, cell_px // 4))
     for chef in frame["chefs"]:
-        cx, cy = _centre((chef["x"], chef["y"]), cell_px, 0)
+        cx, cy = _centre((chef["x"], chef["y"]), cell_px)
         dx, dy = FACING[chef["orientation"]]
         _circle(draw, (cx, cy), 0.3 * cell_px, CHEF_COLOURS[chef["index"]])
         draw.text((cx - 0.15 * cell_px * dx, cy - 0.15 * cell_px * dy), str(chef["index"] + 1), fill=POT_TEXT,
@@ -134,9 +158,8 @@ def _chefs(draw: ImageDraw.ImageDraw, frame: Mapping[str, Any], cell_px: int) ->
 def _legend(width: int, heat: Mapping[Cell, float], cell_px: int) -> Image.Image:
     """The heat scale: a blue-white-red bar from -max|J| to +max|J| and what red means."""
     bound = max((abs(v) for v in heat.values()), default=0.0)
-    font = _font(max(10, cell_px // 4))
-    lines = wrap_text(f"{HEAT_LEGEND} (|J| up to {bound:.3g})", font, width - 10)
-    text = _text_strip(lines, font, width, font.size + 3, LEGEND_BACKGROUND, LEGEND_TEXT)
+    text = _text_strip(f"{HEAT_LEGEND} (|J| up to {bound:.3g})", max(10, cell_px // 4), width, LEGEND_BACKGROUND,
+                       LEGEND_TEXT)
     bar_px = max(10, cell_px // 4)
     legend = Image.new("RGB", (width, text.height + bar_px + 4), LEGEND_BACKGROUND)
     draw = ImageDraw.Draw(legend)
@@ -159,24 +182,21 @@ def draw_frame(frame: Mapping[str, Any], *, cell_px: int = 48, marked: Iterable[
     """
     if cell_px < 16:
         raise ValueError(f"cell_px must be at least 16, got {cell_px}")
-    width, height = frame["width"] * cell_px, frame["height"] * cell_px
-    kitchen = Image.new("RGB", (width, height), GAP_COLOUR)
+    width = frame["width"] * cell_px
+    kitchen = _background(tuple(frame["terrain"]), cell_px, tuple(sorted((heat or {}).items()))).copy()
     draw = ImageDraw.Draw(kitchen)
     draw.fontmode = "1"
-    _tiles(draw, frame, cell_px, heat or {})
     for cell in marked:
         inset = 2
         draw.rectangle((cell[0] * cell_px + inset, cell[1] * cell_px + inset, (cell[0] + 1) * cell_px - inset - 1,
                         (cell[1] + 1) * cell_px - inset - 1), outline=MARK_COLOUR, width=max(2, cell_px // 14))
     for counter in frame["counters"]:
-        _object(draw, counter["object"], _centre((counter["x"], counter["y"]), cell_px, 0), cell_px)
+        _object(draw, counter["object"], _centre((counter["x"], counter["y"]), cell_px), cell_px)
     _pots(draw, frame, cell_px)
     _chefs(draw, frame, cell_px)
     parts = [kitchen]
     if hud is not None:
-        font = _font(max(11, cell_px * 2 // 7))
-        parts.insert(0, _text_strip(wrap_text(hud, font, width - 10), font, width, font.size + 3, HUD_BACKGROUND,
-                                    HUD_TEXT))
+        parts.insert(0, _text_strip(hud, max(11, cell_px * 2 // 7), width, HUD_BACKGROUND, HUD_TEXT))
     if heat:
         parts.append(_legend(width, heat, cell_px))
     if len(parts) == 1:
