@@ -3,7 +3,7 @@
 Measured: evaluating a scenario (POST /api/evaluations, 32 games x 400 steps by default), the attack heatmap
 (POST /api/attacks) cold (a fresh seed each time, so nothing is cached) and cached, GET latency with 50
 concurrent keep-alive clients (asyncio, in this process, so they do not share the server's interpreter), and
-exporting a stored game as an MP4 (GET /api/trajectories/{id}/video), in game steps written per second.
+exporting a stored game as an MP4 and a GIF (GET /api/trajectories/{id}/video), in game steps written per second.
 """
 
 from __future__ import annotations
@@ -68,19 +68,21 @@ async def _load(port: int, path: str, clients: int, per_client: int) -> tuple[li
     return [t for batch in results for t in batch], time.perf_counter() - started
 
 
-def bench_video_export(base: str, agent: str, *, steps: int = 400, runs: int = 3) -> dict[str, Any]:
-    """Play one ``steps``-step game over the API, then time downloading it as an MP4 ``runs`` times (drawing every
-    frame and encoding H.264 happen per request; nothing is cached)."""
+def bench_video_export(base: str, agent: str, *, steps: int = 400, runs: int = 5) -> dict[str, Any]:
+    """Play one ``steps``-step game over the API, then time downloading it as an MP4 and as a GIF ``runs`` times
+    each (every request draws every frame and encodes it; nothing is cached): game steps written per second."""
     _, evaluation = _request(f"{base}/evaluations", {"agent": agent, "games": 1, "steps": steps, "seed": 7})
-    url = f"{base}/trajectories/{evaluation['trajectory_id']}/video?format=mp4"
-    seconds, size = [], 0
-    for _ in range(runs):
-        started = time.perf_counter()
-        with urllib.request.urlopen(url, timeout=300) as response:
-            size = len(response.read())
-        seconds.append(time.perf_counter() - started)
-    return {"steps": steps, "bytes": size, **_summary(seconds),
-            "steps_per_s": round(steps / statistics.median(seconds), 1)}
+    report: dict[str, Any] = {"steps": steps}
+    for fmt in ("mp4", "gif"):
+        url = f"{base}/trajectories/{evaluation['trajectory_id']}/video?format={fmt}"
+        seconds, size = [], 0
+        for _ in range(runs):
+            started = time.perf_counter()
+            with urllib.request.urlopen(url, timeout=300) as response:
+                size = len(response.read())
+            seconds.append(time.perf_counter() - started)
+        report[fmt] = {"bytes": size, **_summary(seconds), "steps_per_s": round(steps / statistics.median(seconds), 1)}
+    return report
 
 
 def bench_serve(*, agent: str = "coordination_ring/sp-s0", games: int = 32, steps: int = 400, runs: int = 10,
@@ -147,6 +149,6 @@ def format_serve(report: dict[str, Any]) -> str:
     ]
     if "video_export" in report:
         v = report["video_export"]
-        lines.append(f"  export a {v['steps']}-step game as MP4: median {v['median_s']:.2f} s, "
-                     f"{v['steps_per_s']:.0f} steps/s ({v['bytes'] // 1024} KiB)")
+        lines += [f"  export a {v['steps']}-step game as {fmt.upper()}: median {v[fmt]['median_s']:.2f} s, "
+                  f"{v[fmt]['steps_per_s']:.0f} steps/s ({v[fmt]['bytes'] // 1024} KiB)" for fmt in ("mp4", "gif")]
     return "\n".join(lines)
