@@ -38,6 +38,7 @@ nav:
       - Experiment grid: experiments.md
       - Bring your own agent: byo-agent.md
       - Dashboard: dashboard.md
+      - "Take it away: videos and failure cards": takeaway.md
       - Command line: cli.md
   - Results:
       - results.md
