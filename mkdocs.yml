@@ -39,6 +39,7 @@ nav:
       - Bring your own agent: byo-agent.md
       - Dashboard: dashboard.md
       - Play it yourself: play.md
+      - "Take it away: videos and failure cards": takeaway.md
       - Command line: cli.md
   - Results:
       - results.md

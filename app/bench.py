@@ -1,9 +1,10 @@
 """``batlab bench serve``: the dashboard's latencies over real HTTP (``batlab serve`` in a subprocess).
 
 Measured: evaluating a scenario (POST /api/evaluations, 32 games x 400 steps by default), the attack heatmap
-(POST /api/attacks) cold (a fresh seed each time, so nothing is cached) and cached, and GET latency with 50
-concurrent keep-alive clients (asyncio, in this process, so they do not share the server's interpreter), and a
-game of human play over the WebSocket (``bench_play``: the agent's action per tick).
+(POST /api/attacks) cold (a fresh seed each time, so nothing is cached) and cached, GET latency with 50
+concurrent keep-alive clients (asyncio, in this process, so they do not share the server's interpreter), a game of
+human play over the WebSocket (``bench_play``: the agent's action per tick), and exporting a stored game as an MP4
+and a GIF (GET /api/trajectories/{id}/video), in game steps written per second.
 """
 
 from __future__ import annotations
@@ -69,6 +70,23 @@ async def _load(port: int, path: str, clients: int, per_client: int) -> tuple[li
     return [t for batch in results for t in batch], time.perf_counter() - started
 
 
+def bench_video_export(base: str, agent: str, *, steps: int = 400, runs: int = 5) -> dict[str, Any]:
+    """Play one ``steps``-step game over the API, then time downloading it as an MP4 and as a GIF ``runs`` times
+    each (every request draws every frame and encodes it; nothing is cached): game steps written per second."""
+    _, evaluation = _request(f"{base}/evaluations", {"agent": agent, "games": 1, "steps": steps, "seed": 7})
+    report: dict[str, Any] = {"steps": steps}
+    for fmt in ("mp4", "gif"):
+        url = f"{base}/trajectories/{evaluation['trajectory_id']}/video?format={fmt}"
+        seconds, size = [], 0
+        for _ in range(runs):
+            started = time.perf_counter()
+            with urllib.request.urlopen(url, timeout=300) as response:
+                size = len(response.read())
+            seconds.append(time.perf_counter() - started)
+        report[fmt] = {"bytes": size, **_summary(seconds), "steps_per_s": round(steps / statistics.median(seconds), 1)}
+    return report
+
+
 def bench_serve(*, agent: str = "coordination_ring/sp-s0", games: int = 32, steps: int = 400, runs: int = 10,
                 cold_runs: int = 3, clients: int = 50, requests_per_client: int = 40) -> dict[str, Any]:
     """Start ``batlab serve`` (API only) in a subprocess on a fresh data folder and measure it over HTTP."""
@@ -106,6 +124,7 @@ def bench_serve(*, agent: str = "coordination_ring/sp-s0", games: int = 32, step
         asyncio.run(_load(port, path, 5, 5))  # warm-up
         gets, wall = asyncio.run(_load(port, path, clients, requests_per_client))
         play = bench_play(port, agent=agent)
+        video = bench_video_export(base, agent, steps=steps)
     finally:
         process.terminate()
         process.wait(timeout=20)
@@ -117,6 +136,7 @@ def bench_serve(*, agent: str = "coordination_ring/sp-s0", games: int = 32, step
         "get_under_load": {"clients": clients, "requests": len(gets), "route": f"GET {path}",
                            **_summary(gets), "requests_per_s": round(len(gets) / wall, 1), "goal_p95_s": 0.05},
         "play": play,
+        "video_export": video,
     }
 
 
@@ -133,6 +153,10 @@ def format_serve(report: dict[str, Any]) -> str:
     ]
     if "play" in report:
         lines.append(format_play(report["play"]))
+    if "video_export" in report:
+        v = report["video_export"]
+        lines += [f"  export a {v['steps']}-step game as {fmt.upper()}: median {v[fmt]['median_s']:.2f} s, "
+                  f"{v[fmt]['steps_per_s']:.0f} steps/s ({v[fmt]['bytes'] // 1024} KiB)" for fmt in ("mp4", "gif")]
     return "\n".join(lines)
 
 

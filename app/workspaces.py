@@ -286,7 +286,7 @@ class Workspace:
         self.set_units(state)
         return state
 
-    def compare(self, *, games: int = 32, steps: int = 400) -> dict[str, dict[str, Any]]:
+    def compare(self, *, games: int = 32, steps: int = 400, seed: int = 0) -> dict[str, dict[str, Any]]:
         """Evaluate the clean start, the user's state and the attack's strongest state of the same number of units
         (computed first when that budget has not been scored yet: said as the first stage) on the agent, in
         cross-play with the partner when one is chosen; then replay the three games side by side."""
@@ -303,7 +303,7 @@ class Workspace:
             theirs = strongest_state(attack)
             results = {}
             for i, (name, units) in enumerate((("clean", []), ("yours", mine), ("attack", theirs))):
-                results[name] = self._evaluate(agent, name, units, games, steps, partner, stage=stages - 2 + i,
+                results[name] = self._evaluate(agent, name, units, games, steps, partner, seed, stage=stages - 2 + i,
                                                stages=stages)
         finally:
             self._end()
@@ -313,13 +313,13 @@ class Workspace:
                         label=f"{games} games x {steps} steps; game 0 of each shown")
         return results
 
-    def _evaluate(self, agent: str, name: str, units: list[Unit], games: int, steps: int, partner: str | None, *,
-                  stage: int, stages: int) -> dict[str, Any]:
+    def _evaluate(self, agent: str, name: str, units: list[Unit], games: int, steps: int, partner: str | None,
+                  seed: int, *, stage: int, stages: int) -> dict[str, Any]:
         work = games * steps
         self._begin(f"evaluating the {name} start ({games} games x {steps} steps)", stage, stages,
                     self.durations.estimate("evaluate", self.layout_name, work))
         started = time.monotonic()
-        result = self.service.evaluate(agent, units=units, games=games, steps=steps, partner=partner)
+        result = self.service.evaluate(agent, units=units, games=games, steps=steps, partner=partner, seed=seed)
         self.durations.record("evaluate", self.layout_name, time.monotonic() - started, work)
         return result
 

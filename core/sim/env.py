@@ -52,7 +52,8 @@ Importing this module registers ``"batlab/Overcooked-v0"`` with gymnasium (``gym
 
 from __future__ import annotations
 
-from typing import Any, Mapping, Sequence
+from collections.abc import Mapping, Sequence
+from typing import Any
 
 import gymnasium
 import numpy as np

@@ -9,10 +9,10 @@ from __future__ import annotations
 
 import textwrap
 from collections import deque
+from collections.abc import Iterable
 from dataclasses import dataclass
 from enum import IntEnum
 from functools import cached_property
-from typing import Iterable
 
 from core.errors import Refused
 from core.sim.constants import DIRECTION_DELTAS

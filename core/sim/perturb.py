@@ -12,8 +12,9 @@ batlab's choice where the paper is silent: 3 onions put in a pot form a soup tha
 from __future__ import annotations
 
 import json
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, Iterable, Literal, Mapping, Sequence
+from typing import Any, Literal
 
 import torch
 
