@@ -141,6 +141,6 @@ def start_scene(service: AppService, *, host: str, port: int,
     server.scene.set_up_direction("+z")
     # The panel docked right of the canvas (a floating one covered the kitchen at 1280x720); no share button (it
     # uploads the scene to viser's servers).
-    server.gui.configure_theme(control_layout="fixed", control_width="medium", show_share_button=False,
-                               brand_color=(45, 59, 79))
+    server.gui.configure_theme(control_width="medium", show_share_button=False, brand_color=(45, 59, 79))
+    server.gui.main_panel.dock_right()
     return server, KitchenScene(server, service, share_url=share_url)
