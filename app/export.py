@@ -61,15 +61,19 @@ def write_text_atomically(path: str | os.PathLike[str], text: str) -> Path:
     return Path(path)
 
 
-def compare_scores(service: AppService, agent: str, units: Sequence[Unit], *, partner: str | None = None,
-                   games: int, steps: int, seed: int = 0) -> tuple[dict[str, dict[str, Any]], dict[str, Any]]:
-    """The dashboard's comparison: the clean start, ``units`` and the attack's strongest state of the same size
-    (at least one unit), each evaluated on ``games`` x ``steps``; the evaluations by name and the attack (of the
-    full budget, every unit's J)."""
-    workspace = Workspace(service, Durations(), service.model(agent)[1]["layout"])  # a viewer's, unregistered
-    workspace.update(agent=agent, partner=partner, set_partner=True, units=list(units))
-    attack = workspace.compute_attack()
-    return workspace.compare(games=games, steps=steps, seed=seed), attack
+def compare_scores(workspace: Workspace, *, games: int, steps: int,
+                   seed: int = 0) -> tuple[dict[str, dict[str, Any]], dict[str, Any]]:
+    """The dashboard's comparison of a workspace (the clean start, its units and the attack's strongest state of
+    the same size, each evaluated on ``games`` x ``steps``): the one it has when it matches, else a new one; the
+    evaluations by name and the attack of the full budget (every unit's J)."""
+    attack = workspace.attack if workspace.attack is not None and workspace.attack["budget"] == \
+        workspace.service.settings.budget else workspace.compute_attack()
+    results = workspace.comparison
+    if not (results and results["yours"]["units"] == workspace.units and results["yours"]["partner"] ==
+            workspace.partner_id and all((r["games"], r["steps"], r["seed"]) == (games, steps, seed)
+                                         for r in results.values())):
+        results = workspace.compare(games=games, steps=steps, seed=seed)
+    return results, attack
 
 
 def strongest_per_cell(attack: Mapping[str, Any]) -> dict[tuple[int, int], float]:
@@ -110,13 +114,20 @@ def build_card(service: AppService, agent: str, units: Any, *, partner: str | No
     """A failure card: one HTML page with no outside references (pictures and video inline) showing the kitchen
     with ``units`` placed, the scores (clean, yours, the attack's) with standard errors, the attack's J heatmap,
     your game as a video and the command that makes the card again."""
-    service._bounds(games, steps)  # refuse before the attack and the three evaluations run, not after
     _, meta = service.model(agent)
-    parsed = [u.to_dict() for u in service.check_units(meta["layout"], units or [])]
-    if partner is not None:
-        service.partner_model(agent, partner)
+    workspace = Workspace(service, Durations(), meta["layout"])  # a viewer's kitchen, registered nowhere
+    workspace.update(agent=agent, partner=partner, set_partner=True, units=list(units or []))
+    return workspace_card(workspace, games=games, steps=steps, seed=seed)
+
+
+def workspace_card(workspace: Workspace, *, games: int, steps: int, seed: int = 0) -> str:
+    """The failure card of a workspace's kitchen, from its comparison when it has this one (else it is made, and
+    shown as the workspace's progress meanwhile)."""
+    service, agent, partner = workspace.service, workspace.agent(), workspace.partner_id
+    service._bounds(games, steps)  # refuse before the attack and the three evaluations run, not after
     service.require_network(agent)
-    results, attack = compare_scores(service, agent, parsed, partner=partner, games=games, steps=steps, seed=seed)
+    parsed = list(workspace.units)
+    results, attack = compare_scores(workspace, games=games, steps=steps, seed=seed)
     start = {name: service.frames(result["trajectory_id"], stop=1)[0] for name, result in results.items()}
     pictures = {
         "yours": _png_uri(draw_frame(start["yours"], cell_px=CARD_CELL_PX, marked=_cells(parsed))),
@@ -130,7 +141,7 @@ def build_card(service: AppService, agent: str, units: Any, *, partner: str | No
     video = {"mp4": _bytes_uri(mp4, "video/mp4"),
              "gif": _bytes_uri(gif, "image/gif") if len(gif) <= GIF_FALLBACK_MAX_BYTES else None}
     command = card_command(agent, parsed, partner=partner, games=games, steps=steps, seed=seed)
-    return render_card(agent=agent, layout=meta["layout"], partner=partner, results=results, pictures=pictures,
+    return render_card(agent=agent, layout=workspace.layout_name, partner=partner, results=results, pictures=pictures,
                        video=video, command=command, attack=attack)
 
 

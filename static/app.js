@@ -86,10 +86,35 @@ async function syncWorkspace(known) {
   shown = current;
   if (layoutChanged) { $("layout").value = current.layout; await refreshLayout(); }
   if (current.agent && $("agent").value !== current.agent) { $("agent").value = current.agent; showAgent(); }
+  showTakeaway(current);
   const task = current.task;
   $("task").textContent = task ? `working (${task.stage}/${task.stages}): ${task.what}, ${task.elapsed_s.toFixed(0)} s so far` +
     (task.estimate_left_s == null ? "" : `, about ${task.estimate_left_s.toFixed(0)} s left`) : "";
   await refreshGallery();
+}
+
+// Take it away: the comparison's games as videos, and the failure card of this tab's kitchen (made from the
+// comparison shown when there is one, else compared first: the scene's progress line says how far).
+function showTakeaway(current) {
+  const games = Object.entries(current.comparison || {});
+  if (games.length) $("takeaway-games").innerHTML = games.map(([name, e]) => `${name} (${fmt(e)}): ` +
+    ["mp4", "gif"].map((f) => `<a href="/api/trajectories/${e.trajectory_id}/video?format=${f}" download>${f.toUpperCase()}</a>`).join(" ")).join(" · ");
+  $("card-download").hidden = !!following;
+  $("card-download").onclick = async () => {
+    const compared = games.length ? games[0][1] : { games: 32, steps: 400 };
+    $("card-download").disabled = true;
+    $("takeaway-message").textContent = `making the card (${compared.games} × ${compared.steps} games per state)...`;
+    try {
+      const response = await fetch(`/api/workspaces/${workspace.id}/card`, json("POST",
+        { games: compared.games, steps: compared.steps }, { "X-Workspace-Key": workspace.key }));
+      if (!response.ok) throw new Error((await response.json()).detail);
+      const link = Object.assign(document.createElement("a"), { href: URL.createObjectURL(await response.blob()),
+        download: `batlab-card-${current.layout}.html` });
+      link.click();
+      $("takeaway-message").textContent = "card downloaded: open it in any browser, no server needed";
+    } catch (error) { $("takeaway-message").textContent = `refused: ${error.message}`; }
+    $("card-download").disabled = false;
+  };
 }
 
 // Presenting: the link that lets others follow this tab's kitchen live, read-only; following: a banner, no pickers.

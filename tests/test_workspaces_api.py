@@ -77,6 +77,11 @@ def test_undo_save_and_open_a_saved_comparison(setup) -> None:
     compared = client.post(f"{url}/compare", json={"games": 2, "steps": 20}, headers=key).json()
     assert set(compared["comparison"]) == {"clean", "yours", "attack"} and compared["replay"]["length"] == 21
     assert client.post(f"{url}/compare", json={"games": 5, "steps": 20}, headers=key).status_code == 400  # max 4
+    evaluations = len(scene.service.evaluations())
+    card = client.post(f"{url}/card", json={"games": 2, "steps": 20}, headers=key)
+    assert card.status_code == 200 and card.headers["content-type"].startswith("text/html")
+    assert "attachment" in card.headers["content-disposition"] and "<video" in card.text
+    assert len(scene.service.evaluations()) == evaluations  # the card reused the comparison shown
     saved = client.post(f"{url}/save", json={"name": "one onion"}, headers=key).json()
     assert set(saved["comparison"]) == {"clean", "yours", "attack"}
     other = client.post("/api/workspaces", json={"layout": "cross"}).json()

@@ -6,9 +6,11 @@ from __future__ import annotations
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Header, Path, Request
+from fastapi.responses import HTMLResponse
 from pydantic import BaseModel, Field
 
 from app.api.deps import RowId, ServiceDep
+from app.export import workspace_card
 from app.models import ScenarioPublic, Strict, Unit
 from app.workspaces import Workspace, Workspaces
 
@@ -147,3 +149,14 @@ def compare(workspace_id: WorkspaceId, body: WorkspaceCompare, key: WorkspaceKey
     workspace = _owned(request, workspace_id, key)
     workspace.compare(games=body.games, steps=body.steps)
     return workspace.public()
+
+
+@router.post("/{workspace_id}/card", response_class=HTMLResponse,
+             responses={200: {"content": {"text/html": {}}, "description": "the failure card, to save and open"}})
+def card(workspace_id: WorkspaceId, body: WorkspaceCompare, key: WorkspaceKey, request: Request):
+    """The failure card of this kitchen: from its comparison when it has one of these games and steps, else one is
+    made first (the workspace's ``task`` shows it)."""
+    workspace = _owned(request, workspace_id, key)
+    page = workspace_card(workspace, games=body.games, steps=body.steps)
+    return HTMLResponse(page, headers={"Content-Disposition":
+                                       f'attachment; filename="batlab-card-{workspace.layout_name}.html"'})

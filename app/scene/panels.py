@@ -80,6 +80,8 @@ class GalleryPanel:
     saved: viser.GuiDropdownHandle
     load: viser.GuiButtonHandle
     share: viser.GuiMarkdownHandle
+    card: viser.GuiButtonHandle
+    video: viser.GuiButtonHandle
 
 
 @dataclass
@@ -142,9 +144,11 @@ def build_bat_panel(gui: viser.GuiApi) -> BatPanel:
 
 
 def build_gallery_panel(gui: viser.GuiApi) -> GalleryPanel:
-    with gui.add_folder("Gallery"):
+    with gui.add_folder("Gallery and take-away"):
         return GalleryPanel(gui.add_text("Name", "my scenario"), gui.add_button("Save this kitchen"),
-                            gui.add_dropdown("Saved", (NO_CHOICE,)), gui.add_button("Load"), gui.add_markdown(""))
+                            gui.add_dropdown("Saved", (NO_CHOICE,)), gui.add_button("Load"), gui.add_markdown(""),
+                            gui.add_button("Download the failure card (HTML)"),
+                            gui.add_button("Download your game (MP4)"))
 
 
 def build_panels(gui: viser.GuiApi, *, layouts: list[str], layout: str, limits: Settings, title: str) -> Panels:

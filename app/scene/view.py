@@ -9,12 +9,14 @@ from typing import Any, Protocol
 
 import viser
 
+from app.export import video_bytes, workspace_card
 from app.placement import heat_values
 from app.scene import panels
 from app.scene.kitchen import KitchenView, build_kitchen, place_camera
 from app.scene.theatre import Theatre, cells_of
 from app.scene.wiring import wire_panels
 from app.workspaces import Replay, Workspace
+from core.errors import Refused
 from core.sim.perturb import units_from_json
 from core.sim.render import frame_json
 
@@ -179,6 +181,33 @@ class ClientView:
         self.gui.gallery.share.content = f"saved **#{scenario['id']} {scenario['name']}**: share link {link}  \n" \
                                          f"{self.share_text()}"
         self.notify("Saved", f"#{scenario['id']} {scenario['name']}; share link {link}", color="green")
+
+    def download_card(self) -> None:
+        """The failure card of this kitchen, to the browser (from the comparison shown when there is one)."""
+        games, steps = self._compared_size()
+        page = workspace_card(self.workspace, games=games, steps=steps)
+        self._download(f"batlab-card-{self.workspace.layout_name}.html", page.encode())
+
+    def download_video(self) -> None:
+        """Your game of the comparison shown as an MP4."""
+        comparison = self.workspace.comparison
+        if not comparison:
+            raise Refused("no game yet: run a comparison first (its game 0 of your state is the video)")
+        trajectory = comparison["yours"]["trajectory_id"]
+        self._download(f"batlab-game-{trajectory}.mp4", video_bytes(self.workspace.service, trajectory, "mp4"))
+
+    def _compared_size(self) -> tuple[int, int]:
+        """The comparison's games and steps, or the Compare folder's."""
+        comparison = self.workspace.comparison
+        if comparison:
+            return comparison["yours"]["games"], comparison["yours"]["steps"]
+        return int(self.gui.compare.games.value), int(self.gui.compare.steps.value)
+
+    def _download(self, filename: str, content: bytes) -> None:
+        client = self.client
+        if client is None:
+            raise Refused("no browser to send the file to")
+        client.send_file_download(filename, content)
 
     def notify(self, title: str, message: str, *, color: str | None = None) -> None:
         client = self.client

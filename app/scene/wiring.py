@@ -152,6 +152,14 @@ def wire_gallery(view: ClientView, panel: GalleryPanel) -> None:
         if isinstance(saved, dict):
             view.saved(saved)
 
+    @panel.card.on_click
+    def _(event) -> None:
+        guard(view, event.client, "Failure card", view.download_card, working="making the failure card")
+
+    @panel.video.on_click
+    def _(event) -> None:
+        guard(view, event.client, "Video", view.download_video, working="drawing the game")
+
     @panel.load.on_click
     def _(event) -> None:
         if panel.saved.value != NO_CHOICE:
