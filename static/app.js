@@ -230,7 +230,9 @@ async function showScenario(id) {
   const evaluations = [...saved, ...others];
   const row = (e) => `<div>${e.name}: ${pairing(e)} ${fmt(e)} (${e.games}×${e.steps})
       <a href="#trajectory=${e.trajectory_id}">replay</a>
-      <a href="/api/trajectories/${e.trajectory_id}/overcooked" download="game-${e.trajectory_id}.json">overcooked_ai JSON</a></div>`;
+      <a href="/api/trajectories/${e.trajectory_id}/overcooked" download="game-${e.trajectory_id}.json">overcooked_ai JSON</a>
+      <a href="/api/trajectories/${e.trajectory_id}/video?format=mp4" download>MP4</a>
+      <a href="/api/trajectories/${e.trajectory_id}/video?format=gif" download>GIF</a></div>`;
   $("scenario-detail").innerHTML = `<b>#${id} ${scenario.name}</b> on ${scenario.layout}: ${scenario.units.map(unitText).join(", ") || "clean"}` +
     (evaluations.length ? evaluations.map(row).join("") : "<div class='muted'>not evaluated yet</div>") +
     `<div class="row">${following ? "" : `<button id="scenario-open">Open in my scene</button>`}
