@@ -1,4 +1,5 @@
-"""``create_app(settings) -> FastAPI``: the REST API, the landing page and plotly.js, on one application service."""
+"""``create_app(settings) -> FastAPI``: the REST API, the landing page, plotly.js and the API docs (Swagger UI and ReDoc
+with their assets served locally, so they work offline), on one application service."""
 
 from __future__ import annotations
 
@@ -10,11 +11,13 @@ import plotly
 from fastapi import FastAPI, Request
 from fastapi.responses import FileResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
+from fastapi_offline import FastAPIOffline
 from pydantic import BaseModel
 
 from app.api import api_router
 from app.service import AppService, NotFound
 from app.settings import Settings
+from app.strict_json import StrictJSONMiddleware
 from core.errors import Refused
 
 LOG = logging.getLogger("batlab.api")
@@ -48,8 +51,10 @@ def create_app(settings: Settings | None = None, *, service: AppService | None =
         if service.jobs is not None:
             service.jobs.shutdown()
 
-    app = FastAPI(title="batlab", version="0.1.0", lifespan=lifespan,
-                  description="Environmental-state attacks and the BAT defense for Overcooked agents.")
+    # FastAPIOffline: FastAPI whose /docs and /redoc load Swagger UI and ReDoc from its bundled files, not a CDN
+    app = FastAPIOffline(title="batlab", version="0.1.0", lifespan=lifespan, static_url="/static-docs",
+                         description="Environmental-state attacks and the BAT defense for Overcooked agents.")
+    app.add_middleware(StrictJSONMiddleware)  # NaN/Infinity in a JSON body: 400 naming where, before any route
     app.state.service = service
     app.state.viser_url = None
 

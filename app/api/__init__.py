@@ -2,7 +2,8 @@
 
 Errors: a request that does not match its schema gets FastAPI's 422; a well-formed request that names something that
 does not exist gets 404, and one that the domain refuses (an unreachable counter, an over-budget scenario, games
-above the limit) gets 400; both with ``{"detail": "<what is wrong>"}``.
+above the limit) gets 400, and so does a JSON body holding NaN or Infinity, which JSON has not (``app.strict_json``);
+all with ``{"detail": "<what is wrong>"}``.
 """
 
 from fastapi import APIRouter
