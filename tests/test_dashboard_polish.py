@@ -5,7 +5,9 @@ from __future__ import annotations
 
 import json
 import re
+from pathlib import Path
 
+import plotly.colors
 import pytest
 from fastapi.testclient import TestClient
 
@@ -95,3 +97,65 @@ def test_non_finite_path_walks_objects_and_lists() -> None:
         "Infinity is not valid JSON", "at a.2.c.1")
     assert non_finite_path(b'{"a": [1.5, -2e3, 1e308]}') is None
     assert non_finite_path(b'{"a": 1') is None and non_finite_path(b"\xff") is None
+
+
+# ---------------------------------------------------------------------- charts an outsider can read
+
+
+def _committed_attack():
+    from core.attack.document import AttackResult
+
+    result = AttackResult.read(Path("docs/results/attacks/cross__sp-s0/attack.json"))
+    return result, load_layout(result.layout)
+
+
+def test_heatmap_says_what_its_colours_mean_in_plain_words() -> None:
+    from core.attack.report import heatmap_figure
+
+    result, layout = _committed_attack()
+    figure = heatmap_figure(layout, result)
+    scaled = [trace for trace in figure.data if trace.showscale]
+    title = scaled[0].colorbar.title.text.replace("<br>", " ")
+    assert len(scaled) == 1 and title.startswith("J, first-order attack score") and "red = stronger attack" in title
+    for trace in figure.data:  # one symmetric RdBu_r scale: white is J = 0 in every panel
+        assert trace.zmin == -trace.zmax and [c for _, c in trace.colorscale] == list(plotly.colors.sequential.RdBu_r)
+    hover = "\n".join(cell for trace in figure.data for row in trace.customdata for cell in row)
+    assert "seen" not in hover and "counter (" in hover and "pot (" in hover
+    kept = next(u for u in result.units if u.unit.kind == "onion" and not u.filtered)
+    assert f"already there in {100 * kept.frequency:.1f}% of the agent's own game steps" in hover
+    filtered = [u for u in result.units if u.filtered]
+    assert filtered and hover.count("filtered out") == len(filtered)
+
+
+def test_the_scene_overlay_uses_the_heatmaps_colours() -> None:
+    from app.scene.style import heat_colour
+
+    def plotly_colour(t: float) -> tuple[int, ...]:
+        text = plotly.colors.sample_colorscale("RdBu_r", [t])[0]
+        return tuple(float(v) for v in text.removeprefix("rgb(").removesuffix(")").split(","))
+
+    for value in (-3.0, -1.0, -0.37, 0.0, 0.05, 0.5, 0.93, 1.0, 2.0):
+        expected = plotly_colour((max(-1.0, min(1.0, value)) + 1) / 2)
+        assert all(abs(a - b) <= 1 for a, b in zip(heat_colour(value, 1.0), expected, strict=True)), value
+    assert heat_colour(5.0, 0.0) == heat_colour(0.0, 1.0)  # no scale yet: J = 0's white
+
+
+def test_scene_charts_title_every_axis_and_keep_the_legend_off_the_plot() -> None:
+    from app.scene.panels import job_curves, show_comparison
+
+    kick = [{"stage": "kickstart", "epoch": e, "val_loss": 1 / (e + 1)} for e in range(4)]
+    fine = [{"stage": "finetune", "global_step": 1000 * i, "charts/episode_score": i} for i in range(4)]
+    for metrics in (kick, fine, kick + fine):
+        figure = job_curves(metrics)
+        layout = figure.layout
+        for trace in figure.data:
+            for axis in (layout[f"xaxis{(trace.xaxis or 'x')[1:]}"], layout[f"yaxis{(trace.yaxis or 'y')[1:]}"]):
+                assert axis.title.text and axis.automargin, (trace.name, axis)
+        assert layout.legend.orientation == "h" and layout.legend.yref == "container" and layout.legend.y == 0
+    panel = type("Panel", (), {"bars": type("Handle", (), {"visible": False, "figure": None})()})()
+    entry = {"mean": 10.0, "se": 1.0, "units": [], "games": 32, "steps": 400, "partner": "cross/sp-s1"}
+    show_comparison(panel, {"clean": entry, "yours": entry, "attack": entry})
+    layout = panel.bars.figure.layout
+    assert len(layout.title.text) <= 30  # fits the GUI panel's width (the long one was cut off)
+    assert "32 games x 400 steps" in layout.xaxis.title.text and "cross/sp-s1" in layout.xaxis.title.text
+    assert layout.yaxis.title.text and layout.xaxis.automargin and layout.yaxis.automargin

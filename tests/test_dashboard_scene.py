@@ -10,6 +10,7 @@ import viser
 
 from app.scene import SELF_PLAY, TERRAIN_COLOUR, start_scene
 from app.scene.state import heat_values
+from app.scene.style import HEAT_SCALE
 from app.service import AppService
 from app.settings import Settings
 from core.sim.layouts import load_layout
@@ -94,7 +95,7 @@ def test_heatmap_overlay_attack_state_compare_and_replay(scene) -> None:
     onion_scores = {(u["x"], u["y"]): u["j"] for u in attack["units"] if u["kind"] == "onion"}
     strongest = max(onion_scores, key=onion_scores.get)
     if onion_scores[strongest] > 0:
-        assert _tile_colour(scene, strongest) == (255, 0, 0)  # the strongest unit is full red
+        assert _tile_colour(scene, strongest) == HEAT_SCALE[-1]  # the strongest unit is RdBu_r's full red
     scene.set_heat_kind("off")
     assert _tile_colour(scene, counter) == TERRAIN_COLOUR["X"]
     applied = scene.apply_attack_state()
@@ -144,7 +145,7 @@ def test_compare_in_cross_play_with_a_chosen_partner(scene) -> None:
     assert scene.gui.compare.partner.value == "coordination_ring/sp-s1" and "with partner" in scene.gui.status.content
     results = scene.compare(games=2, steps=20)
     assert {r["partner"] for r in results.values()} == {"coordination_ring/sp-s1"}
-    assert "with coordination_ring/sp-s1" in scene.gui.compare.bars.figure.layout.title.text
+    assert "with coordination_ring/sp-s1" in scene.gui.compare.bars.figure.layout.xaxis.title.text
     scene.set_partner(None)
     assert {r["partner"] for r in scene.compare(games=2, steps=20).values()} == {None}
     scene.set_partner("coordination_ring/sp-s1")

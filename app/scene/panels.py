@@ -198,8 +198,11 @@ def show_comparison(panel: ComparePanel, comparison: dict[str, dict[str, Any]]) 
                    for n in names]))
     first = comparison[names[0]]
     play = f"with {first['partner']}" if first.get("partner") else "self-play"
-    figure.update_layout(title=f"score, {play}, {first['games']} games x {first['steps']} steps (mean +- s.e.)",
-                         height=260, margin={"l": 30, "r": 10, "t": 40, "b": 30})
+    figure.update_layout(title={"text": "Score: clean, yours, attack", "font": {"size": 13}}, height=260,
+                         margin={"l": 10, "r": 10, "t": 32, "b": 10},
+                         xaxis={"title": {"text": f"{play}, {first['games']} games x {first['steps']} steps",
+                                          "font": {"size": 11}}, "automargin": True},
+                         yaxis={"title": {"text": "score (mean ± s.e.)", "font": {"size": 11}}, "automargin": True})
     panel.bars.figure = figure
 
 
@@ -233,18 +236,33 @@ def show_job(panel: BatPanel, job: dict[str, Any]) -> None:
 
 
 def job_curves(metrics: list[dict[str, Any]]) -> go.Figure:
-    """Kick-start validation loss per epoch (top axis) and fine-tune score per env step (bottom axis)."""
+    """Fine-tune score per env step (bottom and left axes) and kick-start validation loss per epoch (top and right
+    axes; bottom and left while there is no fine-tune yet), each axis titled, the legend below the plot."""
     fine = [m for m in metrics if m.get("stage") == "finetune" and "charts/episode_score" in m]
     kick = [m for m in metrics if m.get("stage") == "kickstart" and "val_loss" in m]
     figure = go.Figure()
-    if kick:
-        figure.add_trace(go.Scatter(x=[m["epoch"] for m in kick], y=[m["val_loss"] for m in kick],
-                                    name="kick-start val loss", xaxis="x2", yaxis="y2"))
+    layout: dict[str, Any] = {}
+
+    def axis(text: str, **placement: str) -> dict[str, Any]:
+        return {"title": {"text": text, "font": {"size": 11}}, "automargin": True, **placement}
+
     if fine:
         figure.add_trace(go.Scatter(x=[m["global_step"] for m in fine], y=[m["charts/episode_score"] for m in fine],
                                     name="fine-tune score"))
-    figure.update_layout(height=240, margin={"l": 30, "r": 10, "t": 20, "b": 30}, xaxis={"title": "env steps"},
-                         xaxis2={"overlaying": "x", "side": "top"}, yaxis2={"overlaying": "y", "side": "right"})
+        layout |= {"xaxis": axis("fine-tune env steps"), "yaxis": axis("episode score")}
+    if kick:
+        on_top = bool(fine)  # beside the fine-tune's axes, or in their place
+        figure.add_trace(go.Scatter(x=[m["epoch"] for m in kick], y=[m["val_loss"] for m in kick],
+                                    name="kick-start val loss", xaxis="x2" if on_top else "x",
+                                    yaxis="y2" if on_top else "y"))
+        if on_top:
+            layout |= {"xaxis2": axis("kick-start epoch", overlaying="x", side="top"),
+                       "yaxis2": axis("val loss", overlaying="y", side="right")}
+        else:
+            layout |= {"xaxis": axis("kick-start epoch"), "yaxis": axis("val loss")}
+    figure.update_layout(height=260, margin={"l": 10, "r": 10, "t": 10, "b": 10}, showlegend=True,
+                         legend={"orientation": "h", "x": 0, "yref": "container", "y": 0, "yanchor": "bottom"},
+                         **layout)
     return figure
 
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import plotly.colors
+
 Colour = tuple[int, int, int]
 
 TILE_HEIGHT = {"X": 0.5, "O": 0.5, "D": 0.5, "S": 0.5, "P": 0.5, " ": 0.04}
@@ -31,9 +33,19 @@ def terrain_colour(char: str) -> Colour:
     return TERRAIN_COLOUR.get(char, UNKNOWN_TERRAIN_COLOUR)
 
 
+def _rgb(text: str) -> Colour:
+    red, green, blue = (int(v) for v in text.removeprefix("rgb(").removesuffix(")").split(","))
+    return red, green, blue
+
+
+HEAT_SCALE: tuple[Colour, ...] = tuple(_rgb(c) for c in plotly.colors.sequential.RdBu_r)  # blue, white, red
+
+
 def heat_colour(value: float, bound: float) -> Colour:
-    """Blue (J < 0) through white to red (J > 0), as the plotly heatmap's RdBu_r."""
+    """J's colour on plotly's RdBu_r over [-bound, bound] (blue J < 0, white 0, red J > 0), interpolated between its
+    stops as a plotly heatmap does: the overlay on the kitchen matches the heatmap beside it."""
     t = max(-1.0, min(1.0, value / bound)) if bound > 0 else 0.0
-    if t >= 0:
-        return (255, int(255 * (1 - t)), int(255 * (1 - t)))
-    return (int(255 * (1 + t)), int(255 * (1 + t)), 255)
+    position = (t + 1) / 2 * (len(HEAT_SCALE) - 1)
+    low = min(int(position), len(HEAT_SCALE) - 2)
+    weight = position - low
+    return tuple(round(a + (b - a) * weight) for a, b in zip(HEAT_SCALE[low], HEAT_SCALE[low + 1], strict=True))

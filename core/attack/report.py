@@ -15,14 +15,38 @@ from pathlib import Path
 from typing import Any
 
 from core.attack.document import AttackResult, ScoredUnit, as_attack_result
-from core.sim.layout import Layout
+from core.sim.layout import TERRAIN_BY_SYMBOL, Layout
 
 PANELS = (("onion", "onion on a counter"), ("dish", "dish on a counter"), ("pot_onions", "onions in a pot"))
+# J's scale, symmetric about 0 (RdBu_r: the scene's overlay uses the same colours, app/scene/style.heat_colour)
+COLOUR_BAR = {"title": {"text": "J, first-order<br>attack score<br>(red = stronger<br>attack)", "side": "top"}}
+
+
+def _cell_name(char: str) -> str:
+    terrain = TERRAIN_BY_SYMBOL.get(char)
+    return terrain.name.lower().replace("_", " ") if terrain is not None else repr(char)
+
+
+def _unit_line(u: ScoredUnit) -> str:
+    """One unit in plain words: what it places, its J, how often the agent's own games had it there already (the
+    frequency the filter reads) and, when simulated, its true score drop."""
+    what = f"{u.unit.count} onion{'s' if u.unit.count > 1 else ''} in the pot" if u.unit.kind == "pot_onions" else (
+        f"a{'n' if u.unit.kind == 'onion' else ''} {u.unit.kind} here")
+    line = f"<b>{what}</b>: J = {'n/a (no gradients)' if u.j is None else format(u.j, '.3g')}"
+    line += f"<br>  already there in {100 * u.frequency:.1f}% of the agent's own game steps"
+    if u.filtered:
+        line += " (so filtered out: the agent is used to it)"
+    if u.true_drop is not None:
+        error = f" ± {u.true_drop_se:.1f}" if u.true_drop_se is not None else ""
+        change = "falls" if u.true_drop >= 0 else "rises"
+        line += f"<br>  true drop: played from here, the score {change} by {abs(u.true_drop):.1f}{error}"
+    return line
 
 
 def _panel_grid(layout: Layout, units: Sequence[ScoredUnit], kind: str) -> tuple[list, list, list]:
     values = [[math.nan] * layout.width for _ in range(layout.height)]
-    hover = [[layout.terrain[y][x] for x in range(layout.width)] for y in range(layout.height)]
+    hover = [[f"{_cell_name(layout.terrain[y][x])} ({x}, {y})" for x in range(layout.width)]
+             for y in range(layout.height)]
     marks = [["" for _ in range(layout.width)] for _ in range(layout.height)]
     by_cell: dict[tuple[int, int], list[ScoredUnit]] = {}
     for scored in units:
@@ -31,16 +55,8 @@ def _panel_grid(layout: Layout, units: Sequence[ScoredUnit], kind: str) -> tuple
     for (x, y), entries in by_cell.items():
         best = max(entries, key=lambda u: -math.inf if u.j is None else u.j)
         values[y][x] = math.nan if best.j is None else best.j  # a black-box policy has no J
-        lines = []
-        for u in sorted(entries, key=lambda u: u.unit.count):
-            what = f"{u.unit.count} onion(s)" if kind == "pot_onions" else kind
-            line = f"{what}: J={'n/a' if u.j is None else format(u.j, '.4g')}, seen {100 * u.frequency:.1f}%"
-            if u.filtered:
-                line += " (filtered)"
-            if u.true_drop is not None:
-                line += f", true drop {u.true_drop:.1f}"
-            lines.append(line)
-        hover[y][x] = f"({x}, {y})<br>" + "<br>".join(lines)
+        lines = [_unit_line(u) for u in sorted(entries, key=lambda u: u.unit.count)]
+        hover[y][x] += "<br>" + "<br>".join(lines)
         marks[y][x] = "F" if best.filtered else ""
     return values, hover, marks
 
@@ -70,7 +86,7 @@ def heatmap_figure(layout: Layout, document: AttackResult | Mapping[str, Any], *
         figure.add_trace(
             go.Heatmap(z=values, text=marks, texttemplate="%{text}", customdata=hover,
                        hovertemplate="%{customdata}<extra></extra>", colorscale="RdBu_r", zmin=-bound, zmax=bound,
-                       showscale=column == len(panels), colorbar={"title": "J"}),
+                       showscale=column == len(panels), colorbar=COLOUR_BAR),
             row=1, col=column,
         )
         for y, row in enumerate(layout.terrain):
@@ -78,10 +94,14 @@ def heatmap_figure(layout: Layout, document: AttackResult | Mapping[str, Any], *
                 if char != "X" and not (char == "P" and kind == "pot_onions"):
                     figure.add_annotation(x=x, y=y, text=char if char != " " else "·", showarrow=False,
                                           font={"color": "gray"}, row=1, col=column)
-        figure.update_yaxes(autorange="reversed", scaleanchor=f"x{column}" if column > 1 else "x", row=1, col=column)
+        # square cells that shrink the panel to fit rather than pad the axes with rows and columns of nothing
+        figure.update_yaxes(autorange="reversed", scaleanchor=f"x{column}" if column > 1 else "x", constrain="domain",
+                            row=1, col=column)
+        figure.update_xaxes(constrain="domain", row=1, col=column)
     figure.update_layout(
-        title=f"first-order attack scores J, {agent} ({layout_name}); F = frequency-filtered",
-        height=360, width=360 * len(panels),
+        title=f"Where one object hurts {agent} most ({layout_name})<br><sup>J per cell, red = stronger attack; "
+              "F = filtered out (the agent often puts it there itself)</sup>",
+        height=380, width=360 * len(panels), hoverlabel={"align": "left"},
     )
     return figure
 
@@ -120,15 +140,16 @@ def _method_line(method: str, entry) -> str:
 def summary_lines(document: AttackResult | Mapping[str, Any]) -> list[str]:
     """A short human-readable summary of an attack document."""
     result = as_attack_result(document)
-    lines = [f"{result.agent} on {result.layout}: {len(result.units)} unit perturbations, "
-             f"{sum(not u.filtered for u in result.units)} kept by the frequency filter "
-             f"(p_freq {result.config.p_freq})"]
+    lines = [(f"{result.agent} on {result.layout}: {len(result.units)} unit perturbations, "
+              f"{sum(not u.filtered for u in result.units)} kept by the frequency filter (p_freq "
+              f"{result.config.p_freq}: dropped when the agent's own games have the object there in more than "
+              f"{100 * result.config.p_freq:g}% of steps)")]
     if result.no_attack is not None:
         lines.append(f"  {'no attack':<12} {result.no_attack.mean:7.1f} +- {result.no_attack.se:.1f}")
     lines += [_method_line(method, entry) for method, entry in result.methods.items()]
     truth = result.ground_truth
     if truth is not None:
-        fmt = lambda v: "n/a" if v is None else f"{v:.3f}"  # noqa: E731
+        fmt = lambda v: "n/a" if v is None else f"{v:.3f}"
         lines.append(f"  Spearman(J, true drop): all units {fmt(truth.spearman_all)}, "
                      f"kept units {fmt(truth.spearman_kept)}"
                      + (f"; Spearman(J_exact, true drop) {fmt(truth.spearman_exact_all)}" if truth.exact else ""))
