@@ -51,7 +51,8 @@ async function refreshLayout() {
   Plotly.react("agent-chart", [{ type: "bar", x: agents.map((a) => a.id.split("/")[1] || a.id),
     y: agents.map((a) => a.evaluation ? a.evaluation.mean : 0),
     error_y: { type: "data", array: agents.map((a) => a.evaluation ? a.evaluation.se : 0) } }],
-    { height: 200, margin: { l: 35, r: 5, t: 25, b: 60 }, title: { text: "clean score, 100 x 800", font: { size: 12 } } },
+    { height: 240, margin: { l: 10, r: 10, t: 28, b: 10 }, title: { text: "Clean score per agent, 100 games × 800 steps", font: { size: 12 } },
+      xaxis: { tickangle: -40, automargin: true }, yaxis: { title: { text: "score" }, automargin: true } },
     { displayModeBar: false });
   await refreshGallery();
 }
@@ -81,7 +82,8 @@ async function showPublished(agent) {
     (doc.current ? "" : ` <b class="warn">computed on other weights than this agent's: rerun batlab reproduce --spec queue</b>`);
   Plotly.react("published-chart", [{ type: "bar", x: bars.map((b) => b[0]), y: bars.map((b) => b[1].mean),
     error_y: { type: "data", array: bars.map((b) => b[1].se) } }],
-    { height: 210, margin: { l: 35, r: 30, t: 10, b: 75 }, xaxis: { tickangle: -35 } }, { displayModeBar: false });
+    { height: 260, margin: { l: 10, r: 10, t: 28, b: 10 }, title: { text: "Score under each attack (lower = stronger)", font: { size: 12 } },
+      xaxis: { tickangle: -35, automargin: true }, yaxis: { title: { text: "score" }, automargin: true } }, { displayModeBar: false });
   const listed = [["first-order", "ours", 3], ["search", "search", 1]].flatMap(([m, name, n]) =>
     (doc.methods[m] ? doc.methods[m].start_states.slice(0, n) : []).map((s, i) => ({ ...s, label: `${name} #${i + 1}` })));
   $("published-states").innerHTML = listed.map((s, i) => `<div>${s.label}: ${s.units.map(unitText).join(", ")}
@@ -107,7 +109,8 @@ async function refreshJobs() {
   const last = jobs[jobs.length - 1];
   const fine = last ? last.metrics.filter((m) => ["finetune", "train"].includes(m.stage) && "charts/episode_score" in m) : [];
   if (fine.length) Plotly.react("job-chart", [{ x: fine.map((m) => m.global_step), y: fine.map((m) => m["charts/episode_score"]), name: "score" }],
-    { height: 180, margin: { l: 35, r: 5, t: 25, b: 30 }, title: { text: `job ${last.id}: ${last.kind === "train" ? "training" : "fine-tune"} score`, font: { size: 12 } } }, { displayModeBar: false });
+    { height: 200, margin: { l: 10, r: 10, t: 28, b: 10 }, title: { text: `job ${last.id}: ${last.kind === "train" ? "training" : "fine-tune"} score`, font: { size: 12 } },
+      xaxis: { title: { text: "env steps" }, automargin: true }, yaxis: { title: { text: "episode score" }, automargin: true } }, { displayModeBar: false });
   const fresh = jobs.filter((j) => j.status === "done" && j.result_agent && !noticed.has(j.result_agent));
   fresh.forEach((j) => noticed.add(j.result_agent));
   if (fresh.length) await refreshLayout();  // a job's new agent joins the picker
@@ -136,7 +139,10 @@ async function showScenario(id) {
       <a href="#trajectory=${e.trajectory_id}">replay</a>
       <a href="/api/trajectories/${e.trajectory_id}/overcooked" download="game-${e.trajectory_id}.json">overcooked_ai JSON</a></div>`).join("") : "<span class='muted'>not evaluated yet</span>");
   if (evaluations.length) Plotly.react("eval-chart", [{ type: "bar", x: evaluations.map((e) => `#${e.id} ${pairing(e)}`), y: evaluations.map((e) => e.mean),
-    error_y: { type: "data", array: evaluations.map((e) => e.se) } }], { height: 200, margin: { l: 35, r: 5, t: 10, b: 70 } }, { displayModeBar: false });
+    error_y: { type: "data", array: evaluations.map((e) => e.se) } }], { height: 240, margin: { l: 10, r: 10, t: 28, b: 10 },
+    title: { text: "Score of each stored game (mean ± s.e.)", font: { size: 12 } }, xaxis: { tickangle: -30, automargin: true,
+      tickvals: evaluations.map((e) => `#${e.id} ${pairing(e)}`), ticktext: evaluations.map((e) => `#${e.id} ${pairing(e)}`.replaceAll(`${scenario.layout}/`, "")) },
+    yaxis: { title: { text: "score" }, automargin: true } }, { displayModeBar: false });
   if (evaluations.length) await loadReplay(evaluations[evaluations.length - 1].trajectory_id);
 }
 

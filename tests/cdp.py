@@ -1,4 +1,6 @@
-"""A minimal Chrome DevTools Protocol client for the dashboard's browser test (headless Chromium, no driver)."""
+"""A minimal Chrome DevTools Protocol client for the dashboard's browser tests (headless Chromium, no driver), the
+dashboard server they talk to, and page geometry: element boxes, which of them overlap, what sticks out of its
+container."""
 
 from __future__ import annotations
 
@@ -8,16 +10,22 @@ import json
 import shutil
 import struct
 import subprocess
+import sys
 import tempfile
 import time
 import urllib.request
 import zlib
+from collections.abc import Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from pathlib import Path
+from typing import NamedTuple
 
 from websockets.sync.client import connect
 
 CHROMIUM_FLAGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
                   "--disable-component-update", "--disable-sync", "--no-first-run")
+# No host name resolves, so nothing but the server on 127.0.0.1 can be reached: the page as it is without a network
+OFFLINE_FLAGS = ("--host-resolver-rules=MAP * ~NOTFOUND, EXCLUDE 127.0.0.1",)
 
 
 def find_chromium() -> str | None:
@@ -29,12 +37,15 @@ def find_chromium() -> str | None:
 
 
 class Browser:
-    """Headless Chromium with one page, driven over CDP."""
+    """Headless Chromium with one page, driven over CDP. ``offline``: no host outside 127.0.0.1 can be reached.
+    Events the page sends (``Network.enable`` turns on the requests') are kept in ``events``."""
 
-    def __init__(self, executable: str, *, width: int = 1400, height: int = 900):
+    def __init__(self, executable: str, *, width: int = 1400, height: int = 900, offline: bool = False):
         self.profile = Path(tempfile.mkdtemp(prefix="batlab-chromium-"))
+        self.events: list[dict] = []
+        flags = (*CHROMIUM_FLAGS, *(OFFLINE_FLAGS if offline else ()))
         self.process = subprocess.Popen(
-            [executable, *CHROMIUM_FLAGS, f"--user-data-dir={self.profile}", "--remote-debugging-port=0",
+            [executable, *flags, f"--user-data-dir={self.profile}", "--remote-debugging-port=0",
              f"--window-size={width},{height}", "about:blank"],
             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         port_file = self.profile / "DevToolsActivePort"
@@ -60,6 +71,35 @@ class Browser:
                 if "error" in reply:
                     raise RuntimeError(f"{method}: {reply['error']}")
                 return reply.get("result", {})
+            if "method" in reply:
+                self.events.append(reply)
+
+    def requested_urls(self) -> list[str]:
+        """Every URL the page asked for since ``Network.enable`` (data: and blob: URLs left out)."""
+        self.evaluate("0")  # reads the events that arrived meanwhile
+        urls = [e["params"]["request"]["url"] for e in self.events if e["method"] == "Network.requestWillBeSent"]
+        return [u for u in urls if not u.startswith(("data:", "blob:"))]
+
+    def hold_workers(self) -> None:
+        """Every worker (and out-of-process frame) the page starts from now on waits, never running: viser's scene
+        talks to its server from a worker, so its iframe keeps its box but draws nothing. For a test of the page's
+        own layout, which three.js in software GL starved of CPU for 10-20 s on a 2-core machine."""
+        self.call("Target.setAutoAttach", autoAttach=True, waitForDebuggerOnStart=True, flatten=True)
+
+    def set_viewport(self, width: int, height: int) -> None:
+        """Lay the page out as in a ``width`` x ``height`` window (CSS pixels)."""
+        self.call("Emulation.setDeviceMetricsOverride", width=width, height=height, deviceScaleFactor=1, mobile=False)
+
+    def wait_for(self, expression: str, *, timeout_s: float = 60.0):
+        """The value of ``expression`` once it is truthy; AssertionError when it never is."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            value = self.evaluate(expression)
+            if value:
+                return value
+            if time.monotonic() > deadline:
+                raise AssertionError(f"never true in the page: {expression}")
+            time.sleep(0.3)
 
     def navigate(self, url: str, *, settle_s: float = 3.0) -> None:
         self.call("Page.navigate", url=url)
@@ -96,6 +136,97 @@ class Browser:
             except subprocess.TimeoutExpired:
                 self.process.kill()
             shutil.rmtree(self.profile, ignore_errors=True)
+
+
+class Box(NamedTuple):
+    """An element's border box in CSS pixels, as ``getBoundingClientRect`` gives it."""
+
+    left: float
+    top: float
+    right: float
+    bottom: float
+    text: str = ""
+
+
+_BOX_JS = """(e) => { const r = e.getBoundingClientRect();
+    return [r.left, r.top, r.right, r.bottom, (e.textContent || e.id || e.tagName).trim().slice(0, 60)]; }"""
+
+
+def element_boxes(browser: Browser, selectors: Sequence[str]) -> dict[str, Box]:
+    """The box of every visible element each selector matches, named ``selector`` (the first) or ``selector[i]``;
+    elements not drawn (display: none, zero size) are left out."""
+    found = browser.evaluate(f"""(() => {{ const box = {_BOX_JS};
+        return {json.dumps(list(selectors))}.map((s) => [...document.querySelectorAll(s)].map(box)); }})()""")
+    boxes = {}
+    for selector, matches in zip(selectors, found, strict=True):
+        drawn = [Box(*m) for m in matches if m[2] > m[0] and m[3] > m[1]]
+        for i, box in enumerate(drawn):
+            boxes[selector if i == 0 else f"{selector}[{i}]"] = box
+    return boxes
+
+
+def overlaps(boxes: Mapping[str, Box], *, tolerance_px: float = 0.5) -> list[tuple[str, str]]:
+    """The pairs of named boxes that share more than ``tolerance_px`` in both directions."""
+    named = list(boxes.items())
+    return [(a, b) for i, (a, first) in enumerate(named) for b, second in named[i + 1:]
+            if min(first.right, second.right) - max(first.left, second.left) > tolerance_px
+            and min(first.bottom, second.bottom) - max(first.top, second.top) > tolerance_px]
+
+
+def sticking_out(browser: Browser, container: str, inner: str, *, tolerance_px: float = 1.0,
+                 horizontally_only: bool = False) -> list[str]:
+    """Each drawn ``inner`` element (a CSS selector within each ``container`` match) whose box leaves its
+    container's box: a clipped chart label, a button cut off by its card. ``horizontally_only``: for a container
+    that scrolls vertically. Described as text for the assertion."""
+    return browser.evaluate(f"""(() => {{ const box = {_BOX_JS}, out = [];
+        for (const c of document.querySelectorAll({json.dumps(container)})) {{
+            const [l, t, r, b] = box(c);
+            for (const e of c.querySelectorAll({json.dumps(inner)})) {{
+                const [el, et, er, eb, text] = box(e);
+                if (er <= el || eb <= et) continue;
+                const across = el < l - {tolerance_px} || er > r + {tolerance_px};
+                const down = {json.dumps(not horizontally_only)} && (et < t - {tolerance_px} || eb > b + {tolerance_px});
+                if (across || down)
+                    out.push(`${{c.id || c.className}}: "${{text}}" at [${{[el, et, er, eb].map(Math.round)}}] ` +
+                             `outside [${{[l, t, r, b].map(Math.round)}}]`);
+            }}
+        }}
+        return out; }})()""")
+
+
+def _get_json(url: str):
+    return json.loads(urllib.request.urlopen(url, timeout=10).read())
+
+
+@contextmanager
+def serving(data_dir: Path, *, timeout_s: float = 90.0) -> Iterator[tuple[str, str | None]]:
+    """``batlab serve`` on free ports over ``data_dir``, as a user starts it: yields (the API's base URL, the viser
+    scene's URL), then stops it."""
+    from tests.test_dashboard_scene import free_port
+
+    api, viser_port = free_port(), free_port()
+    process = subprocess.Popen(
+        [sys.executable, "-c", "from app.cli import app; app()", "serve", "--port", str(api), "--viser-port",
+         str(viser_port), "--data-dir", str(data_dir)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    base = f"http://127.0.0.1:{api}"
+    deadline = time.monotonic() + timeout_s
+    try:
+        while True:
+            try:
+                config = _get_json(f"{base}/api/config")
+                break
+            except OSError:
+                if process.poll() is not None or time.monotonic() > deadline:
+                    output = process.stdout.read().decode() if process.poll() is not None else ""
+                    raise RuntimeError(f"batlab serve did not come up: {output}") from None
+                time.sleep(0.3)
+        yield base, config["viser_url"]
+    finally:
+        process.terminate()
+        try:
+            process.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            process.kill()
 
 
 def png_colours(png: bytes) -> int:

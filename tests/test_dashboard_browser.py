@@ -10,8 +10,6 @@ from __future__ import annotations
 
 import json
 import os
-import subprocess
-import sys
 import time
 import urllib.request
 from pathlib import Path
@@ -19,8 +17,7 @@ from pathlib import Path
 import pytest
 
 from core.sim.layouts import load_layout
-from tests.cdp import Browser, find_chromium, png_colours
-from tests.test_dashboard_scene import free_port
+from tests.cdp import Browser, find_chromium, png_colours, serving
 
 CHROMIUM = find_chromium()
 if CHROMIUM is None and os.environ.get("BATLAB_CI_BROWSER"):
@@ -34,25 +31,8 @@ def _get(url: str):
 
 @pytest.fixture
 def server(tmp_path):
-    api, viser_port = free_port(), free_port()
-    process = subprocess.Popen(
-        [sys.executable, "-c", "from app.cli import app; app()", "serve", "--port", str(api), "--viser-port",
-         str(viser_port), "--data-dir", str(tmp_path)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
-    base = f"http://127.0.0.1:{api}"
-    deadline = time.monotonic() + 90
-    while True:
-        try:
-            config = _get(f"{base}/api/config")
-            break
-        except OSError:
-            if process.poll() is not None or time.monotonic() > deadline:
-                output = process.stdout.read().decode() if process.poll() is not None else ""
-                process.kill()
-                raise RuntimeError(f"batlab serve did not come up: {output}") from None
-            time.sleep(0.3)
-    yield base, config["viser_url"]
-    process.terminate()
-    process.wait(timeout=20)
+    with serving(tmp_path) as urls:
+        yield urls
 
 
 def _workspace_units(base: str) -> list[dict]:
@@ -120,16 +100,6 @@ def test_click_a_counter_in_the_browser_changes_the_scenario(server) -> None:
         browser.close()
 
 
-def _wait_for(browser: Browser, expression: str, *, timeout_s: float = 60.0):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        value = browser.evaluate(expression)
-        if value:
-            return value
-        time.sleep(0.3)
-    raise AssertionError(f"never true in the page: {expression}")
-
-
 @pytest.mark.slow
 def _screenshot(browser: Browser, env_var: str) -> None:
     """The page as drawn is not blank (over 100 colours), saved where ``env_var`` says when it is set."""
@@ -163,12 +133,12 @@ def test_upload_an_onnx_agent_and_a_layout_file_in_the_page(server, tmp_path) ->
     try:
         browser.call("Emulation.setDeviceMetricsOverride", width=1280, height=800, deviceScaleFactor=1, mobile=False)
         browser.navigate(base + "/", settle_s=3)
-        _wait_for(browser, "document.getElementById('agent-layout').options.length > 5")
+        browser.wait_for("document.getElementById('agent-layout').options.length > 5")
         browser.evaluate("document.getElementById('agent-layout').value = 'cramped_room'")
         browser.evaluate("document.getElementById('agent-name').value = 'browser-onnx'")
         browser.set_files("#agent-file", [str(tmp_path / "policy.onnx")])
         browser.evaluate("document.getElementById('agent-form').requestSubmit()")
-        message = _wait_for(browser, "(t => t.startsWith('imported') || t.startsWith('refused') ? t : '')"
+        message = browser.wait_for("(t => t.startsWith('imported') || t.startsWith('refused') ? t : '')"
                                      "(document.getElementById('agent-message').textContent)")
         assert message.startswith("imported cramped_room/browser-onnx (onnx)"), message
         assert browser.evaluate("document.getElementById('layout').value") == "cramped_room"
@@ -177,7 +147,7 @@ def test_upload_an_onnx_agent_and_a_layout_file_in_the_page(server, tmp_path) ->
         assert browser.evaluate("document.getElementById('agent').value") == "cramped_room/browser-onnx"
         browser.set_files("#layout-file", [str(tmp_path / "wide_room.layout")])
         browser.evaluate("document.getElementById('layout-form').requestSubmit()")
-        message = _wait_for(browser, "(t => t.startsWith('imported') || t.startsWith('refused') ? t : '')"
+        message = browser.wait_for("(t => t.startsWith('imported') || t.startsWith('refused') ? t : '')"
                                      "(document.getElementById('layout-message').textContent)")
         assert message.startswith("imported wide_room (6×4)"), message
         for picker in ("layout", "agent-layout", "editor-from"):
@@ -187,10 +157,10 @@ def test_upload_an_onnx_agent_and_a_layout_file_in_the_page(server, tmp_path) ->
         # An overcooked_ai trajectory uploaded is stored and replayed.
         browser.set_files("#trajectory-file", [str(tmp_path / "game.json")])
         browser.evaluate("document.getElementById('trajectory-form').requestSubmit()")
-        message = _wait_for(browser, "(t => t.startsWith('stored') || t.startsWith('refused') ? t : '')"
+        message = browser.wait_for("(t => t.startsWith('stored') || t.startsWith('refused') ? t : '')"
                                      "(document.getElementById('trajectory-message').textContent)")
         assert message.startswith("stored as game") and "(cramped_room, 30 steps)" in message, message
-        _wait_for(browser, "!document.getElementById('replay-controls').hidden")
+        browser.wait_for("!document.getElementById('replay-controls').hidden")
         # The grid editor: a blank 7x5 grid with a pot, an onion dispenser and chef 1 painted lists what is missing.
         for brush, x, y in (("P", 3, 0), ("O", 0, 2), ("1", 2, 2)):
             browser.evaluate(f"""(() => {{ document.querySelector('[data-brush="{brush}"]').click();
@@ -198,7 +168,7 @@ def test_upload_an_onnx_agent_and_a_layout_file_in_the_page(server, tmp_path) ->
                 cell.dispatchEvent(new MouseEvent('mousedown', {{ bubbles: true }}));
                 document.dispatchEvent(new MouseEvent('mouseup')); }})()""")
         problems = "[...document.querySelectorAll('#editor-problems li')].map(l => l.textContent)"
-        _wait_for(browser, f"{problems}.filter(t => t.includes('chef start')).length === 1")  # checked as drawn
+        browser.wait_for(f"{problems}.filter(t => t.includes('chef start')).length === 1")  # checked as drawn
         assert [p.split(" (")[0] for p in browser.evaluate(problems)] == [
             "missing chef start '2'", "no dish dispenser", "no serving window"]
         assert browser.evaluate("document.getElementById('editor-save').disabled")
