@@ -11,6 +11,7 @@ import viser
 
 from app.placement import heat_values
 from app.scene import SELF_PLAY, TERRAIN_COLOUR, start_scene
+from app.scene.style import HEAT_SCALE
 from app.service import AppService
 from app.settings import Settings
 from core.sim.layouts import load_layout
@@ -131,7 +132,7 @@ def test_heatmap_overlay_attack_state_compare_and_replay(view) -> None:
     onion_scores = {(u["x"], u["y"]): u["j"] for u in attack["units"] if u["kind"] == "onion"}
     strongest = max(onion_scores, key=onion_scores.get)
     if onion_scores[strongest] > 0:
-        assert _tile_colour(view, strongest) == (255, 0, 0)  # the strongest unit is full red
+        assert _tile_colour(view, strongest) == HEAT_SCALE[-1]  # the strongest unit is RdBu_r's full red
     ws.set_heat_kind("off")
     assert _tile_colour(view, counter) == TERRAIN_COLOUR["X"]
     applied = ws.apply_attack_state()
@@ -220,7 +221,7 @@ def test_compare_in_cross_play_with_a_chosen_partner(view) -> None:
     assert view.gui.compare.partner.value == "coordination_ring/sp-s1" and "with partner" in view.gui.status.content
     results = ws.compare(games=2, steps=20)
     assert {r["partner"] for r in results.values()} == {"coordination_ring/sp-s1"}
-    assert "with coordination_ring/sp-s1" in view.gui.compare.bars.figure.layout.title.text
+    assert "with coordination_ring/sp-s1" in view.gui.compare.bars.figure.layout.xaxis.title.text
     ws.set_partner(None)
     assert {r["partner"] for r in ws.compare(games=2, steps=20).values()} == {None}
     ws.set_partner("coordination_ring/sp-s1")

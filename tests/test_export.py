@@ -125,9 +125,10 @@ def test_heat_paints_tiles_red_to_blue_with_a_legend_and_the_hud_sits_on_top() -
     low, high = RING.reachable_counters[1], RING.reachable_counters[2]
     plain = draw_frame(frame, cell_px=cell)
     heated = draw_frame(frame, cell_px=cell, heat={low: -2.0, high: 4.0})
-    assert _pixel(heated, high[0] * cell + 4, high[1] * cell + 4) == (255, 0, 0)  # the strongest: full red
+    assert _pixel(heated, high[0] * cell + 4, high[1] * cell + 4) == palette.HEAT_SCALE[-1]  # the strongest: RdBu_r's full red
     assert _pixel(heated, low[0] * cell + 4, low[1] * cell + 4) == palette.heat_colour(-2.0, 4.0)
-    assert palette.heat_colour(-2.0, 4.0)[2] == 255 and palette.heat_colour(-2.0, 4.0)[0] < 255  # blue side
+    low_colour = palette.heat_colour(-2.0, 4.0)
+    assert low_colour[2] > low_colour[0]  # the blue side
     assert heated.height > plain.height and heated.width == plain.width  # the legend below
     hud = draw_frame(frame, cell_px=cell, hud="step 0/10 · score 0")
     assert hud.height > plain.height and _pixel(hud, 1, 1) == (35, 35, 40)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from core.sim.palette import (  # noqa: F401 (the scene's modules import the colours from here)
     CHEF_COLOURS,
+    HEAT_SCALE,
     COOKING_POT_COLOUR,
     DISH_COLOUR,
     MARK_COLOUR,
