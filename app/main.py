@@ -17,8 +17,8 @@ from pydantic import BaseModel
 from app.api import api_router
 from app.service import AppService, NotFound
 from app.settings import Settings
-from app.workspaces import NotOwner, Workspaces
 from app.strict_json import StrictJSONMiddleware
+from app.workspaces import NotOwner, Workspaces
 from core.errors import Refused
 
 LOG = logging.getLogger("batlab.api")

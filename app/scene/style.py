@@ -5,9 +5,9 @@ from __future__ import annotations
 
 from core.sim.palette import (  # noqa: F401 (the scene's modules import the colours from here)
     CHEF_COLOURS,
-    HEAT_SCALE,
     COOKING_POT_COLOUR,
     DISH_COLOUR,
+    HEAT_SCALE,
     MARK_COLOUR,
     NOSE_COLOUR,
     ONION_COLOUR,
