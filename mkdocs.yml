@@ -37,6 +37,7 @@ nav:
       - Defenses: defense.md
       - Experiment grid: experiments.md
       - Bring your own agent: byo-agent.md
+      - "Demonstrating a failure in five minutes": demo.md
       - Dashboard: dashboard.md
       - Play it yourself: play.md
       - "Take it away: videos and failure cards": takeaway.md

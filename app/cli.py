@@ -342,7 +342,8 @@ def bench_serve_command(
     as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
     output: Annotated[Path | None, typer.Option(help="Also write the JSON report here.")] = None,
 ):
-    """Dashboard latency over HTTP: evaluating a scenario, the attack heatmap cold and cached, GETs under load."""
+    """Dashboard latency over HTTP: evaluating a scenario, the attack heatmap cold and cached, GETs under load, a
+    human-play tick over the WebSocket, exporting a game as MP4 and GIF."""
     from app.bench import bench_serve, format_serve
 
     if min(games, steps, runs, clients) < 1:

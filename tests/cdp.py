@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import base64
 import itertools
+import os
 import json
 import shutil
 import struct
@@ -199,15 +200,17 @@ def _get_json(url: str):
 
 
 @contextmanager
-def serving(data_dir: Path, *, timeout_s: float = 90.0) -> Iterator[tuple[str, str | None]]:
-    """``batlab serve`` on free ports over ``data_dir``, as a user starts it: yields (the API's base URL, the viser
-    scene's URL), then stops it."""
+def serving(data_dir: Path, *, timeout_s: float = 90.0,
+            env: Mapping[str, str] | None = None) -> Iterator[tuple[str, str | None]]:
+    """``batlab serve`` on free ports over ``data_dir``, as a user starts it (``env``: settings as environment
+    variables, e.g. ``BATLAB_MAX_STEPS``): yields (the API's base URL, the viser scene's URL), then stops it."""
     from tests.test_dashboard_scene import free_port
 
     api, viser_port = free_port(), free_port()
     process = subprocess.Popen(
         [sys.executable, "-c", "from app.cli import app; app()", "serve", "--port", str(api), "--viser-port",
-         str(viser_port), "--data-dir", str(data_dir)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+         str(viser_port), "--data-dir", str(data_dir)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+        env={**os.environ, **(env or {})})
     base = f"http://127.0.0.1:{api}"
     deadline = time.monotonic() + timeout_s
     try:

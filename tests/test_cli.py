@@ -15,6 +15,7 @@ COMMANDS = [
     ["bench", "train"], ["bench", "eval"], ["train"], ["train", "sp"], ["evaluate"], ["agents"], ["attack"],
     ["bench", "attack"], ["attack-report"], ["defend"], ["reproduce"], ["reproduce", "defense"], ["train", "fcp"],
     ["serve"], ["bench", "serve"], ["cross-play"], ["agents", "list"], ["agents", "import"], ["agents", "export"],
+    ["export", "video"], ["export", "card"],
 ]
 
 
