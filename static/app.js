@@ -58,9 +58,12 @@ async function init() {
   setInterval(() => { if (replay.playing && replay.t < replay.frames.length - 1) drawFrame(replay.t + 1); }, 150);
   await refreshLayout();
   await syncWorkspace(opened);
-  setInterval(() => syncWorkspace().catch((e) => notice(e.message)), 1000);
+  // A follower polls twice a second, so the presenter's change shows within a second; the owner's own scene
+  // changes reach this page within one.
+  setInterval(() => syncWorkspace().catch((e) => notice(e.message)), following ? 500 : 1000);
   await refreshJobs();
   setInterval(refreshJobs, 2000);
+  setInterval(() => refreshGallery().catch(() => {}), 5000);  // the gallery is shared: other tabs save to it
   window.onhashchange = openHash;
   await openHash();
 }

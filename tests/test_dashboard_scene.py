@@ -177,7 +177,7 @@ def test_long_work_shows_its_stage_and_an_estimate(view, monkeypatch) -> None:
     assert [(t["stage"], t["stages"]) for t in seen] == [(1, 4), (2, 4), (3, 4), (4, 4)]
     assert "scoring every unit" in seen[0]["what"] and "budget 1" in seen[0]["what"]
     assert all(t["estimate_left_s"] is None for t in seen[:2])  # nothing measured on this kitchen before
-    assert ws.task is None and view.gui.task.content == ""
+    assert ws.task is None and view.gui.task.content.startswith("no work under way")
     seen.clear()
     ws.compute_attack()
     ws.set_units([_onion(RING.reachable_counters[0]), _onion(RING.reachable_counters[1]),

@@ -63,6 +63,7 @@ def test_the_demonstration_in_two_tabs_and_a_follower(tmp_path) -> None:
             mine = a.wait_for("window.batlabWorkspace.key && window.batlabWorkspace")
             theirs = b.wait_for("window.batlabWorkspace.key && window.batlabWorkspace")
             assert mine["id"] != theirs["id"]  # every tab its own kitchen
+            assert a.evaluate("$('agent').value") == mine["agent"] == "coordination_ring/sp-s0"  # page and scene agree
             url_a, url_b = f"{base}/api/workspaces/{mine['id']}", f"{base}/api/workspaces/{theirs['id']}"
             deadline = time.monotonic() + 90
             while (_request(url_a)["viewers"], _request(url_b)["viewers"]) != (1, 1):  # each tab's scene joined it
@@ -84,7 +85,7 @@ def test_the_demonstration_in_two_tabs_and_a_follower(tmp_path) -> None:
             changed = time.monotonic()
             _request(url_a, {"units": []}, method="PUT", key=mine["key"])
             follower.wait_for("window.batlabWorkspace.units.length === 0", timeout_s=5)
-            assert time.monotonic() - changed < 1.5
+            assert time.monotonic() - changed < 1.0
             # A person plays six steps with the keyboard in tab A; the game is stored.
             a.evaluate("$('play-steps').value = 6; $('play-hz').value = 15; $('play').scrollIntoView(); "
                        "$('play-start').click()")

@@ -156,7 +156,7 @@ def build_panels(gui: viser.GuiApi, *, layouts: list[str], layout: str, limits: 
     it moves when a message appears), the work in progress, then one folder per task."""
     gui.add_markdown(title)
     status, task = gui.add_markdown(""), gui.add_markdown("")
-    bar = gui.add_progress_bar(0.0, visible=False)
+    bar = gui.add_progress_bar(0.0)
     return Panels(status, task, bar, build_kitchen_panel(gui, layouts, layout), build_attack_panel(gui),
                   build_compare_panel(gui, limits), build_replay_panel(gui), build_bat_panel(gui),
                   build_gallery_panel(gui))
@@ -208,9 +208,9 @@ def show_status(status: viser.GuiMarkdownHandle, state: Workspace) -> None:
 def show_task(panels: Panels, state: Workspace) -> None:
     """The long work under way: what, which stage of how many, time so far and the estimate of what is left."""
     task = state.task
-    panels.task_bar.visible = task is not None
-    if task is None:
-        panels.task.content = ""
+    if task is None:  # the line and the bar stay, so nothing below them moves when work starts or ends
+        panels.task.content = "no work under way  \n&nbsp;"
+        panels.task_bar.value = 0.0
         return
     public = task.public()
     left = ("no estimate yet (the first run on this kitchen)" if public["estimate_left_s"] is None
