@@ -453,13 +453,16 @@ class Workspace:
         """Several changes at once, all checked before any is made (a refusal changes nothing): a new layout
         (an empty kitchen), then the agent, the partner (None with ``set_partner``: self-play), the units."""
         new_layout = self.layout if layout is None else self.service.layout(layout)
-        agent_id = agent if agent is not None else (self.agent_id if layout is None else None)
+        agent_id = agent if agent is not None else (
+            self.agent_id if layout is None else preferred_agent(self.agents_for_layout(new_layout.name)))
         if agent is not None:
             _, meta = self.service.model(agent)
             if meta["layout"] != new_layout.name:
                 raise Refused(f"agent {agent} plays {meta['layout']!r}, not {new_layout.name!r}")
         if set_partner and partner is not None:
-            self.service.partner_model(agent_id or self.agent(), partner)
+            if agent_id is None:
+                raise Refused(f"no agent plays {new_layout.name!r} yet, so it can have no partner")
+            self.service.partner_model(agent_id, partner)
         if units is not None:
             self.service.check_units(new_layout.name, units)
         if layout is not None and layout != self.layout_name:
@@ -506,12 +509,16 @@ class Workspaces:
         self._lock = threading.Lock()
 
     def create(self, layout: str = "coordination_ring") -> Workspace:
-        """A new workspace (idle ones expire first); Refused when ``limit`` are in use."""
+        """A new workspace. Idle ones expire first; at the limit, the one untouched longest that no scene shows
+        makes room; Refused when every one of them is on a screen."""
         self.expire()
         with self._lock:
             if len(self._by_id) >= self.limit:
-                raise Refused(f"this server already holds {self.limit} viewers' workspaces, all in use; "
-                              f"try again when one has been idle for {self.idle_s:.0f} s")
+                unseen = [w for w in self._by_id.values() if w.viewers == 0]
+                if not unseen:
+                    raise Refused(f"this server already shows {self.limit} viewers' workspaces, all on a screen "
+                                  f"now (BATLAB_MAX_WORKSPACES); try again when one is closed")
+                del self._by_id[min(unseen, key=lambda w: w.touched).id]
         workspace = Workspace(self.service, self.durations, layout)
         with self._lock:
             self._by_id[workspace.id] = workspace

@@ -361,18 +361,21 @@ def test_a_follower_sees_the_presenters_kitchen_and_cannot_change_it(kitchen_sce
     assert ws.viewers == 1
 
 
-def test_workspaces_are_bounded_and_idle_ones_expire(kitchen_scene) -> None:
+def test_workspaces_are_bounded_and_idle_ones_expire(kitchen_scene, other_server) -> None:
     workspaces = kitchen_scene.workspaces
     workspaces.limit = 2
     held = kitchen_scene.view(kitchen_scene.server).workspace  # a view attached: never expires
     idle = workspaces.create()
-    with pytest.raises(ValueError, match="already holds 2 viewers' workspaces"):
-        workspaces.create()
     assert workspaces.expire(now=idle.touched + workspaces.idle_s / 2) == []
     assert workspaces.expire(now=idle.touched + workspaces.idle_s + 1) == [idle.id]
     with pytest.raises(LookupError, match="may have expired"):
         workspaces.get(idle.id)
-    assert workspaces.get(held.id) is held and workspaces.create() is not None
+    unseen = workspaces.create()
+    newer = workspaces.create()  # at the limit: the one no scene shows makes room, the one on a screen stays
+    assert {w.id for w in workspaces.all()} == {held.id, newer.id} and unseen.id not in {w.id for w in workspaces.all()}
+    kitchen_scene.view(other_server, newer)
+    with pytest.raises(ValueError, match="already shows 2 viewers' workspaces, all on a screen"):
+        workspaces.create()
     with pytest.raises(PermissionError, match="only its owner can change it"):
         workspaces.get(held.id, key="not-the-key")
 

@@ -216,8 +216,9 @@ CHROMIUM = find_chromium()
 @pytest.mark.slow
 @pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed")
 def test_the_theatre_in_the_browser_stands_clear_of_the_panel(tmp_path) -> None:
-    """Three full games in headless Chromium at 1280 x 800, the score race in the GUI panel: the page is drawn and
-    every kitchen corner lies left of the panel. BATLAB_THEATRE_SCREENSHOT: where the screenshot goes."""
+    """Three full games in headless Chromium at 1280 x 800, the score race in the GUI panel docked right as the
+    dashboard's scene docks it: the page is drawn and every kitchen corner lies on the canvas, left of the panel.
+    BATLAB_THEATRE_SCREENSHOT: where the screenshot goes."""
     service = AppService(Settings(data_dir=tmp_path, start_viser=False))
     attack = service.published_attack(AGENT)["methods"]["first-order"]["start_states"][0]["units"]
     units = {"clean": [], "yours": [{"kind": "dish", "x": 4, "y": 2, "count": 1}], "attack": attack}
@@ -225,8 +226,8 @@ def test_the_theatre_in_the_browser_stands_clear_of_the_panel(tmp_path) -> None:
              for name, u in units.items()}
     server = viser.ViserServer(host="127.0.0.1", port=free_port(), label="batlab", verbose=False)
     server.scene.set_up_direction("+z")
+    server.gui.main_panel.dock_right()
     theatre = Theatre(server.scene, RING, games, marked={name: cells_of(u) for name, u in units.items()})
-    theatre.place_camera(server)
     theatre.show(90)
     server.gui.add_markdown("**Clean, yours and the attack's game**, step 90 of 400")
     server.gui.add_plotly(theatre.figure(), aspect=1.3)
@@ -237,6 +238,9 @@ def test_the_theatre_in_the_browser_stands_clear_of_the_panel(tmp_path) -> None:
         deadline = time.monotonic() + 60  # software WebGL draws three kitchens slowly
         while png_colours(browser.screenshot()) < 200 and time.monotonic() < deadline:
             time.sleep(1)
+        canvas = browser.evaluate("(r => [r.width, r.height])(document.querySelector('canvas').getBoundingClientRect())")
+        client = next(iter(server.get_clients().values()))
+        theatre.place_camera(client, aspect=canvas[0] / canvas[1])  # the canvas beside the docked panel
         time.sleep(3)
         browser.evaluate("document.querySelectorAll('.mantine-Notification-root button').forEach(b => b.click())")
         time.sleep(1)
@@ -245,12 +249,12 @@ def test_the_theatre_in_the_browser_stands_clear_of_the_panel(tmp_path) -> None:
         panel_left = browser.evaluate("Math.min(...[...document.querySelectorAll('.mantine-Paper-root')]"
                                       ".filter(e => e.getBoundingClientRect().width > 100)"
                                       ".map(e => e.getBoundingClientRect().left))")
-        client = next(iter(server.get_clients().values()))
         pose = (tuple(client.camera.position), tuple(client.camera.look_at))
         corners = [view.world((x, y), z) for view in theatre.views.values() for x in (-0.5, RING.width - 0.5)
                    for y in (-ROW_TOP, RING.height - 0.5) for z in (0.0, ROW_HEIGHT)]
-        pixels = [(u + 1) / 2 * 1280 for u, _ in (screen_point(pose, c, aspect=1.6) for c in corners)]
-        assert 0 < min(pixels) and max(pixels) < panel_left, (min(pixels), max(pixels), panel_left)
+        pixels = [(u + 1) / 2 * canvas[0] for u, _ in (screen_point(pose, c, aspect=canvas[0] / canvas[1])
+                                                       for c in corners)]
+        assert 0 < min(pixels) and max(pixels) < min(canvas[0], panel_left), (min(pixels), max(pixels), panel_left)
         if os.environ.get("BATLAB_THEATRE_SCREENSHOT"):
             Path(os.environ["BATLAB_THEATRE_SCREENSHOT"]).write_bytes(screenshot)
     finally:

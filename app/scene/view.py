@@ -14,7 +14,7 @@ from app.placement import heat_values
 from app.scene import panels
 from app.scene.kitchen import KitchenView, build_kitchen, place_camera
 from app.scene.theatre import Theatre, cells_of
-from app.scene.wiring import wire_panels
+from app.scene.wiring import guard, wire_panels
 from app.workspaces import Replay, Workspace
 from core.errors import Refused
 from core.sim.perturb import units_from_json
@@ -157,8 +157,6 @@ class ClientView:
         """A click on a tile, a pot or an object: the workspace's rule for the mode; a refusal is shown."""
         if self.read_only:
             return
-        from app.scene.wiring import guard
-
         guard(self, getattr(event, "client", None), "Placement refused", lambda: self.workspace.click_cell(*cell))
 
     def show_job(self) -> None:
