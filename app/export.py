@@ -124,7 +124,7 @@ def workspace_card(workspace: Workspace, *, games: int, steps: int, seed: int = 
     """The failure card of a workspace's kitchen, from its comparison when it has this one (else it is made, and
     shown as the workspace's progress meanwhile)."""
     service, agent, partner = workspace.service, workspace.agent(), workspace.partner_id
-    service._bounds(games, steps)  # refuse before the attack and the three evaluations run, not after
+    service.check_bounds(games, steps)  # refuse before the attack and the three evaluations run, not after
     service.require_network(agent)
     parsed = list(workspace.units)
     results, attack = compare_scores(workspace, games=games, steps=steps, seed=seed)

@@ -416,7 +416,7 @@ class AppService:
 
     # ------------------------------------------------------------------ evaluations and trajectories
 
-    def _bounds(self, games: int, steps: int, max_games: int | None = None) -> None:
+    def check_bounds(self, games: int, steps: int, max_games: int | None = None) -> None:
         max_games = max_games or self.settings.max_games
         if not 1 <= games <= max_games:
             raise Refused(f"games must be between 1 and {max_games}, got {games}")
@@ -430,7 +430,7 @@ class AppService:
         trajectory, store both, and return the evaluation. ``max_games`` raises the bound for evaluation jobs.
         With ``partner`` (an agent id of the same layout) the game is cross-play: the agent on chef 0 in the even
         games and chef 1 in the odd ones (core.eval), the recorded game 0 with the agent on chef 0."""
-        self._bounds(games, steps, max_games)
+        self.check_bounds(games, steps, max_games)
         model, meta = self.model(agent_id)
         layout_name = meta["layout"]
         partner_model = None if partner is None else self.partner_model(agent_id, partner)

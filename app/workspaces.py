@@ -290,6 +290,7 @@ class Workspace:
         """Evaluate the clean start, the user's state and the attack's strongest state of the same number of units
         (computed first when that budget has not been scored yet: said as the first stage) on the agent, in
         cross-play with the partner when one is chosen; then replay the three games side by side."""
+        self.service.check_bounds(games, steps)  # refused before the attack runs, not after it
         agent, partner = self.agent(), self.partner_id
         if partner is not None:
             self.service.partner_model(agent, partner)  # the agent may have changed since
