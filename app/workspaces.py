@@ -124,17 +124,18 @@ class Workspace:
 
     # ------------------------------------------------------------------ views
 
-    def subscribe(self, listener: Listener) -> Callable[[], None]:
-        """Call ``listener`` on every change from now on; returns the function that unsubscribes it."""
+    def subscribe(self, listener: Listener, *, viewer: bool = True) -> Callable[[], None]:
+        """Call ``listener`` on every change from now on; returns the function that unsubscribes it. ``viewer``:
+        it is a scene showing the workspace (counted in ``viewers``; a workspace on a screen never expires)."""
         with self.lock:
             self._listeners.append(listener)
-            self.viewers += 1
+            self.viewers += viewer
 
         def unsubscribe() -> None:
             with self.lock:
                 if listener in self._listeners:
                     self._listeners.remove(listener)
-                    self.viewers -= 1
+                    self.viewers -= viewer
                     self.touched = time.monotonic()
 
         return unsubscribe

@@ -58,9 +58,7 @@ async function init() {
   setInterval(() => { if (replay.playing && replay.t < replay.frames.length - 1) drawFrame(replay.t + 1); }, 150);
   await refreshLayout();
   await syncWorkspace(opened);
-  // A follower polls twice a second, so the presenter's change shows within a second; the owner's own scene
-  // changes reach this page within one.
-  setInterval(() => syncWorkspace().catch((e) => notice(e.message)), following ? 500 : 1000);
+  followWorkspace();
   await refreshJobs();
   setInterval(refreshJobs, 2000);
   setInterval(() => refreshGallery().catch(() => {}), 5000);  // the gallery is shared: other tabs save to it
@@ -79,7 +77,15 @@ async function refreshLayouts(selected) {
   $("layout").value = $("agent-layout").value = selected;
 }
 
-// The page follows its workspace: a change made in the scene (or by the presenter) shows here within a second.
+// The page follows its workspace by long polling: each answer comes the moment the workspace changes (in the scene,
+// or the presenter's change for a follower), or after 20 s unchanged.
+async function followWorkspace() {
+  for (;;) {
+    try { await syncWorkspace(await api(`/workspaces/${following || workspace.id}/changes?after=${shown.version}`)); }
+    catch (error) { notice(error.message); await new Promise((resolve) => setTimeout(resolve, 2000)); }
+  }
+}
+
 async function syncWorkspace(known) {
   const current = known || await api(`/workspaces/${following || workspace.id}`);
   window.batlabWorkspace = { id: current.id, key: workspace ? workspace.key : null, layout: current.layout,

@@ -85,7 +85,7 @@ def test_the_demonstration_in_two_tabs_and_a_follower(tmp_path) -> None:
             changed = time.monotonic()
             _request(url_a, {"units": []}, method="PUT", key=mine["key"])
             follower.wait_for("window.batlabWorkspace.units.length === 0", timeout_s=5)
-            assert time.monotonic() - changed < 1.0
+            assert time.monotonic() - changed < 1.0  # the page's long poll answers at the change
             # A person plays six steps with the keyboard in tab A; the game is stored.
             a.evaluate("$('play-steps').value = 6; $('play-hz').value = 15; $('play').scrollIntoView(); "
                        "$('play-start').click()")

@@ -46,6 +46,30 @@ def test_a_put_through_the_api_is_redrawn_in_the_scene(setup) -> None:
     assert view.kitchen.layout.name == "cross" and view.gui.kitchen.agent.value == "cross/extra_sp-s0"
 
 
+def test_a_long_poll_answers_at_a_change_not_at_a_frame(setup) -> None:
+    """What the page waits on: GET .../changes?after=V answers the moment the workspace changes after version V
+    (here from another thread, as the scene changes it), and at its timeout when only replay frames moved."""
+    import threading
+    import time
+
+    client, scene = setup
+    created = client.post("/api/workspaces", json={}).json()
+    workspace = scene.workspaces.get(created["id"])
+    url = f"/api/workspaces/{created['id']}/changes"
+    assert client.get(url, params={"after": -1}).json()["version"] == created["version"]  # already newer: at once
+    started = time.monotonic()
+    threading.Timer(0.3, lambda: workspace.click_cell(*RING.reachable_counters[0])).start()
+    answer = client.get(url, params={"after": created["version"], "timeout_s": 10}).json()
+    assert answer["units"] == [_onion(RING.reachable_counters[0])] and time.monotonic() - started < 5
+    workspace.show_games({"one": workspace.service.evaluate(workspace.agent(), games=1, steps=10)["trajectory_id"]})
+    version = client.get(f"/api/workspaces/{created['id']}").json()["version"]
+    threading.Timer(0.2, lambda: workspace.show_frame(5)).start()
+    started = time.monotonic()
+    answer = client.get(url, params={"after": version, "timeout_s": 1.5}).json()
+    assert time.monotonic() - started >= 1.4 and answer["replay"]["t"] == 5  # the frame did not wake it
+    assert workspace.viewers == 0  # a waiting page is no scene on a screen
+
+
 def test_changes_need_the_key_and_refusals_change_nothing(setup) -> None:
     client, _ = setup
     created = client.post("/api/workspaces", json={}).json()

@@ -3,9 +3,11 @@ follower of a presenter does) needs its id; changing it needs the owner's key in
 
 from __future__ import annotations
 
+import asyncio
+import contextlib
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Header, Path, Request
+from fastapi import APIRouter, Header, Path, Query, Request
 from fastapi.responses import HTMLResponse
 from pydantic import BaseModel, Field
 
@@ -85,6 +87,30 @@ def create_workspace(body: WorkspaceCreate, request: Request):
 @router.get("/{workspace_id}", response_model=WorkspacePublic)
 def get_workspace(workspace_id: WorkspaceId, request: Request):
     return _workspaces(request).get(workspace_id).public()
+
+
+@router.get("/{workspace_id}/changes", response_model=WorkspacePublic)
+async def wait_for_change(workspace_id: WorkspaceId, request: Request,
+                          after: Annotated[int, Query(ge=-1, description="the version the page shows")],
+                          timeout_s: Annotated[float, Query(gt=0, le=30)] = 20.0):
+    """The workspace once it changes after version ``after`` (a long poll: the page and a presenter's followers
+    see a change at once, without polling); at ``timeout_s`` as it is. A replay's frames do not wake it (the scene
+    shows them; the page does not)."""
+    workspace = _workspaces(request).get(workspace_id)
+    loop, changed = asyncio.get_running_loop(), asyncio.Event()
+
+    def wake(_workspace: Workspace, what: str) -> None:
+        if what != "frame":
+            loop.call_soon_threadsafe(changed.set)
+
+    unsubscribe = workspace.subscribe(wake, viewer=False)
+    try:
+        if workspace.version <= after:
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(changed.wait(), timeout_s)
+    finally:
+        unsubscribe()
+    return workspace.public()
 
 
 @router.put("/{workspace_id}", response_model=WorkspacePublic)
