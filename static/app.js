@@ -89,7 +89,7 @@ async function followWorkspace() {
 async function syncWorkspace(known) {
   const current = known || await api(`/workspaces/${following || workspace.id}`);
   window.batlabWorkspace = { id: current.id, key: workspace ? workspace.key : null, layout: current.layout,
-    agent: current.agent, partner: current.partner, units: current.units };
+    agent: current.agent, partner: current.partner, units: current.units, at: Date.now() };  // at: when it came
   if (current.version === shown.version) return;
   const layoutChanged = current.layout !== shown.layout;
   shown = current;

@@ -82,10 +82,12 @@ def test_the_demonstration_in_two_tabs_and_a_follower(tmp_path) -> None:
             follower = _tab(base, f"/#follow={mine['id']}", scene=False)
             follower.wait_for(f"window.batlabWorkspace.id === '{mine['id']}' && window.batlabWorkspace.layout === 'cross'")
             assert follower.evaluate("$('layout').disabled && window.batlabWorkspace.key === null")
-            changed = time.monotonic()
+            changed = time.time()
             _request(url_a, {"units": []}, method="PUT", key=mine["key"])
             follower.wait_for("window.batlabWorkspace.units.length === 0", timeout_s=5)
-            assert time.monotonic() - changed < 1.0  # the page's long poll answers at the change
+            # When the page had it (its own clock, this machine's), not when this test looked: the long poll
+            # answers at the change.
+            assert follower.evaluate("window.batlabWorkspace.at") / 1000 - changed < 1.0
             # A person plays six steps with the keyboard in tab A; the game is stored.
             a.evaluate("$('play-steps').value = 6; $('play-hz').value = 15; $('play').scrollIntoView(); "
                        "$('play-start').click()")
