@@ -27,7 +27,7 @@ run: install
 test: install-test
 	$(BIN)/python -m pytest -q -n 2
 
-# The fast loop after each edit (565 tests in 109 s here, 2026-12-17): every package's tests but those marked slow; CI runs them all.
+# The fast loop after each edit (640 tests in 134 s here after issue 25, 2026-12-17): every package's tests but those marked slow; CI runs them all.
 test-fast: install-test
 	$(BIN)/python -m pytest -q -m "not slow"
 
