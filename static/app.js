@@ -269,6 +269,13 @@ async function loadReplay(id) {
   replay = { frames: await api(`/trajectories/${id}/frames`), t: 0, playing: false, layout: layouts.find((l) => l.name === trajectory.layout) };
   $("replay-controls").hidden = false;
   $("replay-t").max = replay.frames.length - 1;
+  $("replay-3d").hidden = !!following;
+  $("replay-3d").onclick = async () => {  // the scene replays it (a new layout empties the kitchen: undo cannot)
+    try {
+      if (shown.layout !== trajectory.layout) await change("", "PUT", { layout: trajectory.layout });
+      await syncWorkspace(await change("/games", "POST", { games: { [`game ${id}`]: id } }));
+    } catch (error) { notice(error.message); }
+  };
   drawFrame(0);
 }
 

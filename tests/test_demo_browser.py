@@ -110,6 +110,17 @@ def test_the_demonstration_in_two_tabs_and_a_follower(tmp_path) -> None:
             assert a.wait_for("$('takeaway-message').innerText.startsWith('card downloaded') || "
                               "$('takeaway-message').innerText.startsWith('refused') ? "
                               "$('takeaway-message').innerText : ''", timeout_s=240).startswith("card downloaded")
+            # A stored game of another kitchen (a share link's #trajectory=ID) replayed in the 3D kitchen on request.
+            game = _request(f"{base}/api/evaluations", {"agent": "coordination_ring/sp-s0", "games": 1, "steps": 10},
+                            method="POST")["trajectory_id"]
+            a.evaluate(f"location.hash = '#trajectory={game}'")
+            a.wait_for("!$('replay-controls').hidden && !$('replay-3d').hidden")
+            a.evaluate("$('replay-3d').click()")
+            deadline = time.monotonic() + 30
+            while (_request(url_a)["replay"] or {}).get("games") != [f"game {game}"]:
+                assert time.monotonic() < deadline, "the stored game never reached the 3D kitchen"
+                time.sleep(0.3)
+            assert _request(url_a)["layout"] == "coordination_ring"
             a.evaluate("$('side').scrollTop = 0")
             assert overlaps(element_boxes(a, PANELS)) == []
         finally:
