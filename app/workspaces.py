@@ -127,8 +127,8 @@ class Workspace:
     def subscribe(self, listener: Listener, *, viewer: bool = True) -> Callable[[], None]:
         """Call ``listener`` on every change from now on; returns the function that unsubscribes it. ``viewer``:
         it is a scene showing the workspace (counted in ``viewers``; a workspace on a screen never expires)."""
-        with self.lock:
-            self._listeners.append(listener)
+        with self.lock:  # a page waiting on a change is told first: a scene's redraw takes longer
+            self._listeners.insert(len(self._listeners) if viewer else 0, listener)
             self.viewers += viewer
 
         def unsubscribe() -> None:

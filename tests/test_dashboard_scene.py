@@ -258,7 +258,7 @@ def test_deleting_every_scenario_leaves_the_workspace_working(view) -> None:
     assert len(ws.units) == 1 and "1 / 3" in view.gui.status.content
 
 
-def test_replay_frames_update_the_kitchen_in_place(view, monkeypatch) -> None:
+def test_replay_frames_update_the_kitchen_in_place(kitchen_scene, view, monkeypatch) -> None:
     """Replay frames, the start state after an edit and the overlay are shown by updating the nodes the kitchen was
     built with: no node is added or removed, every handle keeps its identity, and the nodes show each frame."""
     ws = view.workspace
@@ -280,6 +280,7 @@ def test_replay_frames_update_the_kitchen_in_place(view, monkeypatch) -> None:
             assert _visible(objects) == ([on_counters[cell]] if cell in on_counters else [])
     assert len(chef_cells) > 2  # the chefs moved, so positions were updated
     ws.show_frame(0)
+    kitchen_scene.close()  # its clock would advance the playing replay too; here the test is the clock
     ws.toggle_play()
     for _ in range(5):
         ws.advance_replay()

@@ -8,6 +8,7 @@ import contextlib
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Header, Path, Query, Request
+from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import HTMLResponse
 from pydantic import BaseModel, Field
 
@@ -110,7 +111,7 @@ async def wait_for_change(workspace_id: WorkspaceId, request: Request,
                 await asyncio.wait_for(changed.wait(), timeout_s)
     finally:
         unsubscribe()
-    return workspace.public()
+    return await run_in_threadpool(workspace.public)  # it takes the workspace's lock: never on the event loop
 
 
 @router.put("/{workspace_id}", response_model=WorkspacePublic)
@@ -118,10 +119,9 @@ def update_workspace(workspace_id: WorkspaceId, body: WorkspaceUpdate, key: Work
     """Every field is checked before anything changes (an unknown agent, a unit out of reach: 400, nothing
     changed); the owner's scene and every follower redraw at once."""
     workspace = _owned(request, workspace_id, key)
-    with workspace.lock:
-        workspace.update(layout=body.layout, agent=body.agent,
-                         partner=body.partner, set_partner="partner" in body.model_fields_set,
-                         units=None if body.units is None else [u.model_dump() for u in body.units])
+    workspace.update(layout=body.layout, agent=body.agent, partner=body.partner,
+                     set_partner="partner" in body.model_fields_set,
+                     units=None if body.units is None else [u.model_dump() for u in body.units])
     return workspace.public()
 
 
