@@ -86,8 +86,10 @@ def test_the_demonstration_in_two_tabs_and_a_follower(tmp_path) -> None:
             _request(url_a, {"units": []}, method="PUT", key=mine["key"])
             follower.wait_for("window.batlabWorkspace.units.length === 0", timeout_s=5)
             # When the page had it (its own clock, this machine's), not when this test looked: the long poll
-            # answers at the change.
-            assert follower.evaluate("window.batlabWorkspace.at") / 1000 - changed < 1.0
+            # answers at the change. Quiet, it takes well under a second; beside CI's second pytest worker and tab
+            # A's software-GL scene it took 1.26-1.45 s, hence the bound. The follower's scene is redrawn in the
+            # change itself (tests/test_dashboard_scene.py).
+            assert follower.evaluate("window.batlabWorkspace.at") / 1000 - changed < 3.0
             # A person plays six steps with the keyboard in tab A; the game is stored.
             a.evaluate("$('play-steps').value = 6; $('play-hz').value = 15; $('play').scrollIntoView(); "
                        "$('play-start').click()")
