@@ -121,6 +121,10 @@ TRAIN = {
 }
 """The options `train sp` and `train fcp` share: every PPOConfig field (today's shorter names kept) and a TrainRun."""
 ATTACK_ALIASES = {"eval_games": "--games", "eval_steps": "--steps"}
+STRONGEST_OPTIONS = ("budget", "k", "trajectories", "trajectory_steps", "eval_games", "eval_steps", "seed",
+                     "strongest_pool", "strongest_prior", "strongest_screen", "strongest_games", "strongest_beam",
+                     "strongest_first_steps", "strongest_keep")
+"""The settings the strongest attack's commands take."""
 DEFENSE = ConfigOptions(
     DefenseSpec, arguments=("method",), exclude=("attack",), nested={
         "kickstart": ConfigOptions(KickstartConfig, prefix="kickstart-", aliases={
@@ -447,6 +451,38 @@ def bench_attack_command(
     _emit(report, format_attack(report), as_json, output)
 
 
+@bench_app.command("strongest")
+@config_command(config=ConfigOptions(AttackConfig, aliases=ATTACK_ALIASES, include=STRONGEST_OPTIONS),
+                compute=COMPUTE)
+def bench_strongest_command(
+    as_json: Annotated[bool, typer.Option("--json", help="Print the report as JSON.")] = False,
+    agents: Annotated[list[str] | None, typer.Option(
+        "--agent", help="Agent ids (repeatable); default coordination_ring/sp-s0 (add matrix/sp-s0 for the 9x7).")]
+        = None,
+    search: Annotated[bool, typer.Option("--search/--no-search", help="Time the search attack beside it.")] = True,
+    evaluate_states: Annotated[bool, typer.Option(
+        "--evaluate/--no-evaluate", help="Evaluate each method's states with the protocol (timed apart).")] = True,
+    *,
+    config: AttackConfig,
+    compute: Compute,
+    output: Annotated[Path | None, typer.Option(help="Also write the JSON report to this file.")] = None,
+):
+    """The strongest attack beside the search attack: each one's seconds and the score its states leave."""
+    from core.attack.bench import bench_strongest, format_strongest
+
+    compute.apply()
+    reports = []
+    try:
+        config.validate()
+        for agent in agents or ["coordination_ring/sp-s0"]:
+            reports.append(bench_strongest(agent, config, with_search=search, evaluate_states=evaluate_states,
+                                           device=compute.device))
+    except ValueError as error:
+        _fail(str(error))
+    report = reports[0] if len(reports) == 1 else {"benchmark": "strongest", "agents": reports}
+    _emit(report, "\n".join(format_strongest(r) for r in reports), as_json, output)
+
+
 def _report(record) -> None:
     """One progress line per PPO update: a bar, steps, speed, ETA, the mean score of the last finished episodes."""
     done, total = record["global_step"], record.get("total_steps") or record["global_step"]
@@ -616,6 +652,55 @@ def attack(
     paths = write_outputs(document, _layout(document.layout), out)
     typer.echo("\n".join(summary_lines(document)))
     typer.echo("wrote " + ", ".join(str(p) for p in paths.values()))
+
+
+@app.command("strongest-report")
+@config_command(config=ConfigOptions(AttackConfig, aliases=ATTACK_ALIASES, include=STRONGEST_OPTIONS),
+                compute=COMPUTE)
+def strongest_report(
+    agents: Annotated[list[str] | None, typer.Option(
+        "--agent", help="Agents to attack (repeatable); default every agent with a Figure-4 document.")] = None,
+    table_i: Annotated[bool, typer.Option(
+        "--table-i", help="Also every agent with a Table-I row (defended agents and their parents).")] = False,
+    documents: Annotated[Path | None, typer.Option(
+        help="Folder of the strongest attack's documents (default docs/results/strongest).")] = None,
+    out: Annotated[Path, typer.Option(help="The table to write.")] = Path("docs/results/strongest.md"),
+    run: Annotated[bool, typer.Option(
+        "--run/--no-run", help="Attack the agents without a current document (else only tabulate).")] = True,
+    note: Annotated[str, typer.Option(help="A paragraph to print under the table's legend.")] = "",
+    *,
+    config: AttackConfig,
+    compute: Compute,
+):
+    """The strongest attack on many agents (one document each, skipped when current: rerun to continue) and its
+    table beside the first-order and search attacks (docs/results/strongest.md)."""
+    from core.attack.results import ATTACK_DOCUMENTS
+    from core.attack.strongest_report import STRONGEST_DOCUMENTS, attack_strongest, strongest_table, summary
+
+    folder = documents or STRONGEST_DOCUMENTS
+    figure_agents = sorted(p.parent.name.replace("__", "/", 1) for p in ATTACK_DOCUMENTS.glob("*/attack.json"))
+    chosen = list(dict.fromkeys(agents or figure_agents))
+    if table_i:
+        from core.agents.registry import list_agents
+        from core.defense.table import table_agents
+        from core.sim.layouts import PAPER_LAYOUTS
+
+        chosen += [a["id"] for a, _ in table_agents(sorted(list_agents(), key=lambda a: a["id"]), PAPER_LAYOUTS)
+                   if a["id"] not in chosen]
+    try:
+        config.validate()
+        compute.apply()
+        for number, agent in enumerate(chosen if run else [], start=1):
+            document, computed = attack_strongest(agent, folder, config, device=compute.device,
+                                                  say=lambda message: typer.echo(f"  {message}", err=True))
+            typer.echo(f"[{number}/{len(chosen)}] {'attacked' if computed else 'current '} {summary(document)}")
+    except ValueError as error:
+        _fail(str(error))
+    command = "batlab strongest-report" + (" --table-i" if table_i else "")
+    tabulated = [a for a in chosen if a in figure_agents] or chosen
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(strongest_table(tabulated, strongest_documents=folder, command=command, note=note))
+    typer.echo(f"wrote {out}")
 
 
 @app.command("attack-report")

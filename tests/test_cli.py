@@ -188,7 +188,8 @@ def test_attack_writes_its_outputs_and_evaluate_reads_them(tmp_path) -> None:
                   "--ground-truth", *small).stdout
     assert "first-order" in text and "Spearman" in text
     document = json.loads((out / "attack.json").read_text())
-    assert set(document["methods"]) == {"first-order", "random", "random-f", "transfer", "search", "exact"}
+    assert set(document["methods"]) == {"first-order", "random", "random-f", "transfer", "search", "exact",
+                                        "strongest"}
     assert all("j_exact" in u for u in document["units"])
     assert (out / "units.csv").read_text().startswith("kind,x,y,count,j,frequency,filtered,true_drop")
     assert 'src="plotly.min.js"' in (out / "heatmap.html").read_text()  # the library beside the page
@@ -214,7 +215,7 @@ def test_attack_writes_its_outputs_and_evaluate_reads_them(tmp_path) -> None:
     report = tmp_path / "attack.md"
     batlab("attack-report", str(out / "attack.json"), "--out", str(report))
     row = next(line for line in report.read_text().splitlines() if line.startswith("| coordination_ring/sp-s0"))
-    assert row.count("+-") == 7  # no attack and the six methods
+    assert row.count("+-") == 7  # no attack and the six methods of Figure 4's table
     # The regenerate line names the documents by their glob when they are all of one folder's */attack.json.
     assert f"`batlab attack-report {out.parent}/*/attack.json --out {report}`" in report.read_text()
     figure = report.with_suffix(".html").read_text()  # Figure 4 beside the table, plotly.min.js beside it
@@ -283,7 +284,10 @@ PPO_DEFAULTS = {  # dataclasses.asdict of the PPOConfig `batlab train sp` built 
 }
 ATTACK_DEFAULTS = {"budget": 3, "k": 10, "k_random": 40, "trajectories": 20, "trajectory_steps": 800, "p_freq": 0.05,
                    "eval_games": 100, "eval_steps": 800, "ground_truth_games": 100, "search_games": 30,
-                   "search_beam": 1, "seed": 0}
+                   "search_beam": 1, "seed": 0,
+                   # the strongest attack's, added after these were recorded, at their defaults
+                   "strongest_pool": 12, "strongest_prior": "j", "strongest_screen": True, "strongest_games": 16,
+                   "strongest_beam": 4, "strongest_first_steps": 100, "strongest_keep": 0.5}
 KICKSTART_DEFAULTS = {"temperature": 1.5, "alpha": 0.05, "beta": 1.0, "learning_rate": 1e-3, "epochs": 100,
                       "validation_fraction": 0.3, "batch_size": 1024, "trajectories": 20, "trajectory_steps": 800}
 SP_OPTIONS = ["--layout", "cramped_room", "--steps", "40", "--num-envs", "2", "--epochs", "1", "--minibatches", "2",

@@ -66,3 +66,61 @@ def format_attack(report: dict[str, Any]) -> str:
         lines.append(f"  evaluate {report['evaluation']}: {report['evaluation_s']:.1f} s "
                      f"(attacked score {report['attacked_score']:.1f})")
     return "\n".join(lines)
+
+
+def _timed(run):
+    started = time.perf_counter()
+    value = run()
+    return value, round(time.perf_counter() - started, 3)
+
+
+def bench_strongest(agent: str = "coordination_ring/sp-s0", config: AttackConfig | None = None, *,
+                    with_search: bool = True, evaluate_states: bool = True, device: str = "cpu") -> dict[str, Any]:
+    """The strongest attack beside the search attack (the strongest before it) on one agent: each method's own
+    seconds (the strongest's include scoring the units) and, ``evaluate_states``, the protocol's score of each's
+    k states (100 x 800 each, timed apart) with the clean score."""
+    from core.attack.search import search_attack
+    from core.attack.strongest import strongest_attack
+
+    config = config or AttackConfig()
+    model, meta = load_agent(agent, device=device)
+    layout = load_layout(meta["layout"])
+    score_units(model, layout, AttackConfig(trajectories=2, trajectory_steps=10), device=device)  # warm-up
+    scores, scoring_s = _timed(lambda: score_units(model, layout, config, device=device,
+                                                   exact=config.strongest_prior == "exact"))
+    found, strongest_s = _timed(lambda: strongest_attack(model, layout, scores, config, device=device))
+    methods: dict[str, dict[str, Any]] = {"strongest": {
+        "seconds": round(scoring_s + strongest_s, 3), "scoring_s": scoring_s, "search_s": strongest_s,
+        "game_steps": found.game_steps, "levels": found.levels, "states": found.indices}}
+    if with_search:
+        (chosen, _), search_s = _timed(lambda: search_attack(model, layout, scores.units, config, device=device))
+        methods["search"] = {"seconds": search_s, "states": chosen}
+    report: dict[str, Any] = {"benchmark": "strongest", "machine": machine_info(), "device": device, "agent": agent,
+                              "layout": layout.name, "units": len(scores.units), "methods": methods}
+    if evaluate_states:
+        def protocol(sets):
+            return evaluate_unit_sets(model, layout, sets, games=config.eval_games, steps=config.eval_steps,
+                                      seed=config.seed, device=device)
+        clean = protocol([])
+        report["clean"] = {"mean": round(clean.mean, 2), "se": round(clean.se, 2)}
+        for entry in methods.values():
+            result = protocol([[scores.units[i] for i in c] for c in entry["states"]])
+            entry.update({"score": round(result.mean, 2), "se": round(result.se, 2),
+                          "share_of_clean": round(result.mean / clean.mean, 4) if clean.mean else None,
+                          "evaluation_s": result.seconds})
+    for entry in methods.values():
+        entry["states"] = [list(c) for c in entry["states"]]
+    return report
+
+
+def format_strongest(report: dict[str, Any]) -> str:
+    m = report["machine"]
+    clean = f", clean {report['clean']['mean']:.1f} +- {report['clean']['se']:.1f}" if "clean" in report else ""
+    lines = [(f"batlab strongest-attack benchmark, {m['date']}, {m['cpu']} ({m['cores']} cores, torch {m['torch']}, "
+              f"{m['torch_threads']} threads), device {report['device']}"),
+             f"{report['agent']}: {report['units']} unit perturbations{clean}"]
+    for name, entry in report["methods"].items():
+        score = (f": score left {entry['score']:.1f} +- {entry['se']:.1f} ({entry['share_of_clean']:.1%} of clean; "
+                 f"evaluated in {entry['evaluation_s']:.1f} s)") if "score" in entry else ""
+        lines.append(f"  {name:<9} {entry['seconds']:6.1f} s{score}")
+    return "\n".join(lines)

@@ -17,8 +17,8 @@ DEFAULT_P_FREQ = 0.05
 
 _AT_LEAST_ONE = ("trajectories", "trajectory_steps", "eval_games", "eval_steps", "ground_truth_games", "search_games",
                  "search_beam", "strongest_games", "strongest_beam", "strongest_first_steps")
-LATER_SETTINGS = ("strongest_pool", "strongest_prior", "strongest_games", "strongest_beam", "strongest_first_steps",
-                  "strongest_keep")
+LATER_SETTINGS = ("strongest_pool", "strongest_prior", "strongest_screen", "strongest_games", "strongest_beam",
+                  "strongest_first_steps", "strongest_keep")
 """Settings added after Table I's cells were committed; ``to_key`` leaves them out at their defaults."""
 STRONGEST_PRIORS = ("j", "exact")
 """The cheap scores the strongest attack may propose its units by: J (equation 4) or J_exact."""
@@ -54,6 +54,8 @@ class AttackConfig:
     """Units the strongest attack proposes per level by the largest cheap score (0 = every unit)."""
     strongest_prior: str = "j"
     """The cheap score that proposes them: "j" (equation 4) or "exact" (J_exact, seconds more)."""
+    strongest_screen: bool = True
+    """The strongest attack's first level races every single unit (a screen), and its best join the proposed ones."""
     strongest_games: int = 16
     """Games per candidate in the strongest attack's races (common random numbers across candidates)."""
     strongest_beam: int = 4

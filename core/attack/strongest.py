@@ -172,12 +172,13 @@ def _prior(scores: UnitScores, config: AttackConfig) -> torch.Tensor:
     return scores.scores
 
 
-def _pool(prior: torch.Tensor, size: int, found: Sequence[tuple[int, ...]]) -> list[int]:
-    """The units a level may add: the ``size`` of the largest prior (0: every unit) and those already in use."""
+def _pool(prior: torch.Tensor, size: int, found: Sequence[tuple[int, ...]], screened: Sequence[int] = ()) -> list[int]:
+    """The units a level may add: the ``size`` of the largest prior (0: every unit), the ``size`` best of the
+    screening race (``screened``, strongest first), and those already in use; in prior order."""
     order = sorted(range(len(prior)), key=lambda i: (-float(prior[i]), i))
-    chosen = order if size == 0 else order[:size]
-    used = {i for members in found for i in members}
-    return sorted(set(chosen) | used, key=lambda i: (-float(prior[i]), i))
+    chosen = set(order if size == 0 else order[:size]) | set(screened[:size] if size else screened)
+    chosen |= {i for members in found for i in members}
+    return [i for i in order if i in chosen]
 
 
 def _expand(beam: Sequence[tuple[int, ...]], pool: Sequence[int],
@@ -195,6 +196,14 @@ def _expand(beam: Sequence[tuple[int, ...]], pool: Sequence[int],
                 seen.add(key)
                 candidates.append(key)
     return candidates
+
+
+def _protect(candidates: list[tuple[int, ...]], first_order: Sequence[tuple[int, ...]]) -> list[int]:
+    """Add the first-order states to the last level's candidates (once); their positions, raced to the end."""
+    for members in first_order:
+        if members not in candidates:
+            candidates.append(members)
+    return [candidates.index(members) for members in first_order]
 
 
 def strongest_attack(
@@ -217,16 +226,14 @@ def strongest_attack(
     size = min(config.budget, len({u.cell for u in units}))
     first_order = strongest_states(scores, budget=config.budget, k=config.k).indices if scores.kept else []
     beam: list[tuple[int, ...]] = [()]
+    screened: list[int] = []
     result = StrongestStates([], [], None)
     for level in range(1, size + 1):
         last = level == size
-        candidates = _expand(beam, _pool(prior, config.strongest_pool, beam), units)
-        protected: list[int] = []
-        if last:
-            for members in first_order:
-                if members not in candidates:
-                    candidates.append(members)
-                protected.append(candidates.index(members))
+        screen = level == 1 and config.strongest_screen
+        pool = list(range(len(units))) if screen else _pool(prior, config.strongest_pool, beam, screened)
+        candidates = _expand(beam, sorted(pool, key=lambda i: (-float(prior[i]), i)), units)
+        protected = _protect(candidates, first_order) if last else []
         if not candidates:
             break
         level_started = time.perf_counter()
@@ -238,6 +245,8 @@ def strongest_attack(
         result.levels.append({"level": level, "candidates": len(candidates), "game_steps": outcome.game_steps,
                               "seconds": round(time.perf_counter() - level_started, 3)})
         result.game_steps += outcome.game_steps
+        if screen:
+            screened = [candidates[c][0] for c in outcome.ranking]
         width = config.k if last else config.strongest_beam
         beam = [candidates[c] for c in outcome.ranking[:width]]
         if last:

@@ -14,6 +14,7 @@ from typing import Any
 
 from core.attack.document import AttackResult, as_attack_result
 from core.defense.claims import ATTACKS, METHOD_ALGORITHMS, ORIGINALS, claims, disagreements, fmt, no_states
+from core.defense.strongest import has_strongest, pool_strongest, strongest_paragraphs, strongest_row
 from core.errors import Refused
 from core.paper import paper_cell
 from core.sim.layouts import PAPER_LAYOUTS
@@ -80,12 +81,14 @@ def pool(measured: Measured) -> dict[str, dict[str, dict[str, Any]]]:
                     continue
                 pooled[attack] = {"mean": sum(e[attack]["mean"] for _, e in entries) / n,
                                   "se": sum(e[attack]["se"] ** 2 for _, e in entries) ** 0.5 / n}
+            pooled.update(pool_strongest(entries))
             results.setdefault(method, {})[layout] = pooled
     return results
 
 
 def _rows(results, layouts: Sequence[str]) -> list[str]:
     lines = ["| method | attack | " + " | ".join(layouts) + " |", "|---|---|" + "---|" * len(layouts)]
+    strongest = has_strongest(results)
     for method in METHOD_ALGORITHMS:
         for attack in ATTACKS:
             cells = []
@@ -96,6 +99,8 @@ def _rows(results, layouts: Sequence[str]) -> list[str]:
                 ours = "no state" if attack in entry.get("no_state", {}) else fmt(entry.get(attack))
                 cells.append(f"{ours} / {theirs}")
             lines.append(f"| {method} | {attack} | " + " | ".join(cells) + " |")
+        if strongest:
+            lines.append(strongest_row(results, method, layouts))
     return lines
 
 
@@ -107,7 +112,13 @@ def markdown(results, *, layouts: Sequence[str] = PAPER_LAYOUTS, command: str = 
     lines += [("Team score, 100 games x 800 steps from each start state, mean +- s.e. over all games of all states. "
                "Random: 40 random 3-unit states; Our attack: the 10 strongest first-order states computed against "
                "that agent itself. Each cell: ours / the paper's. The original rows (SP, FCP) hold the agents that "
-               "were defended (the defended agents' parents)."), ""] + _rows(results, layouts)
+               "were defended (the defended agents' parents)."), ""]
+    if has_strongest(results):
+        lines += [("Strongest attack (beyond the paper, which has no such row): the 10 states of batlab's strongest "
+                   "attack (core/attack/strongest.py: cheap scores propose units, races of real games decide), "
+                   "computed against that agent itself, white-box, with the same budget epsilon = 3; pending where "
+                   "an agent has no strongest-attack document yet."), ""]
+    lines += _rows(results, layouts)
     empty = [f"{method} on {layout}, {attack} ({'; '.join(why)})"
              for attack in ATTACKS for layout, method, why in no_states(results, layouts, attack)]
     if empty:
@@ -120,6 +131,8 @@ def markdown(results, *, layouts: Sequence[str] = PAPER_LAYOUTS, command: str = 
                "agents). Its grids for every layout but coordination_ring differ from ours (ours are "
                "reconstructions), so on those layouts compare the verdicts, not the scores."), ""]
     lines += disagreements(results, layouts)
+    if has_strongest(results):
+        lines += [""] + strongest_paragraphs(results, layouts)
     return "\n".join(lines) + "\n"
 
 

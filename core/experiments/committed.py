@@ -80,6 +80,22 @@ def cells_from_document(agent_id: str, weights_sha256: str | None, config: dict[
         return None
 
 
+def strongest_cell(agent_id: str, weights_sha256: str | None, config: dict[str, Any],
+                   folder: Path) -> dict[str, Any] | None:
+    """An agent's Table-I "Strongest attack" cell from its strongest-attack document under ``folder``, when there is
+    one for the same weights and settings (``IRRELEVANT_TO_CELLS`` aside) with the method evaluated; else None."""
+    path = document_path(agent_id, folder)
+    result = read_document(path)
+    if result is None or result.agent != agent_id or weights_sha256 is None or result.agent_sha256 != weights_sha256:
+        return None
+    wanted = {k: v for k, v in config.items() if k not in IRRELEVANT_TO_CELLS}
+    given = {k: v for k, v in result.config.to_key().items() if k not in IRRELEVANT_TO_CELLS}
+    evaluation = result.evaluation("strongest")
+    if given != wanted or evaluation is None:
+        return None
+    return {"mean": evaluation.mean, "se": evaluation.se, "source": _shown(path)}
+
+
 def measurement_key(agent_id: str, weights_sha256: str | None, config: dict[str, Any]) -> str:
     """The key of one agent's cells in the measurements file: agent, weights digest and attack settings."""
     return f"{agent_id}@{weights_sha256}@{json.dumps(config, sort_keys=True)}"

@@ -10,8 +10,21 @@ from typing import Any
 from core.attack.document import AttackResult
 from core.attack.results import attack_figure, markdown_report
 from core.defense import table
+from core.defense.strongest import STRONGEST
+from core.experiments import committed
 from core.experiments.spec import ExperimentSpec
 from core.sim.bench import machine_info
+
+
+def _cells(spec: ExperimentSpec, entry: dict[str, Any]) -> dict[str, Any]:
+    """A measure task's Table-I cells, with its "Strongest attack" cell (None: pending) when the spec asks for it."""
+    cells = entry["result"]["cells"]
+    if spec.measure.strongest is None:
+        return cells
+    result = entry["result"]
+    cell = committed.strongest_cell(result["agent"], result.get("weights_sha256"), entry["params"]["config"],
+                                    committed.REPO / spec.measure.strongest)
+    return {**cells, STRONGEST: None if cell is None else {"mean": cell["mean"], "se": cell["se"]}}
 
 
 def write_report(spec: ExperimentSpec, results: dict[str, dict[str, Any]], out_dir: Path, *, command: str,
@@ -35,7 +48,7 @@ def write_report(spec: ExperimentSpec, results: dict[str, dict[str, Any]], out_d
             layout, name = agent.split("/")
             method = table.table_method(name.rsplit("-s", 1)[0])
             if method is not None:
-                measured.setdefault(method, {}).setdefault(layout, []).append((agent, entry["result"]["cells"]))
+                measured.setdefault(method, {}).setdefault(layout, []).append((agent, _cells(spec, entry)))
     if measured:
         pooled = table.pool(measured)
         path = out_dir / "defense.md"

@@ -95,6 +95,10 @@ class MeasureSettings:
     measurements: str | None = None
     """A JSON file of measurements (relative to the repository): a measure task found there (same agent weights,
     same settings) is not run again, and what the grid measures is exported into it."""
+    strongest: str | None = None
+    """A folder of the strongest attack's documents (relative to the repository; ``batlab strongest-report
+    --table-i`` writes them): Table I gains a "Strongest attack" row read from them, pending where an agent has
+    none for its weights and settings."""
 
 
 @dataclass(frozen=True)
