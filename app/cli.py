@@ -122,8 +122,8 @@ TRAIN = {
 """The options `train sp` and `train fcp` share: every PPOConfig field (today's shorter names kept) and a TrainRun."""
 ATTACK_ALIASES = {"eval_games": "--games", "eval_steps": "--steps"}
 STRONGEST_OPTIONS = ("budget", "k", "trajectories", "trajectory_steps", "eval_games", "eval_steps", "seed",
-                     "strongest_pool", "strongest_prior", "strongest_screen", "strongest_games", "strongest_beam",
-                     "strongest_first_steps", "strongest_keep")
+                     "strongest_pool", "strongest_prior", "strongest_screen", "strongest_games",
+                     "strongest_early_games", "strongest_beam", "strongest_first_steps", "strongest_keep")
 """The settings the strongest attack's commands take."""
 DEFENSE = ConfigOptions(
     DefenseSpec, arguments=("method",), exclude=("attack",), nested={
@@ -697,7 +697,7 @@ def strongest_report(
     except ValueError as error:
         _fail(str(error))
     command = "batlab strongest-report" + (" --table-i" if table_i else "")
-    tabulated = [a for a in chosen if a in figure_agents] or chosen
+    tabulated = sorted(a for a in chosen if a in figure_agents) or chosen
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(strongest_table(tabulated, strongest_documents=folder, command=command, note=note))
     typer.echo(f"wrote {out}")

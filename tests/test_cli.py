@@ -287,6 +287,7 @@ ATTACK_DEFAULTS = {"budget": 3, "k": 10, "k_random": 40, "trajectories": 20, "tr
                    "search_beam": 1, "seed": 0,
                    # the strongest attack's, added after these were recorded, at their defaults
                    "strongest_pool": 12, "strongest_prior": "j", "strongest_screen": True, "strongest_games": 16,
+                   "strongest_early_games": 8,
                    "strongest_beam": 4, "strongest_first_steps": 100, "strongest_keep": 0.5}
 KICKSTART_DEFAULTS = {"temperature": 1.5, "alpha": 0.05, "beta": 1.0, "learning_rate": 1e-3, "epochs": 100,
                       "validation_fraction": 0.3, "batch_size": 1024, "trajectories": 20, "trajectory_steps": 800}

@@ -18,7 +18,7 @@ from core.sim.layouts import load_layout
 from core.sim.state import initial_state
 
 SMALL = AttackConfig(k=3, trajectories=2, trajectory_steps=150, eval_games=16, eval_steps=150, strongest_games=4,
-                     strongest_pool=4, strongest_beam=2, strongest_first_steps=40)
+                     strongest_early_games=2, strongest_pool=4, strongest_beam=2, strongest_first_steps=40)
 
 
 def test_common_random_numbers_give_every_state_the_same_dice() -> None:
@@ -92,6 +92,7 @@ def test_the_engine_runs_it_as_a_method() -> None:
     ({"strongest_keep": 0.0}, r"strongest_keep must be in \(0, 1\]"),
     ({"strongest_keep": 1.5}, r"strongest_keep must be in \(0, 1\]"),
     ({"strongest_games": 0}, "strongest_games must be at least 1"),
+    ({"strongest_early_games": 0}, "strongest_early_games must be at least 1"),
     ({"strongest_beam": 0}, "strongest_beam must be at least 1"),
     ({"strongest_first_steps": 0}, "strongest_first_steps must be at least 1"),
 ])
@@ -105,5 +106,5 @@ def test_the_grid_keys_leave_the_strongest_settings_out_at_their_defaults() -> N
     assert "strongest_pool" not in AttackConfig().to_key()
     assert AttackConfig(strongest_pool=3).to_key()["strongest_pool"] == 3
     assert set(AttackConfig().to_json()) - set(AttackConfig().to_key()) == {
-        "strongest_pool", "strongest_prior", "strongest_screen", "strongest_games", "strongest_beam",
-        "strongest_first_steps", "strongest_keep"}
+        "strongest_pool", "strongest_prior", "strongest_screen", "strongest_games", "strongest_early_games",
+        "strongest_beam", "strongest_first_steps", "strongest_keep"}

@@ -68,9 +68,13 @@ def format_attack(report: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def _timed(run):
-    started = time.perf_counter()
+def _timed(run, cpu: dict[str, float] | None = None, name: str = ""):
+    """``run()``'s value and wall-clock seconds; its process CPU seconds into ``cpu[name]`` (on a shared machine the
+    CPU seconds of a one-thread run are what the wall-clock would be on an idle core)."""
+    started, cpu_started = time.perf_counter(), time.process_time()
     value = run()
+    if cpu is not None:
+        cpu[name] = round(time.process_time() - cpu_started, 3)
     return value, round(time.perf_counter() - started, 3)
 
 
@@ -86,15 +90,18 @@ def bench_strongest(agent: str = "coordination_ring/sp-s0", config: AttackConfig
     model, meta = load_agent(agent, device=device)
     layout = load_layout(meta["layout"])
     score_units(model, layout, AttackConfig(trajectories=2, trajectory_steps=10), device=device)  # warm-up
+    cpu: dict[str, float] = {}
     scores, scoring_s = _timed(lambda: score_units(model, layout, config, device=device,
-                                                   exact=config.strongest_prior == "exact"))
-    found, strongest_s = _timed(lambda: strongest_attack(model, layout, scores, config, device=device))
+                                                   exact=config.strongest_prior == "exact"), cpu, "scoring")
+    found, strongest_s = _timed(lambda: strongest_attack(model, layout, scores, config, device=device), cpu, "race")
     methods: dict[str, dict[str, Any]] = {"strongest": {
         "seconds": round(scoring_s + strongest_s, 3), "scoring_s": scoring_s, "search_s": strongest_s,
-        "game_steps": found.game_steps, "levels": found.levels, "states": found.indices}}
+        "cpu_s": round(cpu["scoring"] + cpu["race"], 3), "game_steps": found.game_steps, "levels": found.levels,
+        "states": found.indices}}
     if with_search:
-        (chosen, _), search_s = _timed(lambda: search_attack(model, layout, scores.units, config, device=device))
-        methods["search"] = {"seconds": search_s, "states": chosen}
+        (chosen, _), search_s = _timed(lambda: search_attack(model, layout, scores.units, config, device=device),
+                                       cpu, "search")
+        methods["search"] = {"seconds": search_s, "cpu_s": cpu["search"], "states": chosen}
     report: dict[str, Any] = {"benchmark": "strongest", "machine": machine_info(), "device": device, "agent": agent,
                               "layout": layout.name, "units": len(scores.units), "methods": methods}
     if evaluate_states:
@@ -122,5 +129,5 @@ def format_strongest(report: dict[str, Any]) -> str:
     for name, entry in report["methods"].items():
         score = (f": score left {entry['score']:.1f} +- {entry['se']:.1f} ({entry['share_of_clean']:.1%} of clean; "
                  f"evaluated in {entry['evaluation_s']:.1f} s)") if "score" in entry else ""
-        lines.append(f"  {name:<9} {entry['seconds']:6.1f} s{score}")
+        lines.append(f"  {name:<9} {entry['seconds']:6.1f} s ({entry['cpu_s']:.1f} CPU s){score}")
     return "\n".join(lines)

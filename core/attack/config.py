@@ -16,9 +16,9 @@ DEFAULT_P_FREQ = 0.05
 """A unit whose object already lies at its cell in more of the recorded states than this is filtered out."""
 
 _AT_LEAST_ONE = ("trajectories", "trajectory_steps", "eval_games", "eval_steps", "ground_truth_games", "search_games",
-                 "search_beam", "strongest_games", "strongest_beam", "strongest_first_steps")
-LATER_SETTINGS = ("strongest_pool", "strongest_prior", "strongest_screen", "strongest_games", "strongest_beam",
-                  "strongest_first_steps", "strongest_keep")
+                 "search_beam", "strongest_games", "strongest_early_games", "strongest_beam", "strongest_first_steps")
+LATER_SETTINGS = ("strongest_pool", "strongest_prior", "strongest_screen", "strongest_games", "strongest_early_games",
+                  "strongest_beam", "strongest_first_steps", "strongest_keep")
 """Settings added after Table I's cells were committed; ``to_key`` leaves them out at their defaults."""
 STRONGEST_PRIORS = ("j", "exact")
 """The cheap scores the strongest attack may propose its units by: J (equation 4) or J_exact."""
@@ -57,7 +57,9 @@ class AttackConfig:
     strongest_screen: bool = True
     """The strongest attack's first level races every single unit (a screen), and its best join the proposed ones."""
     strongest_games: int = 16
-    """Games per candidate in the strongest attack's races (common random numbers across candidates)."""
+    """Games per candidate in the strongest attack's last race, which ranks its k states (common random numbers)."""
+    strongest_early_games: int = 8
+    """Games per candidate in the races of the earlier levels, which only choose the beam."""
     strongest_beam: int = 4
     """States the strongest attack keeps from one level to the next."""
     strongest_first_steps: int = 100

@@ -140,7 +140,7 @@ class StartState:
 
 # Method-specific notes of a MethodResult, in the order they are written.
 NOTES = ("combination", "summed_j", "summed_j_exact", "sources", "beam", "games_per_candidate", "search_scores",
-         "race_scores", "first_order_race_score", "levels", "game_steps")
+         "race_scores", "first_order_race_score", "levels", "game_steps", "cpu_seconds")
 
 
 @dataclass
@@ -170,6 +170,9 @@ class MethodResult:
     """The strongest attack's levels: candidates raced, games x steps played, seconds."""
     game_steps: int | None = None
     """Games x steps the strongest attack played in all."""
+    cpu_seconds: dict[str, float] | None = None
+    """The strongest attack's process CPU seconds: scoring the units and its races (a one-thread run's wall-clock
+    on an idle core; on a shared machine the wall-clock seconds are not)."""
     no_state: str | None = None
     """Why the method produced no state."""
     evaluation: Evaluation | None = None

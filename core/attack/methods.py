@@ -162,7 +162,7 @@ def strongest(context: AttackContext) -> MethodStates:
     found = strongest_attack(context.model, context.layout, context.scores, config, start_state=context.base,
                              device=context.device, say=context.say)
     units = context.scores.units
-    return MethodStates([[units[i] for i in c] for c in found.indices], found.notes())
+    return MethodStates([[units[i] for i in c] for c in found.indices], found.notes(context.scores.cpu_seconds))
 
 
 METHODS = tuple(REGISTRY)

@@ -51,6 +51,8 @@ class UnitScores:
     """J_exact (U,) float64, when asked for."""
     trajectories: Trajectories | None = None
     """The recorded trajectories, when asked to keep them (BAT's kick-start reuses them)."""
+    cpu_seconds: float = 0.0
+    """Process CPU seconds of the scoring (on a shared machine, what a one-thread run takes on an idle core)."""
 
     @property
     def kept(self) -> list[int]:
@@ -115,7 +117,7 @@ def score_units(
     config.validate()
     base = check_start(layout, start_state)
     units = enumerate_unit_perturbations(layout, base)
-    started = time.perf_counter()
+    started, cpu_started = time.perf_counter(), time.process_time()
     trajectories = collect_trajectories(model, layout, games=config.trajectories, steps=config.trajectory_steps,
                                         start_state=base, seed=config.seed, device=device)
     collected = time.perf_counter()
@@ -138,6 +140,7 @@ def score_units(
     if exact:
         result.exact = exact_objective_scores(model, layout, trajectories, units, horizon=config.trajectory_steps)
         result.seconds["exact_scores"] = round(time.perf_counter() - done, 3)
+    result.cpu_seconds = round(time.process_time() - cpu_started, 3)
     return result
 
 

@@ -156,11 +156,17 @@ class StrongestStates:
     """Per level: candidates raced, games x steps played, seconds."""
     game_steps: int = 0
     seconds: float = 0.0
+    cpu_seconds: float = 0.0
+    """Process CPU seconds of the search (with one torch thread, its wall-clock on an idle core)."""
 
-    def notes(self) -> dict:
-        """What the attack document keeps of the search (``MethodResult`` fields)."""
+    def notes(self, scoring_cpu_seconds: float | None = None) -> dict:
+        """What the attack document keeps of the search (``MethodResult`` fields), with the CPU seconds of the
+        search and, when given, of scoring the units."""
+        cpu = {"race": self.cpu_seconds}
+        if scoring_cpu_seconds is not None:
+            cpu = {"scoring": scoring_cpu_seconds, **cpu}
         return {"race_scores": self.race_scores, "first_order_race_score": self.first_order_race_score,
-                "levels": self.levels, "game_steps": self.game_steps}
+                "levels": self.levels, "game_steps": self.game_steps, "cpu_seconds": cpu}
 
 
 def _prior(scores: UnitScores, config: AttackConfig) -> torch.Tensor:
@@ -221,7 +227,7 @@ def strongest_attack(
     config.validate()
     base = check_start(layout, start_state)
     units = scores.units
-    started = time.perf_counter()
+    started, cpu_started = time.perf_counter(), time.process_time()
     prior = _prior(scores, config)
     size = min(config.budget, len({u.cell for u in units}))
     first_order = strongest_states(scores, budget=config.budget, k=config.k).indices if scores.kept else []
@@ -237,9 +243,10 @@ def strongest_attack(
         if not candidates:
             break
         level_started = time.perf_counter()
-        say(f"strongest: level {level}, racing {len(candidates)} states x {config.strongest_games} games")
+        games = config.strongest_games if last else config.strongest_early_games
+        say(f"strongest: level {level}, racing {len(candidates)} states x {games} games")
         outcome = race(model, layout, unit_set_states(layout, base, [[units[i] for i in c] for c in candidates]),
-                       games=config.strongest_games, steps=config.eval_steps, first_steps=config.strongest_first_steps,
+                       games=games, steps=config.eval_steps, first_steps=config.strongest_first_steps,
                        keep=config.strongest_keep, min_keep=config.k if last else config.strongest_beam,
                        protected=protected, seed=config.seed + level, device=device)
         result.levels.append({"level": level, "candidates": len(candidates), "game_steps": outcome.game_steps,
@@ -255,4 +262,5 @@ def strongest_attack(
             if protected:
                 result.first_order_race_score = sum(outcome.means[c] for c in protected) / len(protected)
     result.seconds = round(time.perf_counter() - started, 3)
+    result.cpu_seconds = round(time.process_time() - cpu_started, 3)
     return result

@@ -77,6 +77,14 @@ def method_seconds(document: AttackResult, method: str) -> float | None:
     return round(scoring + seconds[method], 1)
 
 
+def strongest_cpu_seconds(document: AttackResult) -> float | None:
+    """The strongest attack's process CPU seconds (scoring and races) as its document recorded them."""
+    entry = document.methods.get("strongest")
+    if entry is None or not entry.cpu_seconds:
+        return None
+    return round(sum(entry.cpu_seconds.values()), 1)
+
+
 def goal_held(strongest: Evaluation, clean: Evaluation | None, search: Evaluation | None) -> tuple[bool, str]:
     """Whether the strongest attack met its score goal, and by which arm."""
     if clean is not None and strongest.mean <= CLEAN_SHARE * clean.mean:
@@ -93,15 +101,16 @@ def table_row(agent_id: str, figure: AttackResult | None, strongest: AttackResul
     search = figure.evaluation("search") if figure else None
     ours = strongest.evaluation("strongest") if strongest else None
     if ours is None:
-        cells = [_cell(clean), _cell(first), _cell(search), "pending", "-", "-", "-", "-", "-"]
+        cells = [_cell(clean), _cell(first), _cell(search), "pending", "-", "-", "-", "-", "-", "-"]
         return f"| {agent_id} | " + " | ".join(cells) + " |", {"pending": True}
     held, how = goal_held(ours, clean, search)
     seconds = {m: method_seconds(d, m) if d else None
                for m, d in (("first-order", figure), ("search", figure), ("strongest", strongest))}
+    cpu = strongest_cpu_seconds(strongest)
     limit = SECONDS_GOAL.get(strongest.layout)
-    in_time = None if limit is None or seconds["strongest"] is None else seconds["strongest"] <= limit
+    in_time = None if limit is None or cpu is None else cpu <= limit
     share = f"{ours.mean / clean.mean:.0%}" if clean and clean.mean > 0 else "-"
-    shown = ["-" if s is None else f"{s:.0f}" for s in seconds.values()]
+    shown = ["-" if s is None else f"{s:.0f}" for s in (*seconds.values(), cpu)]
     time_cell = "-" if in_time is None else f"{'yes' if in_time else 'no'} (<= {limit:.0f} s)"
     verdict = f"{'yes' if held else 'NO'}: {how}; time {time_cell}"
     cells = [_cell(clean), _cell(first), _cell(search), _cell(ours), share, *shown, verdict]
@@ -119,13 +128,15 @@ def strongest_table(agents: Sequence[str], *, figure_documents: Path = ATTACK_DO
                "games of all states), budget epsilon = 3. No attack, first-order and search from the Figure-4 "
                "documents (docs/results/attacks/), strongest from docs/results/strongest/. Seconds: each method's "
                "own, as its document recorded them (unit scoring, i.e. trajectories and J, plus the method; the "
-               "search scores no unit; the protocol's evaluation of the states is not counted). Goal: at most "
-               f"{CLEAN_SHARE:.0%} of the clean score left, or at most the search attack's score + 2 combined s.e.; "
-               "time at most 30 s on coordination_ring and 90 s on matrix."), ""]
+               "search scores no unit; the protocol's evaluation of the states is not counted). Strongest CPU s: "
+               "the process CPU seconds of the same (one torch thread), what it takes on an idle core of this "
+               "machine; the wall-clock seconds beside it were measured on the shared machine, under load. Goal: "
+               f"at most {CLEAN_SHARE:.0%} of the clean score left, or at most the search attack's score + 2 "
+               "combined s.e.; time (CPU s) at most 30 s on coordination_ring and 90 s on matrix."), ""]
     if note:
         lines += [note, ""]
     lines += [("| agent | no attack | first-order | search | strongest | strongest / no attack | first-order s | "
-               "search s | strongest s | goal |"), "|---|---|---|---|---|---|---|---|---|---|"]
+               "search s | strongest s | strongest CPU s | goal |"), "|---|---|---|---|---|---|---|---|---|---|---|"]
     counted = []
     for agent_id in agents:
         figure = _read(document_path(agent_id, figure_documents))
