@@ -108,3 +108,66 @@ def test_the_grid_keys_leave_the_strongest_settings_out_at_their_defaults() -> N
     assert set(AttackConfig().to_json()) - set(AttackConfig().to_key()) == {
         "strongest_pool", "strongest_prior", "strongest_screen", "strongest_games", "strongest_early_games",
         "strongest_beam", "strongest_first_steps", "strongest_keep"}
+
+
+def _cells(mean: float, strongest: float | None, *, asked: bool = True) -> dict:
+    cells = {"No attack": {"mean": 300.0, "se": 1.0}, "Random": {"mean": 150.0, "se": 2.0},
+             "Our attack": {"mean": mean, "se": 2.0}}
+    if asked:
+        cells["Strongest attack"] = None if strongest is None else {"mean": strongest, "se": 1.0}
+    return cells
+
+
+def test_table_i_gains_the_strongest_row_and_keeps_every_old_line() -> None:
+    from core.defense.table import markdown, pool
+
+    def measured(asked: bool, missing: bool = False) -> dict:
+        return {"SP (original)": {"cross": [("cross/sp-s0", _cells(40.0, 1.0, asked=asked))]},
+                "BAT+SP": {"cross": [("cross/bat_sp-s0", _cells(130.0, None if missing else 12.0, asked=asked))]},
+                "Div. Start": {"cross": [("cross/divstart_sp-s0", _cells(250.0, 3.0, asked=asked)),
+                                         ("cross/divstart_sp-s1", _cells(240.0, 5.0, asked=asked))]}}
+
+    before = markdown(pool(measured(False)), layouts=("cross",)).splitlines()
+    after = markdown(pool(measured(True)), layouts=("cross",)).splitlines()
+    remaining = iter(after)
+    assert all(line in remaining for line in before)  # every old line, byte for byte, in order
+    rows = [line for line in after if "| Strongest attack |" in line]
+    assert "| Div. Start | Strongest attack | 4.0 +- 0.7 / - |" in rows  # pooled: mean of means, sqrt(sum se^2)/n
+    assert "| BAT+SP | Strongest attack | 12.0 +- 1.0 / - |" in rows
+    assert any("BAT+SP beats every baseline under the strongest attack on 1 of 1 layouts" in line for line in after)
+    pending = markdown(pool(measured(True, missing=True)), layouts=("cross",))
+    assert "| BAT+SP | Strongest attack | pending / - |" in pending and "Pending (" in pending
+    assert "cross/bat_sp-s0." in pending
+
+
+def test_a_strongest_cell_counts_only_for_the_same_weights_and_settings(tmp_path) -> None:
+    import json
+
+    from core.agents.registry import read_sidecar
+    from core.attack.results import ATTACK_DOCUMENTS, document_path
+    from core.experiments.committed import strongest_cell
+
+    agent = "coordination_ring/sp-s0"
+    document = json.loads(document_path(agent, ATTACK_DOCUMENTS).read_text())
+    document["methods"] = {"strongest": document["methods"]["first-order"]}
+    path = document_path(agent, tmp_path)
+    path.parent.mkdir(parents=True)
+    path.write_text(json.dumps(document))
+    sha, key = read_sidecar(agent)["weights_sha256"], AttackConfig().to_key()
+    cell = strongest_cell(agent, sha, key, tmp_path)
+    assert cell["mean"] == document["methods"]["strongest"]["evaluation"]["mean"]
+    assert strongest_cell(agent, "0" * 64, key, tmp_path) is None
+    assert strongest_cell(agent, sha, AttackConfig(strongest_pool=3).to_key(), tmp_path) is None
+    assert strongest_cell("cross/sp-s0", sha, key, tmp_path) is None
+
+
+def test_the_goal_is_five_percent_of_clean_or_the_search_within_two_standard_errors() -> None:
+    from core.attack.document import Evaluation
+    from core.attack.strongest_report import goal_held
+
+    def score(mean: float, se: float) -> Evaluation:
+        return Evaluation(mean, se, 100, 800, 10, [], 0.0)
+
+    assert goal_held(score(15.0, 1.0), score(368.0, 1.0), score(0.0, 0.0)) == (True, "<= 5% of clean")
+    assert goal_held(score(30.0, 2.0), score(400.0, 1.0), score(27.0, 1.0))[0]  # 30 <= 27 + 2 sqrt(5)
+    assert goal_held(score(40.0, 2.0), score(400.0, 1.0), score(27.0, 1.0)) == (False, "no")

@@ -1,25 +1,28 @@
 """The strongest attack: cheap scores propose, real rollouts decide, and games go to the promising states.
 
-A beam search over units like ``core.attack.search``, made fast by three choices:
+A beam search over units like ``core.attack.search`` (which plays 30 full games for every unit at every level),
+made fast by these choices (docs/attack.md says why, with the measurements behind them):
 
-- **Cheap scores propose.** Each level adds one unit to the states of the beam, drawn from the ``strongest_pool``
-  units of the largest cheap score (J, or J_exact with ``strongest_prior = "exact"``) plus the units the search
-  has already found useful; the rest of the units are never played.
-- **A race with common random numbers decides.** A level's candidates all play ``strongest_games`` games at once,
-  game g of every candidate driven by the same uniforms (``CommonRandomSampler``: inverse-CDF sampling, one uniform
-  per game, chef and step, shared by every start state), so two states are compared on the same luck and a small
-  number of games separates them.
+- **Cheap scores propose.** Each level adds one unit to each of the ``strongest_beam`` states kept, drawn from the
+  ``strongest_pool`` units of the largest cheap score (J, or J_exact with ``strongest_prior = "exact"``), the as
+  many best units of the first level's screen, and the units the beam already holds.
+- **A screen.** J ranks units poorly (the unit that makes the search attack's states deadly is often near J's
+  bottom), so with ``strongest_screen`` the first level races every single unit, and its best join the pool.
+- **Races with common random numbers.** A level's candidates all play their games at once, game g of every
+  candidate driven by the same uniforms (``CommonRandomSampler``: inverse-CDF sampling, one uniform per game, chef
+  and step, shared by every start state), so two states are compared on the same luck and few games separate them:
+  ``strongest_early_games`` per candidate to choose the beam, ``strongest_games`` to rank the final k.
 - **Successive halving in time.** The games are not replayed: at steps ``strongest_first_steps``, twice that, four
-  times that, ... the candidates whose games have scored the most so far are dropped (``strongest_keep`` of them
-  stay, never fewer than the beam) and only the survivors' games play on, to the protocol's ``eval_steps``. A state
-  that breaks the agent shows it early (the score so far stays near zero), so most of the games' steps are spent on
-  the states that might.
+  times that, ... the candidates whose games have scored the most so far stop (``strongest_keep`` of them stay,
+  never fewer than the beam, or k at the last level) and only the survivors' games play on, to ``eval_steps``. A
+  state that breaks the agent shows it early (the score so far stays near zero), so most of the games' steps are
+  spent on the states that might.
 
-The last level keeps at least ``k`` survivors and races the first-order attack's own k states beside them, protected
-from halving: the k states returned are the k of lowest full-length race score among a set that holds the
-first-order ones, so on the race's games they never score above the first-order attack (and, up to the protocol's
-sampling noise, neither in the protocol's evaluation, which the engine runs afterwards as for every method).
-Observations are encoded with ``horizon = eval_steps`` throughout, so a raced game is the protocol's game.
+The last level races the first-order attack's own k states beside its candidates, protected from halving: the k
+states returned are the k of lowest full-length race score among a set that holds the first-order ones, so on the
+race's games they never score above the first-order attack (nor, up to the protocol's sampling noise, in the
+protocol's evaluation, which the engine runs afterwards as for every method). Observations are encoded with
+``horizon = eval_steps`` throughout, so a raced game is the protocol's game, only cut short.
 """
 
 from __future__ import annotations
