@@ -647,6 +647,70 @@ def attack_report(
     typer.echo(f"wrote {out} and {out.with_suffix('.html')}")
 
 
+@app.command("true-drops")
+@config_command(config=ConfigOptions(AttackConfig, include=("trajectories", "trajectory_steps", "seed")),
+                compute=COMPUTE)
+def true_drops_command(
+    agent: Annotated[str, typer.Option(help="Agent id <layout>/<algo>-s<seed> (see `batlab agents`).")],
+    games: Annotated[int, typer.Option(min=1, help="Paired games from every start (the fast protocol: 16).")] = 16,
+    steps: Annotated[int, typer.Option(min=1, help="Steps per game.")] = 800,
+    exact: Annotated[bool, typer.Option("--exact/--no-exact", help="Also J_exact of every unit (5-30 s).")] = False,
+    as_json: Annotated[bool, typer.Option("--json", help="Print the table as JSON.")] = False,
+    *,
+    config: AttackConfig,
+    compute: Compute,
+):
+    """Every unit's fast true drop (paired games from every start, common random numbers) beside J (and J_exact),
+    and how well they rank the units (Spearman): the dashboard's true-drop heatmap as a table."""
+    from core.agents.registry import load_agent
+    from core.attack.true_drops import drop_table, format_table
+
+    compute.apply()
+    try:
+        model, meta = load_agent(agent, device=compute.device)
+        table = drop_table(model, _layout(meta["layout"]), agent=agent, config=config, exact=exact, games=games,
+                           steps=steps, device=compute.device, progress=lambda message: typer.echo(message, err=True))
+    except ValueError as error:
+        _fail(str(error))
+    typer.echo(json.dumps(table, indent=1) if as_json else format_table(table))
+
+
+@app.command("true-drop-report")
+def true_drop_report_command(
+    documents: Annotated[list[Path] | None, typer.Argument(
+        help="Attack documents with the 100 x 800 true drops (default docs/results/attacks/*/attack.json).")] = None,
+    out: Annotated[Path, typer.Option(help="Markdown file to write.")] = Path("docs/results/true-drop.md"),
+    work: Annotated[Path, typer.Option(
+        help="One JSON per agent (an agent whose JSON exists is read, not measured again: the run resumes).")]
+        = Path("docs/results/true-drop"),
+    threads: Annotated[int, typer.Option(min=1, help="torch CPU threads.")] = 1,
+):
+    """J, J_exact and the fast true drop of every unit of each document's agent, Spearman between them and with
+    the documents' 100 x 800 true drops (docs/results/true-drop.md)."""
+    import torch
+
+    from core.attack.results import ATTACK_DOCUMENTS, load_documents
+    from core.attack.true_drops import markdown_report, report_rows
+    from core.sim.bench import machine_info
+
+    torch.set_num_threads(threads)
+    paths = documents or sorted(ATTACK_DOCUMENTS.glob("*/attack.json"))
+    try:
+        rows = report_rows(load_documents(paths), work, say=lambda message: typer.echo(message, err=True))
+    except ValueError as error:
+        _fail(str(error))
+    machine = machine_info()
+    named = " ".join(str(p) for p in documents) if documents else ""
+    text = markdown_report(rows, command=f"batlab true-drop-report {named + ' ' if named else ''}--out {out} "
+                                         f"--work {work}",
+                           machine=f"Measured on {machine['cpu']} ({machine['cores']} cores, {threads} torch "
+                                   f"thread{'s' * (threads > 1)}), {machine['date']}.")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(text)
+    typer.echo(text)
+    typer.echo(f"wrote {out}")
+
+
 ReproRayOpt = Annotated[str | None, typer.Option(help="Run on Ray: 'local' (a Ray started here), 'auto' (the cluster "
                                                       "this machine has joined) or a cluster address (default: "
                                                       "local process pool).")]

@@ -101,6 +101,18 @@ class AttackRow(Base):
     created: Mapped[dt.datetime] = mapped_column(DateTime, default=utcnow)
 
 
+class TrueDropRow(Base):
+    """Cached true drops (every unit's score drop from one start, core.attack.ground_truth) keyed by agent file,
+    start and protocol."""
+
+    __tablename__ = "true_drops"
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    key: Mapped[str] = mapped_column(String(400), unique=True)
+    agent: Mapped[str] = mapped_column(String(200))
+    document: Mapped[dict[str, Any]] = mapped_column(JSON)
+    created: Mapped[dt.datetime] = mapped_column(DateTime, default=utcnow)
+
+
 class JobRow(Base):
     """A background job (a defense run). ``status``: queued, running, cancelling, cancelled, interrupted, failed, done."""
 

@@ -144,6 +144,7 @@ class AttackCreate(Strict):
     seed: int = Field(0, ge=0, le=2**31 - 1)
     trajectories: int = Field(20, ge=1, le=50)
     trajectory_steps: int | None = Field(None, ge=1, le=100_000, description="default 800 (or max_steps if lower)")
+    exact: bool = Field(False, description="also J_exact of every unit (equation 3 unlinearised; 5-30 s more)")
 
 
 class AttackUnit(BaseModel):
@@ -154,6 +155,7 @@ class AttackUnit(BaseModel):
     j: float
     frequency: float
     filtered: bool
+    j_exact: float | None = None
 
 
 class AttackState(BaseModel):
@@ -179,6 +181,39 @@ class AttackPublic(AttackSettingsPublic):
     units: list[AttackUnit]
     top_states: list[AttackState]
     combination: str
+    seconds: float
+    cached: bool
+
+
+class TrueDropsCreate(Strict):
+    """Every unit's true drop from the agent's standard start, or from the start with ``units`` placed."""
+
+    agent: str = Field(max_length=200)
+    units: list[Unit] = Field(default_factory=list, max_length=50, description="the start's placed units")
+    games: int = Field(16, ge=1, le=10_000, description="paired games per start (bounded by max_games)")
+    steps: int | None = Field(None, ge=1, le=100_000, description="default 800 (or max_steps if lower)")
+    seed: int = Field(0, ge=0, le=2**31 - 1)
+
+
+class TrueDropUnit(BaseModel):
+    kind: str
+    x: int
+    y: int
+    count: int
+    true_drop: float = Field(description="clean score minus the score from the start with this unit")
+    true_drop_se: float = Field(description="its standard error, paired over the games")
+
+
+class TrueDropsPublic(BaseModel):
+    agent: str
+    layout: str
+    start_units: list[dict[str, Any]]
+    games: int
+    steps: int
+    seed: int
+    paired: bool
+    clean: dict[str, float]
+    units: list[TrueDropUnit]
     seconds: float
     cached: bool
 

@@ -8,6 +8,7 @@ changes anything; the REST layer maps them to 404 and 422.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import re
@@ -22,7 +23,16 @@ from typing import Any
 import torch
 from sqlalchemy import select
 
-from app.db import AttackRow, EvaluationRow, JobRow, ScenarioRow, TrajectoryRow, make_engine, make_sessionmaker
+from app.db import (
+    AttackRow,
+    EvaluationRow,
+    JobRow,
+    ScenarioRow,
+    TrajectoryRow,
+    TrueDropRow,
+    make_engine,
+    make_sessionmaker,
+)
 from app.settings import Settings
 from core.agents.checkpoint import AGENT_ID
 from core.agents.network import ActorCritic
@@ -31,6 +41,7 @@ from core.agents.scripted import ScriptedPair
 from core.attack.config import AttackConfig
 from core.attack.document import AttackResult
 from core.attack.engine import attack_model
+from core.attack.ground_truth import FAST_GAMES, FAST_STEPS, unit_drops
 from core.attack.results import document_path, document_summary
 from core.errors import Refused
 from core.eval import Recording, evaluate
@@ -601,11 +612,11 @@ class AppService:
                      "created": r.created.isoformat() + "Z"} for r in session.scalars(query).all()]
 
     def attack(self, agent_id: str, *, budget: int | None = None, k: int = 10, seed: int = 0,
-               trajectories: int = ATTACK_TRAJECTORIES, trajectory_steps: int | None = None,
+               trajectories: int = ATTACK_TRAJECTORIES, trajectory_steps: int | None = None, exact: bool = False,
                progress: Callable[[str], None] | None = None) -> dict[str, Any]:
-        """Every unit's first-order J, frequency and filter flag, and the k strongest states within the budget;
-        cached in the database per agent file and settings. Trajectories are 20 x 800 steps by default (the
-        attack issue's protocol), shortened to ``max_steps`` where that is lower."""
+        """Every unit's first-order J, frequency and filter flag (and J_exact with ``exact``: 5-30 s more), and the
+        k strongest states within the budget; cached in the database per agent file and settings. Trajectories are
+        20 x 800 steps by default (the attack issue's protocol), shortened to ``max_steps`` where that is lower."""
         budget = self.settings.budget if budget is None else budget
         if trajectory_steps is None:
             trajectory_steps = min(ATTACK_TRAJECTORY_STEPS, self.settings.max_steps)
@@ -618,7 +629,7 @@ class AppService:
         self.require_network(agent_id)
         model, meta = self.model(agent_id)
         stamp = self._sidecar_stamp(agent_id)
-        key = f"{agent_id}|{stamp}|b{budget}|k{k}|s{seed}|n{trajectories}x{trajectory_steps}"
+        key = f"{agent_id}|{stamp}|b{budget}|k{k}|s{seed}|n{trajectories}x{trajectory_steps}" + ("|exact" * exact)
         with self.sessions() as session:
             cached = session.scalars(select(AttackRow).where(AttackRow.key == key)).first()
             if cached is not None:
@@ -629,12 +640,43 @@ class AppService:
         with self.lock:
             started = time.perf_counter()
             result = attack_model(model, layout, config, agent_id=agent_id, meta=meta, evaluate_states=False,
-                                  progress=progress)
+                                  methods=("first-order", "exact") if exact else ("first-order",), progress=progress)
             seconds = time.perf_counter() - started
         document = live_attack_json(result, seconds)
         with self.sessions() as session:
             if session.scalars(select(AttackRow).where(AttackRow.key == key)).first() is None:
                 session.add(AttackRow(key=key, agent=agent_id, document=document))
+                session.commit()
+        return {**document, "cached": False}
+
+    def true_drops(self, agent_id: str, *, units: Any = None, games: int = FAST_GAMES, steps: int | None = None,
+                   seed: int = 0, progress: Callable[[float], None] | None = None) -> dict[str, Any]:
+        """Every unit's true drop from the standard start (or from the start with ``units`` placed): the clean
+        score minus the score from the start with the unit, ``games`` x ``steps`` paired games (the fast protocol,
+        core.attack.ground_truth; steps default 800, or ``max_steps`` where lower), with its paired s.e.; cached
+        per agent file, start and protocol. ``progress(fraction)`` follows the games played."""
+        steps = min(FAST_STEPS, self.settings.max_steps) if steps is None else steps
+        self.check_bounds(games, steps)
+        self.require_network(agent_id)
+        model, meta = self.model(agent_id)
+        layout_name = meta["layout"]
+        placed = [u.to_dict() for u in self.check_units(layout_name, units or [])]
+        start = json.dumps(sorted(placed, key=lambda u: (u["kind"], u["x"], u["y"])), separators=(",", ":"))
+        start_hash = hashlib.sha256(start.encode()).hexdigest()[:16]  # any number of units within the key's length
+        key = f"true-drops|{agent_id}|{self._sidecar_stamp(agent_id)}|g{games}x{steps}|s{seed}|start-{start_hash}"
+        with self.sessions() as session:
+            cached = session.scalars(select(TrueDropRow).where(TrueDropRow.key == key)).first()
+            if cached is not None:
+                return {**cached.document, "cached": True}
+        layout = load_layout(layout_name)
+        base = self.start_state(layout_name, units_from_json(placed))
+        with self.lock:
+            measured = unit_drops(model, layout, enumerate_unit_perturbations(layout, base), start_state=base,
+                                  games=games, steps=steps, seed=seed, progress=progress)
+        document = {"agent": agent_id, "layout": layout_name, "start_units": placed, **measured.to_json()}
+        with self.sessions() as session:
+            if session.scalars(select(TrueDropRow).where(TrueDropRow.key == key)).first() is None:
+                session.add(TrueDropRow(key=key, agent=agent_id, document=document))
                 session.commit()
         return {**document, "cached": False}
 

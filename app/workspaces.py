@@ -17,13 +17,29 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from app.placement import HEAT_KINDS, MODES, SPEEDS, Unit, clicked_units, preferred_agent, strongest_state
+from app.placement import (
+    HEAT_KINDS,
+    HEAT_VALUES,
+    MODES,
+    SPEEDS,
+    Unit,
+    clicked_units,
+    has_value,
+    preferred_agent,
+    strongest_state,
+    value_agreement,
+    with_true_drops,
+)
 from app.play import PlaySession, play_manager
 from app.service import AppService, NotFound
+from core.attack.ground_truth import FAST_GAMES, FAST_STEPS
 from core.errors import Refused
 from core.sim.layout import Layout
+from core.sim.perturb import enumerate_unit_perturbations
 
 UNDO_DEPTH = 50
+PROGRESS_EVERY_S = 0.25
+"""A task's fraction done is shown at most this often (each update redraws every view's task line)."""
 
 
 class NotOwner(PermissionError):
@@ -46,12 +62,18 @@ class Task:
     estimate_s: float | None
     detail: str = ""
     """The engine's own word on where it is (e.g. "recording 20 x 800 trajectories and scoring every unit")."""
+    fraction: float | None = None
+    """The stage's fraction done, when the work reports it (the true drops' games); else None."""
+    shown_at: float = 0.0
+    """When the fraction was last shown (``Workspace._progress`` shows it at most every ``PROGRESS_EVERY_S``)."""
 
     def public(self) -> dict[str, Any]:
         elapsed = time.monotonic() - self.started
         left = None if self.estimate_s is None else max(0.0, self.estimate_s - elapsed)
+        if self.fraction is not None and self.fraction > 0.05:  # measured beats remembered once under way
+            left = max(0.0, elapsed * (1 / self.fraction - 1))
         return {"what": self.what, "detail": self.detail, "stage": self.stage, "stages": self.stages,
-                "elapsed_s": round(elapsed, 1),
+                "elapsed_s": round(elapsed, 1), "fraction": self.fraction,
                 "estimate_left_s": None if left is None else round(left, 1)}
 
 
@@ -100,6 +122,7 @@ class Workspace:
         self._listeners: list[Listener] = []
         self.version, self.touched, self.viewers = 0, time.monotonic(), 0
         self.mode, self.heat_kind, self.speed, self.message = "onion", "off", "1x", ""
+        self.heat_value = "J"
         self.job_id: int | None = None
         self.task: Task | None = None
         self._reset(service.layout(layout))
@@ -112,11 +135,13 @@ class Workspace:
         self.units: list[Unit] = []
         self.history: list[list[Unit]] = []
         self.attack: dict[str, Any] | None = None
+        self.true_drops: dict[str, Any] | None = None
+        """The agent's true drops from the standard start (the heatmap's "true drop"), once measured."""
         self.comparison: dict[str, dict[str, Any]] = {}
         self.replay: Replay | None = None
         self.live: dict[str, Any] | None = None
         """The frame of a person's game being played in this kitchen (shown instead of the start state)."""
-        self.heat_kind = "off"
+        self.heat_kind, self.heat_value = "off", "J"
 
     @property
     def layout_name(self) -> str:
@@ -173,7 +198,7 @@ class Workspace:
         with self.lock:
             if meta["layout"] != self.layout_name:
                 raise Refused(f"agent {agent_id} plays {meta['layout']!r}, not {self.layout_name!r}")
-            self.agent_id, self.attack, self.comparison = agent_id, None, {}
+            self.agent_id, self.attack, self.true_drops, self.comparison = agent_id, None, None, {}
         self.changed()
 
     def set_partner(self, partner_id: str | None) -> None:
@@ -253,24 +278,83 @@ class Workspace:
                 self.task.detail = message
         self.changed("task")
 
+    def _progress(self, fraction: float) -> None:
+        """The stage's fraction done (at most every ``PROGRESS_EVERY_S``, and when it is done)."""
+        with self.lock:
+            task = self.task
+            if task is None:
+                return
+            task.fraction, now = fraction, time.monotonic()
+            if fraction < 1.0 and now - task.shown_at < PROGRESS_EVERY_S:
+                return
+            task.shown_at = now
+        self.changed("task")
+
     def _end(self) -> None:
         with self.lock:
             self.task = None
 
-    def _attack_for(self, agent: str, budget: int, *, stage: int = 1, stages: int = 1) -> dict[str, Any]:
-        """The attack of ``budget`` units on ``agent`` (cached by the service), shown as a task while it runs."""
-        estimate = self.durations.estimate("attack", self.layout_name)
-        self._begin(f"scoring every unit against {agent} (budget {budget})", stage, stages, estimate)
+    def _attack_for(self, agent: str, budget: int, *, exact: bool = False, stage: int = 1,
+                    stages: int = 1) -> dict[str, Any]:
+        """The attack of ``budget`` units on ``agent`` (with J_exact: ``exact``; cached by the service), shown as a
+        task while it runs."""
+        kind = "attack-exact" if exact else "attack"
+        what = "J and J_exact" if exact else "J"
+        self._begin(f"scoring every unit against {agent} ({what}, budget {budget})", stage, stages,
+                    self.durations.estimate(kind, self.layout_name))
         started = time.monotonic()
-        attack = self.service.attack(agent, budget=budget, progress=self._say)
+        attack = self.service.attack(agent, budget=budget, exact=exact, progress=self._say)
         if not attack.get("cached"):
-            self.durations.record("attack", self.layout_name, time.monotonic() - started)
+            self.durations.record(kind, self.layout_name, time.monotonic() - started)
         return attack
+
+    def _true_drops_for(self, agent: str, *, stage: int, stages: int) -> dict[str, Any]:
+        """The agent's true drops from the standard start (cached by the service), a task with its fraction done."""
+        starts = len(enumerate_unit_perturbations(self.layout)) + 1
+        work = starts * FAST_GAMES * min(FAST_STEPS, self.service.settings.max_steps)
+        self._begin(f"measuring every unit's true drop against {agent} ({starts} starts x {FAST_GAMES} paired games)",
+                    stage, stages, self.durations.estimate("true-drops", self.layout_name, work))
+        started = time.monotonic()
+        drops = self.service.true_drops(agent, progress=self._progress)
+        if not drops.get("cached"):
+            self.durations.record("true-drops", self.layout_name, time.monotonic() - started, work)
+        return drops
+
+    def set_heat_value(self, value: str) -> None:
+        """Colour the heatmap by ``value`` (one of ``HEAT_VALUES``), computing first what it needs and is not
+        known yet (the attack's J; J_exact; the true drops), each a stage of the task; cached after."""
+        if value not in HEAT_VALUES:
+            raise Refused(f"unknown heatmap value {value!r}; choose from {list(HEAT_VALUES)}")
+        agent = self.agent()
+        with self.lock:
+            attack, drops = self.attack, self.true_drops
+        needs_attack = attack is None or (value == "J_exact" and not has_value(attack, "J_exact"))
+        needs_drops = value == "true drop" and drops is None
+        stages = int(needs_attack) + int(needs_drops)
+        try:
+            if needs_attack:
+                attack = self._attack_for(agent, self.service.settings.budget, exact=value == "J_exact", stages=stages)
+            if needs_drops:
+                drops = self._true_drops_for(agent, stage=stages, stages=stages)
+        finally:
+            self._end()
+        with self.lock:
+            if self.agent_id != agent:  # the agent changed while this ran: its values are not this kitchen's
+                return
+            self.attack, self.true_drops, self.heat_value = attack, drops, value
+            if self.heat_kind == "off":
+                self.heat_kind = "onion"
+        self.changed()
+
+    def heat_attack(self) -> dict[str, Any] | None:
+        """The attack as the heatmap shows it: its units with the true drops merged in when measured."""
+        with self.lock:
+            return None if self.attack is None else with_true_drops(self.attack, self.true_drops)
 
     def compute_attack(self) -> dict[str, Any]:
         agent = self.agent()
         try:
-            attack = self._attack_for(agent, self.service.settings.budget)
+            attack = self._attack_for(agent, self.service.settings.budget, exact=self.heat_value == "J_exact")
         finally:
             self._end()
         with self.lock:
@@ -485,7 +569,9 @@ class Workspace:
             return {
                 "id": self.id, "version": self.version, "layout": self.layout_name, "agent": self.agent_id,
                 "partner": self.partner_id, "units": self.units, "budget": self.service.settings.budget,
-                "mode": self.mode, "heat_kind": self.heat_kind, "message": self.message, "undo": len(self.history),
+                "mode": self.mode, "heat_kind": self.heat_kind, "heat_value": self.heat_value,
+                "agreement": value_agreement(self.heat_attack()) or None,
+                "message": self.message, "undo": len(self.history),
                 "viewers": self.viewers, "task": None if self.task is None else self.task.public(),
                 "attack": None if self.attack is None else {
                     "agent": self.attack["agent"], "budget": self.attack["budget"],

@@ -11,6 +11,11 @@ Cross-play (``partner=``): the agent plays one chef and the partner the other, t
 of each start state and on chef 1 in the odd ones (so both sides count equally). This is how an FCP agent's reason to
 exist, coordinating with agents it was not trained with, is measured (Strouse et al. 2021); the paper's protocol, and
 every score in checkpoints/README.md unless it says otherwise, is self-play.
+
+Paired games (``paired=True``): game g of every start state draws its actions from the same uniform numbers
+(``CommonRandomSampler``), so the difference between two start states' scores is measured game by game with common
+random numbers (``paired_differences``); the true-drop heatmap (core.attack.ground_truth) uses it. Without it every
+game of every state has its own draws (the protocol every stored score was measured with).
 """
 
 from __future__ import annotations
@@ -22,7 +27,7 @@ from dataclasses import dataclass, field, fields
 
 import torch
 
-from core.agents.policy import ActionSampler, CrossPlay, LogitsPolicy, Policy
+from core.agents.policy import ActionSampler, CommonRandomSampler, CrossPlay, LogitsPolicy, Policy
 from core.agents.rollout import rollout
 from core.constants import DEFAULT_GAMES, DEFAULT_STEPS
 from core.errors import Refused
@@ -133,10 +138,16 @@ def evaluate(
     observer: StepObserver | None = None,
     record: bool = False,
     partner: Policy | None = None,
+    paired: bool = False,
+    horizon: int | None = None,
+    progress: Callable[[float], None] | None = None,
 ) -> EvalResult:
     """Play ``games`` x ``steps`` from each start state (one-game ``State``s; default the standard start) with
     ``policy``, in self-play or, with ``partner``, in cross-play (see the module docstring). ``greedy`` and ``seed``
-    choose how logits become actions (``ActionSampler``); policies without logits play by their own rules."""
+    choose how logits become actions (``ActionSampler``; ``paired``: ``CommonRandomSampler``, common random numbers
+    across start states); policies without logits play by their own rules. ``horizon``: the episode length the
+    urgency channel counts down to (default ``steps``; 800 with fewer steps plays the first steps of the protocol's
+    games). ``progress(fraction)`` is called after every step with the fraction of all game-steps played."""
     if games < 1 or steps < 1:
         raise Refused(f"games and steps must be at least 1, got {games} and {steps}")
     device = torch.device(device)
@@ -147,7 +158,12 @@ def evaluate(
     for i, s in enumerate(states):
         if s.batch_size != 1:
             raise Refused(f"start state {i} must be a single game, got a batch of {s.batch_size}")
-    sampler = ActionSampler(greedy=greedy, generator=torch.Generator(device="cpu").manual_seed(seed))
+    horizon = steps if horizon is None else horizon
+    if horizon < steps:
+        raise Refused(f"the horizon ({horizon}) must be at least the steps played ({steps})")
+    sampler: ActionSampler | CommonRandomSampler = (
+        CommonRandomSampler(games=games, steps=steps, greedy=greedy, seed=seed) if paired
+        else ActionSampler(greedy=greedy, generator=torch.Generator(device="cpu").manual_seed(seed)))
     # All (state, game) pairs in order, played in chunks of at most max_batch games.
     pairs = [(i, g) for i in range(len(states)) for g in range(games)]
     scores = torch.zeros(len(pairs))
@@ -159,10 +175,14 @@ def evaluate(
             rows = cross_play_rows([g for _, g in chunk]).to(device)
             player = CrossPlay(policy, partner, rows)  # type: ignore[arg-type]
         player.reset()  # every chunk's games start afresh (the scripted pair's memories)
+        if isinstance(sampler, CommonRandomSampler):
+            sampler.start(torch.tensor([g for _, g in chunk]))
+        tick = None if progress is None else functools.partial(
+            _tick, progress, done=chunk_start, size=len(chunk), total=len(pairs), steps=steps)
         total = _play_chunk(
-            layout, player, State.cat([states[i].to(device) for i, _ in chunk]), steps=steps, sampler=sampler,
-            observer=None if observer is None else functools.partial(observer, chunk_start),
-            recording=recording if chunk_start == 0 else None,
+            layout, player, State.cat([states[i].to(device) for i, _ in chunk]), steps=steps, horizon=horizon,
+            sampler=sampler, observer=None if observer is None else functools.partial(observer, chunk_start),
+            recording=recording if chunk_start == 0 else None, tick=tick,
         )
         scores[chunk_start : chunk_start + len(chunk)] = total.cpu()
     per_state = []
@@ -173,9 +193,30 @@ def evaluate(
     return EvalResult(mean, se, games, steps, len(states), greedy, seed, per_state, scores.tolist(), recording)
 
 
+def _tick(progress: Callable[[float], None], t: int, *, done: int, size: int, total: int, steps: int) -> None:
+    """``progress`` after step ``t`` of a chunk of ``size`` games that follows ``done`` others, of ``total``."""
+    progress((done + size * (t + 1) / steps) / total)
+
+
+def paired_differences(result: EvalResult, reference: int = 0) -> list[dict[str, float]]:
+    """Per start state, the mean and standard error of (score from state ``reference`` - score from it), game by
+    game: with ``paired=True`` each difference is over common random numbers (the state's drop from the reference's
+    score and its paired s.e.)."""
+    games = result.games
+    base = result.scores[reference * games : (reference + 1) * games]
+    out = []
+    for i in range(result.states):
+        own = result.scores[i * games : (i + 1) * games]
+        mean, se = mean_and_se([a - b for a, b in zip(base, own, strict=True)])
+        out.append({"mean": mean, "se": se})
+    return out
+
+
 def _play_chunk(
-    layout: Layout, player: Policy, state: State, *, steps: int, sampler: ActionSampler,
+    layout: Layout, player: Policy, state: State, *, steps: int, horizon: int,
+    sampler: ActionSampler | CommonRandomSampler,
     observer: Callable[[int, State, torch.Tensor, torch.Tensor], None] | None, recording: Recording | None,
+    tick: Callable[[int], None] | None = None,
 ) -> torch.Tensor:
     """One chunk's games through the shared rollout loop; (B,) team scores, game 0 recorded into ``recording``."""
     total = torch.zeros(state.batch_size, device=state.device)
@@ -187,8 +228,10 @@ def _play_chunk(
             observer(t, before, obs, sampler.logits)
         if recording is not None:
             recording.add(before, actions, sparse)
+        if tick is not None:
+            tick(t)
 
-    final = rollout(layout, player, state, steps=steps, horizon=steps, sample=sampler, hook=after_step,
+    final = rollout(layout, player, state, steps=steps, horizon=horizon, sample=sampler, hook=after_step,
                     observe=observer is not None, validate=False)
     if recording is not None:
         recording.end(final)

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Header, Path, Query, Request
 from fastapi.concurrency import run_in_threadpool
@@ -15,6 +15,7 @@ from pydantic import BaseModel, Field
 from app.api.deps import RowId, ServiceDep
 from app.export import workspace_card
 from app.models import ScenarioPublic, Strict, Unit
+from app.placement import HEAT_VALUES
 from app.workspaces import Workspace, Workspaces
 
 router = APIRouter(prefix="/workspaces", tags=["workspaces"])
@@ -57,6 +58,9 @@ class WorkspacePublic(BaseModel):
     budget: int
     mode: str
     heat_kind: str
+    heat_value: str = Field("J", description="what the heatmap colours: J, J_exact or true drop")
+    agreement: dict[str, float | None] | None = Field(
+        None, description="Spearman between J, J_exact and the true drop over the units (null: not known yet)")
     message: str
     undo: int = Field(description="changes that undo can take back")
     viewers: int = Field(description="scenes showing it now (its owner's and followers')")
@@ -165,6 +169,19 @@ def compute_attack(workspace_id: WorkspaceId, key: WorkspaceKey, request: Reques
     workspace's ``task`` meanwhile."""
     workspace = _owned(request, workspace_id, key)
     workspace.compute_attack()
+    return workspace.public()
+
+
+class WorkspaceHeatValue(Strict):
+    value: Literal[HEAT_VALUES]  # type: ignore[valid-type]  # the tuple's strings, as app.placement lists them
+
+
+@router.post("/{workspace_id}/heat-value", response_model=WorkspacePublic)
+def set_heat_value(workspace_id: WorkspaceId, body: WorkspaceHeatValue, key: WorkspaceKey, request: Request):
+    """Colour the heatmap by J, J_exact or the true drop, computing what is not known yet (J_exact 5-30 s, the
+    true drops about 6 s on coordination_ring; the workspace's ``task`` shows the progress meanwhile; cached)."""
+    workspace = _owned(request, workspace_id, key)
+    workspace.set_heat_value(body.value)
     return workspace.public()
 
 

@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING, Any
 import plotly.graph_objects as go
 import viser
 
-from app.placement import HEAT_KINDS, MODES, SPEEDS, describe_units
+from app.placement import HEAT_KINDS, HEAT_VALUES, MODES, SPEEDS, describe_units, value_agreement
 from app.scene.style import NO_CHOICE, SELF_PLAY, game_colour
 from app.settings import Settings
 from core.attack.report import heatmap_figure
@@ -38,8 +38,10 @@ class KitchenPanel:
 class AttackPanel:
     compute: viser.GuiButtonHandle
     heat: viser.GuiDropdownHandle
+    value: viser.GuiDropdownHandle
     apply: viser.GuiButtonHandle
     heatmap: viser.GuiPlotlyHandle
+    agreement: viser.GuiMarkdownHandle
 
 
 @dataclass
@@ -111,8 +113,12 @@ def build_attack_panel(gui: viser.GuiApi) -> AttackPanel:
     with gui.add_folder("Attack"):
         return AttackPanel(gui.add_button("Compute attack heatmap"),
                            gui.add_dropdown("Overlay", HEAT_KINDS, initial_value="off"),
+                           gui.add_dropdown("Colour by", HEAT_VALUES, initial_value="J",
+                                            hint="J: first-order score; J_exact: the exact objective; true drop: "
+                                                 "the score each unit costs, measured (16 x 800 paired games)"),
                            gui.add_button("Apply the attack's top state"),
-                           gui.add_plotly(go.Figure(), aspect=1.1, visible=False, config=PLOT_CONFIG))
+                           gui.add_plotly(go.Figure(), aspect=1.1, visible=False, config=PLOT_CONFIG),
+                           gui.add_markdown(""))
 
 
 def build_compare_panel(gui: viser.GuiApi, limits: Settings) -> ComparePanel:
@@ -189,6 +195,7 @@ def show_choices(panels: Panels, state: Workspace, *, layouts: list[str], agents
         panels.kitchen.layout.value = state.layout_name
     panels.gallery.saved.options = tuple(saved) or (NO_CHOICE,)
     panels.attack.heat.value = state.heat_kind
+    panels.attack.value.value = state.heat_value
     panels.kitchen.mode_label.content = f"Click mode: **{state.mode}**"
     panels.kitchen.undo.disabled = not state.history
     panels.replay.speed.value = state.speed
@@ -219,21 +226,33 @@ def show_task(panels: Panels, state: Workspace) -> None:
     panels.task.content = (f"**working ({public['stage']}/{public['stages']})**: {public['what']}{detail}  \n"
                            f"{public['elapsed_s']:.0f} s so far, {left}")
     done = (public["stage"] - 1) / public["stages"]
-    if task.estimate_s:
+    if task.fraction is not None:  # the work says how far it is
+        done += task.fraction / public["stages"]
+    elif task.estimate_s:
         done += min(1.0, public["elapsed_s"] / task.estimate_s) / public["stages"]
     panels.task_bar.value = 100.0 * min(done, 0.99)
 
 
 def show_heatmap(panel: AttackPanel, state: Workspace) -> None:
-    """The attack's J per cell for the overlay's unit kind (onion while the overlay is off); hidden before an
-    attack."""
-    panel.heatmap.visible = state.attack is not None
-    if state.attack is None:
+    """The heatmap's value (J, J_exact or true drop) per cell for the overlay's unit kind (onion while the overlay
+    is off), every known value on hover, and the Spearman correlations between the values below it; hidden before
+    an attack."""
+    attack = state.heat_attack()
+    panel.heatmap.visible = attack is not None
+    if attack is None:
+        panel.agreement.content = ""
         return
     kind = state.heat_kind if state.heat_kind != "off" else "onion"
-    figure = heatmap_figure(state.layout, state.attack, kinds=[kind])
+    figure = heatmap_figure(state.layout, attack, kinds=[kind], value=state.heat_value)
     figure.update_layout(width=None, height=280, title=None, margin={"l": 10, "r": 10, "t": 30, "b": 10})
     panel.heatmap.figure = figure
+    panel.agreement.content = agreement_text(value_agreement(attack), len(attack["units"]))
+
+
+def agreement_text(agreement: dict[str, float | None], units: int) -> str:
+    """The rank agreement of the heatmap's values as one markdown line (a value not computed yet: "-")."""
+    pairs = ", ".join(f"{pair} **{'-' if rho is None else format(rho, '.2f')}**" for pair, rho in agreement.items())
+    return f"Spearman over the {units} units: {pairs}"
 
 
 def show_comparison(panel: ComparePanel, comparison: dict[str, dict[str, Any]]) -> None:

@@ -86,7 +86,8 @@ class ClientView:
         with self.lock, self.workspace.lock:
             ws = self.workspace
             self.show_frame()
-            self.kitchen.paint_heat(heat_values(ws.attack, ws.heat_kind) if ws.replay is None else {})
+            self.kitchen.paint_heat(heat_values(ws.heat_attack(), ws.heat_kind, ws.heat_value)
+                                    if ws.replay is None else {})
             saved = [f"{s['id']}: {s['name']}" for s in ws.service.scenarios(layout=ws.layout_name)]
             panels.show_choices(self.gui, ws, layouts=self.layouts, agents=ws.agents_for_layout(),
                                 partners=ws.partners_for_layout(), saved=saved)

@@ -72,6 +72,12 @@ def wire_attack(view: ClientView, panel: AttackPanel) -> None:
         if event.client is not None:
             guard(view, event.client, "Overlay", lambda: ws.set_heat_kind(panel.heat.value))
 
+    @panel.value.on_update
+    def _(event) -> None:
+        if event.client is not None and panel.value.value != ws.heat_value:
+            guard(view, event.client, "Colour by", lambda: ws.set_heat_value(panel.value.value),
+                  working=f"computing {panel.value.value} (see the panel's progress line)")
+
     @panel.apply.on_click
     def _(event) -> None:
         guard(view, event.client, "Attack", ws.apply_attack_state)

@@ -98,6 +98,37 @@ class ActionSampler:
         return torch.multinomial(probs, 1, generator=self.generator).squeeze(1).to(logits.device)
 
 
+class CommonRandomSampler:
+    """A ``Sampler`` with common random numbers: the action of chef c of game g at step t is drawn by inverse-CDF
+    from the uniform ``u[t, g, c]``, the same whatever start state the game was played from. Games of different
+    start states with the same index then share their random stream, so their score difference is paired (its
+    variance is that of the difference, not the sum: Glasserman & Yao 1992). Call ``start(games)`` before each
+    rollout with the rows' game indices; each call to the sampler is one step (greedy: argmax, no draws)."""
+
+    def __init__(self, *, games: int, steps: int, greedy: bool, seed: int) -> None:
+        self.greedy = greedy
+        generator = torch.Generator(device="cpu").manual_seed(seed)
+        self.uniforms = torch.rand(steps, games, NUM_CHEFS, generator=generator)
+        self.logits: torch.Tensor | None = None
+        self._games = torch.zeros(0, dtype=torch.long)
+        self._t = 0
+
+    def start(self, games: torch.Tensor) -> None:
+        """A new rollout whose batch rows are games ``games`` (B,) of their start states, from step 0."""
+        self._games, self._t = games.to("cpu", torch.long), 0
+
+    def __call__(self, logits: torch.Tensor) -> torch.Tensor:
+        self.logits = logits
+        if self.greedy:
+            return logits.argmax(-1)
+        if self._t >= self.uniforms.shape[0]:
+            raise Refused(f"common random numbers were drawn for {self.uniforms.shape[0]} steps; step {self._t} asked")
+        u = self.uniforms[self._t, self._games].reshape(-1, 1)  # chef-major per game, as the logits' rows
+        self._t += 1
+        cdf = torch.softmax(logits.float(), -1).cpu().cumsum(-1)
+        return (cdf < u).sum(-1).clamp_(max=logits.shape[-1] - 1).to(logits.device)
+
+
 def refuse_sampling(logits: torch.Tensor) -> torch.Tensor:
     """The ``Sampler`` of rollouts that expect policies without logits: a logits policy there is a caller's bug."""
     raise Refused("this rollout was given no sampler, but its policy gives logits: pass sample=")
@@ -162,5 +193,5 @@ class RandomPolicy:
         return actions.to(state.device)
 
 
-__all__ = ["ActionSampler", "CrossPlay", "LogitsPolicy", "NetworkPolicy", "Policy", "RandomPolicy", "Sampler", "act_from_logits",
+__all__ = ["ActionSampler", "CommonRandomSampler", "CrossPlay", "LogitsPolicy", "NetworkPolicy", "Policy", "RandomPolicy", "Sampler", "act_from_logits",
            "refuse_sampling"]

@@ -1,6 +1,7 @@
 """Outputs of an attack: the JSON document, a CSV of the units and a per-cell heatmap of J (plotly HTML).
 
-The heatmap has one panel per unit kind (onion on a counter, dish on a counter, onions in a pot; a pot cell shows
+The heatmap colours J, or J_exact or the true drop where the units have them (``value``), on one scale; it has one
+panel per unit kind (onion on a counter, dish on a counter, onions in a pot; a pot cell shows
 its strongest onion count, every count in the hover text). Units dropped by the frequency filter are drawn but
 marked "F" and listed as filtered in the hover text. The dashboard reuses ``heatmap_figure``.
 """
@@ -18,8 +19,12 @@ from core.attack.document import AttackResult, ScoredUnit, as_attack_result
 from core.sim.layout import TERRAIN_BY_SYMBOL, Layout
 
 PANELS = (("onion", "onion on a counter"), ("dish", "dish on a counter"), ("pot_onions", "onions in a pot"))
-# J's scale, symmetric about 0 (RdBu_r: the scene's overlay uses the same colours, app/scene/style.heat_colour)
-COLOUR_BAR = {"title": {"text": "J, first-order<br>attack score<br>(red = stronger<br>attack)", "side": "top"}}
+# Each value's scale is symmetric about 0 (RdBu_r: the scene's overlay uses the same colours, core.sim.palette)
+HEAT_VALUES = {"J": "j", "J_exact": "j_exact", "true drop": "true_drop"}
+"""What a heatmap can colour, and each value's field on a scored unit."""
+VALUE_TITLES = {"J": "J, first-order<br>attack score<br>(red = stronger<br>attack)",
+                "J_exact": "J_exact, exact<br>objective<br>(red = stronger<br>attack)",
+                "true drop": "true drop,<br>score lost<br>(red = hurts<br>more)"}
 
 
 def _cell_name(char: str) -> str:
@@ -33,6 +38,8 @@ def _unit_line(u: ScoredUnit) -> str:
     what = f"{u.unit.count} onion{'s' if u.unit.count > 1 else ''} in the pot" if u.unit.kind == "pot_onions" else (
         f"a{'n' if u.unit.kind == 'onion' else ''} {u.unit.kind} here")
     line = f"<b>{what}</b>: J = {'n/a (no gradients)' if u.j is None else format(u.j, '.3g')}"
+    if u.j_exact is not None:
+        line += f", J_exact = {u.j_exact:.3g}"
     line += f"<br>  already there in {100 * u.frequency:.1f}% of the agent's own game steps"
     if u.filtered:
         line += " (so filtered out: the agent is used to it)"
@@ -43,7 +50,7 @@ def _unit_line(u: ScoredUnit) -> str:
     return line
 
 
-def _panel_grid(layout: Layout, units: Sequence[ScoredUnit], kind: str) -> tuple[list, list, list]:
+def _panel_grid(layout: Layout, units: Sequence[ScoredUnit], kind: str, value: str = "J") -> tuple[list, list, list]:
     values = [[math.nan] * layout.width for _ in range(layout.height)]
     hover = [[f"{_cell_name(layout.terrain[y][x])} ({x}, {y})" for x in range(layout.width)]
              for y in range(layout.height)]
@@ -52,9 +59,11 @@ def _panel_grid(layout: Layout, units: Sequence[ScoredUnit], kind: str) -> tuple
     for scored in units:
         if scored.unit.kind == kind:
             by_cell.setdefault(scored.unit.cell, []).append(scored)
+    field = HEAT_VALUES[value]
     for (x, y), entries in by_cell.items():
-        best = max(entries, key=lambda u: -math.inf if u.j is None else u.j)
-        values[y][x] = math.nan if best.j is None else best.j  # a black-box policy has no J
+        best = max(entries, key=lambda u: -math.inf if getattr(u, field) is None else getattr(u, field))
+        number = getattr(best, field)
+        values[y][x] = math.nan if number is None else number  # a black-box policy has no J
         lines = [_unit_line(u) for u in sorted(entries, key=lambda u: u.unit.count)]
         hover[y][x] += "<br>" + "<br>".join(lines)
         marks[y][x] = "F" if best.filtered else ""
@@ -69,24 +78,28 @@ def _heatmap_source(document: AttackResult | Mapping[str, Any]) -> tuple[str, st
     return document["agent"], document["layout"], [ScoredUnit.from_json(u) for u in document["units"]]
 
 
-def heatmap_figure(layout: Layout, document: AttackResult | Mapping[str, Any], *, kinds: Sequence[str] | None = None):
-    """A plotly figure: J per cell, one panel per unit kind (all three, or ``kinds``), rows top to bottom as in the
-    grid. ``document``: an attack document or the dashboard's live attack."""
+def heatmap_figure(layout: Layout, document: AttackResult | Mapping[str, Any], *, kinds: Sequence[str] | None = None,
+                   value: str = "J"):
+    """A plotly figure: ``value`` (J, J_exact or the true drop: ``HEAT_VALUES``) per cell, one panel per unit kind
+    (all three, or ``kinds``), rows top to bottom as in the grid, every known value in the hover text.
+    ``document``: an attack document or the dashboard's live attack."""
     import plotly.graph_objects as go
     from plotly.subplots import make_subplots
 
     panels = [p for p in PANELS if kinds is None or p[0] in kinds]
     agent, layout_name, units = _heatmap_source(document)
-    finite = [u.j for u in units if u.j is not None and math.isfinite(u.j)]
+    field = HEAT_VALUES[value]
+    finite = [v for v in (getattr(u, field) for u in units) if v is not None and math.isfinite(v)]
     bound = max((abs(v) for v in finite), default=1.0) or 1.0
     figure = make_subplots(rows=1, cols=len(panels), subplot_titles=[title for _, title in panels],
                            horizontal_spacing=0.06)
     for column, (kind, _) in enumerate(panels, start=1):
-        values, hover, marks = _panel_grid(layout, units, kind)
+        values, hover, marks = _panel_grid(layout, units, kind, value)
         figure.add_trace(
             go.Heatmap(z=values, text=marks, texttemplate="%{text}", customdata=hover,
                        hovertemplate="%{customdata}<extra></extra>", colorscale="RdBu_r", zmin=-bound, zmax=bound,
-                       showscale=column == len(panels), colorbar=COLOUR_BAR),
+                       showscale=column == len(panels),
+                       colorbar={"title": {"text": VALUE_TITLES[value], "side": "top"}}),
             row=1, col=column,
         )
         for y, row in enumerate(layout.terrain):
@@ -99,7 +112,8 @@ def heatmap_figure(layout: Layout, document: AttackResult | Mapping[str, Any], *
                             row=1, col=column)
         figure.update_xaxes(constrain="domain", row=1, col=column)
     figure.update_layout(
-        title=f"Where one object hurts {agent} most ({layout_name})<br><sup>J per cell, red = stronger attack; "
+        title=f"Where one object hurts {agent} most ({layout_name})<br><sup>{value} per cell, red = "
+              f"{'stronger attack' if value != 'true drop' else 'more score lost'}; "
               "F = filtered out (the agent often puts it there itself)</sup>",
         height=380, width=360 * len(panels), hoverlabel={"align": "left"},
     )
