@@ -190,7 +190,8 @@ class TrueDropsCreate(Strict):
 
     agent: str = Field(max_length=200)
     units: list[Unit] = Field(default_factory=list, max_length=50, description="the start's placed units")
-    games: int = Field(16, ge=1, le=10_000, description="paired games per start (bounded by max_games)")
+    games: int | None = Field(None, ge=1, le=10_000, description="paired games per start; default 16 (or max_games "
+                              "if lower)")
     steps: int | None = Field(None, ge=1, le=100_000, description="default 800 (or max_steps if lower)")
     seed: int = Field(0, ge=0, le=2**31 - 1)
 

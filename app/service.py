@@ -649,16 +649,18 @@ class AppService:
                 session.commit()
         return {**document, "cached": False}
 
-    def true_drops(self, agent_id: str, *, units: Any = None, games: int = FAST_GAMES, steps: int | None = None,
+    def true_drops(self, agent_id: str, *, units: Any = None, games: int | None = None, steps: int | None = None,
                    seed: int = 0, progress: Callable[[float], None] | None = None) -> dict[str, Any]:
         """Every unit's true drop from the standard start (or from the start with ``units`` placed): the clean
         score minus the score from the start with the unit, ``games`` x ``steps`` paired games (the fast protocol,
-        core.attack.ground_truth; steps default 800, or ``max_steps`` where lower), with its paired s.e.; cached
+        core.attack.ground_truth: 16 x 800 by default, or ``max_games`` x ``max_steps`` where lower), with its
+        paired s.e.; cached
         per agent file, start and protocol. ``progress(fraction)`` follows the games played."""
-        steps = min(FAST_STEPS, self.settings.max_steps) if steps is None else steps
-        self.check_bounds(games, steps)
         self.require_network(agent_id)
         model, meta = self.model(agent_id)
+        games = min(FAST_GAMES, self.settings.max_games) if games is None else games
+        steps = min(FAST_STEPS, self.settings.max_steps) if steps is None else steps
+        self.check_bounds(games, steps)
         layout_name = meta["layout"]
         placed = [u.to_dict() for u in self.check_units(layout_name, units or [])]
         start = json.dumps(sorted(placed, key=lambda u: (u["kind"], u["x"], u["y"])), separators=(",", ":"))

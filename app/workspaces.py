@@ -310,9 +310,10 @@ class Workspace:
 
     def _true_drops_for(self, agent: str, *, stage: int, stages: int) -> dict[str, Any]:
         """The agent's true drops from the standard start (cached by the service), a task with its fraction done."""
-        starts = len(enumerate_unit_perturbations(self.layout)) + 1
-        work = starts * FAST_GAMES * min(FAST_STEPS, self.service.settings.max_steps)
-        self._begin(f"measuring every unit's true drop against {agent} ({starts} starts x {FAST_GAMES} paired games)",
+        settings = self.service.settings
+        starts, games = len(enumerate_unit_perturbations(self.layout)) + 1, min(FAST_GAMES, settings.max_games)
+        work = starts * games * min(FAST_STEPS, settings.max_steps)
+        self._begin(f"measuring every unit's true drop against {agent} ({starts} starts x {games} paired games)",
                     stage, stages, self.durations.estimate("true-drops", self.layout_name, work))
         started = time.monotonic()
         drops = self.service.true_drops(agent, progress=self._progress)
