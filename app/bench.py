@@ -198,3 +198,62 @@ def format_play(report: dict[str, Any]) -> str:
     return (f"  human play at {report['tick_hz']:g} Hz, {report['steps']} ticks: agent action p50 {a['p50']:.2f} ms, "
             f"p95 {a['p95']:.2f} ms (goal < {report['goal_agent_ms']:g} ms); whole tick p50 {t['p50']:.2f} ms; "
             f"frames every {f['p50']:.0f} ms (p95 {f['p95']:.0f}; target {report['target_interval_ms']:g})")
+
+
+def bench_heatmap(*, agent: str = "coordination_ring/sp-s0", reference: bool = True,
+                  cached_runs: int = 5) -> dict[str, Any]:
+    """The heatmap's three values for ``agent`` as the dashboard computes them (an ``AppService`` on a fresh data
+    folder, so nothing is cached): J cold, J and J_exact cold, the fast true drops cold (16 x 800 paired) and
+    cached, beside the 100 x 800 reference true drops of the attack documents (``reference``), in one run."""
+    from app.service import AppService
+    from app.settings import Settings
+    from core.attack.ground_truth import spearman, unit_drops
+    from core.sim.layouts import load_layout
+    from core.sim.perturb import enumerate_unit_perturbations
+
+    service = AppService(Settings(data_dir=Path(tempfile.mkdtemp(prefix="batlab-bench-heatmap-")),
+                                  start_viser=False))
+    model, meta = service.model(agent)  # loaded once, not timed
+    layout = load_layout(meta["layout"])
+    units = enumerate_unit_perturbations(layout)
+
+    def timed(call) -> tuple[float, Any]:
+        started = time.perf_counter()
+        answer = call()
+        return time.perf_counter() - started, answer
+
+    j_s, _ = timed(lambda: service.attack(agent))
+    exact_s, _ = timed(lambda: service.attack(agent, exact=True))
+    drop_s, fast = timed(lambda: service.true_drops(agent))
+    cached = [timed(lambda: service.true_drops(agent))[0] for _ in range(cached_runs)]
+    game_steps = (len(units) + 1) * fast["games"] * fast["steps"]
+    report: dict[str, Any] = {
+        "benchmark": "heatmap", "machine": machine_info(), "agent": agent, "units": len(units),
+        "j_cold_s": round(j_s, 3), "j_and_j_exact_cold_s": round(exact_s, 3),
+        "true_drop": {"protocol": f"{fast['games']} x {fast['steps']} paired", "cold_s": round(drop_s, 3),
+                      "cached": _summary(cached), "game_steps": game_steps,
+                      "game_steps_per_s": round(game_steps / drop_s), "goal_s": 10.0},
+    }
+    if reference:
+        ref_s, slow = timed(lambda: unit_drops(model, layout, units, games=100, steps=800, paired=False))
+        ref_steps = (len(units) + 1) * 100 * 800
+        report["reference"] = {"protocol": "100 x 800 independent", "cold_s": round(ref_s, 3),
+                               "game_steps": ref_steps, "game_steps_per_s": round(ref_steps / ref_s),
+                               "speedup": round(ref_s / drop_s, 2),
+                               "spearman_fast_vs_reference": spearman([u["true_drop"] for u in fast["units"]],
+                                                                      slow.drops)}
+    return report
+
+
+def format_heatmap(report: dict[str, Any]) -> str:
+    m, t = report["machine"], report["true_drop"]
+    lines = [(f"heatmap values, {report['agent']} ({report['units']} units), {m['date']}, {m['cpu']} "
+             f"({m['cores']} cores, {m['torch_threads']} torch threads)"),
+             f"  J cold {report['j_cold_s']:.2f} s; J and J_exact cold {report['j_and_j_exact_cold_s']:.2f} s",
+             (f"  true drop {t['protocol']}: cold {t['cold_s']:.2f} s (goal <= {t['goal_s']:g} s), cached median "
+             f"{1000 * t['cached']['median_s']:.1f} ms, {t['game_steps_per_s']:,} game-steps/s")]
+    if "reference" in report:
+        r = report["reference"]
+        lines.append(f"  reference true drop {r['protocol']}: {r['cold_s']:.1f} s ({r['speedup']:.1f}x the fast one's "
+                     f"time), Spearman(fast, reference) {r['spearman_fast_vs_reference']:.2f}")
+    return "\n".join(lines)

@@ -355,6 +355,29 @@ def bench_serve_command(
     _emit(report, format_serve(report), as_json, output)
 
 
+@bench_app.command("heatmap")
+def bench_heatmap_command(
+    agent: Annotated[str, typer.Option(help="A shipped agent.")] = "coordination_ring/sp-s0",
+    reference: Annotated[bool, typer.Option(
+        "--reference/--no-reference", help="Also time the 100 x 800 reference true drops (about a minute).")] = True,
+    threads: Annotated[int, typer.Option(min=1, help="torch CPU threads.")] = 2,
+    as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
+    output: Annotated[Path | None, typer.Option(help="Also write the JSON report here.")] = None,
+):
+    """The dashboard heatmap's values: J cold, J_exact cold, the fast true drops cold and cached, and the 100 x 800
+    reference true drops, in one run."""
+    import torch
+
+    from app.bench import bench_heatmap, format_heatmap
+
+    torch.set_num_threads(threads)
+    try:
+        report = bench_heatmap(agent=agent, reference=reference)
+    except (ValueError, LookupError) as error:
+        _fail(str(error))
+    _emit(report, format_heatmap(report), as_json, output)
+
+
 @bench_app.command("train")
 @config_command(ppo=ConfigOptions(PPOConfig, include=("bf16", "device"), defaults={"bf16": True}, partial=True,
                                   panel=False))

@@ -8,6 +8,8 @@ import os
 import shutil
 import subprocess
 import sys
+import time
+from pathlib import Path
 
 import pytest
 import torch
@@ -219,7 +221,7 @@ def test_the_scene_colours_by_the_chosen_value_and_shows_the_spearman(service) -
             assert tuple(view.kitchen.tiles[cell].color) == heat_colour(value, bound)
         figure = view.gui.attack.heatmap.figure
         assert "true drop" in figure.data[0].colorbar.title.text
-        assert any("true drop: played from here" in str(text) for row in figure.data[0].customdata for text in row)
+        assert any("(score lost)" in str(text) for row in figure.data[0].customdata for text in row)
     finally:
         scene.close()
         server.stop()
@@ -229,9 +231,64 @@ def test_the_cli_prints_the_true_drop_table_as_json() -> None:
     result = subprocess.run(
         [sys.executable, "-c", "from app.cli import app; app()", "true-drops", "--agent", AGENT, "--games", "2",
          "--steps", "30", "--trajectories", "2", "--trajectory-steps", "30", "--json", "--threads", "1"],
-        capture_output=True, text=True, timeout=120, env={**os.environ, "PYTHONPATH": os.getcwd()})
+        check=False, capture_output=True, text=True, timeout=120,
+        env={**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])})
     assert result.returncode == 0, result.stderr
     table = json.loads(result.stdout)
     assert table["games"] == 2 and table["steps"] == 30 and len(table["units"]) == 20
     assert set(table["spearman"]) == {"J vs J_exact", "J vs true drop", "J_exact vs true drop"}
     assert table["spearman"]["J_exact vs true drop"] is None  # --no-exact: J_exact was not computed
+
+
+# ---------------------------------------------------------------------- in a browser
+
+
+@pytest.mark.slow
+def test_the_true_drop_heatmap_in_a_browser(tmp_path) -> None:
+    """The scene at 1280 x 800 with the heatmap coloured by the true drop, a cell's three values on hover and the
+    Spearman beside it (BATLAB_TRUE_DROP_SCREENSHOT: where the screenshot goes; docs/dashboard-true-drop.png)."""
+    import urllib.parse
+    import urllib.request
+
+    from tests.cdp import Browser, find_chromium, png_colours, serving
+
+    chromium = find_chromium()
+    if chromium is None:
+        pytest.skip("chromium is not installed")
+
+    def post(url: str, body: dict, headers: dict) -> dict:
+        request = urllib.request.Request(url, data=json.dumps(body).encode(), method="POST",
+                                         headers={"Content-Type": "application/json", **headers})
+        return json.loads(urllib.request.urlopen(request, timeout=900).read())
+
+    with serving(tmp_path, env={"OMP_NUM_THREADS": "1"}) as (base, viser_url):
+        created = post(f"{base}/api/workspaces", {}, {})
+        key = {"X-Workspace-Key": created["key"]}
+        post(f"{base}/api/workspaces/{created['id']}/heat-value", {"value": "J_exact"}, key)
+        shown = post(f"{base}/api/workspaces/{created['id']}/heat-value", {"value": "true drop"}, key)
+        assert shown["heat_value"] == "true drop" and None not in shown["agreement"].values()
+        socket = viser_url.replace("http", "ws", 1) + f"/w/{created['id']}/{created['key']}"
+        browser = Browser(chromium, width=1280, height=800)
+        try:
+            browser.set_viewport(1280, 800)
+            browser.navigate(f"{viser_url}/?websocket={urllib.parse.quote(socket, safe='')}", settle_s=6)
+            assert browser.wait_for("document.body.innerText.includes('Spearman over the 20 units')", timeout_s=60)
+            plot = """[...document.querySelectorAll('.js-plotly-plot')].filter(p => p.getBoundingClientRect().height > 0
+                && p.textContent.includes('true drop'))[0]"""
+            browser.evaluate(f"{plot}.scrollIntoView({{block: 'center'}})")
+            time.sleep(1)
+            box = browser.evaluate(f"""(() => {{ const r = {plot}.querySelector('.nsewdrag').getBoundingClientRect();
+                return [r.left, r.top, r.width, r.height]; }})()""")
+            layout = RING  # hover the counter (1, 0): in a 5 x 5 kitchen's grid, column 1 of row 0
+            x = box[0] + box[2] * (1.5 / layout.width)
+            y = box[1] + box[3] * (0.5 / layout.height)
+            browser.call("Input.dispatchMouseEvent", type="mouseMoved", x=x, y=y)
+            time.sleep(1)
+            hover = browser.evaluate("[...document.querySelectorAll('.hoverlayer')].map(e => e.textContent).join(' ')")
+            screenshot = browser.screenshot()
+            if os.environ.get("BATLAB_TRUE_DROP_SCREENSHOT"):
+                Path(os.environ["BATLAB_TRUE_DROP_SCREENSHOT"]).write_bytes(screenshot)
+            assert png_colours(screenshot) > 100
+            assert "J_exact" in hover and "true drop" in hover, (hover, box)
+        finally:
+            browser.close()

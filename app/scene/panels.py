@@ -243,8 +243,9 @@ def show_heatmap(panel: AttackPanel, state: Workspace) -> None:
         panel.agreement.content = ""
         return
     kind = state.heat_kind if state.heat_kind != "off" else "onion"
-    figure = heatmap_figure(state.layout, attack, kinds=[kind], value=state.heat_value)
-    figure.update_layout(width=None, height=280, title=None, margin={"l": 10, "r": 10, "t": 30, "b": 10})
+    figure = heatmap_figure(state.layout, attack, kinds=[kind], value=state.heat_value, compact=True)
+    figure.update_layout(width=None, height=280, title=None, margin={"l": 10, "r": 10, "t": 30, "b": 10},
+                         hoverlabel={"align": "left", "font": {"size": 11}})
     panel.heatmap.figure = figure
     panel.agreement.content = agreement_text(value_agreement(attack), len(attack["units"]))
 

@@ -32,11 +32,14 @@ def _cell_name(char: str) -> str:
     return terrain.name.lower().replace("_", " ") if terrain is not None else repr(char)
 
 
-def _unit_line(u: ScoredUnit) -> str:
+def _unit_line(u: ScoredUnit, *, compact: bool = False) -> str:
     """One unit in plain words: what it places, its J, how often the agent's own games had it there already (the
-    frequency the filter reads) and, when simulated, its true score drop."""
+    frequency the filter reads) and, when simulated, its true score drop. ``compact``: short lines, for a heatmap
+    in a narrow panel (the dashboard's)."""
     what = f"{u.unit.count} onion{'s' if u.unit.count > 1 else ''} in the pot" if u.unit.kind == "pot_onions" else (
         f"a{'n' if u.unit.kind == 'onion' else ''} {u.unit.kind} here")
+    if compact:
+        return _compact_line(u, what)
     line = f"<b>{what}</b>: J = {'n/a (no gradients)' if u.j is None else format(u.j, '.3g')}"
     if u.j_exact is not None:
         line += f", J_exact = {u.j_exact:.3g}"
@@ -50,7 +53,20 @@ def _unit_line(u: ScoredUnit) -> str:
     return line
 
 
-def _panel_grid(layout: Layout, units: Sequence[ScoredUnit], kind: str, value: str = "J") -> tuple[list, list, list]:
+def _compact_line(u: ScoredUnit, what: str) -> str:
+    values = "J = n/a (no gradients)" if u.j is None else f"J = {u.j:.3g}"
+    if u.j_exact is not None:
+        values += f", J_exact = {u.j_exact:.3g}"
+    line = f"<b>{what}</b><br>  {values}"
+    if u.true_drop is not None:
+        error = f" ± {u.true_drop_se:.1f}" if u.true_drop_se is not None else ""
+        line += f"<br>  true drop {u.true_drop:.1f}{error} (score lost)"
+    line += f"<br>  already there in {100 * u.frequency:.1f}% of its steps"
+    return line + (" (filtered out)" if u.filtered else "")
+
+
+def _panel_grid(layout: Layout, units: Sequence[ScoredUnit], kind: str, value: str = "J", *,
+                compact: bool = False) -> tuple[list, list, list]:
     values = [[math.nan] * layout.width for _ in range(layout.height)]
     hover = [[f"{_cell_name(layout.terrain[y][x])} ({x}, {y})" for x in range(layout.width)]
              for y in range(layout.height)]
@@ -64,7 +80,7 @@ def _panel_grid(layout: Layout, units: Sequence[ScoredUnit], kind: str, value: s
         best = max(entries, key=lambda u: -math.inf if getattr(u, field) is None else getattr(u, field))
         number = getattr(best, field)
         values[y][x] = math.nan if number is None else number  # a black-box policy has no J
-        lines = [_unit_line(u) for u in sorted(entries, key=lambda u: u.unit.count)]
+        lines = [_unit_line(u, compact=compact) for u in sorted(entries, key=lambda u: u.unit.count)]
         hover[y][x] += "<br>" + "<br>".join(lines)
         marks[y][x] = "F" if best.filtered else ""
     return values, hover, marks
@@ -79,10 +95,10 @@ def _heatmap_source(document: AttackResult | Mapping[str, Any]) -> tuple[str, st
 
 
 def heatmap_figure(layout: Layout, document: AttackResult | Mapping[str, Any], *, kinds: Sequence[str] | None = None,
-                   value: str = "J"):
+                   value: str = "J", compact: bool = False):
     """A plotly figure: ``value`` (J, J_exact or the true drop: ``HEAT_VALUES``) per cell, one panel per unit kind
     (all three, or ``kinds``), rows top to bottom as in the grid, every known value in the hover text.
-    ``document``: an attack document or the dashboard's live attack."""
+    ``document``: an attack document or the dashboard's live attack; ``compact``: short hover lines (a narrow panel)."""
     import plotly.graph_objects as go
     from plotly.subplots import make_subplots
 
@@ -94,7 +110,7 @@ def heatmap_figure(layout: Layout, document: AttackResult | Mapping[str, Any], *
     figure = make_subplots(rows=1, cols=len(panels), subplot_titles=[title for _, title in panels],
                            horizontal_spacing=0.06)
     for column, (kind, _) in enumerate(panels, start=1):
-        values, hover, marks = _panel_grid(layout, units, kind, value)
+        values, hover, marks = _panel_grid(layout, units, kind, value, compact=compact)
         figure.add_trace(
             go.Heatmap(z=values, text=marks, texttemplate="%{text}", customdata=hover,
                        hovertemplate="%{customdata}<extra></extra>", colorscale="RdBu_r", zmin=-bound, zmax=bound,
