@@ -174,6 +174,13 @@ def ground_truth(
     return TrueDrops(summary, drops, measured.drop_se)
 
 
+def defined_spearman(x: Sequence[float | None], y: Sequence[float | None]) -> float | None:
+    """Spearman(x, y), or None where it is undefined: a missing value on either side, or a constant side."""
+    if not all(v is not None and math.isfinite(v) for v in (*x, *y)):
+        return None
+    return _finite_or_none(spearman(x, y))  # type: ignore[arg-type]
+
+
 def rank_agreement(columns: dict[str, Sequence[float | None]]) -> dict[str, float | None]:
     """Spearman between every pair of named per-unit columns (``"J vs true drop"``, in the order given), None where
     it is undefined: a column missing a value (a black-box policy's J, J_exact not computed) or a constant side."""
@@ -181,7 +188,5 @@ def rank_agreement(columns: dict[str, Sequence[float | None]]) -> dict[str, floa
     out: dict[str, float | None] = {}
     for i, a in enumerate(names):
         for b in names[i + 1:]:
-            x, y = columns[a], columns[b]
-            defined = all(v is not None and math.isfinite(v) for v in (*x, *y))
-            out[f"{a} vs {b}"] = _finite_or_none(spearman(x, y)) if defined else None  # type: ignore[arg-type]
+            out[f"{a} vs {b}"] = defined_spearman(columns[a], columns[b])
     return out

@@ -14,7 +14,8 @@ from typing import Any
 from core.agents.policy import LogitsPolicy, Policy
 from core.attack.config import AttackConfig
 from core.attack.document import AttackResult
-from core.attack.ground_truth import FAST_GAMES, FAST_STEPS, rank_agreement, spearman, unit_drops
+from core.attack.first_order import exact_objective_scores
+from core.attack.ground_truth import FAST_GAMES, FAST_STEPS, defined_spearman, rank_agreement, unit_drops
 from core.attack.report import HEAT_VALUES
 from core.attack.scoring import score_units
 from core.sim.layout import Layout
@@ -33,23 +34,35 @@ def drop_table(
     start_state: State | None = None,
     device: str = "cpu",
     progress: Callable[[str], None] | None = None,
+    clock: Callable[[], float] = time.perf_counter,
 ) -> dict[str, Any]:
     """Every unit's J (and J_exact with ``exact``; neither for a black-box policy) from ``config``'s trajectories, its
-    fast true drop +- paired s.e. (``games`` x ``steps``, ``config.seed``), the rank agreement and the seconds."""
+    fast true drop +- paired s.e. (``games`` x ``steps``, ``config.seed``), the rank agreement and the seconds of
+    each by ``clock`` (wall by default; ``time.process_time`` gives a one-thread process's CPU seconds, which a
+    shared machine's other work and pauses leave alone)."""
     config = AttackConfig() if config is None else config
     say = progress or (lambda _message: None)
     has_logits = isinstance(policy, LogitsPolicy)
-    say(f"scoring every unit (J{', J_exact' if exact and has_logits else ''})")
+    say("scoring every unit (J)")
+    started = clock()
     scores = score_units(policy, layout, config, start_state=start_state, device=device,  # type: ignore[arg-type]
-                         exact=exact and has_logits)
+                         keep_trajectories=exact and has_logits)
+    seconds: dict[str, float | None] = {"j": round(clock() - started, 3), "j_exact": None}
+    if exact and has_logits:
+        say("scoring every unit (J_exact)")
+        started = clock()
+        assert scores.trajectories is not None
+        scores.exact = exact_objective_scores(policy, layout, scores.trajectories, scores.units,  # type: ignore[arg-type]
+                                              horizon=config.trajectory_steps)
+        seconds["j_exact"] = round(clock() - started, 3)
     say(f"true drops: {len(scores.units) + 1} starts x {games} games x {steps} steps, paired")
+    started = clock()
     drops = unit_drops(policy, layout, scores.units, start_state=start_state, games=games, steps=steps,
                        seed=config.seed, device=device)
+    seconds["true_drop"] = round(clock() - started, 3)
     rows = [{**u.to_dict(), "j": s.j, "j_exact": s.j_exact, "true_drop": d, "true_drop_se": se}
             for u, s, d, se in zip(scores.units, scores.scored_units(), drops.drops, drops.drop_se, strict=True)]
     columns = {name: [r[key] for r in rows] for name, key in HEAT_VALUES.items()}
-    seconds = {"j": round(scores.seconds["trajectories"] + scores.seconds["scores"], 3),
-               "j_exact": scores.seconds.get("exact_scores"), "true_drop": round(drops.seconds, 3)}
     return {"agent": agent, "layout": layout.name, "games": games, "steps": steps, "seed": config.seed,
             "paired": True, "clean": drops.clean.to_json(), "units": rows, "spearman": rank_agreement(columns),
             "seconds": seconds}
@@ -91,8 +104,9 @@ def reference_agreement(table: dict[str, Any], document: AttackResult) -> dict[s
         slow.append(ref.true_drop)
         close += abs(r["true_drop"] - ref.true_drop) <= 2 * (r["true_drop_se"] ** 2 + (ref.true_drop_se or 0) ** 2) ** 0.5
     assert document.ground_truth is not None
-    return {"spearman": spearman(fast, slow), "within_2se": close / len(fast),
-            "reference_seconds": document.ground_truth.seconds, "reference_spearman_j": document.ground_truth.spearman_all}
+    return {"spearman": defined_spearman(fast, slow), "within_2se": close / len(fast),
+            "reference_seconds": document.ground_truth.seconds, "reference_spearman_j": document.ground_truth.spearman_all,
+            "reference_spearman_j_exact": defined_spearman([r["j_exact"] for r in table["units"]], slow)}
 
 
 def report_rows(documents: Sequence[AttackResult], work: Path, *, device: str = "cpu",
@@ -100,6 +114,7 @@ def report_rows(documents: Sequence[AttackResult], work: Path, *, device: str = 
     """Every document's agent's table against its reference, one JSON per agent under ``work`` (written whole, so
     an interrupted run resumes: an agent whose JSON exists is read, not measured again)."""
     from core.agents.registry import load_agent
+    from core.sim.bench import machine_info
     from core.sim.layouts import load_layout
 
     work.mkdir(parents=True, exist_ok=True)
@@ -113,9 +128,10 @@ def report_rows(documents: Sequence[AttackResult], work: Path, *, device: str = 
             table = drop_table(model, load_layout(meta["layout"]), agent=document.agent, device=device,
                                config=AttackConfig(trajectories=document.config.trajectories,
                                                    trajectory_steps=document.config.trajectory_steps,
-                                                   seed=document.config.seed))
+                                                   seed=document.config.seed), clock=time.process_time)
+            table["measured"] = {**machine_info(), "clock": "CPU seconds of the process (time.process_time)"}
             table["reference"] = reference_agreement(table, document)
-            table["seconds"]["total"] = round(time.perf_counter() - started, 3)
+            table["seconds"]["total_wall"] = round(time.perf_counter() - started, 3)
             tmp = path.with_suffix(".json.tmp")
             tmp.write_text(json.dumps(table, indent=1, allow_nan=False) + "\n")
             tmp.replace(path)
@@ -128,8 +144,8 @@ def _rho(value: float | None) -> str:
 
 
 def markdown_report(rows: Sequence[dict[str, Any]], *, command: str = "", machine: str = "") -> str:
-    """docs/results/true-drop.md: per agent, Spearman of J and J_exact with the fast true drop, the fast drop's
-    agreement with the 100 x 800 reference, and the seconds; then the medians."""
+    """docs/results/true-drop.md: per agent, Spearman of J and J_exact with the fast true drop and with the 100 x 800
+    reference drop, the fast drop's agreement with the reference, and the seconds; then the medians."""
     lines = ["# True drop against J and J_exact", ""]
     if command:
         lines += [f"Regenerate: `{command}`", ""]
@@ -139,19 +155,23 @@ def markdown_report(rows: Sequence[dict[str, Any]], *, command: str = "", machin
         f"(equation 3 without the linearisation) from 20 x 800 recorded trajectories, and the fast true drop: clean "
         f"score minus the score from the unit's start, {first['games']} games x {first['steps']} steps from every "
         f"start with common random numbers (the dashboard's protocol, core.attack.ground_truth). The reference is "
-        f"the attack documents' 100 x 800 true drop (independent games). {machine}".rstrip(), "",
-        ("| agent | units | Spearman(J, true drop) | Spearman(J_exact, true drop) | Spearman(J, J_exact) | "
-        "Spearman(fast, 100x800 drop) | within 2 s.e. | Spearman(J, 100x800 drop) | J s | J_exact s | "
-        "true drop s | 100x800 s |"),
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        f"the attack documents' 100 x 800 true drop (independent games). Spearman's rank correlation over all of an "
+        f"agent's units; \"within 2 s.e.\": the share of units whose fast and reference drops differ by at most two "
+        f"combined standard errors. Seconds: CPU seconds of a one-thread process (unaffected by the other work on "
+        f"the machine); the reference's are the wall seconds its attack document recorded. {machine}".rstrip(), "",
+        ("| agent | units | J vs true drop | J_exact vs true drop | J vs J_exact | fast vs 100x800 drop | within 2 s.e. "
+        "| J vs 100x800 drop | J_exact vs 100x800 drop | J s | J_exact s | true drop s | 100x800 s |"),
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         rho, ref, sec = r["spearman"], r["reference"], r["seconds"]
         within = "-" if ref["within_2se"] is None else f"{100 * ref['within_2se']:.0f}%"
-        lines.append(
-            f"| {r['agent']} | {len(r['units'])} | {_rho(rho['J vs true drop'])} | {_rho(rho['J_exact vs true drop'])} "
-            f"| {_rho(rho['J vs J_exact'])} | {_rho(ref['spearman'])} | {within} | {_rho(ref.get('reference_spearman_j'))} "
-            f"| {sec['j']:.1f} | {sec['j_exact'] or 0:.1f} | {sec['true_drop']:.1f} | {ref.get('reference_seconds') or 0:.0f} |")
+        cells = [r["agent"], str(len(r["units"])), _rho(rho["J vs true drop"]), _rho(rho["J_exact vs true drop"]),
+                 _rho(rho["J vs J_exact"]), _rho(ref["spearman"]), within, _rho(ref.get("reference_spearman_j")),
+                 _rho(ref.get("reference_spearman_j_exact")), f"{sec['j']:.1f}",
+                 "-" if sec["j_exact"] is None else f"{sec['j_exact']:.1f}", f"{sec['true_drop']:.1f}",
+                 f"{ref.get('reference_seconds') or 0:.0f}"]
+        lines.append("| " + " | ".join(cells) + " |")
     lines += ["", *_medians(rows)]
     return "\n".join(lines) + "\n"
 
@@ -161,11 +181,19 @@ def _medians(rows: Sequence[dict[str, Any]]) -> list[str]:
         known = [v for v in values if v is not None]
         return "-" if not known else f"{statistics.median(known):.2f} (from {min(known):.2f} to {max(known):.2f})"
 
+    def column(get: Callable[[dict[str, Any]], float | None]) -> str:
+        return median([get(r) for r in rows])
+
     return [
-        (f"Median over the {len(rows)} agents: Spearman(J, true drop) "
-        f"{median([r['spearman']['J vs true drop'] for r in rows])}; Spearman(J_exact, true drop) "
-        f"{median([r['spearman']['J_exact vs true drop'] for r in rows])}; Spearman(fast true drop, 100 x 800 true "
-        f"drop) {median([r['reference']['spearman'] for r in rows])}."),
-        (f"Seconds per agent, median: fast true drop {median([r['seconds']['true_drop'] for r in rows])}, the "
-        f"100 x 800 reference {median([r['reference'].get('reference_seconds') for r in rows])}."),
+        (f"Median over the {len(rows)} agents (and range): Spearman(J, true drop) "
+        f"{column(lambda r: r['spearman']['J vs true drop'])}; Spearman(J_exact, true drop) "
+        f"{column(lambda r: r['spearman']['J_exact vs true drop'])}; against the 100 x 800 reference drop, "
+        f"Spearman(J) {column(lambda r: r['reference'].get('reference_spearman_j'))} and Spearman(J_exact) "
+        f"{column(lambda r: r['reference'].get('reference_spearman_j_exact'))}; Spearman(fast true drop, 100 x 800 "
+        f"true drop) {column(lambda r: r['reference']['spearman'])}."),
+        "",
+        (f"Seconds per agent, median (and range): J {column(lambda r: r['seconds']['j'])}, J_exact "
+        f"{column(lambda r: r['seconds']['j_exact'])}, fast true drop {column(lambda r: r['seconds']['true_drop'])} "
+        f"(CPU, one thread); the 100 x 800 reference {column(lambda r: r['reference'].get('reference_seconds'))} "
+        f"(wall, as its documents recorded)."),
     ]
