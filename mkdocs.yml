@@ -45,6 +45,7 @@ nav:
   - Results:
       - results.md
       - Attack results (Figure 4): results/attack.md
+      - "True drop against J and J_exact": results/true-drop.md
       - Defense results (Table I): results/defense.md
       - "RADIAL-PPO: how the runs trained": results/radial-course.md
       - "Unchanged results (regression check)": results/unchanged.md

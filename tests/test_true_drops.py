@@ -282,6 +282,9 @@ def test_the_true_drop_heatmap_in_a_browser(tmp_path) -> None:
             layout = RING  # hover the counter (1, 0): in a 5 x 5 kitchen's grid, column 1 of row 0
             x = box[0] + box[2] * (1.5 / layout.width)
             y = box[1] + box[3] * (0.5 / layout.height)
+            browser.evaluate("""[...document.querySelectorAll('button')].filter(b => b.closest('.mantine-Notification-root'))
+                .forEach(b => b.click())""")  # the software-WebGL notice of a headless browser
+            time.sleep(0.5)
             browser.call("Input.dispatchMouseEvent", type="mouseMoved", x=x, y=y)
             time.sleep(1)
             hover = browser.evaluate("[...document.querySelectorAll('.hoverlayer')].map(e => e.textContent).join(' ')")

@@ -8,10 +8,13 @@ one function, ``unit_drops``:
 - the fast one (the dashboard's true-drop heatmap, ``batlab true-drops``): ``FAST_GAMES`` = 16 games of the whole
   800 steps from every start in one batch, with common random numbers (game g of every start draws its actions
   from the same uniforms, core.eval ``paired=True``), each drop's s.e. the paired one over the 16 game-by-game
-  differences. Why these numbers: a perturbation that stalls the agent costs it points for the rest of the game,
-  so cutting the steps changes what is measured (Spearman with the reference on six agents: 16 x 800 0.93 median,
-  32 x 400 lower), while the drops' ranking needs few games once they are paired; 16 x 800 is 13% of the
-  reference's game-steps (about 6 s on coordination_ring, 21 starts). docs/results/true-drop.md measures it.
+  differences. Why these numbers (measured on three agents, two seeds each, docs/attack.md): every protocol tried
+  (8, 16 or 32 games of 800 steps, 32 of 400, paired or not) ranked the units like the reference (Spearman
+  0.90-0.99), so the cost decides: 16 x 800 keeps the reference's quantity (a unit that stalls the agent costs it
+  points until the end of the game: 400 steps measure about half of it), has 1/sqrt(2) of 8 games' s.e., and is
+  16% of the reference's game-steps (about 6 s on coordination_ring's 21 starts). Pairing the games changed neither
+  the ranking nor, on average, the s.e. on those agents (the games of a start the agent reacts to part within a
+  few steps); it costs nothing and makes each drop's s.e. the one of a difference measured game by game.
 
 The rank correlations say how well J (and J_exact) order the units.
 """
