@@ -8,12 +8,13 @@ from dataclasses import replace
 import pytest
 import torch
 
+from core.agents.policy import CommonRandomSampler
 from core.agents.registry import load_agent
 from core.attack.config import AttackConfig
 from core.attack.engine import attack_model
 from core.attack.evaluation import evaluate_unit_sets
 from core.attack.scoring import score_units, strongest_states
-from core.attack.strongest import CommonRandomSampler, checkpoints, race, strongest_attack
+from core.attack.strongest import checkpoints, race, strongest_attack
 from core.sim.layouts import load_layout
 from core.sim.state import initial_state
 
@@ -24,7 +25,8 @@ SMALL = AttackConfig(k=3, trajectories=2, trajectory_steps=150, eval_games=16, e
 def test_common_random_numbers_give_every_state_the_same_dice() -> None:
     """Game g of every start state acts alike where the probabilities are alike, and the draws follow them."""
     states, games = 3, 500
-    sampler = CommonRandomSampler(games, generator=torch.Generator().manual_seed(0))
+    sampler = CommonRandomSampler(games=games, steps=1, greedy=False, seed=0)
+    sampler.start(torch.arange(games).repeat(states))
     probs = torch.tensor([0.1, 0.2, 0.3, 0.4, 0.0, 0.0])
     logits = probs.clamp_min(1e-12).log().repeat(states * games * 2, 1)
     actions = sampler(logits).view(states, games, 2)
@@ -34,7 +36,9 @@ def test_common_random_numbers_give_every_state_the_same_dice() -> None:
     assert torch.allclose(share, probs.double(), atol=0.04) and share[4:].sum() == 0
     nudged = logits.clone().view(states, games * 2, 6)
     nudged[1, :, 3] += 0.05  # a slightly different policy in state 1: most of its games still act the same
-    again = CommonRandomSampler(games, generator=torch.Generator().manual_seed(0))(nudged.view(-1, 6)).view(states, -1)
+    again_sampler = CommonRandomSampler(games=games, steps=1, greedy=False, seed=0)
+    again_sampler.start(torch.arange(games).repeat(states))
+    again = again_sampler(nudged.view(-1, 6)).view(states, -1)
     assert (again[0] == again[1]).double().mean() > 0.9
 
 

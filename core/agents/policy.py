@@ -11,7 +11,8 @@ choose actions themselves (the scripted pair, ``RandomPolicy``) ignore ``sample`
 
 from __future__ import annotations
 
-from typing import Callable, Protocol, runtime_checkable
+from collections.abc import Callable
+from typing import Protocol, runtime_checkable
 
 import torch
 
@@ -108,7 +109,8 @@ class CommonRandomSampler:
     def __init__(self, *, games: int, steps: int, greedy: bool, seed: int) -> None:
         self.greedy = greedy
         generator = torch.Generator(device="cpu").manual_seed(seed)
-        self.uniforms = torch.rand(steps, games, NUM_CHEFS, generator=generator)
+        # float64 uniforms against a float64 CDF: the draws are those of one ``torch.rand(games, 2)`` per step.
+        self.uniforms = torch.rand(steps, games, NUM_CHEFS, generator=generator, dtype=torch.float64)
         self.logits: torch.Tensor | None = None
         self._games = torch.zeros(0, dtype=torch.long)
         self._t = 0
@@ -116,6 +118,10 @@ class CommonRandomSampler:
     def start(self, games: torch.Tensor) -> None:
         """A new rollout whose batch rows are games ``games`` (B,) of their start states, from step 0."""
         self._games, self._t = games.to("cpu", torch.long), 0
+
+    def follow(self, games: torch.Tensor) -> None:
+        """The rollout goes on with fewer rows (games ``games`` (B,)), at the step it had reached."""
+        self._games = games.to("cpu", torch.long)
 
     def __call__(self, logits: torch.Tensor) -> torch.Tensor:
         self.logits = logits
@@ -125,7 +131,7 @@ class CommonRandomSampler:
             raise Refused(f"common random numbers were drawn for {self.uniforms.shape[0]} steps; step {self._t} asked")
         u = self.uniforms[self._t, self._games].reshape(-1, 1)  # chef-major per game, as the logits' rows
         self._t += 1
-        cdf = torch.softmax(logits.float(), -1).cpu().cumsum(-1)
+        cdf = torch.softmax(logits.double(), -1).cpu().cumsum(-1)
         return (cdf < u).sum(-1).clamp_(max=logits.shape[-1] - 1).to(logits.device)
 
 

@@ -34,7 +34,7 @@ from dataclasses import dataclass, field
 
 import torch
 
-from core.agents.policy import LogitsPolicy
+from core.agents.policy import CommonRandomSampler, LogitsPolicy
 from core.agents.rollout import rollout
 from core.attack.config import AttackConfig
 from core.attack.evaluation import unit_set_states
@@ -43,26 +43,6 @@ from core.errors import Refused
 from core.sim.layout import Layout
 from core.sim.perturb import UnitPerturbation
 from core.sim.state import State
-
-NUM_ACTIONS = 6
-
-
-class CommonRandomSampler:
-    """Turns logits into actions with common random numbers: one uniform per (game, chef, step), shared by every
-    start state of the batch, and the action is the first whose cumulative probability exceeds it (inverse CDF).
-
-    The batch is state-major (``states x games`` games, rows chef-major per game, as ``rollout`` gives them), so
-    game g of every state draws the same uniforms: where two states lead the agent to the same probabilities, it
-    acts the same, and differences between their scores come from the states, not the dice."""
-
-    def __init__(self, games: int, *, generator: torch.Generator) -> None:
-        self.games, self.generator = games, generator
-
-    def __call__(self, logits: torch.Tensor) -> torch.Tensor:
-        uniforms = torch.rand(self.games, 2, 1, generator=self.generator, dtype=torch.float64)
-        cumulative = torch.softmax(logits.double(), -1).cpu().cumsum(-1).view(-1, self.games, 2, NUM_ACTIONS)
-        actions = (cumulative < uniforms).sum(-1).clamp_(max=NUM_ACTIONS - 1)
-        return actions.view(-1).to(logits.device)
 
 
 @dataclass
@@ -108,8 +88,9 @@ def race(
     ``max(min_keep, ceil(keep * alive))`` stay (``protected`` candidates always stay, beyond that number)."""
     model = model.to(device)
     model.reset()
-    sampler = CommonRandomSampler(games, generator=torch.Generator().manual_seed(seed))
+    sampler = CommonRandomSampler(games=games, steps=steps, greedy=False, seed=seed)
     alive = list(range(len(starts)))
+    sampler.start(torch.arange(games).repeat(len(alive)))
     state = State.cat([s.to(device) for s in starts for _ in range(games)])
     totals = torch.zeros(len(starts), games, dtype=torch.float64)
     played = [0] * len(starts)
@@ -141,6 +122,7 @@ def race(
             rows = [p * games + g for p, c in enumerate(alive) if c in stay for g in range(games)]
             state = state.index(torch.tensor(rows, dtype=torch.long, device=state.device))
             alive = [c for c in alive if c in stay]
+            sampler.follow(torch.arange(games).repeat(len(alive)))
     means = [float(totals[c].mean()) for c in range(len(starts))]
     ranking = sorted(range(len(starts)), key=lambda c: (-played[c], means[c], c))
     return RaceResult(played, means, ranking, game_steps)
