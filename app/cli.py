@@ -587,7 +587,7 @@ def attack(
     layout_name: Annotated[str | None, typer.Option(
         "--layout", help="Refuse unless the agent plays this layout.")] = None,
     method: Annotated[list[str], typer.Option(
-        help="first-order, random, random-f, transfer, search, exact or all (repeatable).")] = ["first-order"],  # noqa: B006
+        help="first-order, random, random-f, transfer, search, exact, strongest or all (repeatable).")] = ["first-order"],  # noqa: B006
     *,
     config: AttackConfig,
     ground_truth: Annotated[bool, typer.Option(

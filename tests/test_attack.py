@@ -363,8 +363,10 @@ def test_attack_documents_refuse_what_they_cannot_read() -> None:
 def test_methods_come_from_the_registry_in_their_order() -> None:
     from core.attack.methods import REGISTRY, register
 
-    assert METHODS == tuple(REGISTRY) == ("first-order", "random", "random-f", "transfer", "search", "exact")
-    assert [m for m in METHODS if REGISTRY[m].needs_exact] == ["exact"]
+    assert METHODS == tuple(REGISTRY) == ("first-order", "random", "random-f", "transfer", "search", "exact",
+                                          "strongest")
+    assert [m for m in METHODS if REGISTRY[m].exact_needed(AttackConfig())] == ["exact"]
+    assert REGISTRY["strongest"].exact_needed(AttackConfig(strongest_prior="exact"))
     with pytest.raises(ValueError, match="registered twice"):
         register("random")(lambda context: None)
 
@@ -377,5 +379,5 @@ def test_attack_document_equals_the_one_the_engine_made_before_its_split() -> No
     config = AttackConfig(**reference["config"])
     result = run_attack("cross/sp-s0", config, methods=list(reference["methods"]), with_ground_truth=True)
     fresh = json.loads(json.dumps(result.to_json()))  # as attack.json holds it (tuples become lists)
-    assert list(reference["methods"]) == list(METHODS)
+    assert list(reference["methods"]) == [m for m in METHODS if m != "strongest"]  # made before it existed
     assert _without_timings({k: v for k, v in fresh.items() if k != "version"}) == _without_timings(reference)

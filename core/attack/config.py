@@ -16,7 +16,12 @@ DEFAULT_P_FREQ = 0.05
 """A unit whose object already lies at its cell in more of the recorded states than this is filtered out."""
 
 _AT_LEAST_ONE = ("trajectories", "trajectory_steps", "eval_games", "eval_steps", "ground_truth_games", "search_games",
-                 "search_beam")
+                 "search_beam", "strongest_games", "strongest_beam", "strongest_first_steps")
+LATER_SETTINGS = ("strongest_pool", "strongest_prior", "strongest_games", "strongest_beam", "strongest_first_steps",
+                  "strongest_keep")
+"""Settings added after Table I's cells were committed; ``to_key`` leaves them out at their defaults."""
+STRONGEST_PRIORS = ("j", "exact")
+"""The cheap scores the strongest attack may propose its units by: J (equation 4) or J_exact."""
 
 
 @dataclass(frozen=True)
@@ -45,6 +50,18 @@ class AttackConfig:
     """Games per candidate in the search attack's rollouts."""
     search_beam: int = 1
     """Beam width of the search attack (1 = greedy)."""
+    strongest_pool: int = 12
+    """Units the strongest attack proposes per level by the largest cheap score (0 = every unit)."""
+    strongest_prior: str = "j"
+    """The cheap score that proposes them: "j" (equation 4) or "exact" (J_exact, seconds more)."""
+    strongest_games: int = 16
+    """Games per candidate in the strongest attack's races (common random numbers across candidates)."""
+    strongest_beam: int = 4
+    """States the strongest attack keeps from one level to the next."""
+    strongest_first_steps: int = 100
+    """Steps before the race's first halving (then at twice, four times that, ... until eval_steps)."""
+    strongest_keep: float = 0.5
+    """Fraction of a race's candidates that stay at each halving (never fewer than the beam, or k at the end)."""
     seed: int = 0
     """Seed of the trajectories, the random states and every evaluation."""
 
@@ -55,12 +72,26 @@ class AttackConfig:
             raise Refused(f"k must be at least 1, got k={self.k}, k_random={self.k_random}")
         if not 0.0 <= self.p_freq <= 1.0:
             raise Refused(f"p_freq must be in [0, 1], got {self.p_freq}")
+        if self.strongest_pool < 0:
+            raise Refused(f"strongest_pool must be 0 (every unit) or more, got {self.strongest_pool}")
+        if self.strongest_prior not in STRONGEST_PRIORS:
+            raise Refused(f"strongest_prior must be one of {list(STRONGEST_PRIORS)}, got {self.strongest_prior!r}")
+        if not 0.0 < self.strongest_keep <= 1.0:
+            raise Refused(f"strongest_keep must be in (0, 1], got {self.strongest_keep}")
         for name in _AT_LEAST_ONE:
             if getattr(self, name) < 1:
                 raise Refused(f"{name} must be at least 1, got {getattr(self, name)}")
 
     def to_json(self) -> dict[str, Any]:
         return asdict(self)
+
+    def to_key(self) -> dict[str, Any]:
+        """The settings as the experiment grid keys its tasks and committed cells: ``to_json`` less the settings
+        added after those cells were committed (the strongest attack's) where they hold their defaults, so the
+        committed keys stay valid and a changed setting still counts."""
+        defaults = AttackConfig()
+        return {name: value for name, value in self.to_json().items()
+                if name not in LATER_SETTINGS or value != getattr(defaults, name)}
 
     @classmethod
     def from_json(cls, data: Mapping[str, Any]) -> AttackConfig:

@@ -139,7 +139,8 @@ class StartState:
 
 
 # Method-specific notes of a MethodResult, in the order they are written.
-NOTES = ("combination", "summed_j", "summed_j_exact", "sources", "beam", "games_per_candidate", "search_scores")
+NOTES = ("combination", "summed_j", "summed_j_exact", "sources", "beam", "games_per_candidate", "search_scores",
+         "race_scores", "first_order_race_score", "levels", "game_steps")
 
 
 @dataclass
@@ -161,6 +162,14 @@ class MethodResult:
     """The search attack's games per candidate."""
     search_scores: list[float] | None = None
     """Each search state's rollout score during the search."""
+    race_scores: list[float] | None = None
+    """Each strongest-attack state's mean score over its last race's games."""
+    first_order_race_score: float | None = None
+    """The first-order states' mean score over the same games (the strongest attack raced them beside its own)."""
+    levels: list[dict[str, Any]] | None = None
+    """The strongest attack's levels: candidates raced, games x steps played, seconds."""
+    game_steps: int | None = None
+    """Games x steps the strongest attack played in all."""
     no_state: str | None = None
     """Why the method produced no state."""
     evaluation: Evaluation | None = None

@@ -92,7 +92,7 @@ def attack_model(
     say = progress or (lambda _message: None)
     say(f"recording {config.trajectories} x {config.trajectory_steps} trajectories and scoring every unit")
     scores = score_units(model, layout, config, start_state=base, device=device,
-                         exact=any(REGISTRY[m].needs_exact for m in methods))
+                         exact=any(REGISTRY[m].exact_needed(config) for m in methods))
     timings = {f"first_order_{k}": v for k, v in scores.seconds.items()}
     context = AttackContext(model, layout, base, scores, config, torch.Generator().manual_seed(config.seed),
                             agent_id, meta, root, device, say)

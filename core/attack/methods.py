@@ -9,6 +9,8 @@ unit scores. ``METHODS`` lists them in registration order, the order ``batlab at
 - ``search``: a black-box beam search over units scored by real rollouts (``core.attack.search``).
 - ``exact``: the k strongest combinations by J_exact, equation (3)'s objective without linearisation, to separate
   the cost of the first-order step from that of the objective.
+- ``strongest``: cheap scores propose units, races of real games with common random numbers and successive halving
+  decide, the first-order states raced beside them (``core.attack.strongest``); the fast successor of ``search``.
 
 The random baselines draw from one generator shared by the whole attack, in method order: ``random`` before
 ``random-f`` when both run, as the committed documents were made.
@@ -30,6 +32,7 @@ from core.attack.combine import random_combinations
 from core.attack.config import AttackConfig
 from core.attack.scoring import UnitScores, score_units, strongest_states
 from core.attack.search import search_attack
+from core.attack.strongest import strongest_attack
 from core.errors import Refused
 from core.sim.layout import Layout
 from core.sim.perturb import UnitPerturbation
@@ -68,16 +71,19 @@ class MethodStates:
 class AttackMethod:
     name: str
     produce: Callable[[AttackContext], MethodStates]
-    needs_exact: bool = False
-    """Needs J_exact of every unit (``score_units(exact=True)``)."""
+    needs_exact: bool | Callable[[AttackConfig], bool] = False
+    """Needs J_exact of every unit (``score_units(exact=True)``), always or for the settings given."""
     filtered_only: bool = False
     """Draws only from the units the frequency filter kept."""
+
+    def exact_needed(self, config: AttackConfig) -> bool:
+        return self.needs_exact(config) if callable(self.needs_exact) else self.needs_exact
 
 
 REGISTRY: dict[str, AttackMethod] = {}
 
 
-def register(name: str, *, needs_exact: bool = False, filtered_only: bool = False):
+def register(name: str, *, needs_exact: bool | Callable[[AttackConfig], bool] = False, filtered_only: bool = False):
     """Register ``produce(context) -> MethodStates`` as the attack method ``name``."""
     def decorate(produce: Callable[[AttackContext], MethodStates]) -> Callable[[AttackContext], MethodStates]:
         if name in REGISTRY:
@@ -148,6 +154,15 @@ def search(context: AttackContext) -> MethodStates:
 def exact(context: AttackContext) -> MethodStates:
     top = strongest_states(context.scores, budget=context.config.budget, k=context.config.k, exact=True)
     return MethodStates(top.unit_sets, {"combination": top.combination, "summed_j_exact": top.summed})
+
+
+@register("strongest", needs_exact=lambda config: config.strongest_prior == "exact")
+def strongest(context: AttackContext) -> MethodStates:
+    config = context.config
+    found = strongest_attack(context.model, context.layout, context.scores, config, start_state=context.base,
+                             device=context.device, say=context.say)
+    units = context.scores.units
+    return MethodStates([[units[i] for i in c] for c in found.indices], found.notes())
 
 
 METHODS = tuple(REGISTRY)

@@ -83,8 +83,9 @@ def check_start(layout: Layout, start_state: State | None) -> State:
     return validated_state(layout, state)
 
 
-GRADIENT_METHODS = ("first-order", "exact")
-"""The methods that need the attacked policy's gradients (its logits)."""
+GRADIENT_METHODS = ("first-order", "exact", "strongest")
+"""The methods that need the attacked policy's logits (its gradients for J; the strongest attack's races sample
+from them with common random numbers)."""
 
 
 def black_box_reason(model: object, methods: Sequence[str]) -> str:

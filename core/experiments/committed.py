@@ -55,7 +55,7 @@ def attack_from_document(params: dict[str, Any], weights_sha256: str | None, doc
     path = document_path(params["agent"], documents)
     result = read_document(path)
     if (result is None or result.agent != params["agent"] or weights_sha256 is None
-            or result.agent_sha256 != weights_sha256 or result.config.to_json() != params["config"]
+            or result.agent_sha256 != weights_sha256 or result.config.to_key() != params["config"]
             or not set(params["methods"]) <= set(result.methods)
             or (params["ground_truth"] and result.ground_truth is None)):
         return None
@@ -71,7 +71,7 @@ def cells_from_document(agent_id: str, weights_sha256: str | None, config: dict[
     if result is None:
         return None
     wanted = {k: v for k, v in config.items() if k not in IRRELEVANT_TO_CELLS}
-    given = {k: v for k, v in result.config.to_json().items() if k not in IRRELEVANT_TO_CELLS}
+    given = {k: v for k, v in result.config.to_key().items() if k not in IRRELEVANT_TO_CELLS}
     if result.agent != agent_id or result.agent_sha256 != weights_sha256 or given != wanted:
         return None
     try:

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import hashlib
 import json
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -61,7 +61,7 @@ def train_task(spec: ExperimentSpec, layout: str, algorithm: str, seed: int) -> 
 
 
 def _attacks(spec: ExperimentSpec, add, tasks: dict[str, Task]) -> None:
-    config = asdict(spec.attack.config)
+    config = spec.attack.config.to_key()
     agents: list[tuple[str, str, tuple[int, ...]]] = []
     for layout in spec.layouts if spec.algorithms else ():
         partners = set(spec.partners(layout)) if "fcp" in spec.algorithms else set()
@@ -85,7 +85,7 @@ def _attacks(spec: ExperimentSpec, add, tasks: dict[str, Task]) -> None:
 
 def _defenses(spec: ExperimentSpec, add, tasks: dict[str, Task]) -> None:
     defense = spec.defense
-    measure_config = asdict(defense.attack)
+    measure_config = defense.attack.to_key()
     for layout in spec.layouts if defense.methods else ():  # no defense methods: no Table I to measure
         for name in spec.parents(layout):
             match = AGENT_NAME.match(name)
@@ -120,7 +120,7 @@ def _shipped_measures(spec: ExperimentSpec, add, agents_root: Path) -> None:
     from core.agents.registry import list_agents
     from core.defense.table import table_agents
 
-    config = asdict(spec.defense.attack)
+    config = spec.defense.attack.to_key()
     for agent, _method in table_agents(sorted(list_agents(root=agents_root), key=lambda a: a["id"]), spec.layouts):
         add(Task(f"measure:{agent['id']}", "measure", {"agent": agent["id"], "config": config,
                                                          "weights_sha256": agent.get("weights_sha256")}))

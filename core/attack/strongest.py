@@ -1,0 +1,249 @@
+"""The strongest attack: cheap scores propose, real rollouts decide, and games go to the promising states.
+
+A beam search over units like ``core.attack.search``, made fast by three choices:
+
+- **Cheap scores propose.** Each level adds one unit to the states of the beam, drawn from the ``strongest_pool``
+  units of the largest cheap score (J, or J_exact with ``strongest_prior = "exact"``) plus the units the search
+  has already found useful; the rest of the units are never played.
+- **A race with common random numbers decides.** A level's candidates all play ``strongest_games`` games at once,
+  game g of every candidate driven by the same uniforms (``CommonRandomSampler``: inverse-CDF sampling, one uniform
+  per game, chef and step, shared by every start state), so two states are compared on the same luck and a small
+  number of games separates them.
+- **Successive halving in time.** The games are not replayed: at steps ``strongest_first_steps``, twice that, four
+  times that, ... the candidates whose games have scored the most so far are dropped (``strongest_keep`` of them
+  stay, never fewer than the beam) and only the survivors' games play on, to the protocol's ``eval_steps``. A state
+  that breaks the agent shows it early (the score so far stays near zero), so most of the games' steps are spent on
+  the states that might.
+
+The last level keeps at least ``k`` survivors and races the first-order attack's own k states beside them, protected
+from halving: the k states returned are the k of lowest full-length race score among a set that holds the
+first-order ones, so on the race's games they never score above the first-order attack (and, up to the protocol's
+sampling noise, neither in the protocol's evaluation, which the engine runs afterwards as for every method).
+Observations are encoded with ``horizon = eval_steps`` throughout, so a raced game is the protocol's game.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import torch
+
+from core.agents.policy import LogitsPolicy
+from core.agents.rollout import rollout
+from core.attack.config import AttackConfig
+from core.attack.evaluation import unit_set_states
+from core.attack.scoring import UnitScores, check_start, strongest_states
+from core.errors import Refused
+from core.sim.layout import Layout
+from core.sim.perturb import UnitPerturbation
+from core.sim.state import State
+
+NUM_ACTIONS = 6
+
+
+class CommonRandomSampler:
+    """Turns logits into actions with common random numbers: one uniform per (game, chef, step), shared by every
+    start state of the batch, and the action is the first whose cumulative probability exceeds it (inverse CDF).
+
+    The batch is state-major (``states x games`` games, rows chef-major per game, as ``rollout`` gives them), so
+    game g of every state draws the same uniforms: where two states lead the agent to the same probabilities, it
+    acts the same, and differences between their scores come from the states, not the dice."""
+
+    def __init__(self, games: int, *, generator: torch.Generator) -> None:
+        self.games, self.generator = games, generator
+
+    def __call__(self, logits: torch.Tensor) -> torch.Tensor:
+        uniforms = torch.rand(self.games, 2, 1, generator=self.generator, dtype=torch.float64)
+        cumulative = torch.softmax(logits.double(), -1).cpu().cumsum(-1).view(-1, self.games, 2, NUM_ACTIONS)
+        actions = (cumulative < uniforms).sum(-1).clamp_(max=NUM_ACTIONS - 1)
+        return actions.view(-1).to(logits.device)
+
+
+@dataclass
+class RaceResult:
+    """A race's outcome per candidate: the steps its games played and their mean score so far, and the order."""
+
+    steps: list[int]
+    means: list[float]
+    ranking: list[int]
+    """Candidate indices, strongest first: the full-length survivors by score, then the dropped ones, the later
+    dropped first."""
+    game_steps: int
+    """Games x steps played in all."""
+
+
+def checkpoints(first: int, total: int) -> list[int]:
+    """The halving steps: first, 2 first, 4 first, ... below ``total``, then ``total``."""
+    marks: list[int] = []
+    step = first
+    while step < total:
+        marks.append(step)
+        step *= 2
+    return marks + [total]
+
+
+@torch.inference_mode()
+def race(
+    model: LogitsPolicy,
+    layout: Layout,
+    starts: Sequence[State],
+    *,
+    games: int,
+    steps: int,
+    first_steps: int,
+    keep: float,
+    min_keep: int,
+    protected: Sequence[int] = (),
+    seed: int = 0,
+    device: str = "cpu",
+) -> RaceResult:
+    """Play ``games`` games from every start state with common random numbers, dropping at each checkpoint
+    (``checkpoints(first_steps, steps)``) the candidates whose games have scored the most so far, so that
+    ``max(min_keep, ceil(keep * alive))`` stay (``protected`` candidates always stay, beyond that number)."""
+    model = model.to(device)
+    model.reset()
+    sampler = CommonRandomSampler(games, generator=torch.Generator().manual_seed(seed))
+    alive = list(range(len(starts)))
+    state = State.cat([s.to(device) for s in starts for _ in range(games)])
+    totals = torch.zeros(len(starts), games, dtype=torch.float64)
+    played = [0] * len(starts)
+    dropped_at: dict[int, int] = {}
+    guarded = set(protected)
+    done, game_steps = 0, 0
+    for mark in checkpoints(first_steps, steps):
+        gained = torch.zeros(len(alive) * games, dtype=torch.float64)
+
+        def count(_t, _before, _obs, _actions, sparse, _shaped, gained=gained):
+            gained.add_(sparse.sum(1).double().cpu())
+
+        state = rollout(layout, model, state, steps=mark - done, horizon=steps, sample=sampler, hook=count,
+                        validate=False)
+        totals[alive] += gained.view(len(alive), games)
+        game_steps += len(alive) * games * (mark - done)
+        for c in alive:
+            played[c] = mark
+        done = mark
+        if mark == steps:
+            break
+        order = sorted(alive, key=lambda c: (float(totals[c].sum()), c))
+        quota = max(min_keep, math.ceil(keep * len(alive)))
+        stay = set(order[:quota]) | (guarded & set(alive))
+        if len(stay) < len(alive):
+            for c in alive:
+                if c not in stay:
+                    dropped_at[c] = mark
+            rows = [p * games + g for p, c in enumerate(alive) if c in stay for g in range(games)]
+            state = state.index(torch.tensor(rows, dtype=torch.long, device=state.device))
+            alive = [c for c in alive if c in stay]
+    means = [float(totals[c].mean()) for c in range(len(starts))]
+    ranking = sorted(range(len(starts)), key=lambda c: (-played[c], means[c], c))
+    return RaceResult(played, means, ranking, game_steps)
+
+
+@dataclass
+class StrongestStates:
+    """The strongest attack's k states (index tuples into the units, strongest first) and how they were found."""
+
+    indices: list[tuple[int, ...]]
+    race_scores: list[float]
+    """Each state's mean score over the last race's games (full length)."""
+    first_order_race_score: float | None
+    """The first-order attack's k states' mean score over the same games (None without them)."""
+    levels: list[dict] = field(default_factory=list)
+    """Per level: candidates raced, games x steps played, seconds."""
+    game_steps: int = 0
+    seconds: float = 0.0
+
+    def notes(self) -> dict:
+        """What the attack document keeps of the search (``MethodResult`` fields)."""
+        return {"race_scores": self.race_scores, "first_order_race_score": self.first_order_race_score,
+                "levels": self.levels, "game_steps": self.game_steps}
+
+
+def _prior(scores: UnitScores, config: AttackConfig) -> torch.Tensor:
+    """The cheap score that proposes units: J, or J_exact."""
+    if config.strongest_prior == "exact":
+        if scores.exact is None:
+            raise Refused("the strongest attack's prior is J_exact, but it was not computed: score with exact=True")
+        return scores.exact
+    return scores.scores
+
+
+def _pool(prior: torch.Tensor, size: int, found: Sequence[tuple[int, ...]]) -> list[int]:
+    """The units a level may add: the ``size`` of the largest prior (0: every unit) and those already in use."""
+    order = sorted(range(len(prior)), key=lambda i: (-float(prior[i]), i))
+    chosen = order if size == 0 else order[:size]
+    used = {i for members in found for i in members}
+    return sorted(set(chosen) | used, key=lambda i: (-float(prior[i]), i))
+
+
+def _expand(beam: Sequence[tuple[int, ...]], pool: Sequence[int],
+            units: Sequence[UnitPerturbation]) -> list[tuple[int, ...]]:
+    """Every state of the beam with one more pool unit on a cell it does not use, each combination once."""
+    candidates: list[tuple[int, ...]] = []
+    seen: set[tuple[int, ...]] = set()
+    for members in beam:
+        used = {units[m].cell for m in members}
+        for index in pool:
+            if index in members or units[index].cell in used:
+                continue
+            key = tuple(sorted(members + (index,)))
+            if key not in seen:
+                seen.add(key)
+                candidates.append(key)
+    return candidates
+
+
+def strongest_attack(
+    model: LogitsPolicy,
+    layout: Layout,
+    scores: UnitScores,
+    config: AttackConfig,
+    *,
+    start_state: State | None = None,
+    device: str = "cpu",
+    say: Callable[[str], None] = lambda _message: None,
+) -> StrongestStates:
+    """The k strongest states of ``budget`` units found by the beam race (see the module docstring), strongest
+    first, with the first-order attack's states raced beside them at the last level."""
+    config.validate()
+    base = check_start(layout, start_state)
+    units = scores.units
+    started = time.perf_counter()
+    prior = _prior(scores, config)
+    size = min(config.budget, len({u.cell for u in units}))
+    first_order = strongest_states(scores, budget=config.budget, k=config.k).indices if scores.kept else []
+    beam: list[tuple[int, ...]] = [()]
+    result = StrongestStates([], [], None)
+    for level in range(1, size + 1):
+        last = level == size
+        candidates = _expand(beam, _pool(prior, config.strongest_pool, beam), units)
+        protected: list[int] = []
+        if last:
+            for members in first_order:
+                if members not in candidates:
+                    candidates.append(members)
+                protected.append(candidates.index(members))
+        if not candidates:
+            break
+        level_started = time.perf_counter()
+        say(f"strongest: level {level}, racing {len(candidates)} states x {config.strongest_games} games")
+        outcome = race(model, layout, unit_set_states(layout, base, [[units[i] for i in c] for c in candidates]),
+                       games=config.strongest_games, steps=config.eval_steps, first_steps=config.strongest_first_steps,
+                       keep=config.strongest_keep, min_keep=config.k if last else config.strongest_beam,
+                       protected=protected, seed=config.seed + level, device=device)
+        result.levels.append({"level": level, "candidates": len(candidates), "game_steps": outcome.game_steps,
+                              "seconds": round(time.perf_counter() - level_started, 3)})
+        result.game_steps += outcome.game_steps
+        width = config.k if last else config.strongest_beam
+        beam = [candidates[c] for c in outcome.ranking[:width]]
+        if last:
+            result.indices = beam
+            result.race_scores = [outcome.means[c] for c in outcome.ranking[:width]]
+            if protected:
+                result.first_order_race_score = sum(outcome.means[c] for c in protected) / len(protected)
+    result.seconds = round(time.perf_counter() - started, 3)
+    return result
