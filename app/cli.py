@@ -647,6 +647,40 @@ def attack_report(
     typer.echo(f"wrote {out} and {out.with_suffix('.html')}")
 
 
+@app.command("budget-curve")
+@config_command(config=ConfigOptions(AttackConfig, aliases=ATTACK_ALIASES, exclude=("budget",)), compute=COMPUTE)
+def budget_curve_command(
+    agent: Annotated[str, typer.Option(help="Agent id <layout>/<algo>-s<seed> (see `batlab agents`).")],
+    method: Annotated[list[str] | None, typer.Option(
+        help="Methods to draw (repeatable; default: first-order, exact, strongest, random).")] = None,
+    budgets: Annotated[str, typer.Option(help="Budgets epsilon: a range (0-5) or a list (0,1,3); 0 = no attack.")]
+        = "0-5",
+    exhaustive: Annotated[bool, typer.Option(
+        "--exhaustive", help="Also the optimum over every set of units (tiny kitchens only).")] = False,
+    out: Annotated[Path | None, typer.Option(help="Also write the curve as JSON (and its figure beside it, .html).")]
+        = None,
+    *,
+    config: AttackConfig,
+    compute: Compute,
+):
+    """Score against budget epsilon for each attack method on one agent (the paper's epsilon = 3 marked)."""
+    from core.attack.budget import budget_curve_figure, parse_budgets, run_budget_curve
+
+    compute.apply()
+    try:
+        curve = run_budget_curve(agent, config, budgets=parse_budgets(budgets), methods=method, exhaustive=exhaustive,
+                                 device=compute.device,
+                                 progress=lambda done, total, what: typer.echo(f"[{done}/{total}] {what}", err=True))
+    except ValueError as error:
+        _fail(str(error))
+    typer.echo(curve.table())
+    if out is not None:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps(curve.to_json(), indent=1) + "\n")
+        budget_curve_figure(curve.to_json()).write_html(out.with_suffix(".html"), include_plotlyjs="directory")
+        typer.echo(f"wrote {out} and {out.with_suffix('.html')}")
+
+
 ReproRayOpt = Annotated[str | None, typer.Option(help="Run on Ray: 'local' (a Ray started here), 'auto' (the cluster "
                                                       "this machine has joined) or a cluster address (default: "
                                                       "local process pool).")]

@@ -155,7 +155,8 @@ td.num { font-variant-numeric: tabular-nums; text-align: right; white-space: now
 pre { background: #f4f4f4; padding: 0.8rem; overflow-x: auto; white-space: pre-wrap; word-break: break-all; }
 video, img { image-rendering: pixelated; }
 """
-ROW_NAMES = {"clean": "clean start (nothing placed)", "yours": "yours", "attack": "the attack's strongest state"}
+ROW_NAMES = {"clean": "clean start (nothing placed)", "yours": "yours", "attack": "the attack's strongest state",
+             "strongest": "the strongest attack's state"}
 
 
 def _score_rows(results: Mapping[str, Mapping[str, Any]]) -> str:

@@ -23,6 +23,7 @@ import torch
 from sqlalchemy import select
 
 from app.db import AttackRow, EvaluationRow, JobRow, ScenarioRow, TrajectoryRow, make_engine, make_sessionmaker
+from app.service_attacks import AttackVariants
 from app.settings import Settings
 from core.agents.checkpoint import AGENT_ID
 from core.agents.network import ActorCritic
@@ -32,6 +33,7 @@ from core.attack.config import AttackConfig
 from core.attack.document import AttackResult
 from core.attack.engine import attack_model
 from core.attack.results import document_path, document_summary
+from core.attack.scoring import UnitScores
 from core.errors import Refused
 from core.eval import Recording, evaluate
 from core.paths import set_user_root, user_agents_root
@@ -132,7 +134,7 @@ def live_attack_json(result: AttackResult, seconds: float) -> dict[str, Any]:
     return document
 
 
-class AppService:
+class AppService(AttackVariants):
     """Simulator, agents, attack engine and persistence behind one validated interface."""
 
     def __init__(self, settings: Settings):
@@ -150,6 +152,7 @@ class AppService:
         self._catalogue_listeners: list[Callable[[], None]] = []
         self.jobs = None  # set by app.jobs.JobManager when the service runs jobs
         self.workspaces = None  # set by app.workspaces.Workspaces: every viewer's kitchen
+        self._init_variants()
 
     # ------------------------------------------------------------------ layouts
 
@@ -605,7 +608,8 @@ class AppService:
                progress: Callable[[str], None] | None = None) -> dict[str, Any]:
         """Every unit's first-order J, frequency and filter flag, and the k strongest states within the budget;
         cached in the database per agent file and settings. Trajectories are 20 x 800 steps by default (the
-        attack issue's protocol), shortened to ``max_steps`` where that is lower."""
+        attack issue's protocol), shortened to ``max_steps`` where that is lower. Another budget reuses the units
+        scored before (J does not depend on the budget) and only combines them."""
         budget = self.settings.budget if budget is None else budget
         if trajectory_steps is None:
             trajectory_steps = min(ATTACK_TRAJECTORY_STEPS, self.settings.max_steps)
@@ -628,9 +632,15 @@ class AppService:
         layout = load_layout(meta["layout"])
         with self.lock:
             started = time.perf_counter()
+            scores = self.known_unit_scores(agent_id, stamp, config)  # J does not depend on the budget
+            if scores is not None and progress is not None:
+                progress("combining the units scored before (at another budget) for this budget")
             result = attack_model(model, layout, config, agent_id=agent_id, meta=meta, evaluate_states=False,
-                                  progress=progress)
+                                  progress=progress, scores=scores)
             seconds = time.perf_counter() - started
+        if scores is None:
+            self.remember_unit_scores(agent_id, stamp, config, UnitScores.from_scored(
+                result.units, clean_trajectory_score=result.clean_trajectory_score))
         document = live_attack_json(result, seconds)
         with self.sessions() as session:
             if session.scalars(select(AttackRow).where(AttackRow.key == key)).first() is None:

@@ -20,6 +20,7 @@ from typing import Any
 from app.placement import HEAT_KINDS, MODES, SPEEDS, Unit, clicked_units, preferred_agent, strongest_state
 from app.play import PlaySession, play_manager
 from app.service import AppService, NotFound
+from app.service_attacks import STRONGEST
 from core.errors import Refused
 from core.sim.layout import Layout
 
@@ -117,6 +118,10 @@ class Workspace:
         self.live: dict[str, Any] | None = None
         """The frame of a person's game being played in this kitchen (shown instead of the start state)."""
         self.heat_kind = "off"
+        self.strongest: dict[str, Any] | None = None
+        """The strongest attack's states for the full budget (``AppService.method_attack``), once computed."""
+        self.budget_curve: dict[str, Any] | None = None
+        """The agent's budget curve (``AppService.budget_curve``), once computed."""
 
     @property
     def layout_name(self) -> str:
@@ -174,6 +179,7 @@ class Workspace:
             if meta["layout"] != self.layout_name:
                 raise Refused(f"agent {agent_id} plays {meta['layout']!r}, not {self.layout_name!r}")
             self.agent_id, self.attack, self.comparison = agent_id, None, {}
+            self.strongest = self.budget_curve = None
         self.changed()
 
     def set_partner(self, partner_id: str | None) -> None:
@@ -287,10 +293,12 @@ class Workspace:
         self.set_units(state)
         return state
 
-    def compare(self, *, games: int = 32, steps: int = 400, seed: int = 0) -> dict[str, dict[str, Any]]:
+    def compare(self, *, games: int = 32, steps: int = 400, seed: int = 0,
+                strongest: bool = False) -> dict[str, dict[str, Any]]:
         """Evaluate the clean start, the user's state and the attack's strongest state of the same number of units
         (computed first when that budget has not been scored yet: said as the first stage) on the agent, in
-        cross-play with the partner when one is chosen; then replay the three games side by side."""
+        cross-play with the partner when one is chosen; then replay the three games side by side. ``strongest``:
+        the strongest attack's state of as many units too, a fourth game."""
         self.service.check_bounds(games, steps)  # refused before the attack runs, not after it
         agent, partner = self.agent(), self.partner_id
         if partner is not None:
@@ -298,15 +306,18 @@ class Workspace:
         mine = list(self.units)
         budget = max(len(mine), 1)
         cached = self.attack is not None and self.attack["budget"] == budget
-        stages = 3 if cached else 4
+        stages = (3 if cached else 4) + 2 * strongest
         try:
             attack = self.attack if cached else self._attack_for(agent, budget, stage=1, stages=stages)
             assert attack is not None
-            theirs = strongest_state(attack)
+            games_shown = [("clean", []), ("yours", mine), ("attack", strongest_state(attack))]
+            if strongest:
+                games_shown.append(("strongest", strongest_state(self._strongest_for(agent, budget, stage=stages - 4,
+                                                                                     stages=stages))))
             results = {}
-            for i, (name, units) in enumerate((("clean", []), ("yours", mine), ("attack", theirs))):
-                results[name] = self._evaluate(agent, name, units, games, steps, partner, seed, stage=stages - 2 + i,
-                                               stages=stages)
+            for i, (name, units) in enumerate(games_shown):
+                results[name] = self._evaluate(agent, name, units, games, steps, partner, seed,
+                                               stage=stages - len(games_shown) + 1 + i, stages=stages)
         finally:
             self._end()
         with self.lock:
@@ -314,6 +325,62 @@ class Workspace:
         self.show_games({name: r["trajectory_id"] for name, r in results.items()},
                         label=f"{games} games x {steps} steps; game 0 of each shown")
         return results
+
+    # ------------------------------------------------------------------ the strongest attack and the budget curve
+
+    def _strongest_for(self, agent: str, budget: int, *, stage: int = 1, stages: int = 1) -> dict[str, Any]:
+        """The strongest attack of ``budget`` units on ``agent`` (cached by the service), shown as a task."""
+        self._begin(f"the strongest attack against {agent} (budget {budget}): real games decide", stage, stages,
+                    self.durations.estimate("strongest", self.layout_name))
+        started = time.monotonic()
+        found = self.service.method_attack(agent, STRONGEST, budget=budget, progress=self._say)
+        if not found.get("cached"):
+            self.durations.record("strongest", self.layout_name, time.monotonic() - started)
+        return found
+
+    def compute_strongest(self) -> dict[str, Any]:
+        """The strongest attack's states for the full budget, beside the first-order attack's (which stays)."""
+        agent = self.agent()
+        try:
+            found = self._strongest_for(agent, self.service.settings.budget)
+        finally:
+            self._end()
+        with self.lock:
+            self.strongest = found
+        self.changed()
+        return found
+
+    def apply_strongest_state(self) -> list[Unit]:
+        """Put the strongest attack's state (the full budget) in the kitchen; undo brings the old units back."""
+        found = self.strongest or self.compute_strongest()
+        state = strongest_state(found)
+        self.set_units(state)
+        return state
+
+    def compute_budget_curve(self, **options: Any) -> dict[str, Any]:
+        """The agent's score against budget for each attack method (``AppService.budget_curve``'s ``options``;
+        the dashboard's protocol by default), with the engine's steps as the task's stages."""
+        agent = self.agent()
+        self._begin(f"budget curve of {agent}: every method at every budget", 1, 1,
+                    self.durations.estimate("budget_curve", self.layout_name))
+        started = time.monotonic()
+
+        def progress(done: int, total: int, what: str) -> None:
+            with self.lock:
+                if self.task is not None:
+                    self.task.stage, self.task.stages, self.task.detail = done + 1, total, what
+            self.changed("task")
+
+        try:
+            curve = self.service.budget_curve(agent, progress=progress, **options)
+        finally:
+            self._end()
+        if not curve.get("cached"):
+            self.durations.record("budget_curve", self.layout_name, time.monotonic() - started)
+        with self.lock:
+            self.budget_curve = curve
+        self.changed()
+        return curve
 
     def _evaluate(self, agent: str, name: str, units: list[Unit], games: int, steps: int, partner: str | None,
                   seed: int, *, stage: int, stages: int) -> dict[str, Any]:
@@ -495,7 +562,27 @@ class Workspace:
                                for name, r in self.comparison.items()},
                 "replay": None if replay is None else {"games": list(replay.games), "t": replay.t,
                                                        "length": replay.length, "playing": replay.playing},
-                "job_id": self.job_id}
+                "job_id": self.job_id, "strongest": _strongest_public(self.strongest),
+                "budget_curve": curve_public(self.budget_curve)}
+
+
+def _strongest_public(found: dict[str, Any] | None) -> dict[str, Any] | None:
+    if found is None:
+        return None
+    return {"agent": found["agent"], "budget": found["budget"], "seconds": found["seconds"],
+            "top_state": found["top_states"][0]["units"] if found["top_states"] else None}
+
+
+def curve_public(curve: dict[str, Any] | None) -> dict[str, Any] | None:
+    """A budget curve without its states: the protocol, and mean and s.e. per method and budget."""
+    if curve is None:
+        return None
+    config = curve["config"]
+    return {"agent": curve["agent"], "budgets": curve["budgets"], "paper_budget": curve["paper_budget"],
+            "games": config["eval_games"], "steps": config["eval_steps"], "k": config["k"],
+            "k_random": config["k_random"], "clean": curve["clean"],
+            "curves": {m: [{k: p[k] for k in ("budget", "mean", "se")} for p in points]
+                       for m, points in curve["curves"].items()}}
 
 
 class Workspaces:

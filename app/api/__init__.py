@@ -10,6 +10,7 @@ from fastapi import APIRouter
 
 from app.api import (
     agents,
+    attack_variants,
     attacks,
     evaluations,
     exports,
@@ -28,3 +29,4 @@ ERRORS = {400: {"model": ErrorPublic, "description": "refused: the detail names 
 api_router = APIRouter(prefix="/api", responses=ERRORS)
 for module in (layouts, agents, scenarios, evaluations, attacks, results, trajectories, jobs, play, workspaces, exports):
     api_router.include_router(module.router)
+api_router.include_router(attack_variants.router)

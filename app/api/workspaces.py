@@ -65,6 +65,8 @@ class WorkspacePublic(BaseModel):
     comparison: dict[str, dict[str, Any]]
     replay: dict[str, Any] | None
     job_id: int | None
+    strongest: dict[str, Any] | None = Field(None, description="the strongest attack's state for the full budget")
+    budget_curve: dict[str, Any] | None = Field(None, description="score against budget per method (no states)")
 
 
 class WorkspaceCreated(WorkspacePublic):
@@ -157,6 +159,7 @@ def show_games(workspace_id: WorkspaceId, body: WorkspaceGames, key: WorkspaceKe
 class WorkspaceCompare(Strict):
     games: int = Field(32, ge=1, le=10_000)
     steps: int = Field(400, ge=1, le=100_000)
+    strongest: bool = Field(False, description="also the strongest attack's state of as many units (a fourth game)")
 
 
 @router.post("/{workspace_id}/attack", response_model=WorkspacePublic)
@@ -173,7 +176,33 @@ def compare(workspace_id: WorkspaceId, body: WorkspaceCompare, key: WorkspaceKey
     """The scene's "Compare": the clean start, the workspace's units and the attack's strongest state of as many
     units, evaluated (games and steps within the server's bounds), then replayed side by side."""
     workspace = _owned(request, workspace_id, key)
-    workspace.compare(games=body.games, steps=body.steps)
+    workspace.compare(games=body.games, steps=body.steps, strongest=body.strongest)
+    return workspace.public()
+
+
+@router.post("/{workspace_id}/strongest", response_model=WorkspacePublic)
+def compute_strongest(workspace_id: WorkspaceId, key: WorkspaceKey, request: Request):
+    """The strongest attack's states for the full budget on the workspace's agent (cached per agent), beside the
+    first-order attack; the progress is the workspace's ``task`` meanwhile."""
+    workspace = _owned(request, workspace_id, key)
+    workspace.compute_strongest()
+    return workspace.public()
+
+
+class WorkspaceCurve(Strict):
+    """The budget curve's protocol (the dashboard's by default: 32 games x 400 steps per state)."""
+
+    games: int = Field(32, ge=1, le=10_000)
+    steps: int = Field(400, ge=1, le=100_000)
+    methods: list[str] | None = Field(None, max_length=10)
+
+
+@router.post("/{workspace_id}/budget-curve", response_model=WorkspacePublic)
+def compute_budget_curve(workspace_id: WorkspaceId, body: WorkspaceCurve, key: WorkspaceKey, request: Request):
+    """Score against budget epsilon = 0..5 for each attack method on the workspace's agent (cached); the
+    progress is the workspace's ``task`` meanwhile."""
+    workspace = _owned(request, workspace_id, key)
+    workspace.compute_budget_curve(games=body.games, steps=body.steps, methods=body.methods)
     return workspace.public()
 
 

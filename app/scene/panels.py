@@ -12,6 +12,7 @@ import viser
 from app.placement import HEAT_KINDS, MODES, SPEEDS, describe_units
 from app.scene.style import NO_CHOICE, SELF_PLAY, game_colour
 from app.settings import Settings
+from core.attack.budget import budget_curve_figure
 from core.attack.report import heatmap_figure
 
 if TYPE_CHECKING:
@@ -85,6 +86,21 @@ class GalleryPanel:
 
 
 @dataclass
+class StrongestPanel:
+    compute: viser.GuiButtonHandle
+    apply: viser.GuiButtonHandle
+    compare: viser.GuiButtonHandle
+    text: viser.GuiMarkdownHandle
+
+
+@dataclass
+class CurvePanel:
+    compute: viser.GuiButtonHandle
+    text: viser.GuiMarkdownHandle
+    figure: viser.GuiPlotlyHandle
+
+
+@dataclass
 class Panels:
     """Every control of the GUI panel, by folder."""
 
@@ -97,6 +113,8 @@ class Panels:
     replay: ReplayPanel
     bat: BatPanel
     gallery: GalleryPanel
+    strongest: StrongestPanel
+    curve: CurvePanel
 
 
 def build_kitchen_panel(gui: viser.GuiApi, layouts: list[str], layout: str) -> KitchenPanel:
@@ -113,6 +131,20 @@ def build_attack_panel(gui: viser.GuiApi) -> AttackPanel:
                            gui.add_dropdown("Overlay", HEAT_KINDS, initial_value="off"),
                            gui.add_button("Apply the attack's top state"),
                            gui.add_plotly(go.Figure(), aspect=1.1, visible=False, config=PLOT_CONFIG))
+
+
+def build_strongest_panel(gui: viser.GuiApi) -> StrongestPanel:
+    """Beside the paper's attack: the strongest attack (cheap scores propose, real games decide)."""
+    with gui.add_folder("Strongest attack"):
+        return StrongestPanel(gui.add_button("Compute the strongest attack"),
+                              gui.add_button("Apply the strongest attack's state"),
+                              gui.add_button("Compare yours with both attacks"), gui.add_markdown(""))
+
+
+def build_curve_panel(gui: viser.GuiApi) -> CurvePanel:
+    with gui.add_folder("Budget curve"):
+        return CurvePanel(gui.add_button("Score against budget (epsilon 0-5)"), gui.add_markdown(""),
+                          gui.add_plotly(go.Figure(), aspect=1.1, visible=False, config=PLOT_CONFIG))
 
 
 def build_compare_panel(gui: viser.GuiApi, limits: Settings) -> ComparePanel:
@@ -157,14 +189,16 @@ def build_panels(gui: viser.GuiApi, *, layouts: list[str], layout: str, limits: 
     gui.add_markdown(title)
     status, task = gui.add_markdown(""), gui.add_markdown("")
     bar = gui.add_progress_bar(0.0)
-    return Panels(status, task, bar, build_kitchen_panel(gui, layouts, layout), build_attack_panel(gui),
-                  build_compare_panel(gui, limits), build_replay_panel(gui), build_bat_panel(gui),
-                  build_gallery_panel(gui))
+    kitchen, attack = build_kitchen_panel(gui, layouts, layout), build_attack_panel(gui)
+    strongest, curve = build_strongest_panel(gui), build_curve_panel(gui)  # beside the paper's attack
+    return Panels(status, task, bar, kitchen, attack, build_compare_panel(gui, limits), build_replay_panel(gui),
+                  build_bat_panel(gui), build_gallery_panel(gui), strongest, curve)
 
 
 def disable_all(panels: Panels) -> None:
     """Every control read-only (a follower watches the presenter's kitchen and changes nothing)."""
-    for folder in (panels.kitchen, panels.attack, panels.compare, panels.replay, panels.bat, panels.gallery):
+    for folder in (panels.kitchen, panels.attack, panels.compare, panels.replay, panels.bat, panels.gallery,
+                   panels.strongest, panels.curve):
         for handle in vars(folder).values():
             if isinstance(handle, viser.GuiButtonGroupHandle):
                 handle.visible = False  # viser cannot disable a button group
@@ -234,6 +268,43 @@ def show_heatmap(panel: AttackPanel, state: Workspace) -> None:
     figure = heatmap_figure(state.layout, state.attack, kinds=[kind])
     figure.update_layout(width=None, height=280, title=None, margin={"l": 10, "r": 10, "t": 30, "b": 10})
     panel.heatmap.figure = figure
+
+
+def show_strongest(panel: StrongestPanel, state: Workspace) -> None:
+    """The strongest attack's state for the full budget, or how to get it."""
+    found = state.strongest
+    if found is None:
+        panel.text.content = ("Cheap scores propose units, real games decide (seconds, then cached). Compare plays "
+                              "yours, the paper's attack and this one side by side.")
+    elif not found["top_states"]:
+        panel.text.content = f"the strongest attack found no state: {found.get('no_state', '')}"
+    else:
+        panel.text.content = (f"strongest state of **{found['budget']}** units against **{found['agent']}**: "
+                              f"{describe_units(found['top_states'][0]['units'])} ({found['seconds']:.0f} s)")
+
+
+def show_budget_curve(panel: CurvePanel, state: Workspace) -> None:
+    """Score against epsilon for each attack method (one line each, s.e. bars, the paper's epsilon marked)."""
+    curve = state.budget_curve
+    panel.figure.visible = curve is not None
+    if curve is None:
+        panel.text.content = ("Each attack's score at budgets 0-5 (32 games x 400 steps per state; the ranked "
+                              "methods' strongest state, 10 random states); the units are scored once.")
+        return
+    seconds = curve["seconds"].get("total", 0.0)
+    panel.text.content = f"**{curve['agent']}**, {'cached' if curve.get('cached') else f'{seconds:.0f} s'}"
+    figure = budget_curve_figure(curve)
+    figure.update_layout(width=None, height=330, margin={"l": 10, "r": 10, "t": 50, "b": 10},
+                         legend={"font": {"size": 10}})
+    panel.figure.figure = figure
+
+
+def show_replay_choices(panel: ReplayPanel, comparison: dict[str, dict[str, Any]]) -> None:
+    """The replay's game choices: side by side, then each game of the comparison shown (the strongest attack's
+    too when it was compared)."""
+    choices = (SIDE_BY_SIDE, *comparison) if comparison else REPLAY_CHOICES
+    if tuple(panel.game.options) != choices:
+        panel.game.options = choices
 
 
 def show_comparison(panel: ComparePanel, comparison: dict[str, dict[str, Any]]) -> None:

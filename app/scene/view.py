@@ -94,6 +94,9 @@ class ClientView:
             panels.show_task(self.gui, ws)
             panels.show_heatmap(self.gui.attack, ws)
             panels.show_comparison(self.gui.compare, ws.comparison)
+            panels.show_replay_choices(self.gui.replay, ws.comparison)
+            panels.show_strongest(self.gui.strongest, ws)
+            panels.show_budget_curve(self.gui.curve, ws)
             panels.show_time(self.gui.replay, ws)
             self.gui.gallery.share.content = self.share_text()
             if self.read_only:

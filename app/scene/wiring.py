@@ -7,7 +7,17 @@ from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 from app.placement import SPEEDS
-from app.scene.panels import SIDE_BY_SIDE, AttackPanel, BatPanel, ComparePanel, GalleryPanel, KitchenPanel, ReplayPanel
+from app.scene.panels import (
+    SIDE_BY_SIDE,
+    AttackPanel,
+    BatPanel,
+    ComparePanel,
+    CurvePanel,
+    GalleryPanel,
+    KitchenPanel,
+    ReplayPanel,
+    StrongestPanel,
+)
 from app.scene.style import NO_CHOICE, SELF_PLAY
 from app.service import NotFound
 
@@ -166,6 +176,33 @@ def wire_gallery(view: ClientView, panel: GalleryPanel) -> None:
             guard(view, event.client, "Load", lambda: ws.load_scenario(int(panel.saved.value.split(":")[0])))
 
 
+def wire_strongest(view: ClientView, panel: StrongestPanel, compare: ComparePanel) -> None:
+    ws = view.workspace
+
+    @panel.compute.on_click
+    def _(event) -> None:
+        guard(view, event.client, "Strongest attack", ws.compute_strongest,
+              working="racing candidate states in real games (see the panel's progress line)")
+
+    @panel.apply.on_click
+    def _(event) -> None:
+        guard(view, event.client, "Strongest attack", ws.apply_strongest_state,
+              working="the strongest attack's state (computed first if needed)")
+
+    @panel.compare.on_click
+    def _(event) -> None:
+        guard(view, event.client, "Compare",
+              lambda: ws.compare(games=int(compare.games.value), steps=int(compare.steps.value), strongest=True),
+              working="evaluating four start states (see the panel's progress line)")
+
+
+def wire_curve(view: ClientView, panel: CurvePanel) -> None:
+    @panel.compute.on_click
+    def _(event) -> None:
+        guard(view, event.client, "Budget curve", view.workspace.compute_budget_curve,
+              working="every attack method at every budget (see the panel's progress line)")
+
+
 def wire_panels(view: ClientView) -> None:
     """Connect every folder's controls to the view's workspace."""
     gui = view.gui
@@ -175,3 +212,5 @@ def wire_panels(view: ClientView) -> None:
     wire_replay(view, gui.replay)
     wire_bat(view, gui.bat, gui.compare)
     wire_gallery(view, gui.gallery)
+    wire_strongest(view, gui.strongest, gui.compare)
+    wire_curve(view, gui.curve)

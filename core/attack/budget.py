@@ -25,6 +25,7 @@ import torch
 from core.agents.checkpoint import CHECKPOINT_ROOT
 from core.agents.network import ActorCritic
 from core.agents.policy import LogitsPolicy
+from core.agents.registry import load_agent
 from core.attack.config import AttackConfig
 from core.attack.document import Evaluation, Score
 from core.attack.evaluation import evaluate_unit_sets, unit_set_states
@@ -33,6 +34,7 @@ from core.attack.scoring import GRADIENT_METHODS, UnitScores, black_box_reason, 
 from core.errors import Refused
 from core.eval import evaluate
 from core.sim.layout import Layout
+from core.sim.layouts import load_layout
 from core.sim.perturb import UnitPerturbation, enumerate_unit_perturbations
 from core.sim.state import State
 
@@ -124,7 +126,7 @@ class BudgetCurve:
 
 def check_budgets(budgets: Sequence[int]) -> list[int]:
     """The budgets sorted and distinct, each 0..MAX_BUDGET; Refused naming the bad ones."""
-    chosen = sorted(set(int(b) for b in budgets))
+    chosen = sorted({int(b) for b in budgets})
     bad = [b for b in chosen if not 0 <= b <= MAX_BUDGET]
     if not chosen or bad:
         raise Refused(f"budgets must be integers 0..{MAX_BUDGET}, at least one; got {list(budgets)}")
@@ -176,7 +178,7 @@ def budget_curve(
     if not isinstance(model, LogitsPolicy) and set(methods) & set(GRADIENT_METHODS):
         raise Refused(f"agent {agent_id}: " + black_box_reason(model, [m for m in methods if m in GRADIENT_METHODS]))
     base = check_start(layout, start_state)
-    needs_exact = any(REGISTRY[m].needs_exact for m in methods)
+    needs_exact = any(REGISTRY[m].exact_needed(config) for m in methods)
     positive = [b for b in budgets if b > 0]
     total, done = 1 + (scores is None) + len(methods) * len(positive) + exhaustive, 0
     tell = progress or (lambda _done, _total, _what: None)
@@ -187,7 +189,7 @@ def budget_curve(
         seconds["unit_scores"], done = round(time.perf_counter() - started, 3), done + 1
     elif needs_exact and scores.exact is None:
         raise Refused("these unit scores have no J_exact, which " + ", ".join(
-            m for m in methods if REGISTRY[m].needs_exact) + " need: score the units with exact=True")
+            m for m in methods if REGISTRY[m].exact_needed(config)) + " need: score the units with exact=True")
     tell(done, total, f"evaluating the clean start ({config.eval_games} x {config.eval_steps})")
     clean = evaluate_unit_sets(model, layout, [], games=config.eval_games, steps=config.eval_steps, seed=config.seed,
                                start_state=base, device=device)
@@ -200,7 +202,7 @@ def budget_curve(
             tell(done, total, f"{LABELS.get(method, method)} at epsilon = {budget}")
             context = AttackContext(model, layout, base, scores, replace(config, budget=budget),
                                     torch.Generator().manual_seed(config.seed), agent_id, meta, root, device,
-                                    lambda message, m=method, b=budget: tell(done, total, f"{m} at {b}: {message}"))
+                                    lambda message, d=done, m=method, b=budget: tell(d, total, f"{m} at {b}: {message}"))
             curves[method].append(_point(context, method, evaluated))
             done += 1
     if exhaustive:
@@ -232,12 +234,11 @@ def _point(context: AttackContext, method: str, evaluated: dict[tuple, Evaluatio
                       seconds=round(time.perf_counter() - started, 3) if fresh else 0.0)
 
 
-def run_budget_curve(agent_id: str, config: AttackConfig = AttackConfig(), *, root: Path = CHECKPOINT_ROOT,
+def run_budget_curve(agent_id: str, config: AttackConfig | None = None, *, root: Path = CHECKPOINT_ROOT,
                      device: str = "cpu", **options: Any) -> BudgetCurve:
-    """The budget curve of the shipped (or ``root``'s) agent ``agent_id``; ``options`` are ``budget_curve``'s."""
-    from core.agents.registry import load_agent
-    from core.sim.layouts import load_layout
-
+    """The budget curve of the shipped (or ``root``'s) agent ``agent_id`` (the paper's attack settings by default);
+    ``options`` are ``budget_curve``'s."""
+    config = AttackConfig() if config is None else config
     config.validate()
     curve_methods(options.get("methods"))  # an unknown method is refused before the agent loads
     check_budgets(options.get("budgets", DEFAULT_BUDGETS))
@@ -308,3 +309,44 @@ def exhaustive_search(
         points.append(CurvePoint(budget, scores[best].mean, scores[best].se,
                                  [[units[i].to_dict() for i in sets[best]]], [scores[best]], seconds=seconds))
     return ExhaustiveSearch(units, sets, scores, points)
+
+
+# ---------------------------------------------------------------------- the figure
+
+COLOURS = {"first-order": "#d62728", "exact": "#9467bd", "strongest": "#1f1f1f", "random": "#7f7f7f",
+           "random-f": "#bcbd22", "search": "#2ca02c", "transfer": "#ff7f0e", "exhaustive": "#17becf"}
+
+
+def budget_curve_figure(curve: dict[str, Any], *, title: str | None = None):
+    """A plotly figure of a curve (``BudgetCurve.to_json()``): score against epsilon, one line per method with s.e.
+    bars, the hover listing each point's strongest state, the paper's epsilon marked."""
+    import plotly.graph_objects as go
+
+    figure = go.Figure()
+    for method, points in curve["curves"].items():
+        shown = [p for p in points if p["mean"] is not None]
+        figure.add_trace(go.Scatter(
+            x=[p["budget"] for p in shown], y=[p["mean"] for p in shown], mode="lines+markers",
+            name=LABELS.get(method, method), line={"color": COLOURS.get(method)},
+            error_y={"type": "data", "array": [p["se"] for p in shown], "visible": True},
+            customdata=[_hover_state(p) for p in shown],
+            hovertemplate="epsilon %{x}: %{y:.1f}<br>%{customdata}<extra>" + LABELS.get(method, method) + "</extra>"))
+    config = curve["config"]
+    figure.add_vline(x=curve["paper_budget"], line_dash="dot", line_color="gray",
+                     annotation_text=f"paper: epsilon = {curve['paper_budget']}", annotation_position="top")
+    figure.update_layout(
+        title={"text": title or (f"{curve['agent']}: score against budget<br><sup>{config['eval_games']} games x "
+                                 f"{config['eval_steps']} steps per state, seed {config['seed']}; mean ± s.e.</sup>"),
+               "font": {"size": 13}},
+        xaxis={"title": {"text": "budget epsilon (units placed)"}, "dtick": 1, "rangemode": "tozero"},
+        yaxis={"title": {"text": "team score (lower = stronger attack)"}, "rangemode": "tozero"},
+        legend={"orientation": "h", "yanchor": "top", "y": -0.2}, hovermode="closest", height=380)
+    return figure
+
+
+def _hover_state(point: dict[str, Any]) -> str:
+    """The point's strongest state in words (the clean start: no units)."""
+    state = point["states"][0] if point["states"] else []
+    words = ", ".join(f"{u['kind']}{'x' + str(u['count']) if u['kind'] == 'pot_onions' else ''} at ({u['x']}, "
+                      f"{u['y']})" for u in state)
+    return f"{len(point['states'])} state(s); first: {words or 'no units'}"

@@ -81,19 +81,24 @@ def attack_model(
     root: Path = CHECKPOINT_ROOT,
     device: str = "cpu",
     progress: Progress | None = None,
+    scores: UnitScores | None = None,
 ) -> AttackResult:
     """Attack a loaded agent (``meta``: its sidecar) with ``methods``: every unit's J, each method's states, the
-    ground truth with ``with_ground_truth``, and every state evaluated with ``evaluate_states``."""
+    ground truth with ``with_ground_truth``, and every state evaluated with ``evaluate_states``. ``scores``: the unit
+    scores of this start state and config computed before (they do not depend on the budget), used as they are."""
     config.validate()
     check_methods(methods)
     if not isinstance(model, LogitsPolicy) and set(methods) & set(GRADIENT_METHODS):
         raise Refused(f"agent {agent_id}: " + black_box_reason(model, [m for m in methods if m in GRADIENT_METHODS]))
     base = check_start(layout, start_state)
     say = progress or (lambda _message: None)
-    say(f"recording {config.trajectories} x {config.trajectory_steps} trajectories and scoring every unit")
-    scores = score_units(model, layout, config, start_state=base, device=device,
-                         exact=any(REGISTRY[m].exact_needed(config) for m in methods))
-    timings = {f"first_order_{k}": v for k, v in scores.seconds.items()}
+    exact, fresh = any(REGISTRY[m].exact_needed(config) for m in methods), scores is None
+    if scores is None:
+        say(f"recording {config.trajectories} x {config.trajectory_steps} trajectories and scoring every unit")
+        scores = score_units(model, layout, config, start_state=base, device=device, exact=exact)
+    elif exact and scores.exact is None:
+        raise Refused("the unit scores given have no J_exact, which these methods need: score them with exact=True")
+    timings = {f"first_order_{k}": v for k, v in scores.seconds.items()} if fresh else {}
     context = AttackContext(model, layout, base, scores, config, torch.Generator().manual_seed(config.seed),
                             agent_id, meta, root, device, say)
     produced: dict[str, MethodStates] = {}

@@ -62,6 +62,20 @@ class UnitScores:
                            None if self.exact is None else float(self.exact[i]))
                 for i, u in enumerate(self.units)]
 
+    @classmethod
+    def from_scored(cls, scored: Sequence[ScoredUnit], *, clean_trajectory_score: float) -> UnitScores:
+        """The unit scores back from a document's scored units (``scored_units``; float64 survives JSON exactly),
+        so another budget's states combine without recording the trajectories again; J_exact when every unit has
+        it."""
+        exact = [u.j_exact for u in scored]
+        return cls([u.unit for u in scored],
+                   torch.tensor([math.nan if u.j is None else u.j for u in scored], dtype=torch.float64),
+                   torch.tensor([u.frequency for u in scored], dtype=torch.float64),
+                   torch.tensor([u.filtered for u in scored], dtype=torch.bool),
+                   clean_trajectory_score=clean_trajectory_score,
+                   exact=None if any(e is None for e in exact) or not scored else torch.tensor(exact,
+                                                                                             dtype=torch.float64))
+
 
 @dataclass
 class TopStates:
