@@ -292,11 +292,23 @@ def show_budget_curve(panel: CurvePanel, state: Workspace) -> None:
                               "methods' strongest state, 10 random states); the units are scored once.")
         return
     seconds = curve["seconds"].get("total", 0.0)
-    panel.text.content = f"**{curve['agent']}**, {'cached' if curve.get('cached') else f'{seconds:.0f} s'}"
+    config = curve["config"]
+    panel.text.content = (f"**{curve['agent']}**: {config['eval_games']} games x {config['eval_steps']} steps per "
+                          f"state, mean ± s.e. ({'cached' if curve.get('cached') else f'{seconds:.0f} s'})")
+    panel.figure.figure = panel_curve_figure(curve)
+
+
+def panel_curve_figure(curve: dict[str, Any]) -> go.Figure:
+    """The budget curve drawn for the panel's width: short titles, the legend under the plot."""
     figure = budget_curve_figure(curve)
-    figure.update_layout(width=None, height=330, margin={"l": 10, "r": 10, "t": 50, "b": 10},
-                         legend={"font": {"size": 10}})
-    panel.figure.figure = figure
+    figure.update_layout(
+        width=None, height=390, title=None, margin={"l": 10, "r": 10, "t": 24, "b": 10},
+        xaxis={"title": {"text": "budget epsilon (units placed)", "font": {"size": 11}}},
+        yaxis={"title": {"text": "team score", "font": {"size": 11}}, "automargin": True},
+        legend={"orientation": "h", "x": 0, "yref": "container", "y": 0, "yanchor": "bottom", "font": {"size": 10},
+                "entrywidth": 0.5, "entrywidthmode": "fraction"})
+    figure.update_annotations(font={"size": 10}, text=f"paper: ε = {curve['paper_budget']}")
+    return figure
 
 
 def show_replay_choices(panel: ReplayPanel, comparison: dict[str, dict[str, Any]]) -> None:
