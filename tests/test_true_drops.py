@@ -172,8 +172,9 @@ def test_the_api_measures_true_drops_and_j_exact(service) -> None:
         assert client.post("/api/attacks/true-drops", json={"agent": "cross/nothing-s0"}).status_code == 404
         exact = client.post("/api/attacks", json={"agent": AGENT, "exact": True, "trajectories": 2}).json()
         assert all(isinstance(u["j_exact"], float) for u in exact["units"])
-        assert client.post("/api/attacks", json={"agent": AGENT, "trajectories": 2}).json()["units"][0]["j_exact"] \
-            is None  # the plain attack is another cache entry
+        plain = client.post("/api/attacks", json={"agent": AGENT, "trajectories": 2}).json()
+        assert not plain["cached"]  # another cache entry, which reuses the units scored (J_exact included)
+        assert [u["j"] for u in plain["units"]] == [u["j"] for u in exact["units"]]
 
 
 # ---------------------------------------------------------------------- the workspace's heatmap value
