@@ -667,7 +667,6 @@ def strongest_report(
     out: Annotated[Path, typer.Option(help="The table to write.")] = Path("docs/results/strongest.md"),
     run: Annotated[bool, typer.Option(
         "--run/--no-run", help="Attack the agents without a current document (else only tabulate).")] = True,
-    note: Annotated[str, typer.Option(help="A paragraph to print under the table's legend.")] = "",
     *,
     config: AttackConfig,
     compute: Compute,
@@ -699,7 +698,7 @@ def strongest_report(
     command = "batlab strongest-report" + (" --table-i" if table_i else "")
     tabulated = sorted(a for a in chosen if a in figure_agents) or chosen
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(strongest_table(tabulated, strongest_documents=folder, command=command, note=note))
+    out.write_text(strongest_table(tabulated, strongest_documents=folder, command=command))
     typer.echo(f"wrote {out}")
 
 

@@ -434,6 +434,7 @@ def test_table_one_spec_rebuilds_the_committed_table_from_committed_files(tmp_pa
     from core.defense.table import figure, markdown, pool, table_method
     from core.experiments.backends import NoRunBackend
     from core.experiments.committed import REPO
+    from core.experiments.report import table_cells
     from core.experiments.runner import run_grid
     from core.experiments.spec import load_spec
     from core.experiments.store import ResultStore
@@ -446,8 +447,8 @@ def test_table_one_spec_rebuilds_the_committed_table_from_committed_files(tmp_pa
     for task_id, entry in sorted(results.items()):
         agent = entry["result"]["agent"]
         method = table_method(agent.split("/")[1].rsplit("-s", 1)[0])
-        measured.setdefault(method, {}).setdefault(agent.split("/")[0], []).append((agent, entry["result"]["cells"]))
-    committed = (REPO / "docs" / "results" / "defense.md").read_text()
+        measured.setdefault(method, {}).setdefault(agent.split("/")[0], []).append((agent, table_cells(spec, entry)))
+    committed = (REPO / "docs" / "results" / "defense.md").read_text()  # with its strongest-attack row
     assert markdown(pool(measured), layouts=spec.layouts, command="batlab reproduce --spec defense") == committed
     assert len(results) == 42
     figure(pool(measured), layouts=spec.layouts)

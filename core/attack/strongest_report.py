@@ -118,7 +118,7 @@ def table_row(agent_id: str, figure: AttackResult | None, strongest: AttackResul
 
 
 def strongest_table(agents: Sequence[str], *, figure_documents: Path = ATTACK_DOCUMENTS,
-                    strongest_documents: Path = STRONGEST_DOCUMENTS, command: str = "", note: str = "") -> str:
+                    strongest_documents: Path = STRONGEST_DOCUMENTS, command: str = "") -> str:
     """docs/results/strongest.md: per agent its clean, first-order, search and strongest scores, each method's
     seconds and whether the goal held (see the module docstring); pending where no strongest document exists."""
     lines = ["# The strongest attack on the shipped agents", ""]
@@ -128,13 +128,14 @@ def strongest_table(agents: Sequence[str], *, figure_documents: Path = ATTACK_DO
                "games of all states), budget epsilon = 3. No attack, first-order and search from the Figure-4 "
                "documents (docs/results/attacks/), strongest from docs/results/strongest/. Seconds: each method's "
                "own, as its document recorded them (unit scoring, i.e. trajectories and J, plus the method; the "
-               "search scores no unit; the protocol's evaluation of the states is not counted). Strongest CPU s: "
-               "the process CPU seconds of the same (one torch thread), what it takes on an idle core of this "
-               "machine; the wall-clock seconds beside it were measured on the shared machine, under load. Goal: "
-               f"at most {CLEAN_SHARE:.0%} of the clean score left, or at most the search attack's score + 2 "
-               "combined s.e.; time (CPU s) at most 30 s on coordination_ring and 90 s on matrix."), ""]
-    if note:
-        lines += [note, ""]
+               "search scores no unit; the protocol's evaluation of the states is not counted). The strongest "
+               "attack's documents were made in the background on this project's shared 2-core machine, one torch "
+               "thread each, two at a time beside other work, so its wall-clock seconds were measured under load; "
+               "its CPU seconds (the process's, one thread) are what it takes on an idle core, and the re-timing "
+               "with the background jobs paused is on [Performance](../performance.md). The first-order and search "
+               "seconds are those their Figure-4 documents recorded when they were made. Goal: at most "
+               f"{CLEAN_SHARE:.0%} of the clean score left, or at most the search attack's score + 2 combined s.e.; "
+               "time (CPU s) at most 30 s on coordination_ring and 90 s on matrix."), ""]
     lines += [("| agent | no attack | first-order | search | strongest | strongest / no attack | first-order s | "
                "search s | strongest s | strongest CPU s | goal |"), "|---|---|---|---|---|---|---|---|---|---|---|"]
     counted = []

@@ -17,6 +17,8 @@ from core.defense.claims import BASELINES, METHOD_ALGORITHMS, fmt
 
 STRONGEST = "Strongest attack"
 BATS = (("BAT+SP", "SP (original)"), ("BAT+FCP", "FCP (original)"))
+FINE_TUNED = ("Extra SP", "Extra FCP", "Div. Start")
+"""The baselines that start from an original agent (RADIAL-PPO trains from scratch: it has none to stay above)."""
 
 
 def pool_strongest(entries: Sequence[tuple[str, dict[str, Any]]]) -> dict[str, Any]:
@@ -98,7 +100,7 @@ def strongest_paragraphs(results, layouts: Sequence[str]) -> list[str]:
         lines.append(f"- {bat} beats every baseline under the strongest attack on {_count(beats)} layouts (under our "
                      f"attack: {_count(beats_ours)}); it stays clearly above its original agent under the strongest "
                      f"attack on {_count(above)}.")
-    for method in BASELINES:
+    for method in FINE_TUNED:
         original = "FCP (original)" if "FCP" in method else "SP (original)"
         above = [_holds(results, method, original, layout, STRONGEST) for layout in layouts]
         if any(v is not None for v in above):

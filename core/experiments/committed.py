@@ -12,6 +12,7 @@ import json
 from pathlib import Path
 from typing import Any
 
+from core.attack.config import AttackConfig
 from core.attack.document import AttackResult
 from core.attack.results import document_path
 from core.defense.table import document_cells
@@ -21,6 +22,11 @@ REPO = Path(__file__).resolve().parents[2]
 MEASUREMENTS = REPO / "docs" / "results" / "defense-measurements.json"
 # Settings that change nothing in No attack, Random and Our attack (only the ground truth and the search attack).
 IRRELEVANT_TO_CELLS = ("ground_truth_games", "search_games", "search_beam")
+
+
+def settings_key(config: dict[str, Any]) -> dict[str, Any]:
+    """Attack settings as the grid keys them (``AttackConfig.to_key``), whether given in full or keyed already."""
+    return AttackConfig.from_json(config).to_key()
 
 
 def read_document(path: Path) -> AttackResult | None:
@@ -55,7 +61,7 @@ def attack_from_document(params: dict[str, Any], weights_sha256: str | None, doc
     path = document_path(params["agent"], documents)
     result = read_document(path)
     if (result is None or result.agent != params["agent"] or weights_sha256 is None
-            or result.agent_sha256 != weights_sha256 or result.config.to_key() != params["config"]
+            or result.agent_sha256 != weights_sha256 or result.config.to_key() != settings_key(params["config"])
             or not set(params["methods"]) <= set(result.methods)
             or (params["ground_truth"] and result.ground_truth is None)):
         return None
@@ -70,7 +76,7 @@ def cells_from_document(agent_id: str, weights_sha256: str | None, config: dict[
     result = read_document(path)
     if result is None:
         return None
-    wanted = {k: v for k, v in config.items() if k not in IRRELEVANT_TO_CELLS}
+    wanted = {k: v for k, v in settings_key(config).items() if k not in IRRELEVANT_TO_CELLS}
     given = {k: v for k, v in result.config.to_key().items() if k not in IRRELEVANT_TO_CELLS}
     if result.agent != agent_id or result.agent_sha256 != weights_sha256 or given != wanted:
         return None
@@ -88,7 +94,7 @@ def strongest_cell(agent_id: str, weights_sha256: str | None, config: dict[str, 
     result = read_document(path)
     if result is None or result.agent != agent_id or weights_sha256 is None or result.agent_sha256 != weights_sha256:
         return None
-    wanted = {k: v for k, v in config.items() if k not in IRRELEVANT_TO_CELLS}
+    wanted = {k: v for k, v in settings_key(config).items() if k not in IRRELEVANT_TO_CELLS}
     given = {k: v for k, v in result.config.to_key().items() if k not in IRRELEVANT_TO_CELLS}
     evaluation = result.evaluation("strongest")
     if given != wanted or evaluation is None:

@@ -16,7 +16,7 @@ from core.experiments.spec import ExperimentSpec
 from core.sim.bench import machine_info
 
 
-def _cells(spec: ExperimentSpec, entry: dict[str, Any]) -> dict[str, Any]:
+def table_cells(spec: ExperimentSpec, entry: dict[str, Any]) -> dict[str, Any]:
     """A measure task's Table-I cells, with its "Strongest attack" cell (None: pending) when the spec asks for it."""
     cells = entry["result"]["cells"]
     if spec.measure.strongest is None:
@@ -48,7 +48,7 @@ def write_report(spec: ExperimentSpec, results: dict[str, dict[str, Any]], out_d
             layout, name = agent.split("/")
             method = table.table_method(name.rsplit("-s", 1)[0])
             if method is not None:
-                measured.setdefault(method, {}).setdefault(layout, []).append((agent, _cells(spec, entry)))
+                measured.setdefault(method, {}).setdefault(layout, []).append((agent, table_cells(spec, entry)))
     if measured:
         pooled = table.pool(measured)
         path = out_dir / "defense.md"
