@@ -15,14 +15,16 @@ from core.sim.perturb import UnitPerturbation
 from core.sim.state import State
 
 
-def _expand(beam: Sequence[tuple[int, ...]], units: Sequence[UnitPerturbation]) -> list[tuple[int, ...]]:
-    """Every state of the beam with one more unit on a cell it does not use, each combination once, in order."""
+def expand(beam: Sequence[tuple[int, ...]], units: Sequence[UnitPerturbation],
+           pool: Sequence[int] | None = None) -> list[tuple[int, ...]]:
+    """Every state of the beam with one more unit (of ``pool``, default every unit, in its order) on a cell it does
+    not use, each combination once, in order; the search and the strongest attack's beams grow by it."""
     candidates: list[tuple[int, ...]] = []
     seen: set[tuple[int, ...]] = set()
     for members in beam:
         used = {units[m].cell for m in members}
-        for index, unit in enumerate(units):
-            if index in members or unit.cell in used:
+        for index in range(len(units)) if pool is None else pool:
+            if index in members or units[index].cell in used:
                 continue
             key = tuple(sorted(members + (index,)))
             if key not in seen:
@@ -49,7 +51,7 @@ def search_attack(
     beam: list[tuple[int, ...]] = [()]
     scored: list[tuple[float, tuple[int, ...]]] = []
     for _ in range(min(config.budget, len({u.cell for u in units}))):
-        candidates = _expand(beam, units)
+        candidates = expand(beam, units)
         if not candidates:
             break
         result = evaluate(model, layout, games=config.search_games, steps=config.eval_steps, seed=config.seed,

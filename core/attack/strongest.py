@@ -39,9 +39,9 @@ from core.agents.rollout import rollout
 from core.attack.config import AttackConfig
 from core.attack.evaluation import unit_set_states
 from core.attack.scoring import UnitScores, check_start, strongest_states
+from core.attack.search import expand
 from core.errors import Refused
 from core.sim.layout import Layout
-from core.sim.perturb import UnitPerturbation
 from core.sim.state import State
 
 
@@ -172,23 +172,6 @@ def _pool(prior: torch.Tensor, size: int, found: Sequence[tuple[int, ...]], scre
     return [i for i in order if i in chosen]
 
 
-def _expand(beam: Sequence[tuple[int, ...]], pool: Sequence[int],
-            units: Sequence[UnitPerturbation]) -> list[tuple[int, ...]]:
-    """Every state of the beam with one more pool unit on a cell it does not use, each combination once."""
-    candidates: list[tuple[int, ...]] = []
-    seen: set[tuple[int, ...]] = set()
-    for members in beam:
-        used = {units[m].cell for m in members}
-        for index in pool:
-            if index in members or units[index].cell in used:
-                continue
-            key = tuple(sorted(members + (index,)))
-            if key not in seen:
-                seen.add(key)
-                candidates.append(key)
-    return candidates
-
-
 def _protect(candidates: list[tuple[int, ...]], first_order: Sequence[tuple[int, ...]]) -> list[int]:
     """Add the first-order states to the last level's candidates (once); their positions, raced to the end."""
     for members in first_order:
@@ -223,7 +206,7 @@ def strongest_attack(
         last = level == size
         screen = level == 1 and config.strongest_screen
         pool = list(range(len(units))) if screen else _pool(prior, config.strongest_pool, beam, screened)
-        candidates = _expand(beam, sorted(pool, key=lambda i: (-float(prior[i]), i)), units)
+        candidates = expand(beam, units, sorted(pool, key=lambda i: (-float(prior[i]), i)))
         protected = _protect(candidates, first_order) if last else []
         if not candidates:
             break
