@@ -335,14 +335,14 @@ COMMITTED = sorted(REPOSITORY.glob("docs/results/**/attack.json"))
 
 
 def test_every_committed_attack_document_loads_and_round_trips() -> None:
-    """The version-1 documents (no version field) under docs/results/ load, and writing them back gives the same
-    content with only the version added."""
+    """The documents under docs/results/ load, and writing them back gives the same content (version-1
+    documents, with no version field, gain only the version)."""
     assert any("laptop" in str(p) for p in COMMITTED) and len(COMMITTED) >= 24
     for path in COMMITTED:
         document = json.loads(path.read_text())
         result = AttackResult.from_json(document)
-        assert result.version == document.get("version", 1) == 1, path
-        assert result.to_json() == {**document, "version": 2}, path
+        assert result.version == document.get("version", 1), path
+        assert result.to_json() == {**document, "version": 2}, path  # version 1 gains its number; 2 stays as it is
         assert result.layout == document["layout"] and set(result.methods) == set(document["methods"])
 
 

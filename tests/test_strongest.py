@@ -106,12 +106,11 @@ def test_bad_settings_are_refused(change, message) -> None:
 
 
 def test_the_grid_keys_leave_the_strongest_settings_out_at_their_defaults() -> None:
-    """The committed Table-I measurements are keyed by settings that predate the strongest attack's."""
-    assert "strongest_pool" not in AttackConfig().to_key()
-    assert AttackConfig(strongest_pool=3).to_key()["strongest_pool"] == 3
-    assert set(AttackConfig().to_json()) - set(AttackConfig().to_key()) == {
-        "strongest_pool", "strongest_prior", "strongest_screen", "strongest_games", "strongest_early_games",
-        "strongest_beam", "strongest_first_steps", "strongest_keep"}
+    """The committed Table-I measurements and attack documents hold settings that predate the strongest attack's:
+    those are left out at their defaults (documents and keys alike), and a changed one is kept."""
+    assert "strongest_pool" not in AttackConfig().to_key() and AttackConfig().to_key() == AttackConfig().to_json()
+    assert AttackConfig(strongest_pool=3).to_json()["strongest_pool"] == 3
+    assert AttackConfig.from_json(AttackConfig(strongest_keep=0.25).to_json()) == AttackConfig(strongest_keep=0.25)
 
 
 def _cells(mean: float, strongest: float | None, *, asked: bool = True) -> dict:

@@ -278,11 +278,11 @@ def test_the_true_drop_heatmap_in_a_browser(tmp_path) -> None:
                 && p.textContent.includes('true drop'))[0]"""
             browser.evaluate(f"{plot}.scrollIntoView({{block: 'center'}})")
             time.sleep(1)
-            box = browser.evaluate(f"""(() => {{ const r = {plot}.querySelector('.nsewdrag').getBoundingClientRect();
-                return [r.left, r.top, r.width, r.height]; }})()""")
-            layout = RING  # hover the counter (1, 0): in a 5 x 5 kitchen's grid, column 1 of row 0
-            x = box[0] + box[2] * (1.5 / layout.width)
-            y = box[1] + box[3] * (0.5 / layout.height)
+            # the counter (1, 0), placed through the plot's own axes (whichever way its y axis runs)
+            box = browser.evaluate(f"""(() => {{ const p = {plot}, r = p.getBoundingClientRect();
+                const xa = p._fullLayout.xaxis, ya = p._fullLayout.yaxis;
+                return [r.left + xa._offset + xa.l2p(1), r.top + ya._offset + ya.l2p(0)]; }})()""")
+            x, y = box
             browser.evaluate("""[...document.querySelectorAll('button')].filter(b => b.closest('.mantine-Notification-root'))
                 .forEach(b => b.click())""")  # the software-WebGL notice of a headless browser
             time.sleep(0.5)

@@ -87,15 +87,16 @@ class AttackConfig:
                 raise Refused(f"{name} must be at least 1, got {getattr(self, name)}")
 
     def to_json(self) -> dict[str, Any]:
-        return asdict(self)
+        """The settings as documents and the experiment grid's keys hold them: the settings added after Table I's
+        cells and the attack documents were committed (the strongest attack's) are left out where they hold their
+        defaults, so those documents round-trip and the committed keys stay valid; a changed setting still counts."""
+        defaults = AttackConfig()
+        return {name: value for name, value in asdict(self).items()
+                if name not in LATER_SETTINGS or value != getattr(defaults, name)}
 
     def to_key(self) -> dict[str, Any]:
-        """The settings as the experiment grid keys its tasks and committed cells: ``to_json`` less the settings
-        added after those cells were committed (the strongest attack's) where they hold their defaults, so the
-        committed keys stay valid and a changed setting still counts."""
-        defaults = AttackConfig()
-        return {name: value for name, value in self.to_json().items()
-                if name not in LATER_SETTINGS or value != getattr(defaults, name)}
+        """The settings as the experiment grid keys its tasks and committed cells (``to_json``)."""
+        return self.to_json()
 
     @classmethod
     def from_json(cls, data: Mapping[str, Any]) -> AttackConfig:
