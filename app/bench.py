@@ -217,29 +217,32 @@ def bench_heatmap(*, agent: str = "coordination_ring/sp-s0", reference: bool = T
     layout = load_layout(meta["layout"])
     units = enumerate_unit_perturbations(layout)
 
-    def timed(call) -> tuple[float, Any]:
-        started = time.perf_counter()
+    def timed(call) -> tuple[float, float, Any]:
+        """(wall seconds, CPU seconds of this process, the answer): with one torch thread the CPU seconds are what
+        a quiet machine's wall-clock would be, whatever else shares the cores."""
+        started, cpu = time.perf_counter(), time.process_time()
         answer = call()
-        return time.perf_counter() - started, answer
+        return time.perf_counter() - started, time.process_time() - cpu, answer
 
-    j_s, _ = timed(lambda: service.attack(agent))
-    exact_s, _ = timed(lambda: service.attack(agent, exact=True))
-    drop_s, fast = timed(lambda: service.true_drops(agent))
+    j_s, j_cpu, _ = timed(lambda: service.attack(agent))
+    exact_s, exact_cpu, _ = timed(lambda: service.attack(agent, exact=True))
+    drop_s, drop_cpu, fast = timed(lambda: service.true_drops(agent))
     cached = [timed(lambda: service.true_drops(agent))[0] for _ in range(cached_runs)]
     game_steps = (len(units) + 1) * fast["games"] * fast["steps"]
     report: dict[str, Any] = {
         "benchmark": "heatmap", "machine": machine_info(), "agent": agent, "units": len(units),
-        "j_cold_s": round(j_s, 3), "j_and_j_exact_cold_s": round(exact_s, 3),
+        "j_cold_s": round(j_s, 3), "j_cold_cpu_s": round(j_cpu, 3), "j_and_j_exact_cold_s": round(exact_s, 3),
+        "j_and_j_exact_cold_cpu_s": round(exact_cpu, 3),
         "true_drop": {"protocol": f"{fast['games']} x {fast['steps']} paired", "cold_s": round(drop_s, 3),
-                      "cached": _summary(cached), "game_steps": game_steps,
+                      "cold_cpu_s": round(drop_cpu, 3), "cached": _summary(cached), "game_steps": game_steps,
                       "game_steps_per_s": round(game_steps / drop_s), "goal_s": 10.0},
     }
     if reference:
-        ref_s, slow = timed(lambda: unit_drops(model, layout, units, games=100, steps=800, paired=False))
+        ref_s, ref_cpu, slow = timed(lambda: unit_drops(model, layout, units, games=100, steps=800, paired=False))
         ref_steps = (len(units) + 1) * 100 * 800
         report["reference"] = {"protocol": "100 x 800 independent", "cold_s": round(ref_s, 3),
-                               "game_steps": ref_steps, "game_steps_per_s": round(ref_steps / ref_s),
-                               "speedup": round(ref_s / drop_s, 2),
+                               "cold_cpu_s": round(ref_cpu, 3), "game_steps": ref_steps,
+                               "game_steps_per_s": round(ref_steps / ref_s), "speedup": round(ref_s / drop_s, 2),
                                "spearman_fast_vs_reference": spearman([u["true_drop"] for u in fast["units"]],
                                                                       slow.drops)}
     return report
@@ -249,11 +252,14 @@ def format_heatmap(report: dict[str, Any]) -> str:
     m, t = report["machine"], report["true_drop"]
     lines = [(f"heatmap values, {report['agent']} ({report['units']} units), {m['date']}, {m['cpu']} "
              f"({m['cores']} cores, {m['torch_threads']} torch threads)"),
-             f"  J cold {report['j_cold_s']:.2f} s; J and J_exact cold {report['j_and_j_exact_cold_s']:.2f} s",
-             (f"  true drop {t['protocol']}: cold {t['cold_s']:.2f} s (goal <= {t['goal_s']:g} s), cached median "
-             f"{1000 * t['cached']['median_s']:.1f} ms, {t['game_steps_per_s']:,} game-steps/s")]
+             (f"  J cold {report['j_cold_s']:.2f} s ({report['j_cold_cpu_s']:.2f} CPU s); J and J_exact cold "
+              f"{report['j_and_j_exact_cold_s']:.2f} s ({report['j_and_j_exact_cold_cpu_s']:.2f} CPU s)"),
+             (f"  true drop {t['protocol']}: cold {t['cold_s']:.2f} s ({t['cold_cpu_s']:.2f} CPU s; goal <= "
+              f"{t['goal_s']:g} s), cached median {1000 * t['cached']['median_s']:.1f} ms, "
+              f"{t['game_steps_per_s']:,} game-steps/s")]
     if "reference" in report:
         r = report["reference"]
-        lines.append(f"  reference true drop {r['protocol']}: {r['cold_s']:.1f} s ({r['speedup']:.1f}x the fast one's "
-                     f"time), Spearman(fast, reference) {r['spearman_fast_vs_reference']:.2f}")
+        lines.append(f"  reference true drop {r['protocol']}: {r['cold_s']:.1f} s ({r['cold_cpu_s']:.1f} CPU s; "
+                     f"{r['speedup']:.1f}x the fast one's time), Spearman(fast, reference) "
+                     f"{r['spearman_fast_vs_reference']:.2f}")
     return "\n".join(lines)
