@@ -18,7 +18,7 @@ def run_attack(body: AttackCreate, service: ServiceDep):
 @router.post("/true-drops", response_model=TrueDropsPublic)
 def true_drops(body: TrueDropsCreate, service: ServiceDep):
     """Every unit's true drop (clean score minus the score from the start with the unit; 16 x 800 paired games by
-    default, about 6 s on coordination_ring) with its paired s.e.; answered from the cache when measured before."""
+    default, about 7 s on coordination_ring) with its paired s.e.; answered from the cache when measured before."""
     return service.true_drops(body.agent, units=[u.model_dump() for u in body.units], games=body.games,
                               steps=body.steps, seed=body.seed)
 

@@ -179,7 +179,7 @@ class WorkspaceHeatValue(Strict):
 @router.post("/{workspace_id}/heat-value", response_model=WorkspacePublic)
 def set_heat_value(workspace_id: WorkspaceId, body: WorkspaceHeatValue, key: WorkspaceKey, request: Request):
     """Colour the heatmap by J, J_exact or the true drop, computing what is not known yet (J_exact 5-30 s, the
-    true drops about 6 s on coordination_ring; the workspace's ``task`` shows the progress meanwhile; cached)."""
+    true drops about 7 s on coordination_ring; the workspace's ``task`` shows the progress meanwhile; cached)."""
     workspace = _owned(request, workspace_id, key)
     workspace.set_heat_value(body.value)
     return workspace.public()

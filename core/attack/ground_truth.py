@@ -12,7 +12,7 @@ one function, ``unit_drops``:
   (8, 16 or 32 games of 800 steps, 32 of 400, paired or not) ranked the units like the reference (Spearman
   0.90-0.99), so the cost decides: 16 x 800 keeps the reference's quantity (a unit that stalls the agent costs it
   points until the end of the game: 400 steps measure about half of it), has 1/sqrt(2) of 8 games' s.e., and is
-  16% of the reference's game-steps (about 6 s on coordination_ring's 21 starts). Pairing the games changed neither
+  16% of the reference's game-steps (about 7 s on coordination_ring's 21 starts). Pairing the games changed neither
   the ranking nor, on average, the s.e. on those agents (the games of a start the agent reacts to part within a
   few steps); it costs nothing and makes each drop's s.e. the one of a difference measured game by game.
 
