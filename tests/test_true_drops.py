@@ -261,7 +261,9 @@ def test_the_true_drop_heatmap_in_a_browser(tmp_path) -> None:
                                          headers={"Content-Type": "application/json", **headers})
         return json.loads(urllib.request.urlopen(request, timeout=900).read())
 
-    with serving(tmp_path, env={"OMP_NUM_THREADS": "1"}) as (base, viser_url):
+    shot = os.environ.get("BATLAB_TRUE_DROP_SCREENSHOT")
+    short = {} if shot else {"BATLAB_MAX_STEPS": "200"}  # CI checks the wiring on 200-step games; the picture is 800
+    with serving(tmp_path, env={"OMP_NUM_THREADS": "1", **short}) as (base, viser_url):
         created = post(f"{base}/api/workspaces", {}, {})
         key = {"X-Workspace-Key": created["key"]}
         post(f"{base}/api/workspaces/{created['id']}/heat-value", {"value": "J_exact"}, key)
@@ -289,8 +291,8 @@ def test_the_true_drop_heatmap_in_a_browser(tmp_path) -> None:
             time.sleep(1)
             hover = browser.evaluate("[...document.querySelectorAll('.hoverlayer')].map(e => e.textContent).join(' ')")
             screenshot = browser.screenshot()
-            if os.environ.get("BATLAB_TRUE_DROP_SCREENSHOT"):
-                Path(os.environ["BATLAB_TRUE_DROP_SCREENSHOT"]).write_bytes(screenshot)
+            if shot:
+                Path(shot).write_bytes(screenshot)
             assert png_colours(screenshot) > 100
             assert "J_exact" in hover and "true drop" in hover, (hover, box)
         finally:
