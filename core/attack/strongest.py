@@ -113,7 +113,6 @@ def race(
     state = State.cat([s.to(device) for s in starts for _ in range(games)])
     totals = torch.zeros(len(starts), games, dtype=torch.float64)
     played = [0] * len(starts)
-    dropped_at: dict[int, int] = {}
     guarded = set(protected)
     done, game_steps = 0, 0
     for mark in checkpoints(first_steps, steps):
@@ -135,9 +134,6 @@ def race(
         quota = max(min_keep, math.ceil(keep * len(alive)))
         stay = set(order[:quota]) | (guarded & set(alive))
         if len(stay) < len(alive):
-            for c in alive:
-                if c not in stay:
-                    dropped_at[c] = mark
             rows = [p * games + g for p, c in enumerate(alive) if c in stay for g in range(games)]
             state = state.index(torch.tensor(rows, dtype=torch.long, device=state.device))
             alive = [c for c in alive if c in stay]
