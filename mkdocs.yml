@@ -34,6 +34,7 @@ nav:
       - Simulator: simulator.md
       - Agents and training: agents.md
       - Attack: attack.md
+      - Budget curves: budget-curves.md
       - Defenses: defense.md
       - Experiment grid: experiments.md
       - Bring your own agent: byo-agent.md
