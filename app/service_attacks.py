@@ -100,6 +100,19 @@ class AttackVariants:
         self.remember_unit_scores(agent_id, stamp, config, scores)
         return scores
 
+    def _yield_between(self: AppService, tell: Callable[..., None] | None) -> Callable[..., None]:
+        """``tell`` (a progress callback), then the torch lock let go for a moment: a budget curve or a strongest
+        attack runs for minutes, and other viewers' evaluations get in between its steps."""
+        def between(*event: Any) -> None:
+            if tell is not None:
+                tell(*event)
+            self.lock.release()
+            try:
+                time.sleep(0.001)
+            finally:
+                self.lock.acquire()
+        return between
+
     def _attack_settings(self: AppService, *, trajectories: int, trajectory_steps: int | None) -> tuple[int, int]:
         """The trajectories for the unit scores (20 x 800 by default, ``max_steps`` at most), checked."""
         steps = min(800, self.settings.max_steps) if trajectory_steps is None else trajectory_steps
@@ -134,7 +147,8 @@ class AttackVariants:
         scores = self.unit_scores(agent_id, config, exact=REGISTRY[method].exact_needed(config), say=progress)
         with self.lock:
             result = attack_model(model, load_layout(meta["layout"]), config, agent_id=agent_id, meta=meta,
-                                  methods=[method], evaluate_states=False, progress=progress, scores=scores)
+                                  methods=[method], evaluate_states=False, progress=self._yield_between(progress),
+                                  scores=scores)
         entry = result.methods[method]
         document = {"agent": agent_id, "layout": result.layout, "method": method, "budget": budget, "k": k,
                     "seed": seed, "trajectories": trajectories, "trajectory_steps": trajectory_steps,
@@ -171,7 +185,8 @@ class AttackVariants:
                                   say=say)
         with self.lock:
             curve = budget_curve(model, load_layout(meta["layout"]), config, agent_id=agent_id, meta=meta,
-                                 budgets=budgets, methods=methods, scores=scores, progress=progress)
+                                 budgets=budgets, methods=methods, scores=scores,
+                                 progress=self._yield_between(progress))
         document = curve.to_json()
         with self._variants_lock:
             self._curves[key] = document

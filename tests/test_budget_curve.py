@@ -165,6 +165,25 @@ def test_api_and_workspace_give_the_curve_and_the_strongest_attack(tmp_path) -> 
                            ).status_code == 403
 
 
+def test_a_budget_curve_lets_other_viewers_work_in_between_its_steps(tmp_path) -> None:
+    """The dashboard's torch lock is let go between the curve's steps: an evaluation that waits for it runs before
+    the curve ends, not after."""
+    import threading
+
+    service = AppService(Settings(data_dir=tmp_path, max_games=4, max_steps=40, start_viser=False))
+    steps, got_in = [], []
+
+    def progress(done: int, total: int, _what: str) -> None:
+        steps.append(done)
+        if done == 1:  # another viewer asks for the lock while the curve holds it
+            threading.Thread(target=lambda: service.lock.acquire() and (got_in.append(len(steps)),
+                                                                         service.lock.release())).start()
+
+    curve = service.budget_curve(AGENT, budgets=[0, 1, 2, 3, 4], methods=["first-order"], games=2, steps=20,
+                                 trajectories=2, progress=progress)
+    assert got_in and got_in[0] < len(steps) and curve["budgets"] == [0, 1, 2, 3, 4]
+
+
 def test_cli_prints_the_table_writes_the_curve_and_refuses_bad_budgets(tmp_path) -> None:
     out = tmp_path / "curve.json"
     done = batlab("budget-curve", "--agent", AGENT, "--budgets", "0-1", "--method", "first-order", "--method",
