@@ -657,7 +657,7 @@ def budget_curve_command(
         = "0-5",
     exhaustive: Annotated[bool, typer.Option(
         "--exhaustive", help="Also the optimum over every set of units (tiny kitchens only).")] = False,
-    out: Annotated[Path | None, typer.Option(help="Also write the curve as JSON (and its figure beside it, .html).")]
+    out: Annotated[Path | None, typer.Option(help="Also write the curve as JSON, its figure (.html) and table (.md).")]
         = None,
     *,
     config: AttackConfig,
@@ -678,7 +678,8 @@ def budget_curve_command(
         out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(json.dumps(curve.to_json(), indent=1) + "\n")
         budget_curve_figure(curve.to_json()).write_html(out.with_suffix(".html"), include_plotlyjs="directory")
-        typer.echo(f"wrote {out} and {out.with_suffix('.html')}")
+        out.with_suffix(".md").write_text(curve.markdown() + "\n")
+        typer.echo(f"wrote {out}, {out.with_suffix('.html')} and {out.with_suffix('.md')}")
 
 
 ReproRayOpt = Annotated[str | None, typer.Option(help="Run on Ray: 'local' (a Ray started here), 'auto' (the cluster "

@@ -193,6 +193,7 @@ def test_cli_prints_the_table_writes_the_curve_and_refuses_bad_budgets(tmp_path)
     document = json.loads(out.read_text())
     assert document["budgets"] == [0, 1] and document["config"]["eval_games"] == 2
     assert out.with_suffix(".html").is_file() and "[1/4]" in done.stderr
+    assert out.with_suffix(".md").read_text().startswith("| method | ε = 0 | ε = 1 |")
     bad = batlab("budget-curve", "--agent", AGENT, "--budgets", "0-20", "--out", str(tmp_path / "bad.json"),
                  check=False)
     assert bad.returncode == 2 and "budgets must be integers 0..10" in bad.stderr

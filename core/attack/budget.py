@@ -124,6 +124,14 @@ class BudgetCurve:
         return "\n".join([note, head, *rows])
 
 
+    def markdown(self) -> str:
+        """The table as markdown: one row per method, one column per budget, ``mean ± s.e.``."""
+        head = "| method | " + " | ".join(f"ε = {b}" for b in self.budgets) + " |"
+        rows = [f"| {LABELS.get(m, m)} | " + " | ".join("-" if p.mean is None else f"{p.mean:.1f} ± {p.se:.1f}"
+                                                       for p in points) + " |" for m, points in self.curves.items()]
+        return "\n".join([head, "|---|" + "---:|" * len(self.budgets), *rows])
+
+
 def check_budgets(budgets: Sequence[int]) -> list[int]:
     """The budgets sorted and distinct, each 0..MAX_BUDGET; Refused naming the bad ones."""
     chosen = sorted({int(b) for b in budgets})
