@@ -65,22 +65,22 @@ class Compute:
 
     device: str = "cpu"
     """torch device, e.g. cpu or cuda."""
-    threads: int = 2
-    """torch CPU threads."""
+    threads: int | None = None
+    """torch CPU threads (default: chosen for this machine by core.agents.fast_path, 1 on 2 cores)."""
 
     def validate(self) -> None:
         import torch
 
-        if self.threads < 1:
+        if self.threads is not None and self.threads < 1:
             raise Refused(f"threads must be at least 1, got {self.threads}")
         if self.device.startswith("cuda") and not torch.cuda.is_available():
             raise Refused(f"device {self.device!r} requested but CUDA is not available")
 
     def apply(self) -> None:
-        """Use this many torch CPU threads from now on."""
-        import torch
+        """Use this many torch CPU threads from now on (None: the machine's fast path)."""
+        from core.agents.fast_path import apply_threads
 
-        torch.set_num_threads(self.threads)
+        apply_threads(self.threads)
 
 
 @dataclass
@@ -356,8 +356,7 @@ def bench_serve_command(
 
 
 @bench_app.command("train")
-@config_command(ppo=ConfigOptions(PPOConfig, include=("bf16", "device"), defaults={"bf16": True}, partial=True,
-                                  panel=False))
+@config_command(ppo=ConfigOptions(PPOConfig, include=("device",), partial=True, panel=False))
 def bench_train_command(
     as_json: Annotated[bool, typer.Option("--json", help="Print the report as JSON.")] = False,
     layout_name: Annotated[str, typer.Option("--layout", help="Layout name.")] = "coordination_ring",
@@ -365,7 +364,12 @@ def bench_train_command(
     warmup: Annotated[int, typer.Option(min=0, help="Untimed updates first.")] = 2,
     *,
     ppo: dict,
-    threads: Annotated[int, typer.Option(min=1, help="torch CPU threads (per trainer with --jobs).")] = 2,
+    bf16: Annotated[bool | None, typer.Option(
+        "--bf16/--no-bf16", help="bfloat16 autocast (default: where the CPU has native bf16, core.agents.fast_path)",
+        show_default=False)] = None,
+    threads: Annotated[int | None, typer.Option(
+        min=1, help="torch CPU threads per trainer (default: chosen for this machine, 1 on 2 cores).",
+        show_default=False)] = None,
     jobs: Annotated[int, typer.Option(
         min=1, help="Trainers at once, in separate processes: the total throughput of several runs.")] = 1,
     radial: Annotated[bool, typer.Option(
@@ -375,11 +379,19 @@ def bench_train_command(
     """Measure end-to-end PPO env-steps/s (rollout + update) with the paper network."""
     import torch
 
+    from core.agents.fast_path import fast_path
     from core.training.bench import bench_train, bench_train_jobs, format_train
 
     _layout(layout_name)
     _check_device(ppo["device"])
-    options = {"updates": updates, "warmup": warmup, **ppo}
+    path = fast_path()
+    bf16_reason = path.bf16_reason if bf16 is None else ("--bf16" if bf16 else "--no-bf16")
+    threads_reason = path.threads_reason if threads is None else "--threads"
+    bf16 = path.bf16 if bf16 is None else bf16
+    threads = path.threads if threads is None else threads
+    typer.echo(f"{'bf16 autocast' if bf16 else 'float32'} ({bf16_reason}); {threads} torch thread(s) per trainer "
+               f"({threads_reason})", err=True)
+    options = {"updates": updates, "warmup": warmup, "bf16": bf16, **ppo}
     if radial:
         from core.defense.ibp import RADIAL_EPS_MAX, radial_loss_hook
 
@@ -389,6 +401,8 @@ def bench_train_command(
     else:
         torch.set_num_threads(threads)
         report = bench_train(layout_name, **options)
+    report["fast_path"] = {"bf16": bf16, "bf16_reason": bf16_reason, "threads": threads,
+                           "threads_reason": threads_reason, "capability": path.capability}
     _emit(report, format_train(report), as_json, output)
 
 

@@ -11,6 +11,10 @@ from app.settings import Settings
 
 def serve(settings: Settings) -> None:
     """Run until interrupted. The job workers are separate processes; the viser callbacks run on its own threads."""
+    from core.agents.fast_path import apply_threads, fast_path
+
+    path = fast_path()
+    apply_threads(path.threads)  # evaluations and heatmaps in this process: 2 threads stall on 2 busy cores
     service = AppService(settings)
     app = create_app(settings, service=service)
     scene_server = None
@@ -21,7 +25,7 @@ def serve(settings: Settings) -> None:
                                            share_url=f"http://{settings.host}:{settings.api_port}")
         app.state.viser_url = f"http://{settings.host}:{scene_server.get_port()}"
     print(f"batlab dashboard: http://{settings.host}:{settings.api_port}  (viser scene: {app.state.viser_url}, "
-          f"API docs: http://{settings.host}:{settings.api_port}/docs)", flush=True)
+          f"API docs: http://{settings.host}:{settings.api_port}/docs)\n{path.describe()}", flush=True)
     try:
         uvicorn.run(app, host=settings.host, port=settings.api_port, log_level="warning")
     finally:

@@ -22,7 +22,8 @@ from dataclasses import dataclass, field, fields
 
 import torch
 
-from core.agents.policy import ActionSampler, CrossPlay, LogitsPolicy, Policy
+from core.agents.network import ActorCritic
+from core.agents.policy import ActionSampler, CrossPlay, LogitsPolicy, Policy, act_from_logits
 from core.agents.rollout import rollout
 from core.constants import DEFAULT_GAMES, DEFAULT_STEPS
 from core.errors import Refused
@@ -80,6 +81,91 @@ class Recording:
 # (B, 2, 26, H, W) uint8 and the policy's logits (B * 2, 6), or None for a black-box policy (no logits). The attack
 # records its trajectories through it.
 StepObserver = Callable[[int, int, State, torch.Tensor, torch.Tensor], None]
+
+
+MEMO_MIN_ROWS = 32
+"""Observations the remembered network computes at once, at least: below a few rows (1-11 on a 2-core AMD EPYC,
+2026-12-17) the convolution's and matrix products' kernels round differently from a full batch's; from 12 rows on
+every row came out bit for bit as in the full batch (tests/test_eval_memo.py checks it on the machine it runs on)."""
+MEMO_MAX_ENTRIES = 200_000
+"""Observations remembered at most per evaluation chunk (about 150 MB of keys at 9x7)."""
+
+
+class RememberedLogits:
+    """A network's logits remembered by observation, so that each distinct observation is computed once.
+
+    An agent revisits the same kitchens: the 160,000 chef observations of one coordination_ring/sp-s0 cell
+    (100 x 800) hold 1,472 distinct ones, matrix/sp-s0's 7,606, clear_divider/sp-s0's about 26,000. Each step looks
+    its observations up by their bytes and computes only the new ones, in one batch of at least ``MEMO_MIN_ROWS``
+    rows (padded), so every logit is the same float the whole batch's forward gives: the games are the same. Batches
+    of at most ``MEMO_MIN_ROWS`` rows, non-uint8 or non-CPU observations, and any step after the memo is full, go
+    through the network as before."""
+
+    observes = True
+
+    def __init__(self, network: ActorCritic) -> None:
+        self.network = network
+        self._rows: dict[bytes, int] = {}
+        self._table: torch.Tensor | None = None
+
+    def reset(self) -> None:
+        """A new chunk of games: the network itself remembers nothing, the memo may stay (same weights)."""
+
+    def check(self, layout: Layout) -> None:
+        self.network.check(layout)
+
+    def to(self, device: str | torch.device) -> RememberedLogits:
+        self.network = self.network.to(device)
+        return self
+
+    def act(self, state: State, obs: torch.Tensor | None, sample) -> torch.Tensor:
+        if obs is None:
+            raise Refused("the network acts on observations: obs is None")
+        return act_from_logits(self, obs, sample)
+
+    def logits(self, obs: torch.Tensor) -> torch.Tensor:
+        rows = obs.shape[0]
+        if (rows <= MEMO_MIN_ROWS or obs.dtype != torch.uint8 or obs.device.type != "cpu"
+                or len(self._rows) >= MEMO_MAX_ENTRIES):
+            return self.network.logits(obs)
+        flat = obs.reshape(rows, -1)
+        width = flat.shape[1]
+        data = flat.numpy().tobytes()
+        keys = [data[i * width:(i + 1) * width] for i in range(rows)]
+        known = self._rows
+        new: dict[bytes, int] = {}
+        for i, key in enumerate(keys):
+            if key not in known and key not in new:
+                new[key] = i
+        if new:
+            self._remember(flat, new)
+        index = torch.tensor([known[key] for key in keys], dtype=torch.long)
+        return self._table.index_select(0, index)
+
+    def _remember(self, flat: torch.Tensor, new: dict[bytes, int]) -> None:
+        """Compute the new observations (padded to ``MEMO_MIN_ROWS`` rows) and store their logits."""
+        picked = list(new.values())
+        picked += [picked[0]] * (MEMO_MIN_ROWS - len(picked))
+        obs = flat.index_select(0, torch.tensor(picked, dtype=torch.long))
+        logits = self.network.logits(obs.view(len(picked), *self._shape()))[: len(new)]
+        start = len(self._rows)
+        if self._table is None or self._table.shape[0] < start + len(new):
+            grown = logits.new_empty(max(1024, 2 * (start + len(new))), logits.shape[1])
+            if self._table is not None:
+                grown[:start] = self._table[:start]
+            self._table = grown
+        self._table[start : start + len(new)] = logits
+        for offset, key in enumerate(new):
+            self._rows[key] = start + offset
+
+    def _shape(self) -> tuple[int, int, int]:
+        config = self.network.config
+        return config.in_channels, config.height, config.width
+
+
+def _remembered(policy: Policy) -> Policy:
+    """``policy`` with its logits remembered where that keeps every game the same: our actor-critic."""
+    return RememberedLogits(policy) if type(policy) is ActorCritic else policy
 
 
 def mean_and_se(values: Sequence[float]) -> tuple[float, float]:
@@ -141,8 +227,8 @@ def evaluate(
         raise Refused(f"games and steps must be at least 1, got {games} and {steps}")
     device = torch.device(device)
     _check_players(policy, partner, layout, observer)
-    policy = policy.to(device)
-    partner = None if partner is None else partner.to(device)
+    policy = _remembered(policy.to(device))
+    partner = None if partner is None else _remembered(partner.to(device))
     states = list(start_states) if start_states is not None else [initial_state(layout, device=device)]
     for i, s in enumerate(states):
         if s.batch_size != 1:

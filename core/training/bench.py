@@ -13,6 +13,7 @@ from typing import Any
 
 import torch
 
+from core.agents.fast_path import fast_path
 from core.agents.network import ActorCritic, NetworkConfig
 from core.agents.registry import load_agent
 from core.errors import Refused
@@ -27,12 +28,14 @@ def bench_train(
     *,
     updates: int = 8,
     warmup: int = 2,
-    bf16: bool = True,
+    bf16: bool | None = None,
     device: str = "cpu",
     seed: int = 0,
     loss_hook: LossHook | None = None,
 ) -> dict[str, Any]:
     """Time ``updates`` PPO updates (after ``warmup`` untimed ones) of the default recipe on ``layout_name``.
+
+    ``bf16=None``: autocast where the CPU has native bf16 (``core.agents.fast_path``).
 
     ``loss_hook``: a ``PPOTrainer`` loss hook to time with it (e.g. RADIAL-PPO's, ``core.defense.ibp``); the report
     names it under ``loss`` ("ppo" without one) and, for a ``functools.partial``, its settings under
@@ -40,6 +43,8 @@ def bench_train(
     if updates < 1 or warmup < 0:
         raise Refused(f"updates must be at least 1 and warmup at least 0, got {updates} and {warmup}")
     layout = load_layout(layout_name)
+    if bf16 is None:
+        bf16 = fast_path().bf16
     config = PPOConfig(total_steps=10**9, bf16=bf16, device=device, seed=seed)
     torch.manual_seed(seed)
     model = ActorCritic(NetworkConfig(height=layout.height, width=layout.width))
