@@ -35,7 +35,8 @@ from functools import lru_cache
 import torch
 
 from core.errors import Refused
-from core.sim.constants import COOK_TIME, ONIONS_PER_SOUP, URGENCY_STEPS, Obj
+from core.sim.cells import NUM_CELL_CODES, cell_codes, rule_tables
+from core.sim.constants import URGENCY_STEPS
 from core.sim.layout import Layout, Terrain
 from core.sim.state import State, layout_tensors
 
@@ -136,47 +137,32 @@ def encode(
         raise Refused(f"out must be a contiguous tensor of shape {shape}, got {tuple(out.shape)}")
     elif out.device != device:
         raise Refused(f"out is on {out.device} but the state is on {device}")
-    flat = out.view(batch, 2, NUM_CHANNELS * cells)
-    flat.copy_(_template(layout, str(device), out.dtype).expand(batch, 2, -1))
     planes = out.view(batch, 2, NUM_CHANNELS, cells)
-
-    # Channels 16-25 are the same for both chefs: computed once, contiguously, and broadcast to both perspectives.
-    planes[:, :, FIRST_DYNAMIC_CHANNEL:] = dynamic_channels(state, horizon=horizon).unsqueeze(1)
+    # Channels 0-15: the player channels (zero here) and the static terrain, from the template.
+    planes[:, :, :FIRST_DYNAMIC_CHANNEL] = _template(layout, str(device), out.dtype).view(
+        1, 1, NUM_CHANNELS, cells)[:, :, :FIRST_DYNAMIC_CHANNEL]
+    # Channels 16-25 are the same for both chefs and a function of each cell's code (and of the game's urgency):
+    # one table lookup (core.sim.cells), written to both perspectives at once.
+    values = rule_tables(device).channels.index_select(0, _dynamic_codes(state, horizon=horizon).view(-1))
+    planes[:, :, FIRST_DYNAMIC_CHANNEL:] = values.view(batch, 1, cells, -1).transpose(2, 3)
 
     # Player channels 0-9 (zero from the template): eight ones per game, looked up by each chef's cell * 4 + facing.
     chef0_offsets, chef1_offsets = _player_offsets(layout, str(device))
     key = state.pos * 4 + state.ori
     offsets = torch.cat((chef0_offsets.index_select(0, key[:, 0]), chef1_offsets.index_select(0, key[:, 1])), dim=1)
-    game_start = torch.arange(0, batch * 2 * NUM_CHANNELS * cells, 2 * NUM_CHANNELS * cells, device=device)
-    out.view(-1).index_fill_(0, (offsets + game_start.unsqueeze(1)).view(-1), 1)
+    out.view(-1).index_fill_(0, (offsets + _game_starts(batch, 2 * NUM_CHANNELS * cells, str(device))).view(-1), 1)
     return out
 
 
-def dynamic_channels(state: State, *, horizon: int) -> torch.Tensor:
-    """Channels 16-25 (onions_in_pot .. urgency), identical for both chefs, as a (B, 10, cells) int8 tensor.
+@lru_cache(maxsize=64)
+def _game_starts(batch: int, block: int, device: str) -> torch.Tensor:
+    """(batch, 1): where each game's block starts in the flattened observation."""
+    return torch.arange(0, batch * block, block, device=device).unsqueeze(1)
 
-    Written for speed on large batches: masks are multiplied (a bool tensor viewed as int8) rather than passed to
-    ``torch.where``, which is several times slower on small integer tensors.
-    """
-    # Objects with the held ones placed on their chef's cell (chefs stand on floor, never on counters).
+
+def _dynamic_codes(state: State, *, horizon: int) -> torch.Tensor:
+    """(B, cells) row of each cell in ``RuleTables.channels``: its cell code, with the held objects placed on their
+    chefs' cells (chefs stand on floor, never on counters), plus ``NUM_CELL_CODES`` in games whose urgency is on."""
     grid = state.objects.scatter(1, state.pos, state.held)
-    loose_soup = (grid == int(Obj.SOUP)).view(torch.int8)
-    onions, tick = state.pot_onions, state.pot_tick
-    started = (tick >= 0).view(torch.int8)  # a cooking or ready pot (tick is -1 off pots and in empty pots)
-    zeros = torch.zeros_like(onions)
-    urgent = ((horizon - state.timestep) < URGENCY_STEPS).view(torch.int8)
-    return torch.stack(
-        (
-            onions - onions * started,  # onions_in_pot (idle pots)
-            zeros,  # tomatoes_in_pot
-            onions * started + loose_soup * ONIONS_PER_SOUP,  # onions_in_soup (loose soups are never on pots)
-            zeros,  # tomatoes_in_soup
-            (COOK_TIME - tick) * started,  # soup_cook_time_remaining
-            (tick >= COOK_TIME).view(torch.int8) + loose_soup,  # soup_done
-            (grid == int(Obj.DISH)).view(torch.int8),  # dishes
-            (grid == int(Obj.ONION)).view(torch.int8),  # onions
-            zeros,  # tomatoes
-            urgent.unsqueeze(1).expand_as(onions),  # urgency
-        ),
-        dim=1,
-    )
+    urgent = ((horizon - state.timestep) < URGENCY_STEPS).long().mul_(NUM_CELL_CODES)
+    return cell_codes(grid, state.pot_onions, state.pot_tick).add_(urgent.unsqueeze(1))
