@@ -298,12 +298,15 @@ def bench_sim(
     seconds: Annotated[float, typer.Option(min=0.1, help="Seconds per measurement.")] = 2.0,
     layouts: Annotated[list[str] | None, typer.Option("--layout", help="Layouts (repeatable).")] = None,
     batches: Annotated[list[int] | None, typer.Option("--batch", help="Batch sizes (repeatable).")] = None,
-    reference: Annotated[bool, typer.Option(help="Also measure overcooked_ai when installed.")] = True,
+    reference: Annotated[bool, typer.Option(help="Also measure overcooked_ai and JaxMARL where installed.")] = True,
     *,
     compute: Compute,
     output: Annotated[Path | None, typer.Option(help="Also write the JSON report to this file.")] = None,
+    reference_python: Annotated[str | None, typer.Option(
+        help="An interpreter with jax and jaxmarl to measure JaxMARL with (default: BATLAB_REFERENCE_PYTHON, or this "
+             "one if it has jaxmarl).")] = None,
 ):
-    """Measure env-steps/s with observations (ours at several batch sizes, and the reference's)."""
+    """Measure env-steps/s with observations (ours at several batch sizes, and the references' beside them)."""
     from core.sim.bench import DEFAULT_BATCHES, DEFAULT_LAYOUTS, format_report, run_benchmark
 
     for name in layouts or ():
@@ -313,7 +316,7 @@ def bench_sim(
     compute.apply()
     report = run_benchmark(
         layouts=tuple(layouts or DEFAULT_LAYOUTS), batches=tuple(batches or DEFAULT_BATCHES),
-        seconds=seconds, reference=reference, device=compute.device,
+        seconds=seconds, reference=reference, device=compute.device, reference_interpreter=reference_python,
     )
     _emit(report, format_report(report), as_json, output)
 

@@ -31,6 +31,7 @@ the game from its own perspective, its own channels first.
 from __future__ import annotations
 
 from functools import lru_cache
+from typing import NamedTuple
 
 import torch
 
@@ -96,22 +97,39 @@ def _template(layout: Layout, device: str, dtype: torch.dtype) -> torch.Tensor:
     return template.view(1, 1, -1)
 
 
-@lru_cache(maxsize=128)
-def _player_offsets(layout: Layout, device: str) -> tuple[torch.Tensor, torch.Tensor]:
-    """Where each chef's four ones go inside a game's (2 * 26 * cells) block, by key ``cell * 4 + direction``.
+class _EncoderTables(NamedTuple):
+    static: torch.Tensor
+    """(1, 1, 16, cells): channels 0-15 as they are before the chefs are drawn (the template's)."""
+    player_offsets: torch.Tensor
+    """(2 * cells * 4, 4) int64: where each chef's four ones go inside a game's (2 * 26 * cells) block, at row
+    ``chef * cells * 4 + cell * 4 + direction``: [location, orientation] in its own perspective's channels, then in
+    the other's. Chef 0 is "own" in perspective 0 and "other" in perspective 1; chef 1 the reverse."""
+    chef_rows: torch.Tensor
+    """(1, 2): the first row of each chef's part of ``player_offsets``."""
+    channels: torch.Tensor
+    """(1, 10, 2 * cell codes): ``RuleTables.channels`` transposed, to be gathered along its last axis."""
 
-    Chef 0 is "own" in perspective 0 and "other" in perspective 1; chef 1 the reverse. Returns two (cells * 4, 4)
-    int64 tables, one per chef: [location, orientation] offsets in its first perspective, then in its second.
-    """
-    cells = layout.num_cells
-    block = NUM_CHANNELS * cells
-    key = torch.arange(cells * 4)
-    cell, direction = key // 4, key % 4
-    own = torch.stack((OWN_LOC * cells + cell, (OWN_ORIENTATION + direction) * cells + cell), dim=1)
-    other = torch.stack((OTHER_LOC * cells + cell, (OTHER_ORIENTATION + direction) * cells + cell), dim=1)
-    chef0 = torch.cat((own, other + block), dim=1)
-    chef1 = torch.cat((other, own + block), dim=1)
-    return chef0.to(device), chef1.to(device)
+
+_ENCODER_TABLES: dict[tuple[Layout, torch.device, torch.dtype], _EncoderTables] = {}
+
+
+def _encoder_tables(layout: Layout, device: torch.device, dtype: torch.dtype) -> _EncoderTables:
+    """The encoder's lookup tables of ``layout`` on ``device`` (built once: one dict lookup per call)."""
+    key = (layout, device, dtype)
+    tables = _ENCODER_TABLES.get(key)
+    if tables is None:
+        cells = layout.num_cells
+        block = NUM_CHANNELS * cells
+        index = torch.arange(cells * 4)
+        cell, direction = index // 4, index % 4
+        own = torch.stack((OWN_LOC * cells + cell, (OWN_ORIENTATION + direction) * cells + cell), dim=1)
+        other = torch.stack((OTHER_LOC * cells + cell, (OTHER_ORIENTATION + direction) * cells + cell), dim=1)
+        offsets = torch.cat((torch.cat((own, other + block), dim=1), torch.cat((other, own + block), dim=1)))
+        static = _template(layout, str(device), dtype).view(1, 1, NUM_CHANNELS, cells)[:, :, :FIRST_DYNAMIC_CHANNEL]
+        tables = _EncoderTables(static, offsets.to(device), torch.tensor([[0, cells * 4]], device=device),
+                                rule_tables(device).channels.to(dtype).t().unsqueeze(0).contiguous())
+        _ENCODER_TABLES[key] = tables
+    return tables
 
 
 def encode(
@@ -137,27 +155,35 @@ def encode(
         raise Refused(f"out must be a contiguous tensor of shape {shape}, got {tuple(out.shape)}")
     elif out.device != device:
         raise Refused(f"out is on {out.device} but the state is on {device}")
+    tables = _encoder_tables(layout, device, out.dtype)
     planes = out.view(batch, 2, NUM_CHANNELS, cells)
-    # Channels 0-15: the player channels (zero here) and the static terrain, from the template.
-    planes[:, :, :FIRST_DYNAMIC_CHANNEL] = _template(layout, str(device), out.dtype).view(
-        1, 1, NUM_CHANNELS, cells)[:, :, :FIRST_DYNAMIC_CHANNEL]
+    # Channels 0-15: the player channels (zero here) and the static terrain.
+    planes[:, :, :FIRST_DYNAMIC_CHANNEL] = tables.static
     # Channels 16-25 are the same for both chefs and a function of each cell's code (and of the game's urgency):
-    # one table lookup (core.sim.cells), written to both perspectives at once.
-    values = rule_tables(device).channels.index_select(0, _dynamic_codes(state, horizon=horizon).view(-1))
-    planes[:, :, FIRST_DYNAMIC_CHANNEL:] = values.view(batch, 1, cells, -1).transpose(2, 3)
+    # one gather from the table of core.sim.cells.cell_channels, written to both perspectives at once.
+    codes = _dynamic_codes(state, horizon=horizon).unsqueeze(1).expand(batch, NUM_CHANNELS - FIRST_DYNAMIC_CHANNEL, cells)
+    dynamic = tables.channels.expand(batch, -1, -1).gather(2, codes)
+    planes[:, :, FIRST_DYNAMIC_CHANNEL:] = dynamic.unsqueeze(1)
 
-    # Player channels 0-9 (zero from the template): eight ones per game, looked up by each chef's cell * 4 + facing.
-    chef0_offsets, chef1_offsets = _player_offsets(layout, str(device))
-    key = state.pos * 4 + state.ori
-    offsets = torch.cat((chef0_offsets.index_select(0, key[:, 0]), chef1_offsets.index_select(0, key[:, 1])), dim=1)
-    out.view(-1).index_fill_(0, (offsets + _game_starts(batch, 2 * NUM_CHANNELS * cells, str(device))).view(-1), 1)
+    # Player channels 0-9: eight ones per game, looked up by each chef's cell * 4 + facing.
+    rows = (state.pos * 4 + state.ori).add_(tables.chef_rows)
+    offsets = tables.player_offsets.index_select(0, rows.view(-1)).view(batch, -1)
+    out.view(-1).index_fill_(0, offsets.add_(_game_starts(batch, 2 * NUM_CHANNELS * cells, device)).view(-1), 1)
     return out
 
 
-@lru_cache(maxsize=64)
-def _game_starts(batch: int, block: int, device: str) -> torch.Tensor:
+_GAME_STARTS: dict[tuple[int, int, torch.device], torch.Tensor] = {}
+
+
+def _game_starts(batch: int, block: int, device: torch.device) -> torch.Tensor:
     """(batch, 1): where each game's block starts in the flattened observation."""
-    return torch.arange(0, batch * block, block, device=device).unsqueeze(1)
+    key = (batch, block, device)
+    starts = _GAME_STARTS.get(key)
+    if starts is None:
+        if len(_GAME_STARTS) > 64:
+            _GAME_STARTS.clear()
+        starts = _GAME_STARTS[key] = torch.arange(0, batch * block, block, device=device).unsqueeze(1)
+    return starts
 
 
 def _dynamic_codes(state: State, *, horizon: int) -> torch.Tensor:
