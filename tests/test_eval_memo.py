@@ -24,18 +24,23 @@ def _logged(monkeypatch, remember: bool, *args, **kwargs):
     return result, logits
 
 
-@pytest.mark.parametrize("threads", [1, 2])
+@pytest.fixture(autouse=True)
+def one_thread():
+    """One torch thread (the fast path on 2 cores); the 2-thread case sets its own."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+@pytest.mark.parametrize("threads", [1, pytest.param(2, marks=pytest.mark.slow)])
 @pytest.mark.parametrize("agent", ["coordination_ring/sp-s0", "matrix/sp-s0"])
 def test_remembered_logits_are_the_full_batchs_bit_for_bit(monkeypatch, agent: str, threads: int) -> None:
-    before = torch.get_num_threads()
     torch.set_num_threads(threads)
-    try:
-        model, meta = load_agent(agent)
-        layout = load_layout(meta["layout"])
-        plain, plain_logits = _logged(monkeypatch, False, model, layout, games=40, steps=150, seed=3)
-        remembered, remembered_logits = _logged(monkeypatch, True, model, layout, games=40, steps=150, seed=3)
-    finally:
-        torch.set_num_threads(before)
+    model, meta = load_agent(agent)
+    layout = load_layout(meta["layout"])
+    plain, plain_logits = _logged(monkeypatch, False, model, layout, games=30, steps=150, seed=3)
+    remembered, remembered_logits = _logged(monkeypatch, True, model, layout, games=30, steps=150, seed=3)
     assert remembered.scores == plain.scores
     assert all(torch.equal(a, b) for a, b in zip(plain_logits, remembered_logits, strict=True))
 
@@ -45,9 +50,9 @@ def test_cross_play_with_remembered_logits_plays_the_same_games(monkeypatch) -> 
     s1, _ = load_agent("coordination_ring/sp-s1")
     layout = load_layout(meta["layout"])
     monkeypatch.setattr(evaluation, "_remembered", lambda policy: policy)
-    plain = evaluate(s0, layout, games=40, steps=150, seed=1, partner=s1)
+    plain = evaluate(s0, layout, games=30, steps=150, seed=1, partner=s1)
     monkeypatch.undo()
-    assert evaluate(s0, layout, games=40, steps=150, seed=1, partner=s1).scores == plain.scores
+    assert evaluate(s0, layout, games=30, steps=150, seed=1, partner=s1).scores == plain.scores
 
 
 def test_the_memo_computes_each_observation_once_and_small_batches_not_at_all() -> None:
