@@ -65,22 +65,22 @@ class Compute:
 
     device: str = "cpu"
     """torch device, e.g. cpu or cuda."""
-    threads: int = 2
-    """torch CPU threads."""
+    threads: int | None = None
+    """torch CPU threads (default: chosen for this machine by core.agents.fast_path, 1 on 2 cores)."""
 
     def validate(self) -> None:
         import torch
 
-        if self.threads < 1:
+        if self.threads is not None and self.threads < 1:
             raise Refused(f"threads must be at least 1, got {self.threads}")
         if self.device.startswith("cuda") and not torch.cuda.is_available():
             raise Refused(f"device {self.device!r} requested but CUDA is not available")
 
     def apply(self) -> None:
-        """Use this many torch CPU threads from now on."""
-        import torch
+        """Use this many torch CPU threads from now on (None: the machine's fast path)."""
+        from core.agents.fast_path import apply_threads
 
-        torch.set_num_threads(self.threads)
+        apply_threads(self.threads)
 
 
 @dataclass
@@ -302,12 +302,15 @@ def bench_sim(
     seconds: Annotated[float, typer.Option(min=0.1, help="Seconds per measurement.")] = 2.0,
     layouts: Annotated[list[str] | None, typer.Option("--layout", help="Layouts (repeatable).")] = None,
     batches: Annotated[list[int] | None, typer.Option("--batch", help="Batch sizes (repeatable).")] = None,
-    reference: Annotated[bool, typer.Option(help="Also measure overcooked_ai when installed.")] = True,
+    reference: Annotated[bool, typer.Option(help="Also measure overcooked_ai and JaxMARL where installed.")] = True,
     *,
     compute: Compute,
     output: Annotated[Path | None, typer.Option(help="Also write the JSON report to this file.")] = None,
+    reference_python: Annotated[str | None, typer.Option(
+        help="An interpreter with jax and jaxmarl to measure JaxMARL with (default: BATLAB_REFERENCE_PYTHON, or this "
+             "one if it has jaxmarl).")] = None,
 ):
-    """Measure env-steps/s with observations (ours at several batch sizes, and the reference's)."""
+    """Measure env-steps/s with observations (ours at several batch sizes, and the references' beside them)."""
     from core.sim.bench import DEFAULT_BATCHES, DEFAULT_LAYOUTS, format_report, run_benchmark
 
     for name in layouts or ():
@@ -317,7 +320,7 @@ def bench_sim(
     compute.apply()
     report = run_benchmark(
         layouts=tuple(layouts or DEFAULT_LAYOUTS), batches=tuple(batches or DEFAULT_BATCHES),
-        seconds=seconds, reference=reference, device=compute.device,
+        seconds=seconds, reference=reference, device=compute.device, reference_interpreter=reference_python,
     )
     _emit(report, format_report(report), as_json, output)
 
@@ -383,8 +386,7 @@ def bench_heatmap_command(
 
 
 @bench_app.command("train")
-@config_command(ppo=ConfigOptions(PPOConfig, include=("bf16", "device"), defaults={"bf16": True}, partial=True,
-                                  panel=False))
+@config_command(ppo=ConfigOptions(PPOConfig, include=("device",), partial=True, panel=False))
 def bench_train_command(
     as_json: Annotated[bool, typer.Option("--json", help="Print the report as JSON.")] = False,
     layout_name: Annotated[str, typer.Option("--layout", help="Layout name.")] = "coordination_ring",
@@ -392,7 +394,12 @@ def bench_train_command(
     warmup: Annotated[int, typer.Option(min=0, help="Untimed updates first.")] = 2,
     *,
     ppo: dict,
-    threads: Annotated[int, typer.Option(min=1, help="torch CPU threads (per trainer with --jobs).")] = 2,
+    bf16: Annotated[bool | None, typer.Option(
+        "--bf16/--no-bf16", help="bfloat16 autocast (default: where the CPU has native bf16, core.agents.fast_path)",
+        show_default=False)] = None,
+    threads: Annotated[int | None, typer.Option(
+        min=1, help="torch CPU threads per trainer (default: chosen for this machine, 1 on 2 cores).",
+        show_default=False)] = None,
     jobs: Annotated[int, typer.Option(
         min=1, help="Trainers at once, in separate processes: the total throughput of several runs.")] = 1,
     radial: Annotated[bool, typer.Option(
@@ -402,11 +409,19 @@ def bench_train_command(
     """Measure end-to-end PPO env-steps/s (rollout + update) with the paper network."""
     import torch
 
+    from core.agents.fast_path import fast_path
     from core.training.bench import bench_train, bench_train_jobs, format_train
 
     _layout(layout_name)
     _check_device(ppo["device"])
-    options = {"updates": updates, "warmup": warmup, **ppo}
+    path = fast_path()
+    bf16_reason = path.bf16_reason if bf16 is None else ("--bf16" if bf16 else "--no-bf16")
+    threads_reason = path.threads_reason if threads is None else "--threads"
+    bf16 = path.bf16 if bf16 is None else bf16
+    threads = path.threads if threads is None else threads
+    typer.echo(f"{'bf16 autocast' if bf16 else 'float32'} ({bf16_reason}); {threads} torch thread(s) per trainer "
+               f"({threads_reason})", err=True)
+    options = {"updates": updates, "warmup": warmup, "bf16": bf16, **ppo}
     if radial:
         from core.defense.ibp import RADIAL_EPS_MAX, radial_loss_hook
 
@@ -416,6 +431,8 @@ def bench_train_command(
     else:
         torch.set_num_threads(threads)
         report = bench_train(layout_name, **options)
+    report["fast_path"] = {"bf16": bf16, "bf16_reason": bf16_reason, "threads": threads,
+                           "threads_reason": threads_reason, "capability": path.capability}
     _emit(report, format_train(report), as_json, output)
 
 

@@ -31,11 +31,13 @@ the game from its own perspective, its own channels first.
 from __future__ import annotations
 
 from functools import lru_cache
+from typing import NamedTuple
 
 import torch
 
 from core.errors import Refused
-from core.sim.constants import COOK_TIME, ONIONS_PER_SOUP, URGENCY_STEPS, Obj
+from core.sim.cells import NUM_CELL_CODES, cell_codes, rule_tables
+from core.sim.constants import URGENCY_STEPS
 from core.sim.layout import Layout, Terrain
 from core.sim.state import State, layout_tensors
 
@@ -95,22 +97,39 @@ def _template(layout: Layout, device: str, dtype: torch.dtype) -> torch.Tensor:
     return template.view(1, 1, -1)
 
 
-@lru_cache(maxsize=128)
-def _player_offsets(layout: Layout, device: str) -> tuple[torch.Tensor, torch.Tensor]:
-    """Where each chef's four ones go inside a game's (2 * 26 * cells) block, by key ``cell * 4 + direction``.
+class _EncoderTables(NamedTuple):
+    static: torch.Tensor
+    """(1, 1, 16, cells): channels 0-15 as they are before the chefs are drawn (the template's)."""
+    player_offsets: torch.Tensor
+    """(2 * cells * 4, 4) int64: where each chef's four ones go inside a game's (2 * 26 * cells) block, at row
+    ``chef * cells * 4 + cell * 4 + direction``: [location, orientation] in its own perspective's channels, then in
+    the other's. Chef 0 is "own" in perspective 0 and "other" in perspective 1; chef 1 the reverse."""
+    chef_rows: torch.Tensor
+    """(1, 2): the first row of each chef's part of ``player_offsets``."""
+    channels: torch.Tensor
+    """(1, 10, 2 * cell codes): ``RuleTables.channels`` transposed, to be gathered along its last axis."""
 
-    Chef 0 is "own" in perspective 0 and "other" in perspective 1; chef 1 the reverse. Returns two (cells * 4, 4)
-    int64 tables, one per chef: [location, orientation] offsets in its first perspective, then in its second.
-    """
-    cells = layout.num_cells
-    block = NUM_CHANNELS * cells
-    key = torch.arange(cells * 4)
-    cell, direction = key // 4, key % 4
-    own = torch.stack((OWN_LOC * cells + cell, (OWN_ORIENTATION + direction) * cells + cell), dim=1)
-    other = torch.stack((OTHER_LOC * cells + cell, (OTHER_ORIENTATION + direction) * cells + cell), dim=1)
-    chef0 = torch.cat((own, other + block), dim=1)
-    chef1 = torch.cat((other, own + block), dim=1)
-    return chef0.to(device), chef1.to(device)
+
+_ENCODER_TABLES: dict[tuple[Layout, torch.device, torch.dtype], _EncoderTables] = {}
+
+
+def _encoder_tables(layout: Layout, device: torch.device, dtype: torch.dtype) -> _EncoderTables:
+    """The encoder's lookup tables of ``layout`` on ``device`` (built once: one dict lookup per call)."""
+    key = (layout, device, dtype)
+    tables = _ENCODER_TABLES.get(key)
+    if tables is None:
+        cells = layout.num_cells
+        block = NUM_CHANNELS * cells
+        index = torch.arange(cells * 4)
+        cell, direction = index // 4, index % 4
+        own = torch.stack((OWN_LOC * cells + cell, (OWN_ORIENTATION + direction) * cells + cell), dim=1)
+        other = torch.stack((OTHER_LOC * cells + cell, (OTHER_ORIENTATION + direction) * cells + cell), dim=1)
+        offsets = torch.cat((torch.cat((own, other + block), dim=1), torch.cat((other, own + block), dim=1)))
+        static = _template(layout, str(device), dtype).view(1, 1, NUM_CHANNELS, cells)[:, :, :FIRST_DYNAMIC_CHANNEL]
+        tables = _EncoderTables(static, offsets.to(device), torch.tensor([[0, cells * 4]], device=device),
+                                rule_tables(device).channels.to(dtype).t().unsqueeze(0).contiguous())
+        _ENCODER_TABLES[key] = tables
+    return tables
 
 
 def encode(
@@ -136,47 +155,40 @@ def encode(
         raise Refused(f"out must be a contiguous tensor of shape {shape}, got {tuple(out.shape)}")
     elif out.device != device:
         raise Refused(f"out is on {out.device} but the state is on {device}")
-    flat = out.view(batch, 2, NUM_CHANNELS * cells)
-    flat.copy_(_template(layout, str(device), out.dtype).expand(batch, 2, -1))
+    tables = _encoder_tables(layout, device, out.dtype)
     planes = out.view(batch, 2, NUM_CHANNELS, cells)
+    # Channels 0-15: the player channels (zero here) and the static terrain.
+    planes[:, :, :FIRST_DYNAMIC_CHANNEL] = tables.static
+    # Channels 16-25 are the same for both chefs and a function of each cell's code (and of the game's urgency):
+    # one gather from the table of core.sim.cells.cell_channels, written to both perspectives at once.
+    codes = _dynamic_codes(state, horizon=horizon).unsqueeze(1).expand(batch, NUM_CHANNELS - FIRST_DYNAMIC_CHANNEL, cells)
+    dynamic = tables.channels.expand(batch, -1, -1).gather(2, codes)
+    planes[:, :, FIRST_DYNAMIC_CHANNEL:] = dynamic.unsqueeze(1)
 
-    # Channels 16-25 are the same for both chefs: computed once, contiguously, and broadcast to both perspectives.
-    planes[:, :, FIRST_DYNAMIC_CHANNEL:] = dynamic_channels(state, horizon=horizon).unsqueeze(1)
-
-    # Player channels 0-9 (zero from the template): eight ones per game, looked up by each chef's cell * 4 + facing.
-    chef0_offsets, chef1_offsets = _player_offsets(layout, str(device))
-    key = state.pos * 4 + state.ori
-    offsets = torch.cat((chef0_offsets.index_select(0, key[:, 0]), chef1_offsets.index_select(0, key[:, 1])), dim=1)
-    game_start = torch.arange(0, batch * 2 * NUM_CHANNELS * cells, 2 * NUM_CHANNELS * cells, device=device)
-    out.view(-1).index_fill_(0, (offsets + game_start.unsqueeze(1)).view(-1), 1)
+    # Player channels 0-9: eight ones per game, looked up by each chef's cell * 4 + facing.
+    rows = (state.pos * 4 + state.ori).add_(tables.chef_rows)
+    offsets = tables.player_offsets.index_select(0, rows.view(-1)).view(batch, -1)
+    out.view(-1).index_fill_(0, offsets.add_(_game_starts(batch, 2 * NUM_CHANNELS * cells, device)).view(-1), 1)
     return out
 
 
-def dynamic_channels(state: State, *, horizon: int) -> torch.Tensor:
-    """Channels 16-25 (onions_in_pot .. urgency), identical for both chefs, as a (B, 10, cells) int8 tensor.
+_GAME_STARTS: dict[tuple[int, int, torch.device], torch.Tensor] = {}
 
-    Written for speed on large batches: masks are multiplied (a bool tensor viewed as int8) rather than passed to
-    ``torch.where``, which is several times slower on small integer tensors.
-    """
-    # Objects with the held ones placed on their chef's cell (chefs stand on floor, never on counters).
+
+def _game_starts(batch: int, block: int, device: torch.device) -> torch.Tensor:
+    """(batch, 1): where each game's block starts in the flattened observation."""
+    key = (batch, block, device)
+    starts = _GAME_STARTS.get(key)
+    if starts is None:
+        if len(_GAME_STARTS) > 64:
+            _GAME_STARTS.clear()
+        starts = _GAME_STARTS[key] = torch.arange(0, batch * block, block, device=device).unsqueeze(1)
+    return starts
+
+
+def _dynamic_codes(state: State, *, horizon: int) -> torch.Tensor:
+    """(B, cells) row of each cell in ``RuleTables.channels``: its cell code, with the held objects placed on their
+    chefs' cells (chefs stand on floor, never on counters), plus ``NUM_CELL_CODES`` in games whose urgency is on."""
     grid = state.objects.scatter(1, state.pos, state.held)
-    loose_soup = (grid == int(Obj.SOUP)).view(torch.int8)
-    onions, tick = state.pot_onions, state.pot_tick
-    started = (tick >= 0).view(torch.int8)  # a cooking or ready pot (tick is -1 off pots and in empty pots)
-    zeros = torch.zeros_like(onions)
-    urgent = ((horizon - state.timestep) < URGENCY_STEPS).view(torch.int8)
-    return torch.stack(
-        (
-            onions - onions * started,  # onions_in_pot (idle pots)
-            zeros,  # tomatoes_in_pot
-            onions * started + loose_soup * ONIONS_PER_SOUP,  # onions_in_soup (loose soups are never on pots)
-            zeros,  # tomatoes_in_soup
-            (COOK_TIME - tick) * started,  # soup_cook_time_remaining
-            (tick >= COOK_TIME).view(torch.int8) + loose_soup,  # soup_done
-            (grid == int(Obj.DISH)).view(torch.int8),  # dishes
-            (grid == int(Obj.ONION)).view(torch.int8),  # onions
-            zeros,  # tomatoes
-            urgent.unsqueeze(1).expand_as(onions),  # urgency
-        ),
-        dim=1,
-    )
+    urgent = ((horizon - state.timestep) < URGENCY_STEPS).long().mul_(NUM_CELL_CODES)
+    return cell_codes(grid, state.pot_onions, state.pot_tick).add_(urgent.unsqueeze(1))
