@@ -19,7 +19,7 @@ from app.cli_config import ConfigOptions, config_command
 from app.cli_config import fail as _fail
 from app.cli_export import export_app
 from core.attack.config import AttackConfig
-from core.defense.config import DefenseSpec, KickstartConfig
+from core.defense.config import BAT_RECIPES, DefenseSpec, KickstartConfig, bat_recipe
 from core.errors import Refused
 from core.training.config import PPOConfig
 
@@ -523,6 +523,39 @@ def bench_strongest_command(
     _emit(report, "\n".join(format_strongest(r) for r in reports), as_json, output)
 
 
+@bench_app.command("bat")
+def bench_bat_command(
+    agent: Annotated[str, typer.Option(help="The agent BAT defends.")] = "coordination_ring/sp-s0",
+    epochs: Annotated[int, typer.Option(min=1, help="Kick-start epochs timed per path and repeat.")] = 2,
+    repeats: Annotated[int, typer.Option(min=1, help="Times the old and new kick-start paths alternate.")] = 2,
+    updates: Annotated[int, typer.Option(min=1, help="Timed fine-tune PPO updates.")] = 4,
+    warmup: Annotated[int, typer.Option(min=0, help="Untimed fine-tune updates first.")] = 1,
+    threads: Annotated[int, typer.Option(min=1, help="torch CPU threads (a dashboard job's: 1).")] = 1,
+    trajectory_steps: Annotated[int, typer.Option(
+        min=1, help="Steps of the recorded trajectories (the perturbed set's and the kick-start's; the job's 800).")] = 800,
+    eval_steps: Annotated[int, typer.Option(min=1, help="Steps per game of the final evaluation.")] = 800,
+    max_epochs: Annotated[int | None, typer.Option(
+        min=1, help="The most epochs of the default recipe's kick-start (default: the recipe's).")] = None,
+    measure_job: Annotated[bool, typer.Option(
+        "--measure-job", help="Also run the default recipe's whole BAT job and time it.")] = False,
+    as_json: Annotated[bool, typer.Option("--json", help="Print the report as JSON.")] = False,
+    output: Annotated[Path | None, typer.Option(help="Also write the JSON report to this file.")] = None,
+):
+    """Time BAT's kick-start (before and after issue 26, side by side) and fine-tune, and each recipe's job."""
+    import torch
+
+    from core.defense.bench import bench_bat, format_bat
+
+    torch.set_num_threads(threads)
+    try:
+        report = bench_bat(agent, epochs=epochs, repeats=repeats, updates=updates, warmup=warmup,
+                           trajectory_steps=trajectory_steps, eval_steps=eval_steps, max_epochs=max_epochs,
+                           measure_job=measure_job)
+    except ValueError as error:
+        _fail(str(error))
+    _emit(report, format_bat(report), as_json, output)
+
+
 def _report(record) -> None:
     """One progress line per PPO update: a bar, steps, speed, ETA, the mean score of the last finished episodes."""
     done, total = record["global_step"], record.get("total_steps") or record["global_step"]
@@ -974,12 +1007,32 @@ def reproduce_defense(
                work_dir=work_dir, plan=plan)
 
 
+RECIPE_HELP = ("BAT's recipe: " + "; ".join(f"{r.name}: {r.about}" for r in BAT_RECIPES.values())
+               + ". Options given explicitly (--steps, --kickstart-patience, ...) override it.")
+
+
+def _with_recipe(ctx: typer.Context, spec: DefenseSpec, recipe: str | None) -> DefenseSpec:
+    """``spec`` with BAT's recipe (default: ``DEFAULT_BAT_RECIPE``) for the options left at their defaults."""
+    if spec.method != "bat":
+        if recipe is not None:
+            _fail(f"--recipe is BAT's; {spec.method} takes --steps and its other options as given")
+        return spec
+    given = {name.removeprefix("spec__").replace("__", ".") for name in ctx.params
+             if name.startswith("spec__") and getattr(ctx.get_parameter_source(name), "name", "DEFAULT") != "DEFAULT"}
+    try:
+        return bat_recipe(recipe).applied(spec, keep=given)
+    except ValueError as error:
+        _fail(f"--recipe {recipe}: {error}")
+
+
 @app.command()
 @config_command(spec=DEFENSE, compute=COMPUTE)
 def defend(
+    ctx: typer.Context,
     *,
     spec: DefenseSpec,
     compute: Compute,
+    recipe: Annotated[str | None, typer.Option(help=RECIPE_HELP)] = None,
     resume: Annotated[bool, typer.Option(help="Continue the job in its folder if there is one.")] = True,
     job_dir: Annotated[Path | None, typer.Option(help="Job folder (default runs/defense/<new agent>).")] = None,
     out: Annotated[Path | None, typer.Option(help="Checkpoint root to write to (default: checkpoints/).")] = None,
@@ -989,6 +1042,7 @@ def defend(
     from core.defense.jobs import JobCancelled, run
     from core.training.ppo import TrainingCollapsed
 
+    spec = _with_recipe(ctx, spec, recipe)
     compute.apply()
 
     def show(event: dict) -> None:

@@ -37,12 +37,28 @@ TRAIN = "train"  # a self-play agent trained for a kitchen with the shipped reci
 RECIPE_SPEC = "queue"  # the spec whose [train] recipe made the shipped agents
 
 
+def with_recipe(data: dict[str, Any]) -> dict[str, Any]:
+    """A defense job's JSON spec with BAT's recipe (``recipe``, default ``DEFAULT_BAT_RECIPE``) filled in where the
+    spec leaves a setting out: the fine-tune's steps and the kick-start's stopping rule. Stored so, a job resumes
+    with the settings it started with."""
+    from core.defense.config import DefenseSpec, bat_recipe
+
+    if data.get("method") == "bat":
+        return bat_recipe(data.get("recipe")).filled(data)
+    if data.get("recipe") is not None:
+        raise Refused(f"recipes are BAT's; a {data.get('method')} job takes its steps as given")
+    data = {k: v for k, v in data.items() if k != "recipe"}
+    return {**data, "steps": DefenseSpec.steps if data.get("steps") is None else data["steps"]}
+
+
 def build_spec(data: dict[str, Any]):
-    """A ``DefenseSpec`` from a job's JSON spec; ``ValueError`` naming an unknown or bad field."""
+    """A ``DefenseSpec`` from a job's JSON spec (``with_recipe`` applied); ``ValueError`` naming an unknown or bad
+    field."""
     from core.attack.engine import AttackConfig
     from core.defense.config import DefenseSpec, KickstartConfig
 
-    data = dict(data)
+    data = with_recipe(data)
+    data.pop("recipe", None)
     nested = {"kickstart": KickstartConfig, "attack": AttackConfig}
     for name, cls in nested.items():
         values = data.get(name) or {}
@@ -316,6 +332,7 @@ class JobManager:
             raise Refused("the job needs the id of the agent to defend")
         self.service.require_network(agent)
         self.service.model(agent)  # NotFound for an unknown agent, before anything is stored
+        spec = with_recipe(spec)
         build_spec(spec)  # every setting checked before the job is stored (the agent was checked above)
         return self._insert(spec["method"], spec)
 

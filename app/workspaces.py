@@ -545,7 +545,8 @@ class Workspace:
 
     # ------------------------------------------------------------------ BAT jobs and the gallery
 
-    def start_bat_job(self, *, steps: int = 1_000_000, **extra: Any) -> dict[str, Any]:
+    def start_bat_job(self, *, steps: int | None = None, **extra: Any) -> dict[str, Any]:
+        """Queue a BAT job for the workspace's agent: BAT's default recipe for whatever is not given."""
         agent = self.agent()
         if self.service.jobs is None:
             raise Refused("this server runs no job manager")

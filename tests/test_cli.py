@@ -290,6 +290,7 @@ ATTACK_DEFAULTS = {"budget": 3, "k": 10, "k_random": 40, "trajectories": 20, "tr
                    "strongest_early_games": 8,
                    "strongest_beam": 4, "strongest_first_steps": 100, "strongest_keep": 0.5}
 KICKSTART_DEFAULTS = {"temperature": 1.5, "alpha": 0.05, "beta": 1.0, "learning_rate": 1e-3, "epochs": 100,
+                      "patience": None, "min_improvement": 0.0,  # issue 26's early stop, off as in the paper
                       "validation_fraction": 0.3, "batch_size": 1024, "trajectories": 20, "trajectory_steps": 800}
 SP_OPTIONS = ["--layout", "cramped_room", "--steps", "40", "--num-envs", "2", "--epochs", "1", "--minibatches", "2",
               "--lr", "0.001", "--ent-start", "0.02", "--ent-end", "0.005", "--bf16", "--no-collapse-guard", "--seed",
@@ -308,7 +309,7 @@ BUILT_BEFORE = [  # (command line, what it built before the options were generat
       "50", "--p-freq", "0.1", "--seed", "4", "--search-beam", "2"],
      {**ATTACK_DEFAULTS, "budget": 2, "k": 2, "eval_games": 5, "eval_steps": 50, "p_freq": 0.1, "seed": 4,
       "search_beam": 2}),
-    (["defend", "bat", "--agent", "cross/sp-s0"],
+    (["defend", "bat", "--agent", "cross/sp-s0", "--recipe", "paper"],  # the default recipe: tests/test_bat_recipe.py
      {"method": "bat", "agent": "cross/sp-s0", "steps": 1_000_000, "attack_states": 5, "random_states": 5,
       "kickstart": KICKSTART_DEFAULTS, "attack": ATTACK_DEFAULTS, "ppo": {"bf16": False}, "eval_games": 100,
       "eval_steps": 800, "seed": 0}),

@@ -14,6 +14,7 @@ from app.scene.style import NO_CHOICE, SELF_PLAY, game_colour
 from app.settings import Settings
 from core.attack.budget import budget_curve_figure
 from core.attack.report import heatmap_figure
+from core.defense.config import BAT_RECIPES, DEFAULT_BAT_RECIPE
 
 if TYPE_CHECKING:
     from viser._gui_handles import GuiProgressBarHandle  # not exported by viser
@@ -175,7 +176,8 @@ def build_replay_panel(gui: viser.GuiApi) -> ReplayPanel:
 
 def build_bat_panel(gui: viser.GuiApi) -> BatPanel:
     with gui.add_folder("BAT defense"):
-        return BatPanel(gui.add_number("Fine-tune steps", 1_000_000, min=1_000, max=20_000_000, step=1_000),
+        steps = BAT_RECIPES[DEFAULT_BAT_RECIPE].steps  # the default recipe's (core.defense.config)
+        return BatPanel(gui.add_number("Fine-tune steps", steps, min=1_000, max=20_000_000, step=1_000),
                         gui.add_button("Start BAT job for this agent"), gui.add_progress_bar(0.0, visible=False),
                         gui.add_plotly(go.Figure(), aspect=1.6, visible=False, config=PLOT_CONFIG),
                         gui.add_markdown(""), gui.add_button("Before / after on this kitchen"))

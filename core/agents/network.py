@@ -14,7 +14,9 @@ weighted by their values (``F.embedding_bag``). Training (gradients to the weigh
 attack's input gradients) and CUDA take ``nn.Conv2d`` itself. The two agree to float rounding (tested). Measured
 with 1 torch thread, 2026-12-13, 200 observations: 0.33 ms instead of 1.51 ms on coordination_ring, 1.16 ms instead
 of 3.87 ms on matrix. For PPO's minibatches it was no faster than bf16 ``nn.Conv2d`` with its backward, so training
-keeps the convolution.
+keeps the convolution by default; ``forward(obs, sparse_grad=True)`` takes the sparse product with gradients too (the
+matrix gathered from the kernel each call, so the gradient flows back to it): BAT's kick-start uses it, where it
+measured 1.2x faster per float32 minibatch (core.defense.kickstart).
 
 Choice where the sources are silent: the leaky ReLU slope is 0.2 (TensorFlow's ``tf.nn.leaky_relu`` default, which
 human_aware_rl's PPO model used).
@@ -123,21 +125,34 @@ class ActorCritic(nn.Module, NetworkPolicy):
             self._conv1_cache = (key, matrix)
         return self._conv1_cache[1]
 
-    def _sparse_conv1(self, obs: torch.Tensor) -> torch.Tensor:
+    def _differentiable_conv1_matrix(self) -> torch.Tensor:
+        """The first convolution's matrix gathered from the kernel (not cached): its gradient reaches the kernel."""
+        weight = self.conv1.weight
+        filters, channels, k, _ = weight.shape
+        index = _conv_matrix_index(filters, channels, k, self.conv1.padding[0], self.config.height, self.config.width)
+        return torch.cat([weight.reshape(-1), weight.new_zeros(1)])[index.to(weight.device)]
+
+    def _sparse_conv1(self, obs: torch.Tensor, *, differentiable: bool = False) -> torch.Tensor:
         n = obs.shape[0]
         flat = obs.reshape(n, -1)
         rows, cols = flat.nonzero(as_tuple=True)  # row-major: each observation's entries are contiguous
         weight = self.conv1.weight
         values = flat[rows, cols].to(weight.dtype)
         offsets = torch.searchsorted(rows, torch.arange(n, device=obs.device))
-        out = F.embedding_bag(cols, self._conv1_matrix(), offsets, mode="sum", per_sample_weights=values)
+        matrix = self._differentiable_conv1_matrix() if differentiable else self._conv1_matrix()
+        out = F.embedding_bag(cols, matrix, offsets, mode="sum", per_sample_weights=values)
         return out.view(n, weight.shape[0], *obs.shape[2:]) + self.conv1.bias.view(1, -1, 1, 1)
 
-    def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """``obs`` (N, 26, H, W) -> (logits (N, 6), value (N,))."""
+    def forward(self, obs: torch.Tensor, *, sparse_grad: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
+        """``obs`` (N, 26, H, W) -> (logits (N, 6), value (N,)). ``sparse_grad``: integer CPU observations take the
+        sparse first convolution when gradients are needed too (module docstring)."""
         needs_grad = torch.is_grad_enabled() and self.conv1.weight.requires_grad
         if not obs.is_floating_point() and obs.device.type == "cpu" and not needs_grad:
             x = F.leaky_relu(self._sparse_conv1(obs), LEAKY_RELU_SLOPE)
+        elif sparse_grad and not obs.is_floating_point() and obs.device.type == "cpu":
+            # channels-last like the convolutions' weights (measured 1.07x faster than handing them NCHW)
+            sparse = self._sparse_conv1(obs, differentiable=True).contiguous(memory_format=torch.channels_last)
+            x = F.leaky_relu(sparse, LEAKY_RELU_SLOPE)
         else:
             x = F.leaky_relu(self.conv1(obs.to(self.conv1.weight.dtype)), LEAKY_RELU_SLOPE)
         for conv in (self.conv2, self.conv3):

@@ -1,9 +1,10 @@
-"""The settings of a defense run (``DefenseSpec``) and of BAT's kick-start (``KickstartConfig``), importable without
-torch (the command line builds its options from them)."""
+"""The settings of a defense run (``DefenseSpec``), of BAT's kick-start (``KickstartConfig``) and BAT's named recipes
+(``BAT_RECIPES``), importable without torch (the command line builds its options from them)."""
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from collections.abc import Collection
+from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
 from core.attack.config import AttackConfig
@@ -31,7 +32,12 @@ class KickstartConfig:
     learning_rate: float = 1e-3
     """Adam learning rate of the kick-start."""
     epochs: int = 100
-    """Kick-start epochs (the one with the best validation loss is kept)."""
+    """Kick-start epochs at most (the one with the best validation loss is kept)."""
+    patience: int | None = None
+    """Stop once this many epochs in a row brought no new best validation loss (an improvement counts when it is
+    more than ``min_improvement`` of the best so far); None: every epoch (the paper)."""
+    min_improvement: float = 0.0
+    """Relative drop of the best validation loss that counts as an improvement for ``patience`` (0.01: 1%)."""
     validation_fraction: float = 0.3
     """Share of the recorded trajectories held out for validation (the split is by trajectory)."""
     batch_size: int = 1024
@@ -58,6 +64,10 @@ class KickstartConfig:
         for name in ("epochs", "batch_size", "trajectory_steps"):
             if getattr(self, name) < 1:
                 raise Refused(f"{name} must be at least 1, got {getattr(self, name)}")
+        if self.patience is not None and self.patience < 1:
+            raise Refused(f"patience must be at least 1 epoch (or None: every epoch), got {self.patience}")
+        if not 0 <= self.min_improvement < 1:
+            raise Refused(f"min_improvement must be in [0, 1), got {self.min_improvement}")
 
 
 @dataclass(frozen=True)
@@ -69,7 +79,8 @@ class DefenseSpec:
     agent: str
     """The agent to defend (radial: the SP agent it is compared with)."""
     steps: int = 1_000_000
-    """PPO steps of the fine-tune (for ``radial``: of the whole from-scratch training). The paper used 8e6."""
+    """PPO steps of the fine-tune (for ``radial``: of the whole from-scratch training). The paper used 8e6. BAT's
+    command and dashboard job take their recipe's (``BAT_RECIPES``) unless given."""
     attack_states: int = 5
     """Top first-order attack states in the perturbed set."""
     random_states: int = 5
@@ -106,3 +117,52 @@ class DefenseSpec:
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
+
+
+@dataclass(frozen=True)
+class BatRecipe:
+    """A named BAT recipe: the fine-tune's steps and the kick-start's stopping rule (every other setting is the
+    spec's). docs/results/bat-ablation.md measured what each buys."""
+
+    name: str
+    steps: int
+    """PPO fine-tuning steps (the learning rate anneals to 0 over them)."""
+    kickstart: dict[str, Any]
+    """The kick-start settings the recipe sets (``KickstartConfig`` fields)."""
+    about: str
+    """One line for --help and the docs."""
+
+    def applied(self, spec: DefenseSpec, *, keep: Collection[str] = ()) -> DefenseSpec:
+        """``spec`` with this recipe's settings except those named in ``keep`` (given explicitly: ``steps``,
+        ``kickstart.patience``, ...); ``Refused`` for a method other than BAT."""
+        if spec.method != "bat":
+            raise Refused(f"recipes are BAT's; {spec.method!r} takes its settings as given (--steps)")
+        kickstart = replace(spec.kickstart, **{k: v for k, v in self.kickstart.items() if f"kickstart.{k}" not in keep})
+        return replace(spec, steps=spec.steps if "steps" in keep else self.steps, kickstart=kickstart)
+
+    def filled(self, data: dict[str, Any]) -> dict[str, Any]:
+        """A BAT spec as JSON (``DefenseSpec``'s fields, any left out) with this recipe's settings where it gives
+        none, and the recipe's name under ``recipe`` (the dashboard's job, stored so that it resumes the same)."""
+        given = data.get("kickstart") or {}
+        kickstart = {**self.kickstart, **given} if isinstance(given, dict) else given
+        steps = self.steps if data.get("steps") is None else data["steps"]
+        return {**data, "recipe": self.name, "steps": steps, "kickstart": kickstart}
+
+
+BAT_RECIPES = {
+    "fast": BatRecipe("fast", 250_000, {"epochs": 100, "patience": 5, "min_improvement": 0.01},
+                      "kick-start stopped once validation stops improving, 0.25M fine-tuning steps (the default)"),
+    "paper": BatRecipe("paper", 1_000_000, {"epochs": 100, "patience": None, "min_improvement": 0.0},
+                       "the paper's 100-epoch kick-start and 1M fine-tuning steps (Table I's BAT agents)"),
+}
+"""BAT's recipes by name. ``fast`` is the default of ``batlab defend bat`` and the dashboard's BAT job: the cheapest
+measured recipe that keeps at least 90% of the ``paper`` recipe's clean and under-attack scores."""
+DEFAULT_BAT_RECIPE = "fast"
+
+
+def bat_recipe(name: str | None) -> BatRecipe:
+    """The recipe called ``name`` (None: the default); ``Refused`` naming the known ones."""
+    name = DEFAULT_BAT_RECIPE if name is None else name
+    if name not in BAT_RECIPES:
+        raise Refused(f"unknown BAT recipe {name!r}; choose from {sorted(BAT_RECIPES)}")
+    return BAT_RECIPES[name]

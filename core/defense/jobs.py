@@ -180,7 +180,8 @@ def _kickstart_stage(teacher: ActorCritic, layout, spec: DefenseSpec, perturbed:
     return student, brief
 
 
-def _ppo_config(spec: DefenseSpec, meta: dict[str, Any], device: str) -> PPOConfig:
+def finetune_config(spec: DefenseSpec, meta: dict[str, Any], device: str) -> PPOConfig:
+    """The PPO settings of ``spec``'s training: a fine-tune's (module docstring) or RADIAL's from-scratch run."""
     if spec.method == "radial":
         # From scratch with the entropy schedule of the SP agent it is compared with (the larger layouts need
         # 0.1 -> 0.01 to learn at all; checkpoints/README.md), shaping over the first three quarters as for SP.
@@ -241,7 +242,7 @@ def run(
 
     if not model.has_value:  # an imported policy-only network: PPO fits a fresh critic (see imports.imported)
         model.attach_critic(spec.seed)
-    config = _ppo_config(spec, meta, device)
+    config = finetune_config(spec, meta, device)
     start_fn = mixture_start_fn(layout, perturbed, device) if perturbed else None
     hook = radial_loss_hook(clip_coef=config.clip_coef) if spec.method == "radial" else None
 

@@ -5,10 +5,16 @@ recorded state s its estimated perturbed counterpart s_hat = s with one perturbe
 their cells are free (Assumption 1; ``apply_where_free``), the perturbed start state drawn uniformly per sample from
 the perturbed set. Both chefs' observations are samples. The student starts from the original agent (not from
 scratch) and minimises L = L_o + beta L_p (``core.defense.losses``) with Adam (lr 1e-3) for 100 epochs; the epoch
-with the best validation loss is kept. The 7:3 train/validation split is by trajectory (14 / 6 of 20), batlab's
+with the best validation loss is kept. With ``KickstartConfig.patience`` (batlab's fast recipe,
+``core.defense.config.BAT_RECIPES``) it stops once the validation loss has not improved by more than
+``min_improvement`` for ``patience`` epochs: the same losses and the same epochs, only fewer of them. The 7:3 train/validation split is by trajectory (14 / 6 of 20), batlab's
 choice so that validation states are not neighbours of training states. Batches of 1,024 samples (the paper does not
 give a batch size). BAT's job does not record the teacher twice: the games its perturbed set's scoring recorded are
 the kick-start's when the games, steps and seed agree (``reusable``).
+
+Speed (the losses are unchanged): the teacher's targets are computed once, with the sparse first convolution
+(``ActorCritic.forward``), and the student's forward passes take the sparse first convolution with gradients too
+(``sparse_grad``): 1.2x faster per minibatch in float32 on this AMD CPU (docs/results/bat-ablation.md).
 """
 
 from __future__ import annotations
@@ -124,9 +130,16 @@ def _split(data: KickstartData, config: KickstartConfig, seed: int) -> tuple[tor
     return (~is_val).nonzero().squeeze(1), is_val.nonzero().squeeze(1)
 
 
-def _losses(student: ActorCritic, data: KickstartData, rows: torch.Tensor, config: KickstartConfig):
-    logits, values = student(data.clean[rows])
-    logits_hat, values_hat = student(data.perturbed[rows])
+def _forward(student: torch.nn.Module, obs: torch.Tensor, sparse: bool) -> tuple[torch.Tensor, torch.Tensor]:
+    """The student's (logits, values); with ``sparse`` batlab's network takes the sparse first convolution with its
+    gradient (an imported network has no such path)."""
+    return student(obs, sparse_grad=True) if sparse and isinstance(student, ActorCritic) else student(obs)
+
+
+def _losses(student: ActorCritic, data: KickstartData, rows: torch.Tensor, config: KickstartConfig, *,
+            sparse: bool = True):
+    logits, values = _forward(student, data.clean[rows], sparse)
+    logits_hat, values_hat = _forward(student, data.perturbed[rows], sparse)
     if data.teacher_values is None:  # no teacher value to match: both value terms are 0 (and carry no gradient)
         teacher_values = values = values_hat = values.detach()
     else:
@@ -142,6 +155,21 @@ def _validation_loss(student: ActorCritic, data: KickstartData, rows: torch.Tens
         part = rows[start : start + 4096]
         totals += torch.tensor([t.item() for t in _losses(student, data, part, config)]) * part.numel()
     return (totals / rows.numel()).tolist()
+
+
+def early_stop_epoch(history: Sequence[dict[str, Any]], config: KickstartConfig) -> int | None:
+    """The epoch after which ``config.patience`` stops the kick-start, read from its validation losses (``history``:
+    epoch 0 first), or None when it runs on. An epoch counts as an improvement when its validation loss is below
+    ``(1 - min_improvement)`` times the last counted one."""
+    if config.patience is None or not history:
+        return None
+    reference, last = history[0]["val_loss"], history[0]["epoch"]
+    for record in history[1:]:
+        if record["val_loss"] < reference * (1 - config.min_improvement):
+            reference, last = record["val_loss"], record["epoch"]
+        elif record["epoch"] - last >= config.patience:
+            return record["epoch"]
+    return None
 
 
 def make_student(teacher: ActorCritic) -> ActorCritic:
@@ -164,11 +192,14 @@ def kickstart(
     state_dir: Path | None = None,
     progress: Progress | None = None,
     should_stop: Callable[[], bool] | None = None,
+    sparse_first_conv: bool = True,
 ) -> tuple[ActorCritic | None, dict[str, Any]]:
-    """Train the student; returns (the best-validation student, or None when stopped early; a summary).
+    """Train the student; returns (the best-validation student, or None when cancelled; a summary).
 
     With ``state_dir`` the student, the best student and the history are saved after every epoch and a later call
-    resumes after the last finished epoch (Adam's moments restart: they are not saved).
+    resumes after the last finished epoch (Adam's moments restart: they are not saved). With ``config.patience``
+    it stops early (``early_stop_epoch``). ``sparse_first_conv=False``: the student's first convolution as
+    ``nn.Conv2d`` (the kick-start before issue 26; ``batlab bench bat`` times both).
     """
     config.validate()
     student = make_student(teacher).train()
@@ -189,6 +220,8 @@ def kickstart(
     optimizer = torch.optim.Adam(student.parameters(), lr=config.learning_rate)
     generator = torch.Generator().manual_seed(seed + 13 + start_epoch)
     for epoch in range(start_epoch + 1, config.epochs + 1):
+        if early_stop_epoch(history, config) is not None:
+            break
         if should_stop is not None and should_stop():
             return None, {"stopped_at_epoch": epoch - 1, "history": history}
         started = time.perf_counter()
@@ -196,7 +229,7 @@ def kickstart(
         total, count = 0.0, 0
         for start in range(0, order.numel(), config.batch_size):
             rows = order[start : start + config.batch_size]
-            loss, _, _ = _losses(student, data, rows, config)
+            loss, _, _ = _losses(student, data, rows, config, sparse=sparse_first_conv)
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             optimizer.step()
@@ -225,7 +258,8 @@ def kickstart(
 def _summary(history: list[dict[str, Any]], best_loss: float, config: KickstartConfig) -> dict[str, Any]:
     best_epoch = min(history, key=lambda r: r["val_loss"])["epoch"]
     return {"best_epoch": best_epoch, "best_val_loss": best_loss, "initial_val_loss": history[0]["val_loss"],
-            "epochs": config.epochs, "history": history}
+            "epochs": config.epochs, "epochs_run": history[-1]["epoch"],
+            "early_stopped": early_stop_epoch(history, config) is not None, "history": history}
 
 
 def finished_kickstart(state_dir: Path, config: KickstartConfig,
@@ -236,7 +270,7 @@ def finished_kickstart(state_dir: Path, config: KickstartConfig,
     if not progress_path.exists():
         return None
     saved = json.loads(progress_path.read_text())
-    if saved["epoch"] < config.epochs:
+    if saved["epoch"] < config.epochs and early_stop_epoch(saved["history"], config) is None:
         return None
     best = make_student(teacher)
     fill(best, read_weights(state_dir / "kickstart_best.safetensors")[0], state_dir)
