@@ -262,10 +262,87 @@ def evaluate_agent(candidate: str, work: Path, *, methods: tuple[str, ...] = ("f
     return entry
 
 
+def _kickstart_cpu(times: dict[str, Any], history: list[dict[str, Any]], epochs: int) -> float:
+    """CPU seconds of a kick-start run to ``epochs``: the 100-epoch run's CPU time, pro rata by its epochs' wall
+    seconds (the initial validation counted as one epoch)."""
+    wall = [r["seconds"] for r in history[1:]]
+    share = (1 + sum(wall[:epochs])) / (1 + sum(wall))
+    return times["kickstart_100"]["cpu_s"] * share
+
+
+def rows(layout: str, work: Path, patience: int, min_improvement: float) -> list[dict[str, Any]]:
+    """The ablation's rows of one layout, with CPU seconds of the job each one's recipe runs."""
+    folder = layout_dir(work, layout)
+    times, cache = _read(folder / "times.json"), _read(work / "measurements.json")
+    history = json.loads((folder / "ks100" / "kickstart_progress.json").read_text())["history"]
+    fixed = times["perturbed_set"]["cpu_s"] + times["dataset"]["cpu_s"]
+    early = stop_epoch(history, patience, min_improvement)
+    kept = min(history[: early + 1], key=lambda r: r["val_loss"])["epoch"]
+    best100 = min(history, key=lambda r: r["val_loss"])["epoch"]
+    tag = recipe_tag(patience, min_improvement)
+    ks_cpu = {"early": fixed + _kickstart_cpu(times, history, early), "full": fixed + _kickstart_cpu(times, history, 100)}
+    finetune = times.get("finetune", {})
+    full_run = finetune.get(f"{tag}-ft1000000", {}).get("cpu_s")
+    table = [
+        ("original agent (no defense)", f"shipped/{layout}/sp-s0", None, 0, None),
+        ("full BAT, shipped (Table I: 100 epochs + 1M steps)", f"shipped/{layout}/bat_sp-s0", f"100 (kept {best100}*)",
+         1_000_000, None),
+        ("kick-start alone, 100 epochs", f"ks100/{layout}", f"100 (kept {best100})", 0, ks_cpu["full"]),
+        ("kick-start alone, early-stopped", f"{tag}/{layout}", f"{early} (kept {kept})", 0, ks_cpu["early"]),
+    ]
+    for steps in (100_000, 250_000, 500_000, 1_000_000):
+        cpu = finetune.get(f"{tag}-ft{steps}", {}).get("cpu_s")
+        table.append((f"early-stopped kick-start + {steps / 1e6:g}M steps", f"{tag}-ft{steps}/{layout}",
+                      f"{early} (kept {kept})", steps, None if cpu is None else ks_cpu["early"] + cpu))
+    for steps in (100_000, 250_000, 500_000):
+        cpu = None if full_run is None else ks_cpu["early"] + full_run * steps / 1_000_000
+        table.append((f"the 1M run's policy after {steps / 1e6:g}M steps (learning rate not annealed)",
+                      f"{tag}-ft1000000-at{steps}/{layout}", f"{early} (kept {kept})", steps, cpu))
+    out = []
+    for name, candidate, epochs, steps, cpu in table:
+        measured = {key.split("|")[1]: value for key, value in cache.items() if key.split("|")[0] == candidate}
+        if not measured:
+            continue
+        entry = {"recipe": name, "candidate": candidate, "kickstart_epochs": epochs, "finetune_steps": steps,
+                 "cpu_s": None if cpu is None else round(cpu, 1), "clean": next(iter(measured.values()))["clean"]}
+        for methods, value in measured.items():
+            for method in methods.split(","):
+                entry[method] = value.get(method)
+        out.append(entry)
+    return out
+
+
+def table_stage(layouts: list[str], work: Path, patience: int, min_improvement: float, out: Path) -> None:
+    """docs/results/bat-ablation.json and the markdown table (printed), every score with its share of full BAT's."""
+    document: dict[str, Any] = {"patience": patience, "min_improvement": min_improvement, "layouts": {}}
+    lines = ["| layout | recipe | kick-start epochs | fine-tune steps | CPU s | clean | first-order | strongest |",
+             "|---|---|---|---|---|---|---|---|"]
+    for layout in layouts:
+        entries = rows(layout, work, patience, min_improvement)
+        document["layouts"][layout] = entries
+        full = next((e for e in entries if e["candidate"].endswith("bat_sp-s0")), None)
+
+        def cell(entry, method, full=full):
+            value = entry.get(method)
+            if value is None:
+                return "-"
+            text = f"{value['mean']:.1f} +- {value['se']:.1f}"
+            if full is not None and full.get(method) and entry is not full:
+                text += f" ({100 * value['mean'] / full[method]['mean']:.0f}%)"
+            return text
+
+        for e in entries:
+            lines.append(f"| {layout} | {e['recipe']} | {e['kickstart_epochs'] or '-'} | {e['finetune_steps']:,} | "
+                         f"{e['cpu_s'] if e['cpu_s'] is not None else '-'} | {cell(e, 'clean')} | "
+                         f"{cell(e, 'first-order')} | {cell(e, 'strongest')} |")
+    _write(out, document)
+    print("\n".join(lines))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("stage", choices=("kickstart", "finetune", "kickstart-agent", "snapshots", "evaluate"))
-    parser.add_argument("--layout", required=True)
+    parser.add_argument("stage", choices=("kickstart", "finetune", "kickstart-agent", "snapshots", "evaluate", "table"))
+    parser.add_argument("--layout", required=True, help="a layout (table: comma-separated layouts)")
     parser.add_argument("--work", type=Path, default=WORK)
     parser.add_argument("--steps", type=int, default=250_000)
     parser.add_argument("--patience", type=int, default=None)
@@ -284,6 +361,9 @@ def main() -> None:
     elif args.stage == "snapshots":
         tag = f"{recipe_tag(args.patience, args.min_improvement)}-ft{args.steps}"
         print(snapshot_agents(args.layout, args.work, tag, [100_000, 250_000, 500_000]))
+    elif args.stage == "table":
+        table_stage(args.layout.split(","), args.work, args.patience, args.min_improvement,
+                    ROOT / "docs" / "results" / "bat-ablation.json")
     else:
         for candidate in args.candidates:
             evaluate_agent(candidate, args.work, methods=tuple(args.methods.split(",")))

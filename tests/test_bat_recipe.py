@@ -164,8 +164,12 @@ def test_bench_bat_reports_both_kickstart_paths_and_both_recipes() -> None:
                           "--eval-steps", "10", "--epochs", "1", "--repeats", "1", "--updates", "1", "--warmup", "0",
                           "--max-epochs", "2"], capture_output=True, text=True, check=True)
     report = json.loads(out.stdout)
-    epoch = report["kickstart_epoch"]
-    assert epoch["old_conv2d_s_per_epoch"] > 0 and epoch["new_sparse_s_per_epoch"] > 0
-    assert set(report["recipes"]) == set(BAT_RECIPES) and report["fast_kickstart"]["epochs_run"] <= 2
-    paper, fast = report["recipes"]["paper"], report["recipes"]["fast"]
-    assert paper["steps"] == 1_000_000 and paper["finetune_s"] > fast["finetune_s"] > 0
+    assert report["fast_kickstart"]["epochs_run"] <= 2
+    for clock in ("wall", "cpu"):
+        epoch = report["kickstart_epoch"][clock]
+        assert epoch["old_conv2d_s_per_epoch"] > 0 and epoch["new_sparse_s_per_epoch"] > 0
+        recipes = report[clock]["recipes"]
+        assert set(recipes) == set(BAT_RECIPES)
+        paper, fast = recipes["paper"], recipes["fast"]
+        assert paper["steps"] == 1_000_000 and paper["finetune_s"] > fast["finetune_s"] > 0
+        assert paper["projected_job_s"] > paper["kickstart_s"] + paper["finetune_s"]  # plus the set and evaluation

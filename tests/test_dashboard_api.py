@@ -9,6 +9,7 @@ from app.jobs import JobManager
 from app.main import create_app
 from app.service import AppService, decode_frames
 from app.settings import Settings
+from core.defense.config import BAT_RECIPES, DEFAULT_BAT_RECIPE
 from core.sim.layouts import load_layout
 from core.sim.state import initial_state
 
@@ -227,7 +228,8 @@ def test_jobs_are_validated_before_they_are_stored(client) -> None:
     created = client.post("/api/jobs", json=good)
     assert created.status_code == 201 and created.json()["status"] == "queued"
     job_id = created.json()["id"]
-    assert client.get(f"/api/jobs/{job_id}").json()["spec"]["kickstart"] == {"epochs": 2}
+    stored = client.get(f"/api/jobs/{job_id}").json()["spec"]  # what was given, BAT's default recipe for the rest
+    assert stored["kickstart"] == {**BAT_RECIPES[DEFAULT_BAT_RECIPE].kickstart, "epochs": 2} and stored["steps"] == 160
     before = client.get("/api/jobs").json()
     for body, status, message in [
         ({**good, "agent": "nowhere/sp-s0"}, 404, "unknown agent"),

@@ -11,6 +11,7 @@ job and reports its wall-clock. Nothing is asserted.
 
 from __future__ import annotations
 
+import itertools
 import statistics
 import tempfile
 import time
@@ -31,29 +32,45 @@ from core.sim.layouts import load_layout
 from core.sim.perturb import units_from_json
 from core.training.ppo import PPOTrainer
 
+CLOCKS = ("wall", "cpu")
+"""Every duration is reported on both clocks: wall-clock (``time.perf_counter``), and the process's CPU time
+(``time.process_time``), which with one torch thread is what the work takes on an idle machine (a process that waits
+for a core spends none) -- on a shared machine the honest figure of the two."""
 
-def _timed(fn):
-    started = time.perf_counter()
+
+def _now() -> dict[str, float]:
+    return {"wall": time.perf_counter(), "cpu": time.process_time()}
+
+
+def _timed(fn) -> tuple[Any, dict[str, float]]:
+    started = _now()
     value = fn()
-    return value, time.perf_counter() - started
+    ended = _now()
+    return value, {clock: ended[clock] - started[clock] for clock in CLOCKS}
 
 
 def _epoch_seconds(teacher, data, config, *, epochs: int, repeats: int) -> dict[str, Any]:
-    """Seconds per kick-start epoch of the old and new first convolution, alternated ``repeats`` times."""
-    per_epoch: dict[str, list[float]] = {"conv2d": [], "sparse": []}
-    initial: list[float] = []
-    timed = replace(config, epochs=epochs, patience=None)
+    """Seconds per kick-start epoch of the old and new first convolution (the gaps between epoch reports after the
+    first), alternated ``repeats`` times, and of the validation before epoch 1 (one call's time to its first report
+    less one epoch)."""
+    gaps: dict[str, dict[str, list[float]]] = {path: {c: [] for c in CLOCKS} for path in ("conv2d", "sparse")}
+    first: dict[str, list[float]] = {c: [] for c in CLOCKS}
+    timed = replace(config, epochs=epochs + 1, patience=None)
     for _ in range(repeats):
-        for path in per_epoch:
-            (_, summary), seconds = _timed(lambda p=path: kickstart(teacher, data, timed,
-                                                                    sparse_first_conv=p == "sparse"))
-            epoch_seconds = [r["seconds"] for r in summary["history"][1:]]
-            per_epoch[path] += epoch_seconds
-            initial.append(seconds - sum(epoch_seconds))
-    old, new = statistics.median(per_epoch["conv2d"]), statistics.median(per_epoch["sparse"])
-    return {"epochs_timed_per_path": epochs * repeats, "old_conv2d_s_per_epoch": round(old, 3),
-            "new_sparse_s_per_epoch": round(new, 3), "speedup_per_epoch": round(old / new, 2),
-            "initial_validation_s": round(statistics.median(initial), 3)}
+        for path, gap in gaps.items():
+            marks = [_now()]
+            kickstart(teacher, data, timed, sparse_first_conv=path == "sparse",
+                      progress=lambda _event, marks=marks: marks.append(_now()))
+            for clock in CLOCKS:
+                gap[clock] += [b[clock] - a[clock] for a, b in itertools.pairwise(marks[1:])]
+                first[clock].append(marks[1][clock] - marks[0][clock])
+    result: dict[str, Any] = {"epochs_timed_per_path": epochs * repeats}
+    for clock in CLOCKS:
+        old, new = (statistics.median(gaps[path][clock]) for path in ("conv2d", "sparse"))
+        result[clock] = {"old_conv2d_s_per_epoch": round(old, 3), "new_sparse_s_per_epoch": round(new, 3),
+                         "speedup_per_epoch": round(old / new, 2),
+                         "initial_validation_s": round(max(0.0, statistics.median(first[clock]) - new), 3)}
+    return result
 
 
 def _finetune_throughput(teacher, layout, spec: DefenseSpec, meta: dict[str, Any], perturbed, *, updates: int,
@@ -62,16 +79,15 @@ def _finetune_throughput(teacher, layout, spec: DefenseSpec, meta: dict[str, Any
     config = finetune_config(spec, meta, "cpu")
     trainer = PPOTrainer(layout, make_student(teacher), config, start_state_fn=mixture_start_fn(layout, perturbed,
                                                                                                  "cpu"))
-    collect_s = learn_s = 0.0
+    total = {clock: 0.0 for clock in CLOCKS}
     for index in range(warmup + updates):
-        rollout, collect = _timed(trainer.collect)
-        _, learn = _timed(lambda r=rollout: trainer.learn(r))
+        _, seconds = _timed(lambda: trainer.learn(trainer.collect()))
         if index >= warmup:
-            collect_s, learn_s = collect_s + collect, learn_s + learn
+            total = {clock: total[clock] + seconds[clock] for clock in CLOCKS}
     steps = updates * config.steps_per_update
     return {"bf16": config.bf16, "updates_timed": updates, "steps_per_update": config.steps_per_update,
-            "env_steps_per_s": round(steps / (collect_s + learn_s)), "rollout_s_per_update": round(collect_s / updates, 3),
-            "update_s_per_update": round(learn_s / updates, 3)}
+            **{clock: {"env_steps_per_s": round(steps / total[clock]), "s_per_update": round(total[clock] / updates, 3)}
+               for clock in CLOCKS}}
 
 
 def bench_bat(
@@ -109,61 +125,71 @@ def bench_bat(
     (_, summary), fast_kickstart_s = _timed(lambda: kickstart(teacher, data, spec.kickstart, seed=spec.seed))
     finetune = _finetune_throughput(teacher, layout, spec, meta, found.sets, updates=updates, warmup=warmup)
     _, evaluation_s = _timed(lambda: evaluate(teacher, layout, games=spec.eval_games, steps=spec.eval_steps))
-    fixed = perturbed_s + dataset_s + evaluation_s
-    kickstart_s = {
-        "old_paper_100_epochs_conv2d": epoch["initial_validation_s"] + 100 * epoch["old_conv2d_s_per_epoch"],
-        "paper_100_epochs_sparse": epoch["initial_validation_s"] + 100 * epoch["new_sparse_s_per_epoch"],
-        f"{default.name}_measured": fast_kickstart_s,
-    }
-    recipes = {}
-    for recipe in BAT_RECIPES.values():
-        ks = fast_kickstart_s if recipe.name == default.name else kickstart_s["paper_100_epochs_sparse"]
-        finetune_s = recipe.steps / finetune["env_steps_per_s"]
-        recipes[recipe.name] = {"steps": recipe.steps, "kickstart": recipe.kickstart, "kickstart_s": round(ks, 1),
-                                "finetune_s": round(finetune_s, 1), "projected_job_s": round(fixed + ks + finetune_s, 1)}
-    old_job = fixed + kickstart_s["old_paper_100_epochs_conv2d"] + BAT_RECIPES["paper"].steps / finetune[
-        "env_steps_per_s"]
     report = {
         "benchmark": "bat", "machine": machine_info(), "agent": agent, "layout": layout.name,
         "trajectory_steps": trajectory_steps, "eval_steps": eval_steps, "max_epochs": epochs_cap,
-        "perturbed_set_s": round(perturbed_s, 2), "dataset_s": round(dataset_s, 2), "samples": int(data.clean.shape[0]),
-        "kickstart_epoch": epoch,
-        "kickstart_s": {k: round(v, 1) for k, v in kickstart_s.items()},
+        "samples": int(data.clean.shape[0]), "kickstart_epoch": epoch, "finetune": finetune,
         f"{default.name}_kickstart": {"epochs_run": summary["epochs_run"], "best_epoch": summary["best_epoch"],
                                       "early_stopped": summary["early_stopped"]},
-        "finetune": finetune, "evaluation_s": round(evaluation_s, 2),
-        "recipes": recipes, "old_paper_job_projected_s": round(old_job, 1),
     }
+    for clock in CLOCKS:
+        report[clock] = _projection(clock, epoch[clock], finetune[clock]["env_steps_per_s"], default.name, {
+            "perturbed_set_s": perturbed_s[clock], "dataset_s": dataset_s[clock], "evaluation_s": evaluation_s[clock],
+            "fast_kickstart_s": fast_kickstart_s[clock]})
     if measure_job:
-        report["measured_job_s"] = round(_measured_job(spec), 1)
+        report["measured_job"] = {k: round(v, 1) for k, v in _measured_job(spec).items()}
     return report
 
 
-def _measured_job(spec: DefenseSpec) -> float:
-    """Wall-clock of BAT's whole job with ``spec`` (a fresh job folder, the agent written to a temporary root)."""
+def _projection(clock: str, epoch: dict[str, float], steps_per_s: float, default: str,
+                parts: dict[str, float]) -> dict[str, Any]:
+    """Each recipe's job on one clock: perturbed set + dataset + kick-start + fine-tune + evaluation."""
+    fixed = parts["perturbed_set_s"] + parts["dataset_s"] + parts["evaluation_s"]
+    paper_epochs = BAT_RECIPES["paper"].kickstart["epochs"]
+    kickstart_s = {
+        "paper_conv2d_before": epoch["initial_validation_s"] + paper_epochs * epoch["old_conv2d_s_per_epoch"],
+        "paper_sparse_now": epoch["initial_validation_s"] + paper_epochs * epoch["new_sparse_s_per_epoch"],
+        f"{default}_measured": parts["fast_kickstart_s"],
+    }
+    recipes = {}
+    for recipe in BAT_RECIPES.values():
+        ks = parts["fast_kickstart_s"] if recipe.name == default else kickstart_s["paper_sparse_now"]
+        finetune_s = recipe.steps / steps_per_s
+        recipes[recipe.name] = {"steps": recipe.steps, "kickstart": recipe.kickstart, "kickstart_s": round(ks, 1),
+                                "finetune_s": round(finetune_s, 1), "projected_job_s": round(fixed + ks + finetune_s, 1)}
+    before = fixed + kickstart_s["paper_conv2d_before"] + BAT_RECIPES["paper"].steps / steps_per_s
+    return {**{k: round(v, 2) for k, v in parts.items()}, "kickstart_s": {k: round(v, 1) for k, v in kickstart_s.items()},
+            "recipes": recipes, "paper_job_before_projected_s": round(before, 1)}
+
+
+def _measured_job(spec: DefenseSpec) -> dict[str, float]:
+    """BAT's whole job with ``spec`` on both clocks (a fresh job folder, the agent written to a temporary root)."""
     with tempfile.TemporaryDirectory(prefix="batlab-bench-bat-") as folder:
         _, seconds = _timed(lambda: run(spec, job_dir=Path(folder) / "job", out_root=Path(folder) / "agents",
                                         resume=False))
-    return seconds
+    return {f"{clock}_s": value for clock, value in seconds.items()}
 
 
 def format_bat(report: dict[str, Any]) -> str:
-    epoch, finetune = report["kickstart_epoch"], report["finetune"]
     machine = report["machine"]
-    lines = [
-        (f"BAT on {report['agent']} ({machine['cpu']}, {machine['torch_threads']} torch threads, {machine['date']}); "
-         f"{report['samples']:,} kick-start samples"),
-        (f"  perturbed set {report['perturbed_set_s']} s, dataset {report['dataset_s']} s, "
-         f"final evaluation {report['evaluation_s']} s"),
-        (f"  kick-start epoch: {epoch['old_conv2d_s_per_epoch']} s before (nn.Conv2d), "
-         f"{epoch['new_sparse_s_per_epoch']} s now (sparse first convolution): {epoch['speedup_per_epoch']}x"),
-        "  kick-start: " + ", ".join(f"{k} {v} s" for k, v in report["kickstart_s"].items()),
-        f"  fine-tune: {finetune['env_steps_per_s']:,} env-steps/s (bf16 {finetune['bf16']})",
-    ]
-    for name, recipe in report["recipes"].items():
-        lines.append(f"  recipe {name}: {recipe['steps']:,} steps, kick-start {recipe['kickstart_s']} s + fine-tune "
-                     f"{recipe['finetune_s']} s -> job {recipe['projected_job_s']} s projected")
-    lines.append(f"  the paper recipe before issue 26: {report['old_paper_job_projected_s']} s projected")
-    if "measured_job_s" in report:
-        lines.append(f"  the default recipe's whole job, measured: {report['measured_job_s']} s")
+    lines = [(f"BAT on {report['agent']} ({machine['cpu']}, {machine['torch_threads']} torch threads, "
+              f"{machine['date']}); {report['samples']:,} kick-start samples; seconds as wall-clock / CPU")]
+    wall, cpu = report["wall"], report["cpu"]
+    both = lambda key: f"{wall[key]} / {cpu[key]} s"
+    lines.append(f"  perturbed set {both('perturbed_set_s')}, dataset {both('dataset_s')}, "
+                 f"final evaluation {both('evaluation_s')}")
+    for clock in CLOCKS:
+        epoch = report["kickstart_epoch"][clock]
+        lines.append(f"  [{clock}] kick-start epoch {epoch['old_conv2d_s_per_epoch']} s before (nn.Conv2d), "
+                     f"{epoch['new_sparse_s_per_epoch']} s now (sparse first convolution): "
+                     f"{epoch['speedup_per_epoch']}x; fine-tune {report['finetune'][clock]['env_steps_per_s']:,} "
+                     f"env-steps/s")
+        lines.append(f"  [{clock}] kick-start: " + ", ".join(f"{k} {v} s" for k, v in report[clock]["kickstart_s"].items()))
+        for name, recipe in report[clock]["recipes"].items():
+            lines.append(f"  [{clock}] recipe {name}: {recipe['steps']:,} steps, kick-start {recipe['kickstart_s']} s "
+                         f"+ fine-tune {recipe['finetune_s']} s -> job {recipe['projected_job_s']} s projected")
+        lines.append(f"  [{clock}] the paper recipe before issue 26: {report[clock]['paper_job_before_projected_s']} s")
+    if "measured_job" in report:
+        job = report["measured_job"]
+        lines.append(f"  the default recipe's whole job, measured: {job['wall_s']} / {job['cpu_s']} s")
     return "\n".join(lines)
