@@ -532,7 +532,7 @@ def bench_bat_command(
     warmup: Annotated[int, typer.Option(min=0, help="Untimed fine-tune updates first.")] = 1,
     threads: Annotated[int, typer.Option(min=1, help="torch CPU threads (a dashboard job's: 1).")] = 1,
     trajectory_steps: Annotated[int, typer.Option(
-        min=1, help="Steps of the recorded trajectories (the perturbed set's and the kick-start's; the job's 800).")] = 800,
+        min=1, help="Steps of the recorded trajectories (the perturbed set's and the kick-start's).")] = 800,
     eval_steps: Annotated[int, typer.Option(min=1, help="Steps per game of the final evaluation.")] = 800,
     max_epochs: Annotated[int | None, typer.Option(
         min=1, help="The most epochs of the default recipe's kick-start (default: the recipe's).")] = None,

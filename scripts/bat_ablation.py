@@ -103,7 +103,8 @@ def kickstart_stage(layout: str, work: Path) -> None:
     times.setdefault("perturbed_set", clock.dict())
     _write(folder / "perturbed_set.json", {"sets": found.sets})
     shipped = _read(ROOT / "checkpoints" / layout / "bat_sp-s0.json").get("perturbed_set")
-    log(f"{layout}: perturbed set {clock.dict()} (the shipped BAT agent's: {'same' if shipped == found.sets else 'DIFFERENT'})")
+    same = "same" if shipped == found.sets else "DIFFERENT"
+    log(f"{layout}: perturbed set {clock.dict()} (the shipped BAT agent's: {same})")
     with Clock() as clock:
         data = kickstart_dataset(teacher, ring, [units_from_json(u) for u in found.sets], spec.kickstart,
                                  seed=spec.seed, trajectories=found.trajectories)
@@ -173,9 +174,9 @@ def kickstart_agent(layout: str, work: Path, patience: int | None, min_improveme
     weights = work / "agents" / tag / layout / "bat_sp-s0.safetensors"
     if not weights.exists():
         model, _ = load_checkpoint(folder / "ks_best" / f"epoch-{epoch:03d}.safetensors")
-        save_checkpoint(weights, model, {"layout": layout, "seed": 0, "algorithm": "bat_sp", "parent": parent_of(layout),
-                                         "defense": "bat", "ablation": {"kickstart": tag, "stop_epoch": epoch,
-                                                                        "finetune_steps": 0}})
+        save_checkpoint(weights, model, {
+            "layout": layout, "seed": 0, "algorithm": "bat_sp", "parent": parent_of(layout), "defense": "bat",
+            "ablation": {"kickstart": tag, "stop_epoch": epoch, "finetune_steps": 0}})
     return f"{tag}/{layout}"
 
 
@@ -280,7 +281,8 @@ def rows(layout: str, work: Path, patience: int, min_improvement: float) -> list
     kept = min(history[: early + 1], key=lambda r: r["val_loss"])["epoch"]
     best100 = min(history, key=lambda r: r["val_loss"])["epoch"]
     tag = recipe_tag(patience, min_improvement)
-    ks_cpu = {"early": fixed + _kickstart_cpu(times, history, early), "full": fixed + _kickstart_cpu(times, history, 100)}
+    ks_cpu = {"early": fixed + _kickstart_cpu(times, history, early),
+              "full": fixed + _kickstart_cpu(times, history, 100)}
     finetune = times.get("finetune", {})
     full_run = finetune.get(f"{tag}-ft1000000", {}).get("cpu_s")
     table = [

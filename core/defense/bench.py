@@ -156,10 +156,11 @@ def _projection(clock: str, epoch: dict[str, float], steps_per_s: float, default
         ks = parts["fast_kickstart_s"] if recipe.name == default else kickstart_s["paper_sparse_now"]
         finetune_s = recipe.steps / steps_per_s
         recipes[recipe.name] = {"steps": recipe.steps, "kickstart": recipe.kickstart, "kickstart_s": round(ks, 1),
-                                "finetune_s": round(finetune_s, 1), "projected_job_s": round(fixed + ks + finetune_s, 1)}
+                                "finetune_s": round(finetune_s, 1),
+                                "projected_job_s": round(fixed + ks + finetune_s, 1)}
     before = fixed + kickstart_s["paper_conv2d_before"] + BAT_RECIPES["paper"].steps / steps_per_s
-    return {**{k: round(v, 2) for k, v in parts.items()}, "kickstart_s": {k: round(v, 1) for k, v in kickstart_s.items()},
-            "recipes": recipes, "paper_job_before_projected_s": round(before, 1)}
+    return {**{k: round(v, 2) for k, v in parts.items()},
+            "kickstart_s": {k: round(v, 1) for k, v in kickstart_s.items()}, "recipes": recipes, "paper_job_before_projected_s": round(before, 1)}
 
 
 def _measured_job(spec: DefenseSpec) -> dict[str, float]:
@@ -184,7 +185,8 @@ def format_bat(report: dict[str, Any]) -> str:
                      f"{epoch['new_sparse_s_per_epoch']} s now (sparse first convolution): "
                      f"{epoch['speedup_per_epoch']}x; fine-tune {report['finetune'][clock]['env_steps_per_s']:,} "
                      f"env-steps/s")
-        lines.append(f"  [{clock}] kick-start: " + ", ".join(f"{k} {v} s" for k, v in report[clock]["kickstart_s"].items()))
+        kickstarts = report[clock]["kickstart_s"].items()
+        lines.append(f"  [{clock}] kick-start: " + ", ".join(f"{k} {v} s" for k, v in kickstarts))
         for name, recipe in report[clock]["recipes"].items():
             lines.append(f"  [{clock}] recipe {name}: {recipe['steps']:,} steps, kick-start {recipe['kickstart_s']} s "
                          f"+ fine-tune {recipe['finetune_s']} s -> job {recipe['projected_job_s']} s projected")

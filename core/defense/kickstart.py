@@ -7,8 +7,9 @@ the perturbed set. Both chefs' observations are samples. The student starts from
 scratch) and minimises L = L_o + beta L_p (``core.defense.losses``) with Adam (lr 1e-3) for 100 epochs; the epoch
 with the best validation loss is kept. With ``KickstartConfig.patience`` (batlab's fast recipe,
 ``core.defense.config.BAT_RECIPES``) it stops once the validation loss has not improved by more than
-``min_improvement`` for ``patience`` epochs: the same losses and the same epochs, only fewer of them. The 7:3 train/validation split is by trajectory (14 / 6 of 20), batlab's
-choice so that validation states are not neighbours of training states. Batches of 1,024 samples (the paper does not
+``min_improvement`` for ``patience`` epochs: the same losses and the same epochs, only fewer of them. The 7:3
+train/validation split is by trajectory (14 / 6 of 20), batlab's choice so that validation states are not neighbours
+of training states. Batches of 1,024 samples (the paper does not
 give a batch size). BAT's job does not record the teacher twice: the games its perturbed set's scoring recorded are
 the kick-start's when the games, steps and seed agree (``reusable``).
 
