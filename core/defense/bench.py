@@ -160,7 +160,8 @@ def _projection(clock: str, epoch: dict[str, float], steps_per_s: float, default
                                 "projected_job_s": round(fixed + ks + finetune_s, 1)}
     before = fixed + kickstart_s["paper_conv2d_before"] + BAT_RECIPES["paper"].steps / steps_per_s
     return {**{k: round(v, 2) for k, v in parts.items()},
-            "kickstart_s": {k: round(v, 1) for k, v in kickstart_s.items()}, "recipes": recipes, "paper_job_before_projected_s": round(before, 1)}
+            "kickstart_s": {k: round(v, 1) for k, v in kickstart_s.items()}, "recipes": recipes,
+            "paper_job_before_projected_s": round(before, 1)}
 
 
 def _measured_job(spec: DefenseSpec) -> dict[str, float]:
