@@ -7,7 +7,7 @@ TrainRun and Compute) are generated from it by ``app.cli_config``: the field's d
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from enum import Enum
 from pathlib import Path
 from typing import Annotated
@@ -392,6 +392,59 @@ def bench_train_command(
     _emit(report, format_train(report), as_json, output)
 
 
+@bench_app.command("time-to-agent")
+def bench_time_to_agent_command(
+    as_json: Annotated[bool, typer.Option("--json", help="Print the report as JSON.")] = False,
+    layout_name: Annotated[str, typer.Option("--layout", help="Layout name.")] = "coordination_ring",
+    recipes: Annotated[str, typer.Option(help="Comma-separated recipes to train, one after the other.")] = "fast,shipped",
+    seed: Annotated[int, typer.Option(min=0, help="Seed of every run.")] = 0,
+    max_steps: Annotated[int | None, typer.Option(min=1, help="Env steps per run at most (default: each recipe's).")] = None,
+    max_seconds: Annotated[float, typer.Option(min=1, help="Training seconds per run at most.")] = 300.0,
+    thresholds: Annotated[str | None, typer.Option(help=(
+        "Comma-separated in-training scores (per training episode) to time; default 50,100,150 and the paper's "
+        "Extra-SP score scaled to a training episode (171 on coordination_ring)."))] = None,
+    probe: Annotated[bool, typer.Option(help="Evaluate with the protocol at the first update past each threshold.")] = True,
+    eval_games: Annotated[int, typer.Option(min=1, help="Games of each protocol evaluation.")] = 100,
+    eval_steps: Annotated[int, typer.Option(min=1, help="Steps per game of each protocol evaluation.")] = 800,
+    ppo: Annotated[str, typer.Option(help='PPO settings over every recipe, as JSON (e.g. \'{"horizon": 100}\').')] = "{}",
+    threads: Annotated[int, typer.Option(min=1, help="torch CPU threads.")] = 2,
+    output: Annotated[Path | None, typer.Option(help="Also write the JSON report to this file.")] = None,
+    figure: Annotated[Path | None, typer.Option(
+        help="Also write the learning curves as plotly HTML here (plotly.min.js beside it).")] = None,
+):
+    """Train the fast and the shipped self-play recipes side by side: score against steps and seconds, when each
+    threshold is first passed, the final protocol score."""
+    import torch
+
+    from core.training.time_to_agent import bench_time_to_agent, curve_figure, format_time_to_agent
+
+    _layout(layout_name)
+    try:
+        settings = json.loads(ppo)
+        levels = None if thresholds is None else tuple(float(t) for t in thresholds.split(",") if t.strip())
+    except ValueError as error:
+        _fail(f"--ppo must be a JSON object and --thresholds numbers: {error}")
+    if not isinstance(settings, dict):
+        _fail("--ppo must be a JSON object")
+    torch.set_num_threads(threads)
+
+    def show(point: dict) -> None:
+        if not as_json and point["update"] % 10 == 0:
+            typer.echo(f"  {point['recipe']}: update {point['update']}, {point['steps']:,} steps, "
+                       f"{point['seconds']:.0f} s, score {point['score']}", err=True)
+
+    try:
+        report = bench_time_to_agent(layout_name, recipes=[r.strip() for r in recipes.split(",") if r.strip()],
+                                     seed=seed, max_steps=max_steps, max_seconds=max_seconds, thresholds=levels,
+                                     probe=probe, eval_games=eval_games, eval_steps=eval_steps, settings=settings,
+                                     progress=show)
+    except ValueError as error:
+        _fail(str(error))
+    if figure is not None:
+        curve_figure([report]).write_html(figure, include_plotlyjs="directory")
+    _emit(report, format_time_to_agent(report), as_json, output)
+
+
 @bench_app.command("eval")
 @config_command(compute=COMPUTE)
 def bench_eval_command(
@@ -479,13 +532,36 @@ def _train(trainer, config: PPOConfig, run: TrainRun, **trainer_options) -> None
     typer.echo(f"wrote {weights}")
 
 
+def _with_recipe(ctx: typer.Context, config: PPOConfig, recipe: str) -> PPOConfig:
+    """``config`` as recipe ``recipe`` with the PPO options given on the command line over it."""
+    from core.training.config import recipe_config
+
+    def given_here(name: str) -> bool:  # by name: typer brings its own copy of click's ParameterSource
+        source = ctx.get_parameter_source(f"config__{name}")
+        return source is not None and source.name in ("COMMANDLINE", "ENVIRONMENT")
+
+    given = {f.name: getattr(config, f.name) for f in fields(PPOConfig) if given_here(f.name)}
+    try:
+        return recipe_config(recipe, **given)
+    except ValueError as error:
+        _fail(str(error))
+
+
 @train_app.command("sp")
 @config_command(**TRAIN)
-def train_sp(*, config: PPOConfig, run: TrainRun) -> None:
+def train_sp(
+    ctx: typer.Context,
+    *,
+    config: PPOConfig,
+    run: TrainRun,
+    recipe: Annotated[str, typer.Option(help=(
+        "Named recipe (core.training.config.RECIPES): shipped (the shipped agents', the PPO defaults) or fast (342 on "
+        "coordination_ring in the fewest steps we found); PPO options given here override it."))] = "shipped",
+) -> None:
     """Train a PPO self-play agent: checkpoints/<layout>/sp-s<seed> (+ its -init and -mid partner checkpoints)."""
     from core.training.selfplay import train_selfplay
 
-    _train(train_selfplay, config, run)
+    _train(train_selfplay, _with_recipe(ctx, config, recipe), run)
 
 
 @train_app.command("fcp")

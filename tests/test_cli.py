@@ -277,7 +277,8 @@ PPO_DEFAULTS = {  # dataclasses.asdict of the PPOConfig `batlab train sp` built 
     "total_steps": 4_000_000, "num_envs": 32, "horizon": 400, "rollout_steps": 100, "epochs": 4, "minibatches": 4,
     "learning_rate": 5e-4, "anneal_lr": True, "gamma": 0.99, "gae_lambda": 0.95, "clip_coef": 0.2, "vf_coef": 0.5,
     "ent_coef_start": 0.01, "ent_coef_end": 0.01, "max_grad_norm": 0.5, "shaping_horizon": 3_000_000,
-    "shaping_start": 1.0, "seed": 0, "device": "cpu", "bf16": False, "checkpoint_every": 10, "snapshot_every": 0,
+    "reward_scale": 1.0, "shaping_start": 1.0, "seed": 0, "device": "cpu", "bf16": False, "sparse_conv1": False,
+    "checkpoint_every": 10, "snapshot_every": 0,
     "collapse_guard": True, "collapse_min_score": 40.0, "collapse_fraction": 0.2, "collapse_patience": 3,
     "collapse_max_rollbacks": 3,
 }

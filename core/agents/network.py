@@ -88,6 +88,8 @@ class ActorCritic(nn.Module, NetworkPolicy):
 
     has_value = True
     """It has a value head (imported networks may not: core.agents.imports.imported)."""
+    sparse_training = False
+    """Also take the sparse first convolution when gradients flow to the weights (PPOConfig.sparse_conv1)."""
 
     def __init__(self, config: NetworkConfig):
         super().__init__()
@@ -123,21 +125,29 @@ class ActorCritic(nn.Module, NetworkPolicy):
             self._conv1_cache = (key, matrix)
         return self._conv1_cache[1]
 
-    def _sparse_conv1(self, obs: torch.Tensor) -> torch.Tensor:
+    def _differentiable_conv1_matrix(self) -> torch.Tensor:
+        """``M`` built inside the autograd graph (a gather of the kernel), for the sparse path with gradients."""
+        weight = self.conv1.weight
+        filters, channels, k, _ = weight.shape
+        index = _conv_matrix_index(filters, channels, k, self.conv1.padding[0], self.config.height, self.config.width)
+        return torch.cat([weight.reshape(-1), weight.new_zeros(1)])[index]
+
+    def _sparse_conv1(self, obs: torch.Tensor, *, differentiable: bool = False) -> torch.Tensor:
         n = obs.shape[0]
         flat = obs.reshape(n, -1)
         rows, cols = flat.nonzero(as_tuple=True)  # row-major: each observation's entries are contiguous
         weight = self.conv1.weight
         values = flat[rows, cols].to(weight.dtype)
         offsets = torch.searchsorted(rows, torch.arange(n, device=obs.device))
-        out = F.embedding_bag(cols, self._conv1_matrix(), offsets, mode="sum", per_sample_weights=values)
+        matrix = self._differentiable_conv1_matrix() if differentiable else self._conv1_matrix()
+        out = F.embedding_bag(cols, matrix, offsets, mode="sum", per_sample_weights=values)
         return out.view(n, weight.shape[0], *obs.shape[2:]) + self.conv1.bias.view(1, -1, 1, 1)
 
     def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``obs`` (N, 26, H, W) -> (logits (N, 6), value (N,))."""
         needs_grad = torch.is_grad_enabled() and self.conv1.weight.requires_grad
-        if not obs.is_floating_point() and obs.device.type == "cpu" and not needs_grad:
-            x = F.leaky_relu(self._sparse_conv1(obs), LEAKY_RELU_SLOPE)
+        if not obs.is_floating_point() and obs.device.type == "cpu" and (self.sparse_training or not needs_grad):
+            x = F.leaky_relu(self._sparse_conv1(obs, differentiable=needs_grad), LEAKY_RELU_SLOPE)
         else:
             x = F.leaky_relu(self.conv1(obs.to(self.conv1.weight.dtype)), LEAKY_RELU_SLOPE)
         for conv in (self.conv2, self.conv3):

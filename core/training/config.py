@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 from core.errors import Refused
 
@@ -47,6 +48,9 @@ class PPOConfig:
     """Global gradient-norm clip."""
     shaping_horizon: int = 3_000_000
     """Steps over which the shaped-reward factor decays linearly from shaping_start to 0."""
+    reward_scale: float = 1.0
+    """Factor on every chef's training reward (sparse + shaped) before GAE; below 1 it keeps the value loss from
+    dominating the shared trunk's gradient (scores are logged unscaled)."""
     shaping_start: float = 1.0
     """Shaped-reward factor at step 0 (1 as in human_aware_rl; 0 when fine-tuning an agent already trained)."""
     seed: int = 0
@@ -55,6 +59,9 @@ class PPOConfig:
     """torch device ("cuda" where one is available)."""
     bf16: bool = False
     """Run the network under bfloat16 autocast (CPU AMX / GPU tensor cores)."""
+    sparse_conv1: bool = False
+    """Compute the first convolution as a sparse product in the update too (CPU; same maths, 1.2-1.35x faster
+    updates in float32 on a CPU without AVX-512: core.agents.network)."""
     checkpoint_every: int = 10
     """Save a resumable training state every N updates (and at the end)."""
     snapshot_every: int = 0
@@ -87,8 +94,8 @@ class PPOConfig:
             raise Refused("gamma must be in (0, 1] and gae_lambda in [0, 1]")
         if not 0.0 <= self.shaping_start <= 1.0:
             raise Refused(f"shaping_start must be in [0, 1], got {self.shaping_start}")
-        if self.learning_rate <= 0 or self.clip_coef <= 0:
-            raise Refused("learning_rate and clip_coef must be positive")
+        if self.learning_rate <= 0 or self.clip_coef <= 0 or self.reward_scale <= 0:
+            raise Refused("learning_rate, clip_coef and reward_scale must be positive")
         if self.rollout_steps < 1 or self.horizon % self.rollout_steps:
             raise Refused(f"rollout_steps must divide the horizon {self.horizon}, got {self.rollout_steps}")
         if (self.num_envs * self.rollout_steps * 2) % self.minibatches:
@@ -97,3 +104,28 @@ class PPOConfig:
             raise Refused(f"collapse_fraction must be in (0, 1), got {self.collapse_fraction}")
         if self.collapse_patience < 1 or self.collapse_max_rollbacks < 0:
             raise Refused("collapse_patience must be at least 1 and collapse_max_rollbacks at least 0")
+
+
+RECIPES: dict[str, dict[str, Any]] = {
+    "shipped": {},
+    "fast": {
+        "total_steps": 1_500_000, "num_envs": 64, "epochs": 2, "minibatches": 8, "learning_rate": 1e-3,
+        "shaping_horizon": 1_000_000, "reward_scale": 0.1, "sparse_conv1": True,
+    },
+}
+"""Named self-play recipes, as PPOConfig settings over its defaults. "shipped" made the shipped agents (the defaults);
+"fast" reaches the paper's Extra-SP score on coordination_ring in the fewest environment steps we found
+(docs/results/time-to-agent.md)."""
+
+
+def recipe_config(name: str, **settings: Any) -> PPOConfig:
+    """The PPOConfig of recipe ``name`` with ``settings`` over it (they win over the recipe's); ``Refused`` for an
+    unknown name or setting."""
+    if name not in RECIPES:
+        raise Refused(f"unknown recipe {name!r}; known: {', '.join(RECIPES)}")
+    unknown = sorted(set(settings) - set(PPOConfig.__dataclass_fields__))
+    if unknown:
+        raise Refused(f"unknown PPO settings {unknown}")
+    config = PPOConfig(**{**RECIPES[name], **settings})
+    config.validate()
+    return config

@@ -256,6 +256,7 @@ class PPOTrainer:
         self.layout, self.config = layout, config
         self.device = torch.device(config.device)
         self.model = model.to(self.device)
+        self.model.sparse_training = config.sparse_conv1
         self.optimizer = torch.optim.Adam(self.model.parameters(), lr=config.learning_rate, eps=1e-5)
         self.generator = torch.Generator(device="cpu").manual_seed(config.seed)
         # Actions are sampled on the training device, from a seeded generator of that device.
@@ -332,6 +333,7 @@ class PPOTrainer:
                    shaped: torch.Tensor) -> None:
             team = sparse.sum(1, keepdim=True).float()
             chef_reward = (team + factor * shaped.float()).view(-1).index_select(0, learner.learner_slots)
+            chef_reward = chef_reward * cfg.reward_scale  # exact for the default 1
             stored_obs[t] = learner.obs
             actions[t], values[t], rewards[t] = learner.action, learner.value, chef_reward
             logprobs[t] = torch.log(learner.probs.gather(1, learner.action.unsqueeze(1)).squeeze(1) + 1e-12)
