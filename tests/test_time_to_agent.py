@@ -86,7 +86,7 @@ def test_reward_scale_scales_the_training_rewards_and_nothing_else() -> None:
 def test_first_past_reads_the_curve() -> None:
     curve = [{"steps": 100, "seconds": 1.0, "score": None}, {"steps": 200, "seconds": 2.0, "score": 40.0},
              {"steps": 300, "seconds": 3.0, "score": 30.0}, {"steps": 400, "seconds": 4.0, "score": 60.0}]
-    assert first_past(curve, 35) == {"threshold": 35, "steps": 200, "seconds": 2.0}
+    assert first_past(curve, 35) == {"threshold": 35, "steps": 200, "seconds": 2.0, "cpu_seconds": None}
     assert first_past(curve, 50)["steps"] == 400 and first_past(curve, 61) is None
 
 

@@ -2,10 +2,11 @@
 
 ``bench_time_to_agent`` trains each named recipe (``core.training.config.RECIPES``) on one layout from the same seed,
 in this process, each bounded by env steps and by seconds, and records after every update the in-training score (the
-mean team score of the episodes that finished in it, per ``horizon``-step episode), the env steps and the training
-seconds; the first step and second at which that score passes each threshold; the protocol score (``core.eval``) of the
-policy at the first update past each threshold (``probe``), and of the final policy. A benchmark measures and prints:
-nothing is asserted and nothing is written.
+mean team score of the episodes that finished in it, per ``horizon``-step episode), the env steps, the training
+seconds (wall-clock) and the process's CPU seconds spent training (with one torch thread, close to what the run takes
+on a quiet core even where other jobs paused or slowed it); the first step and second at which that score passes
+each threshold; the protocol score (``core.eval``) of the policy at the first update past each threshold (``probe``),
+and of the final policy. A benchmark measures and prints: nothing is asserted and nothing is written.
 
 The default threshold 171 is the paper's Extra-SP clean score on coordination_ring (342 per 800-step game) halved, a
 rough in-training proxy for it; the protocol probes say what the policy really scores then.
@@ -38,7 +39,8 @@ def first_past(curve: Sequence[dict[str, Any]], threshold: float) -> dict[str, A
     """The first point of ``curve`` whose score reached ``threshold`` (its steps and seconds), or None."""
     for point in curve:
         if point["score"] is not None and point["score"] >= threshold:
-            return {"threshold": threshold, "steps": point["steps"], "seconds": point["seconds"]}
+            return {"threshold": threshold, "steps": point["steps"], "seconds": point["seconds"],
+                    "cpu_seconds": point.get("cpu_seconds")}
     return None
 
 
@@ -66,25 +68,28 @@ def train_recipe_curve(
     curve: list[dict[str, Any]] = []
     probes: list[dict[str, Any]] = []
     pending = sorted(thresholds)
-    eval_seconds = 0.0
+    eval_seconds = eval_cpu_seconds = 0.0
+    cpu_start = time.process_time()
 
     def protocol() -> dict[str, float]:
-        nonlocal eval_seconds
-        start = time.perf_counter()
+        nonlocal eval_seconds, eval_cpu_seconds
+        start, cpu = time.perf_counter(), time.process_time()
         result = evaluate(trainer.model, layout, games=eval_games, steps=eval_steps, seed=seed, device=config.device)
         seconds = time.perf_counter() - start
         eval_seconds += seconds
+        eval_cpu_seconds += time.process_time() - cpu
         return {"mean": round(result.mean, 2), "se": round(result.se, 2), "seconds": round(seconds, 2)}
 
     def record(update: dict[str, Any]) -> None:
         score = update["charts/episode_score"]
         point = {"update": update["update"], "steps": update["global_step"],
                  "seconds": round(update["perf/wall_clock_s"], 3),
+                 "cpu_seconds": round(time.process_time() - cpu_start - eval_cpu_seconds, 3),
                  "score": None if math.isnan(score) else round(score, 2)}  # NaN: no episode finished yet
         curve.append(point)
         while probe and pending and point["score"] is not None and point["score"] >= pending[0]:
             probes.append({"threshold": pending.pop(0), "steps": point["steps"], "seconds": point["seconds"],
-                           "protocol": protocol()})
+                           "cpu_seconds": point["cpu_seconds"], "protocol": protocol()})
         if progress is not None:
             progress({"recipe": recipe, **point})
 
@@ -98,6 +103,7 @@ def train_recipe_curve(
         "config": asdict(config),
         "steps": trainer.global_step,
         "train_seconds": round(trainer.wall_clock_s, 2),
+        "train_cpu_seconds": curve[-1]["cpu_seconds"] if curve else 0.0,
         "steps_per_s": round(trainer.global_step / max(trainer.wall_clock_s, 1e-9)),
         "finished_recipe": trainer.update >= config.num_updates,
         "first_past": [first_past(curve, t) for t in sorted(thresholds)],
@@ -170,10 +176,11 @@ def format_time_to_agent(report: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def curve_figure(reports: Sequence[dict[str, Any]]):
-    """Score against env steps and against training seconds, one line per recipe and seed of ``reports`` (each a
-    ``bench_time_to_agent`` report on one layout), the target's in-training proxy dashed; the protocol probes and
-    final scores, halved to a training episode's length, as markers."""
+def curve_figure(reports: Sequence[dict[str, Any]], *, seconds: str = "seconds"):
+    """Score against env steps and against training seconds (``seconds``: "seconds" for wall-clock, "cpu_seconds"
+    for CPU time), one line per recipe and seed of ``reports`` (each a ``bench_time_to_agent`` report on one layout),
+    the target's in-training proxy dashed; the protocol probes and final scores, scaled to a training episode's
+    length, as markers."""
     import plotly.graph_objects as go
     from plotly.subplots import make_subplots
 
@@ -185,8 +192,9 @@ def curve_figure(reports: Sequence[dict[str, Any]]):
             name = f"{run['recipe']} s{report['seed']}"
             colour = colours.get(run["recipe"])
             scale = run["config"]["horizon"] / report["target"]["steps"]
-            marks = [*run["probes"], {"steps": run["steps"], "seconds": run["train_seconds"], "protocol": run["final"]}]
-            for column, key in ((1, "steps"), (2, "seconds")):
+            marks = [*run["probes"], {"steps": run["steps"], "seconds": run["train_seconds"],
+                                      "cpu_seconds": run["train_cpu_seconds"], "protocol": run["final"]}]
+            for column, key in ((1, "steps"), (2, seconds)):
                 fig.add_trace(go.Scatter(x=[p[key] for p in run["curve"]], y=[p["score"] for p in run["curve"]],
                                          mode="lines", name=name, legendgroup=name, showlegend=column == 1,
                                          line={"color": colour}), row=1, col=column)
@@ -200,7 +208,7 @@ def curve_figure(reports: Sequence[dict[str, Any]]):
             fig.add_hline(y=proxy, line_dash="dash", line_color="grey", row=1, col=column,
                           annotation_text=f"paper's Extra SP ({reports[0]['target']['protocol_score']:g}) / 2")
     fig.update_xaxes(title_text="env steps", row=1, col=1)
-    fig.update_xaxes(title_text="training seconds", row=1, col=2)
+    fig.update_xaxes(title_text="training seconds" if seconds == "seconds" else "training CPU seconds", row=1, col=2)
     fig.update_yaxes(title_text="team score per training episode", row=1, col=1)
     layout_name = reports[0]["layout"] if reports else ""
     fig.update_layout(height=480, width=1300, title=f"Time to a competent agent, {layout_name} (self-play)")
