@@ -181,6 +181,12 @@ class ActorCritic(nn.Module, NetworkPolicy):
             )
 
 
+def train_forward(model: torch.nn.Module, obs: torch.Tensor, *, sparse: bool) -> tuple[torch.Tensor, torch.Tensor]:
+    """``model(obs)`` in a training step; with ``sparse`` batlab's network takes the sparse first convolution with its
+    gradient (BAT's kick-start, PPO's ``sparse_conv1``); an imported network has no such path and runs as it is."""
+    return model(obs, sparse_grad=True) if sparse and isinstance(model, ActorCritic) else model(obs)
+
+
 def policy_probs(logits: torch.Tensor, temperature: float = 1.0) -> torch.Tensor:
     """pi^T(a) = softmax(z / T); T = 1 is the policy itself, BAT's teacher uses T = 1.5."""
     if temperature <= 0:

@@ -32,7 +32,7 @@ from typing import Any
 import torch
 
 from core.agents.checkpoint import fill, read_weights, save_checkpoint
-from core.agents.network import ActorCritic
+from core.agents.network import ActorCritic, train_forward
 from core.attack.trajectories import Trajectories, collect_trajectories
 from core.defense.config import KickstartConfig
 from core.defense.losses import kickstart_loss
@@ -131,16 +131,10 @@ def _split(data: KickstartData, config: KickstartConfig, seed: int) -> tuple[tor
     return (~is_val).nonzero().squeeze(1), is_val.nonzero().squeeze(1)
 
 
-def _forward(student: torch.nn.Module, obs: torch.Tensor, sparse: bool) -> tuple[torch.Tensor, torch.Tensor]:
-    """The student's (logits, values); with ``sparse`` batlab's network takes the sparse first convolution with its
-    gradient (an imported network has no such path)."""
-    return student(obs, sparse_grad=True) if sparse and isinstance(student, ActorCritic) else student(obs)
-
-
 def _losses(student: ActorCritic, data: KickstartData, rows: torch.Tensor, config: KickstartConfig, *,
             sparse: bool = True):
-    logits, values = _forward(student, data.clean[rows], sparse)
-    logits_hat, values_hat = _forward(student, data.perturbed[rows], sparse)
+    logits, values = train_forward(student, data.clean[rows], sparse=sparse)
+    logits_hat, values_hat = train_forward(student, data.perturbed[rows], sparse=sparse)
     if data.teacher_values is None:  # no teacher value to match: both value terms are 0 (and carry no gradient)
         teacher_values = values = values_hat = values.detach()
     else:

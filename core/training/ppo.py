@@ -34,7 +34,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from core.agents.network import ActorCritic
+from core.agents.network import ActorCritic, train_forward
 from core.agents.policy import Sampler
 from core.agents.rollout import observation_buffer, rollout
 from core.errors import Refused
@@ -332,6 +332,7 @@ class PPOTrainer:
                    shaped: torch.Tensor) -> None:
             team = sparse.sum(1, keepdim=True).float()
             chef_reward = (team + factor * shaped.float()).view(-1).index_select(0, learner.learner_slots)
+            chef_reward = chef_reward * cfg.reward_scale  # exact for the default 1
             stored_obs[t] = learner.obs
             actions[t], values[t], rewards[t] = learner.action, learner.value, chef_reward
             logprobs[t] = torch.log(learner.probs.gather(1, learner.action.unsqueeze(1)).squeeze(1) + 1e-12)
@@ -383,7 +384,7 @@ class PPOTrainer:
                 mb_adv = advantages[idx]
                 mb_adv = (mb_adv - mb_adv.mean()) / (mb_adv.std() + 1e-8)
                 with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=cfg.bf16):
-                    logits, values = self.model(obs[idx])
+                    logits, values = train_forward(self.model, obs[idx], sparse=cfg.sparse_conv1)
                 loss, stats = ppo_loss(
                     logits, values, actions[idx], old_logprobs[idx], mb_adv, returns[idx],
                     clip_coef=cfg.clip_coef, vf_coef=cfg.vf_coef, ent_coef=ent_coef,
