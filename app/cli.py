@@ -1087,7 +1087,7 @@ RECIPE_HELP = ("BAT's recipe: " + "; ".join(f"{r.name}: {r.about}" for r in BAT_
                + ". Options given explicitly (--steps, --kickstart-patience, ...) override it.")
 
 
-def _with_recipe(ctx: typer.Context, spec: DefenseSpec, recipe: str | None) -> DefenseSpec:
+def _with_bat_recipe(ctx: typer.Context, spec: DefenseSpec, recipe: str | None) -> DefenseSpec:
     """``spec`` with BAT's recipe (default: ``DEFAULT_BAT_RECIPE``) for the options left at their defaults."""
     if spec.method != "bat":
         if recipe is not None:
@@ -1118,7 +1118,7 @@ def defend(
     from core.defense.jobs import JobCancelled, run
     from core.training.ppo import TrainingCollapsed
 
-    spec = _with_recipe(ctx, spec, recipe)
+    spec = _with_bat_recipe(ctx, spec, recipe)
     compute.apply()
 
     def show(event: dict) -> None:
