@@ -25,7 +25,7 @@ run: install
 # Tests: the whole pytest suite (differential tests against overcooked==0.2.1 included), in two pytest-xdist
 # workers of one torch thread each: 932 s instead of 1035 s for the 760 tests on this 2-core machine (2026-12-17).
 test: install-test
-	$(BIN)/python -m pytest -q -n 2
+	$(BIN)/python -m pytest -q -n 2 --durations=25
 
 # The fast loop after each edit (640 tests in 134 s here after issue 25, 2026-12-17): every package's tests but those marked slow; CI runs them all.
 test-fast: install-test

@@ -908,6 +908,37 @@ def true_drops_command(
     typer.echo(json.dumps(table, indent=1) if as_json else format_table(table))
 
 
+@app.command("bat-ablation")
+def bat_ablation_command(
+    stage: Annotated[str, typer.Argument(help=(
+        "kickstart (the 100-epoch kick-start, every epoch's best kept), finetune, kickstart-agent, snapshots, "
+        "evaluate or table."))],
+    layout_name: Annotated[str, typer.Option("--layout", help="Layout (table: comma-separated layouts).")],
+    work: Annotated[Path, typer.Option(help="Work folder: resumable, a finished piece is read back.")]
+        = Path("runs/bat-ablation"),
+    steps: Annotated[int, typer.Option(min=1, help="finetune / snapshots: PPO fine-tuning steps.")] = 250_000,
+    patience: Annotated[int | None, typer.Option(
+        min=1, help="The kick-start stopped by this patience (default: all 100 epochs).")] = None,
+    min_improvement: Annotated[float, typer.Option(help="The patience's relative improvement.")] = 0.0,
+    snapshots: Annotated[bool, typer.Option(help="finetune: also keep the policy after every update.")] = False,
+    candidates: Annotated[list[str] | None, typer.Option(
+        "--candidate", help="evaluate: <tag>/<layout> under the work folder, or shipped/<agent id> (repeatable).")]
+        = None,
+    methods: Annotated[str, typer.Option(help="evaluate: comma-separated attack methods.")] = "first-order",
+    out: Annotated[Path | None, typer.Option(help="table: the JSON to write (default docs/results/bat-ablation.json).")]
+        = None,
+):
+    """What BAT's parts buy: the kick-start alone and with 0.1M-1M fine-tuning steps, clean and under attack
+    (docs/results/bat-ablation.md)."""
+    from core.defense.ablation import TABLE, run_stage
+
+    try:
+        run_stage(stage, layout_name, work, steps=steps, patience=patience, min_improvement=min_improvement,
+                  snapshots=snapshots, candidates=candidates or (), methods=methods.split(","), out=out or TABLE)
+    except ValueError as error:
+        _fail(str(error))
+
+
 @app.command("true-drop-report")
 def true_drop_report_command(
     documents: Annotated[list[Path] | None, typer.Argument(

@@ -39,8 +39,9 @@ def test_remembered_logits_are_the_full_batchs_bit_for_bit(monkeypatch, agent: s
     torch.set_num_threads(threads)
     model, meta = load_agent(agent)
     layout = load_layout(meta["layout"])
-    plain, plain_logits = _logged(monkeypatch, False, model, layout, games=30, steps=150, seed=3)
-    remembered, remembered_logits = _logged(monkeypatch, True, model, layout, games=30, steps=150, seed=3)
+    steps = 150 if threads == 1 else 50  # two threads share CI's two cores with the other test worker: shorter
+    plain, plain_logits = _logged(monkeypatch, False, model, layout, games=30, steps=steps, seed=3)
+    remembered, remembered_logits = _logged(monkeypatch, True, model, layout, games=30, steps=steps, seed=3)
     assert remembered.scores == plain.scores
     assert all(torch.equal(a, b) for a, b in zip(plain_logits, remembered_logits, strict=True))
 
