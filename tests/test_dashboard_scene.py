@@ -391,3 +391,21 @@ def test_the_websocket_path_picks_the_workspace(kitchen_scene) -> None:
         kitchen_scene.workspace_for(f"/w/{ws.id}/wrong")
     with pytest.raises(LookupError, match="no workspace"):
         kitchen_scene.workspace_for("/f/nobody")
+
+
+def test_the_bat_panel_offers_the_recipes_and_a_recipe_sets_its_steps(view, monkeypatch) -> None:
+    from core.defense.config import BAT_RECIPES, DEFAULT_BAT_RECIPE
+
+    panel = view.gui.bat
+    assert tuple(panel.recipe.options) == tuple(BAT_RECIPES) and panel.recipe.value == DEFAULT_BAT_RECIPE
+    assert panel.steps.value == BAT_RECIPES[DEFAULT_BAT_RECIPE].steps
+    other = next(name for name in BAT_RECIPES if name != DEFAULT_BAT_RECIPE)
+    for callback in panel.recipe._impl.update_cb:  # what the browser's choice runs
+        panel.recipe.value = other
+        callback(None)
+    assert panel.steps.value == BAT_RECIPES[other].steps
+    started = []
+    monkeypatch.setattr(view.workspace, "start_bat_job", lambda **given: started.append(given))
+    for callback in panel.start._impl.update_cb:
+        callback(type("Event", (), {"client": None})())
+    assert started == [{"steps": BAT_RECIPES[other].steps, "recipe": other}]

@@ -69,6 +69,7 @@ class ReplayPanel:
 
 @dataclass
 class BatPanel:
+    recipe: viser.GuiDropdownHandle
     steps: viser.GuiNumberHandle
     start: viser.GuiButtonHandle
     progress: GuiProgressBarHandle
@@ -176,8 +177,10 @@ def build_replay_panel(gui: viser.GuiApi) -> ReplayPanel:
 
 def build_bat_panel(gui: viser.GuiApi) -> BatPanel:
     with gui.add_folder("BAT defense"):
-        steps = BAT_RECIPES[DEFAULT_BAT_RECIPE].steps  # the default recipe's (core.defense.config)
-        return BatPanel(gui.add_number("Fine-tune steps", steps, min=1_000, max=20_000_000, step=1_000),
+        recipe = gui.add_dropdown("Recipe", tuple(BAT_RECIPES), initial_value=DEFAULT_BAT_RECIPE,
+                                  hint="; ".join(f"{r.name}: {r.about}" for r in BAT_RECIPES.values()))
+        steps = BAT_RECIPES[DEFAULT_BAT_RECIPE].steps  # the recipe's (core.defense.config); choosing one sets it
+        return BatPanel(recipe, gui.add_number("Fine-tune steps", steps, min=1_000, max=20_000_000, step=1_000),
                         gui.add_button("Start BAT job for this agent"), gui.add_progress_bar(0.0, visible=False),
                         gui.add_plotly(go.Figure(), aspect=1.6, visible=False, config=PLOT_CONFIG),
                         gui.add_markdown(""), gui.add_button("Before / after on this kitchen"))

@@ -20,6 +20,7 @@ from app.scene.panels import (
 )
 from app.scene.style import NO_CHOICE, SELF_PLAY
 from app.service import NotFound
+from core.defense.config import BAT_RECIPES
 
 if TYPE_CHECKING:
     from app.scene.view import ClientView
@@ -147,9 +148,14 @@ def wire_replay(view: ClientView, panel: ReplayPanel) -> None:
 def wire_bat(view: ClientView, panel: BatPanel, compare: ComparePanel) -> None:
     ws = view.workspace
 
+    @panel.recipe.on_update
+    def _(_event) -> None:
+        panel.steps.value = BAT_RECIPES[panel.recipe.value].steps
+
     @panel.start.on_click
     def _(event) -> None:
-        guard(view, event.client, "BAT", lambda: ws.start_bat_job(steps=int(panel.steps.value)))
+        guard(view, event.client, "BAT",
+              lambda: ws.start_bat_job(steps=int(panel.steps.value), recipe=panel.recipe.value))
 
     @panel.before_after.on_click
     def _(event) -> None:
