@@ -588,9 +588,9 @@ def bench_bat_command(
         min=1, help="Steps of the recorded trajectories (the perturbed set's and the kick-start's).")] = 800,
     eval_steps: Annotated[int, typer.Option(min=1, help="Steps per game of the final evaluation.")] = 800,
     max_epochs: Annotated[int | None, typer.Option(
-        min=1, help="The most epochs of the default recipe's kick-start (default: the recipe's).")] = None,
+        min=1, help="The most epochs of the fast recipe's kick-start (default: the recipe's).")] = None,
     measure_job: Annotated[bool, typer.Option(
-        "--measure-job", help="Also run the default recipe's whole BAT job and time it.")] = False,
+        "--measure-job", help="Also run the fast recipe's whole BAT job and time it.")] = False,
     as_json: Annotated[bool, typer.Option("--json", help="Print the report as JSON.")] = False,
     output: Annotated[Path | None, typer.Option(help="Also write the JSON report to this file.")] = None,
 ):

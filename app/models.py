@@ -254,7 +254,7 @@ class JobCreate(Strict):
     steps: int | None = Field(None, ge=1, le=100_000_000,
                               description="PPO steps (default: bat: its recipe's; the others: 1,000,000)")
     recipe: str | None = Field(
-        None, max_length=32, description="BAT's recipe, fast (the default) or paper: its fine-tune steps and "
+        None, max_length=32, description="BAT's recipe, paper (the default) or fast: its fine-tune steps and "
         "kick-start stopping rule, for the settings not given here (core.defense.config.BAT_RECIPES)")
     attack_states: int = Field(5, ge=0, le=50)
     random_states: int = Field(5, ge=0, le=50)

@@ -1,5 +1,6 @@
-"""BAT's fast recipe (issue 26): the sparse first convolution with its gradient, the kick-start's early stop, and the
-recipe as the default of `batlab defend bat` and the dashboard's BAT job (the full recipe named `paper`)."""
+"""BAT's recipes (issue 26): the sparse first convolution with its gradient, the kick-start's early stop, the fast
+recipe beside the paper's, and the paper's as the default of `batlab defend bat` and the dashboard's BAT job (the
+ablation found no cheaper recipe that keeps 90% of its score under attack: docs/results/bat-ablation.md)."""
 
 from __future__ import annotations
 
@@ -80,8 +81,8 @@ def test_the_kickstart_stops_early_keeps_its_best_epoch_and_a_resume_reads_it_ba
 
 
 def test_recipes_fill_in_what_is_not_given_and_only_for_bat() -> None:
-    fast, paper = bat_recipe(None), bat_recipe("paper")
-    assert fast is BAT_RECIPES[DEFAULT_BAT_RECIPE] and fast.name == "fast"
+    fast, paper = bat_recipe("fast"), bat_recipe(None)
+    assert paper is BAT_RECIPES[DEFAULT_BAT_RECIPE] and paper.name == "paper"
     assert fast.steps < paper.steps == 1_000_000 and fast.kickstart["patience"] is not None
     assert paper.kickstart["patience"] is None and paper.kickstart["epochs"] == 100  # Table I's BAT agents
     spec = DefenseSpec(method="bat", agent="cross/sp-s0", steps=5000, kickstart=KickstartConfig(epochs=3))
@@ -115,13 +116,14 @@ def _built(monkeypatch, args: list[str]):
     return result.exception.args[0] if isinstance(result.exception, Built) else result
 
 
-def test_defend_bat_defaults_to_the_fast_recipe_and_names_the_paper_one(monkeypatch) -> None:
+def test_defend_bat_defaults_to_the_paper_recipe_and_names_the_fast_one(monkeypatch) -> None:
     fast, paper = BAT_RECIPES["fast"], BAT_RECIPES["paper"]
     spec = _built(monkeypatch, ["defend", "bat", "--agent", "cross/sp-s0"])
-    assert spec.steps == fast.steps and spec.kickstart == KickstartConfig(**fast.kickstart)
-    spec = _built(monkeypatch, ["defend", "bat", "--agent", "cross/sp-s0", "--recipe", "paper"])
     assert spec.steps == paper.steps and spec.kickstart == KickstartConfig()
-    spec = _built(monkeypatch, ["defend", "bat", "--agent", "cross/sp-s0", "--steps", "7000", "--epochs", "9"])
+    spec = _built(monkeypatch, ["defend", "bat", "--agent", "cross/sp-s0", "--recipe", "fast"])
+    assert spec.steps == fast.steps and spec.kickstart == KickstartConfig(**fast.kickstart)
+    spec = _built(monkeypatch, ["defend", "bat", "--agent", "cross/sp-s0", "--recipe", "fast", "--steps", "7000",
+                                "--epochs", "9"])
     assert spec.steps == 7000 and spec.kickstart.epochs == 9 and spec.kickstart.patience == fast.kickstart["patience"]
     spec = _built(monkeypatch, ["defend", "extra", "--agent", "cross/sp-s0"])
     assert spec.steps == 1_000_000  # the baselines are untouched
@@ -142,14 +144,15 @@ def test_the_dashboard_bat_job_stores_the_default_recipe(tmp_path) -> None:
     settings = Settings(data_dir=tmp_path, start_viser=False)
     service = AppService(settings)
     JobManager(service, start=False)  # stored, not run
-    fast = BAT_RECIPES[DEFAULT_BAT_RECIPE]
+    default, fast = BAT_RECIPES[DEFAULT_BAT_RECIPE], BAT_RECIPES["fast"]
     with TestClient(create_app(settings, service=service)) as client:
         job = client.post("/api/jobs", json={"method": "bat", "agent": "coordination_ring/sp-s0"}).json()
-        assert job["spec"]["recipe"] == fast.name and job["spec"]["steps"] == fast.steps
-        assert job["spec"]["kickstart"] == fast.kickstart
-        paper = client.post("/api/jobs", json={"method": "bat", "agent": "coordination_ring/sp-s0",
-                                               "recipe": "paper", "kickstart": {"epochs": 3}}).json()
-        assert paper["spec"]["steps"] == 1_000_000 and paper["spec"]["kickstart"]["epochs"] == 3
+        assert job["spec"]["recipe"] == default.name == "paper" and job["spec"]["steps"] == default.steps
+        assert job["spec"]["kickstart"] == default.kickstart
+        quick = client.post("/api/jobs", json={"method": "bat", "agent": "coordination_ring/sp-s0",
+                                               "recipe": "fast", "kickstart": {"epochs": 3}}).json()
+        assert quick["spec"]["steps"] == fast.steps and quick["spec"]["kickstart"]["epochs"] == 3
+        assert quick["spec"]["kickstart"]["patience"] == fast.kickstart["patience"]
         extra = client.post("/api/jobs", json={"method": "extra", "agent": "coordination_ring/sp-s0"}).json()
         assert extra["spec"]["steps"] == 1_000_000 and "recipe" not in extra["spec"]
         for body, message in (({"method": "extra", "recipe": "fast"}, "recipes are BAT's"),

@@ -2,10 +2,10 @@
 
 It measures, in one run: the perturbed set and the kick-start dataset; kick-start epochs the way they ran before
 issue 26 (the student's first convolution as ``nn.Conv2d``) and now (the sparse first convolution with its
-gradient), alternated so that both see the same machine; the default recipe's kick-start to its early stop; the
+gradient), alternated so that both see the same machine; the fast recipe's kick-start to its early stop; the
 fine-tune's PPO updates (BAT's own settings and start states, float32); and one final evaluation. A recipe's job
 time is projected as perturbed set + dataset + kick-start + steps / fine-tune throughput + evaluation (the paper's
-kick-start: its 100 epochs at the measured seconds per epoch); ``measure_job`` also runs the default recipe's whole
+kick-start: its 100 epochs at the measured seconds per epoch); ``measure_job`` also runs the fast recipe's whole
 job and reports its wall-clock. Nothing is asserted.
 """
 
@@ -22,7 +22,7 @@ from typing import Any
 import torch
 
 from core.agents.registry import load_agent
-from core.defense.config import BAT_RECIPES, DEFAULT_BAT_RECIPE, DefenseSpec
+from core.defense.config import BAT_RECIPES, DefenseSpec
 from core.defense.jobs import finetune_config, mixture_start_fn, perturbed_start_set, run
 from core.defense.kickstart import kickstart, kickstart_dataset, make_student
 from core.errors import Refused
@@ -32,6 +32,9 @@ from core.sim.layouts import load_layout
 from core.sim.perturb import units_from_json
 from core.training.ppo import PPOTrainer
 
+TIMED_RECIPE = "fast"
+"""The recipe whose kick-start runs to its early stop and whose whole job ``measure_job`` runs (the paper's is
+projected from its epochs: a quarter of an hour)."""
 CLOCKS = ("wall", "cpu")
 """Every duration is reported on both clocks: wall-clock (``time.perf_counter``), and the process's CPU time
 (``time.process_time``), which with one torch thread is what the work takes on an idle machine (a process that waits
@@ -104,7 +107,7 @@ def bench_bat(
 ) -> dict[str, Any]:
     """Time BAT's parts on ``agent`` (module docstring) and project each recipe's job; one torch thread is the
     dashboard job's (set it before calling). ``trajectory_steps`` (the perturbed set's scoring and the kick-start
-    dataset), ``eval_steps`` and ``max_epochs`` (the default recipe's kick-start) shrink the work for a quick check;
+    dataset), ``eval_steps`` and ``max_epochs`` (the fast recipe's kick-start) shrink the work for a quick check;
     the job's are 800, 800 and the recipe's."""
     if min(epochs, repeats, updates, trajectory_steps, eval_steps) < 1 or warmup < 0:
         raise Refused("epochs, repeats, updates and steps must be at least 1, warmup at least 0")
@@ -112,8 +115,8 @@ def bench_bat(
     if not isinstance(teacher, torch.nn.Module):
         raise Refused(f"{agent} is a black-box policy: BAT fine-tunes a network")
     layout = load_layout(meta["layout"])
-    default = BAT_RECIPES[DEFAULT_BAT_RECIPE]
-    spec = default.applied(DefenseSpec(method="bat", agent=agent, eval_steps=eval_steps))
+    timed = BAT_RECIPES[TIMED_RECIPE]
+    spec = timed.applied(DefenseSpec(method="bat", agent=agent, eval_steps=eval_steps))
     epochs_cap = spec.kickstart.epochs if max_epochs is None else max_epochs
     spec = replace(spec, kickstart=replace(spec.kickstart, trajectory_steps=trajectory_steps, epochs=epochs_cap),
                    attack=replace(spec.attack, trajectory_steps=trajectory_steps))
@@ -129,11 +132,11 @@ def bench_bat(
         "benchmark": "bat", "machine": machine_info(), "agent": agent, "layout": layout.name,
         "trajectory_steps": trajectory_steps, "eval_steps": eval_steps, "max_epochs": epochs_cap,
         "samples": int(data.clean.shape[0]), "kickstart_epoch": epoch, "finetune": finetune,
-        f"{default.name}_kickstart": {"epochs_run": summary["epochs_run"], "best_epoch": summary["best_epoch"],
+        f"{timed.name}_kickstart": {"epochs_run": summary["epochs_run"], "best_epoch": summary["best_epoch"],
                                       "early_stopped": summary["early_stopped"]},
     }
     for clock in CLOCKS:
-        report[clock] = _projection(clock, epoch[clock], finetune[clock]["env_steps_per_s"], default.name, {
+        report[clock] = _projection(clock, epoch[clock], finetune[clock]["env_steps_per_s"], timed.name, {
             "perturbed_set_s": perturbed_s[clock], "dataset_s": dataset_s[clock], "evaluation_s": evaluation_s[clock],
             "fast_kickstart_s": fast_kickstart_s[clock]})
     if measure_job:
@@ -194,5 +197,5 @@ def format_bat(report: dict[str, Any]) -> str:
         lines.append(f"  [{clock}] the paper recipe before issue 26: {report[clock]['paper_job_before_projected_s']} s")
     if "measured_job" in report:
         job = report["measured_job"]
-        lines.append(f"  the default recipe's whole job, measured: {job['wall_s']} / {job['cpu_s']} s")
+        lines.append(f"  the {TIMED_RECIPE} recipe's whole job, measured: {job['wall_s']} / {job['cpu_s']} s")
     return "\n".join(lines)

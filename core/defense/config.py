@@ -150,14 +150,18 @@ class BatRecipe:
 
 
 BAT_RECIPES = {
-    "fast": BatRecipe("fast", 250_000, {"epochs": 100, "patience": 5, "min_improvement": 0.01},
-                      "kick-start stopped once validation stops improving, 0.25M fine-tuning steps (the default)"),
     "paper": BatRecipe("paper", 1_000_000, {"epochs": 100, "patience": None, "min_improvement": 0.0},
-                       "the paper's 100-epoch kick-start and 1M fine-tuning steps (Table I's BAT agents)"),
+                       "the paper's 100-epoch kick-start and 1M fine-tuning steps (Table I's BAT agents; about 15 "
+                       "minutes on coordination_ring here)"),
+    "fast": BatRecipe("fast", 250_000, {"epochs": 100, "patience": 5, "min_improvement": 0.01},
+                      "the kick-start stopped once validation stops improving, 0.25M fine-tuning steps (3.5 minutes "
+                      "on coordination_ring here; it keeps less of BAT's robustness: docs/results/bat-ablation.md)"),
 }
-"""BAT's recipes by name. ``fast`` is the default of ``batlab defend bat`` and the dashboard's BAT job: the cheapest
-measured recipe that keeps at least 90% of the ``paper`` recipe's clean and under-attack scores."""
-DEFAULT_BAT_RECIPE = "fast"
+"""BAT's recipes by name. The default is the cheapest measured recipe that keeps at least 90% of the ``paper``
+recipe's clean score and its score under the first-order attack on every layout measured; of those tried
+(docs/results/bat-ablation.md) only ``paper`` itself does, so it is the default of ``batlab defend bat`` and the
+dashboard's BAT job. ``fast`` is there for a demonstration that cannot wait a quarter of an hour."""
+DEFAULT_BAT_RECIPE = "paper"
 
 
 def bat_recipe(name: str | None) -> BatRecipe:
