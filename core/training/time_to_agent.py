@@ -25,14 +25,11 @@ import torch
 from core.agents.network import ActorCritic, NetworkConfig
 from core.errors import Refused
 from core.eval import evaluate
+from core.paper import paper_cell
 from core.sim.bench import machine_info
 from core.sim.layouts import load_layout
 from core.training.config import RECIPES, recipe_config
 from core.training.ppo import PPOTrainer
-
-PAPER_EXTRA_SP = {"coordination_ring": 342.0, "cross": 400.0, "double_rings": 325.0, "double_counters": 305.0,
-                  "matrix": 321.0, "clear_divider": 550.0}
-"""The paper's Extra-SP clean scores (100 games x 800 steps), the targets a fast recipe is held to."""
 
 
 def first_past(curve: Sequence[dict[str, Any]], threshold: float) -> dict[str, Any] | None:
@@ -135,7 +132,8 @@ def bench_time_to_agent(
         raise Refused(f"unknown recipe(s) {unknown}; known: {', '.join(RECIPES)}")
     if max_steps is not None and max_steps < 1 or max_seconds is not None and max_seconds <= 0:
         raise Refused("max_steps must be at least 1 and max_seconds positive")
-    target = PAPER_EXTRA_SP.get(layout_name)
+    cell = paper_cell("Extra SP", "No attack", layout_name)  # the paper's Table I: the target a fast recipe is held to
+    target = None if cell is None else cell[0]
     horizon = replace(recipe_config(recipes[0], **(settings or {}))).horizon
     if thresholds is None:
         thresholds = (50.0, 100.0, 150.0) + ((round(target * horizon / eval_steps, 1),) if target else ())
