@@ -49,6 +49,7 @@ nav:
       - The strongest attack: results/strongest.md
       - "True drop against J and J_exact": results/true-drop.md
       - Defense results (Table I): results/defense.md
+      - "What BAT's parts buy (ablation)": results/bat-ablation.md
       - "A competent agent in minutes": results/time-to-agent.md
       - "RADIAL-PPO: how the runs trained": results/radial-course.md
       - "Unchanged results (regression check)": results/unchanged.md
