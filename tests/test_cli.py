@@ -411,7 +411,7 @@ def test_a_fields_docstring_is_its_help() -> None:
 def test_a_bad_config_value_names_its_option_and_changes_nothing(tmp_path) -> None:
     out, run = tmp_path / "out", tmp_path / "run"
     for args, message in [
-        (["train", "sp", "--lr", "0"], "error: --learning-rate 0.0: learning_rate and clip_coef must be positive"),
+        (["train", "sp", "--lr", "0"], "error: --learning-rate 0.0: learning_rate must be positive, got 0.0"),
         (["train", "fcp", "--partners", "cross/sp-s0", "--rollout-steps", "33"],
          "error: --rollout-steps 33: rollout_steps must divide the horizon 400"),
         (["train", "sp", "--layout", "nowhere"], "error: --layout nowhere: unknown layout 'nowhere'"),

@@ -94,8 +94,9 @@ class PPOConfig:
             raise Refused("gamma must be in (0, 1] and gae_lambda in [0, 1]")
         if not 0.0 <= self.shaping_start <= 1.0:
             raise Refused(f"shaping_start must be in [0, 1], got {self.shaping_start}")
-        if self.learning_rate <= 0 or self.clip_coef <= 0 or self.reward_scale <= 0:
-            raise Refused("learning_rate, clip_coef and reward_scale must be positive")
+        for name in ("learning_rate", "clip_coef", "reward_scale"):
+            if getattr(self, name) <= 0:
+                raise Refused(f"{name} must be positive, got {getattr(self, name)}")
         if self.rollout_steps < 1 or self.horizon % self.rollout_steps:
             raise Refused(f"rollout_steps must divide the horizon {self.horizon}, got {self.rollout_steps}")
         if (self.num_envs * self.rollout_steps * 2) % self.minibatches:
