@@ -15,7 +15,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-from core.agents.checkpoint import CHECKPOINT_ROOT
+from core.agents.checkpoint import CHECKPOINT_ROOT, write_atomic
 from core.agents.registry import read_sidecar
 from core.attack.config import AttackConfig
 from core.attack.document import AttackResult, Evaluation
@@ -57,9 +57,7 @@ def attack_strongest(agent_id: str, folder: Path = STRONGEST_DOCUMENTS, config: 
         return found, False
     document = run_attack(agent_id, config, methods=("strongest",), root=root, device=device, progress=say)
     path.parent.mkdir(parents=True, exist_ok=True)
-    partial = path.with_name("attack.json.tmp")
-    partial.write_text(json.dumps(document.to_json(), indent=1, allow_nan=False) + "\n")
-    partial.replace(path)
+    write_atomic(path, (json.dumps(document.to_json(), indent=1, allow_nan=False) + "\n").encode())
     return document, True
 
 

@@ -11,6 +11,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+from core.agents.checkpoint import write_atomic
 from core.agents.policy import LogitsPolicy, Policy
 from core.attack.config import AttackConfig
 from core.attack.document import AttackResult
@@ -132,9 +133,7 @@ def report_rows(documents: Sequence[AttackResult], work: Path, *, device: str = 
             table["measured"] = {**machine_info(), "clock": "CPU seconds of the process (time.process_time)"}
             table["reference"] = reference_agreement(table, document)
             table["seconds"]["total_wall"] = round(time.perf_counter() - started, 3)
-            tmp = path.with_suffix(".json.tmp")
-            tmp.write_text(json.dumps(table, indent=1, allow_nan=False) + "\n")
-            tmp.replace(path)
+            write_atomic(path, (json.dumps(table, indent=1, allow_nan=False) + "\n").encode())
         rows.append(json.loads(path.read_text()))
     return rows
 

@@ -33,7 +33,7 @@ from typing import Any
 
 import torch
 
-from core.agents.checkpoint import CHECKPOINT_ROOT
+from core.agents.checkpoint import CHECKPOINT_ROOT, write_atomic
 from core.errors import Refused
 
 WORK = Path("runs") / "bat-ablation"
@@ -66,9 +66,7 @@ def _read(path: Path) -> dict[str, Any]:
 
 def _write(path: Path, data: dict[str, Any]) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(data, indent=1))
-    tmp.replace(path)
+    write_atomic(path, json.dumps(data, indent=1).encode())
 
 
 def parent_of(layout: str) -> str:
@@ -153,10 +151,8 @@ def _truncated_kickstart(folder: Path, job_dir: Path, patience: int | None, min_
     epoch = stop_epoch(history, patience, min_improvement)
     kept = history[: epoch + 1]
     job_dir.mkdir(parents=True, exist_ok=True)
-    shutil.copy(folder / "perturbed_set.json", job_dir / "perturbed_set.json.tmp")
-    sets = json.loads((job_dir / "perturbed_set.json.tmp").read_text())["sets"]
-    (job_dir / "perturbed_set.json").write_text(json.dumps(sets))
-    (job_dir / "perturbed_set.json.tmp").unlink()
+    sets = json.loads((folder / "perturbed_set.json").read_text())["sets"]
+    (job_dir / "perturbed_set.json").write_text(json.dumps(sets))  # the job's own format: the sets alone
     for suffix in (".safetensors", ".json"):
         shutil.copy(folder / "ks_best" / f"epoch-{epoch:03d}{suffix}", job_dir / f"kickstart_best{suffix}")
     best = min(r["val_loss"] for r in kept)

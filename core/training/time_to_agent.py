@@ -17,7 +17,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, replace
+from dataclasses import asdict
 from typing import Any
 
 import torch
@@ -134,7 +134,7 @@ def bench_time_to_agent(
         raise Refused("max_steps must be at least 1 and max_seconds positive")
     cell = paper_cell("Extra SP", "No attack", layout_name)  # the paper's Table I: the target a fast recipe is held to
     target = None if cell is None else cell[0]
-    horizon = replace(recipe_config(recipes[0], **(settings or {}))).horizon
+    horizon = recipe_config(recipes[0], **(settings or {})).horizon
     if thresholds is None:
         thresholds = (50.0, 100.0, 150.0) + ((round(target * horizon / eval_steps, 1),) if target else ())
     runs = [train_recipe_curve(layout_name, name, seed=seed, max_steps=max_steps, max_seconds=max_seconds,
