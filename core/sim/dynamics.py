@@ -5,8 +5,9 @@ the pot summary used for the "useful dish pickup" rule is taken once, before any
 chefs that would end on the same cell or swap cells both stay (their orientations still turn); (3) environment
 effects: the timestep advances, a pot holding 3 idle onions begins cooking and every cooking soup ticks once.
 The rules live in core.sim.cells as plain functions of one chef and one cell, tabulated; a step looks its outcomes
-up (a handful of gathers over the batch, no Python loop over games or chefs): at small batches a step costs its
-number of torch operations.
+up. On CPU, ``step`` runs core.sim.kernels' compiled loop over the games, which reads the same tables (at the
+batches rollouts use, a torch step costs its ~45 operator dispatches, not their arithmetic); on other devices it
+runs ``torch_step``, a handful of gathers over the batch. tests/test_sim_kernels.py holds the two equal.
 """
 
 from __future__ import annotations
@@ -45,13 +46,23 @@ def step(
     Returns:
         ``(next_state, sparse_reward_by_agent, shaped_reward_by_agent)``, the rewards as (B, 2) int64.
     """
-    tables = layout_tensors(layout, state.device)
-    rules = rule_tables(state.device)
     actions = actions.to(device=state.device, dtype=torch.long)
     if actions.shape != (state.batch_size, 2):
         raise Refused(f"actions must have shape ({state.batch_size}, 2), got {tuple(actions.shape)}")
+    if state.device.type == "cpu":  # one compiled loop over the games (core.sim.kernels); it checks every action
+        from core.sim import kernels
+
+        return kernels.step(layout, state, actions)
     if validate and bool(((actions < 0) | (actions >= NUM_ACTIONS)).any()):
         raise Refused(f"actions must be integers in 0..{NUM_ACTIONS - 1} (north, south, east, west, stay, interact)")
+    return torch_step(layout, state, actions)
+
+
+def torch_step(layout: Layout, state: State, actions: torch.Tensor) -> tuple[State, torch.Tensor, torch.Tensor]:
+    """``step`` in torch operations, for any device (the compiled CPU path is checked against it); ``actions``
+    (B, 2) int64 on the state's device, already checked."""
+    tables = layout_tensors(layout, state.device)
+    rules = rule_tables(state.device)
     pos, ori, held = state.pos, state.ori, state.held
 
     # overcooked_ai's get_pot_states() is evaluated once, before the chefs interact: the ready, cooking and partially

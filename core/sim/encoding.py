@@ -33,6 +33,7 @@ from __future__ import annotations
 from functools import lru_cache
 from typing import NamedTuple
 
+import numpy as np
 import torch
 
 from core.errors import Refused
@@ -84,6 +85,10 @@ STATIC_TERRAIN_CHANNELS: tuple[Terrain | None, ...] = (
     Terrain.SERVING,
 )
 assert len(CHANNEL_NAMES) == NUM_CHANNELS
+COMPILED_DTYPES = frozenset({torch.uint8, torch.int8, torch.int16, torch.int32, torch.int64, torch.float32,
+                             torch.float64})
+"""Observation dtypes the compiled CPU encoder (core.sim.kernels) writes; others (bfloat16, float16: numpy has no
+bfloat16) take the torch path, which gives the same values."""
 
 
 @lru_cache(maxsize=128)
@@ -108,6 +113,8 @@ class _EncoderTables(NamedTuple):
     """(1, 2): the first row of each chef's part of ``player_offsets``."""
     channels: torch.Tensor
     """(1, 10, 2 * cell codes): ``RuleTables.channels`` transposed, to be gathered along its last axis."""
+    arrays: tuple[np.ndarray, np.ndarray] | None
+    """On CPU, the compiled encoder's views of ``static`` (16 * cells) and ``channels`` (10, 2 * cell codes)."""
 
 
 _ENCODER_TABLES: dict[tuple[Layout, torch.device, torch.dtype], _EncoderTables] = {}
@@ -126,8 +133,12 @@ def _encoder_tables(layout: Layout, device: torch.device, dtype: torch.dtype) ->
         other = torch.stack((OTHER_LOC * cells + cell, (OTHER_ORIENTATION + direction) * cells + cell), dim=1)
         offsets = torch.cat((torch.cat((own, other + block), dim=1), torch.cat((other, own + block), dim=1)))
         static = _template(layout, str(device), dtype).view(1, 1, NUM_CHANNELS, cells)[:, :, :FIRST_DYNAMIC_CHANNEL]
-        tables = _EncoderTables(static, offsets.to(device), torch.tensor([[0, cells * 4]], device=device),
-                                rule_tables(device).channels.to(dtype).t().unsqueeze(0).contiguous())
+        channels = rule_tables(device).channels.to(dtype).t().unsqueeze(0).contiguous()
+        arrays = None
+        if device.type == "cpu" and dtype in COMPILED_DTYPES:
+            arrays = (static.contiguous().view(-1).numpy(), channels[0].numpy())
+        tables = _EncoderTables(static, offsets.to(device), torch.tensor([[0, cells * 4]], device=device), channels,
+                                arrays)
         _ENCODER_TABLES[key] = tables
     return tables
 
@@ -145,8 +156,9 @@ def encode(
     Values are small integers (at most ``COOK_TIME``), so the default ``uint8`` is exact and a quarter of the memory
     traffic of ``float32``; networks convert on input. Pass ``out`` (a contiguous ``(B, 2, 26, H, W)`` tensor, e.g.
     a slot of a rollout buffer) to write in place: fresh multi-megabyte buffers cost page faults on every step.
+    On CPU (``COMPILED_DTYPES``) one compiled loop writes it (core.sim.kernels), elsewhere ``torch_encode``.
     """
-    batch, cells = state.batch_size, layout.num_cells
+    batch = state.batch_size
     device = state.device
     shape = (batch, 2, NUM_CHANNELS, layout.height, layout.width)
     if out is None:
@@ -156,6 +168,17 @@ def encode(
     elif out.device != device:
         raise Refused(f"out is on {out.device} but the state is on {device}")
     tables = _encoder_tables(layout, device, out.dtype)
+    if tables.arrays is not None:  # CPU: one compiled loop over the games (core.sim.kernels), the same values
+        from core.sim import kernels
+
+        kernels.encode(state, horizon, *tables.arrays, out)
+        return out
+    return torch_encode(state, horizon, tables, out)
+
+
+def torch_encode(state: State, horizon: int, tables: _EncoderTables, out: torch.Tensor) -> torch.Tensor:
+    """``encode`` in torch operations, for any device (the compiled CPU path is checked against it)."""
+    batch, cells, device = state.batch_size, tables.static.shape[-1], state.device
     planes = out.view(batch, 2, NUM_CHANNELS, cells)
     # Channels 0-15: the player channels (zero here) and the static terrain.
     planes[:, :, :FIRST_DYNAMIC_CHANNEL] = tables.static
