@@ -16,6 +16,7 @@ from core.attack.combine import random_combinations, strongest_combinations
 from core.attack.document import AttackResult, Evaluation, MethodResult, Score
 from core.attack.engine import METHODS, AttackConfig, run_attack, spearman, states_from_document
 from core.attack.first_order import (
+    distinct_samples,
     first_order_scores,
     probability_gradient,
     unit_deltas,
@@ -59,6 +60,27 @@ def test_first_order_score_matches_finite_differences() -> None:
         numeric = (total_probability(-h * delta) - total_probability(h * delta)) / (2 * h)
         assert scores[i].item() == pytest.approx(numeric, rel=1e-4, abs=1e-7)
     assert scores.abs().max() > 0
+
+
+def test_gradient_of_distinct_samples_equals_the_sum_over_every_recorded_step() -> None:
+    """G takes one gradient per distinct (perspective, action, observation), weighted by its count: the same G as
+    one gradient per recorded step, summed."""
+    layout = load_layout("cramped_room")
+    torch.manual_seed(0)
+    model = ActorCritic(NetworkConfig(layout.height, layout.width)).double()
+    trajectories = collect_trajectories(model, layout, games=3, steps=40, seed=2)
+    obs = trajectories.obs.reshape(-1, 2, *trajectories.obs.shape[3:])
+    actions = trajectories.greedy_actions.reshape(-1, 2)
+    distinct, perspective, chosen, counts = distinct_samples(obs, actions)
+    assert int(counts.sum()) == obs.shape[0] * 2 and distinct.shape[0] < obs.shape[0] * 2  # the start repeats
+    for i in range(distinct.shape[0]):
+        same = (obs[:, perspective[i]] == distinct[i]).flatten(1).all(1) & (actions[:, perspective[i]] == chosen[i])
+        assert int(same.sum()) == int(counts[i])
+    x = obs.flatten(0, 1).double().requires_grad_(True)
+    probability = torch.softmax(model(x)[0], -1).gather(1, actions.flatten().unsqueeze(1)).sum()
+    (every,) = torch.autograd.grad(probability, x)
+    expected = every.view(-1, 2, *every.shape[1:]).sum(0)
+    assert torch.allclose(probability_gradient(model, trajectories).double(), expected, rtol=1e-5, atol=1e-7)
 
 
 def test_exact_objective_equals_the_probability_drop_on_perturbed_recorded_states() -> None:

@@ -15,6 +15,7 @@ import torch
 from core.agents.network import ActorCritic, NetworkConfig
 from core.agents.registry import load_agent
 from core.defense.config import BAT_RECIPES, DEFAULT_BAT_RECIPE, DefenseSpec, KickstartConfig, bat_recipe
+from core.training.config import FAST_UPDATES
 from core.defense.kickstart import early_stop_epoch, finished_kickstart, kickstart, kickstart_dataset
 from core.sim.layouts import load_layout
 from core.sim.perturb import UnitPerturbation
@@ -81,19 +82,24 @@ def test_the_kickstart_stops_early_keeps_its_best_epoch_and_a_resume_reads_it_ba
 
 
 def test_recipes_fill_in_what_is_not_given_and_only_for_bat() -> None:
-    fast, paper = bat_recipe("fast"), bat_recipe(None)
-    assert paper is BAT_RECIPES[DEFAULT_BAT_RECIPE] and paper.name == "paper"
-    assert fast.steps < paper.steps == 1_000_000 and fast.kickstart["patience"] is not None
+    fast, paper = bat_recipe(None), bat_recipe("paper")
+    assert fast is BAT_RECIPES[DEFAULT_BAT_RECIPE] and fast.name == "fast"  # docs/results/bat-ablation.md
+    assert fast.steps == paper.steps == 1_000_000 and fast.kickstart["patience"] is not None
+    assert fast.ppo == FAST_UPDATES and paper.ppo == {}
     assert paper.kickstart["patience"] is None and paper.kickstart["epochs"] == 100  # Table I's BAT agents
-    spec = DefenseSpec(method="bat", agent="cross/sp-s0", steps=5000, kickstart=KickstartConfig(epochs=3))
+    spec = DefenseSpec(method="bat", agent="cross/sp-s0", steps=5000, kickstart=KickstartConfig(epochs=3),
+                       ppo={"epochs": 3})
     applied = fast.applied(spec, keep={"steps"})
     assert applied.steps == 5000 and applied.kickstart.epochs == fast.kickstart["epochs"]
     assert applied.kickstart.patience == fast.kickstart["patience"]
+    assert applied.ppo == {**FAST_UPDATES, "epochs": 3}  # a PPO setting given explicitly wins
     assert fast.applied(spec, keep={"kickstart.epochs"}).kickstart.epochs == 3
-    assert paper.applied(applied).kickstart == KickstartConfig() and paper.applied(applied).steps == 1_000_000
-    filled = fast.filled({"method": "bat", "agent": "cross/sp-s0", "steps": None, "kickstart": {"epochs": 2}})
+    assert paper.applied(spec).kickstart == KickstartConfig() and paper.applied(spec).ppo == {"epochs": 3}
+    filled = fast.filled({"method": "bat", "agent": "cross/sp-s0", "steps": None, "kickstart": {"epochs": 2},
+                          "ppo": {"minibatches": 4}})
     assert filled["recipe"] == "fast" and filled["steps"] == fast.steps
     assert filled["kickstart"] == {**fast.kickstart, "epochs": 2}
+    assert filled["ppo"] == {**FAST_UPDATES, "minibatches": 4}
     with pytest.raises(ValueError, match="recipes are BAT's"):
         fast.applied(replace(spec, method="extra"))
     with pytest.raises(ValueError, match="unknown BAT recipe 'quick'"):
@@ -116,12 +122,14 @@ def _built(monkeypatch, args: list[str]):
     return result.exception.args[0] if isinstance(result.exception, Built) else result
 
 
-def test_defend_bat_defaults_to_the_paper_recipe_and_names_the_fast_one(monkeypatch) -> None:
+def test_defend_bat_defaults_to_the_fast_recipe_and_names_the_paper_one(monkeypatch) -> None:
     fast, paper = BAT_RECIPES["fast"], BAT_RECIPES["paper"]
     spec = _built(monkeypatch, ["defend", "bat", "--agent", "cross/sp-s0"])
-    assert spec.steps == paper.steps and spec.kickstart == KickstartConfig()
-    spec = _built(monkeypatch, ["defend", "bat", "--agent", "cross/sp-s0", "--recipe", "fast"])
     assert spec.steps == fast.steps and spec.kickstart == KickstartConfig(**fast.kickstart)
+    assert FAST_UPDATES.items() <= spec.ppo.items()
+    spec = _built(monkeypatch, ["defend", "bat", "--agent", "cross/sp-s0", "--recipe", "paper"])
+    assert spec.steps == paper.steps and spec.kickstart == KickstartConfig()
+    assert not set(FAST_UPDATES) & set(spec.ppo)
     spec = _built(monkeypatch, ["defend", "bat", "--agent", "cross/sp-s0", "--recipe", "fast", "--steps", "7000",
                                 "--epochs", "9"])
     assert spec.steps == 7000 and spec.kickstart.epochs == 9 and spec.kickstart.patience == fast.kickstart["patience"]
@@ -144,15 +152,15 @@ def test_the_dashboard_bat_job_stores_the_default_recipe(tmp_path) -> None:
     settings = Settings(data_dir=tmp_path, start_viser=False)
     service = AppService(settings)
     JobManager(service, start=False)  # stored, not run
-    default, fast = BAT_RECIPES[DEFAULT_BAT_RECIPE], BAT_RECIPES["fast"]
+    default, paper = BAT_RECIPES[DEFAULT_BAT_RECIPE], BAT_RECIPES["paper"]
     with TestClient(create_app(settings, service=service)) as client:
         job = client.post("/api/jobs", json={"method": "bat", "agent": "coordination_ring/sp-s0"}).json()
-        assert job["spec"]["recipe"] == default.name == "paper" and job["spec"]["steps"] == default.steps
-        assert job["spec"]["kickstart"] == default.kickstart
-        quick = client.post("/api/jobs", json={"method": "bat", "agent": "coordination_ring/sp-s0",
-                                               "recipe": "fast", "kickstart": {"epochs": 3}}).json()
-        assert quick["spec"]["steps"] == fast.steps and quick["spec"]["kickstart"]["epochs"] == 3
-        assert quick["spec"]["kickstart"]["patience"] == fast.kickstart["patience"]
+        assert job["spec"]["recipe"] == default.name == "fast" and job["spec"]["steps"] == default.steps
+        assert job["spec"]["kickstart"] == default.kickstart and job["spec"]["ppo"] == default.ppo
+        table = client.post("/api/jobs", json={"method": "bat", "agent": "coordination_ring/sp-s0",
+                                               "recipe": "paper", "kickstart": {"epochs": 3}}).json()
+        assert table["spec"]["steps"] == paper.steps and table["spec"]["kickstart"]["epochs"] == 3
+        assert table["spec"]["kickstart"]["patience"] is None and table["spec"]["ppo"] == {}
         extra = client.post("/api/jobs", json={"method": "extra", "agent": "coordination_ring/sp-s0"}).json()
         assert extra["spec"]["steps"] == 1_000_000 and "recipe" not in extra["spec"]
         for body, message in (({"method": "extra", "recipe": "fast"}, "recipes are BAT's"),

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+import numpy as np
 import torch
 
 from core.agents.network import ActorCritic
@@ -46,24 +47,46 @@ def unit_deltas(layout: Layout, base: State, units: Sequence[UnitPerturbation], 
     return encode(layout, perturbed, horizon=horizon, dtype=torch.float32) - clean
 
 
+def distinct_samples(obs: torch.Tensor, actions: torch.Tensor) -> tuple[torch.Tensor, ...]:
+    """The distinct (perspective, action, observation) samples of ``obs`` (N, 2, C, H, W) uint8 and ``actions``
+    (N, 2): their observations (M, C, H, W), perspectives (M,), actions (M,) and counts (M,), in sorted order.
+
+    A recorded trajectory revisits the same observations often (about 1,500 distinct chef observations in 32,000 on
+    coordination_ring), and each one's gradient is the same every time, so G takes one gradient per distinct sample
+    weighted by its count."""
+    n, chefs = actions.shape
+    flat = obs.reshape(n * chefs, -1).numpy()
+    keys = np.empty((n * chefs, flat.shape[1] + 2), dtype=np.uint8)
+    keys[:, 0] = np.tile(np.arange(chefs, dtype=np.uint8), n)
+    keys[:, 1] = actions.reshape(-1).numpy().astype(np.uint8)
+    keys[:, 2:] = flat
+    rows = keys.view(np.dtype((np.void, keys.shape[1]))).ravel()
+    _, first, counts = np.unique(rows, return_index=True, return_counts=True)
+    chosen = torch.from_numpy(first)
+    return (obs.reshape(n * chefs, *obs.shape[2:])[chosen], torch.from_numpy(keys[first, 0].astype(np.int64)),
+            torch.from_numpy(keys[first, 1].astype(np.int64)), torch.from_numpy(counts))
+
+
 def probability_gradient(
     model: ActorCritic, trajectories: Trajectories, *, chunk: int = GRADIENT_CHUNK
 ) -> torch.Tensor:
-    """G (2, 26, H, W): sum over recorded steps of d pi(a*_t | s_t) / d s_t, separately for each chef's perspective."""
+    """G (2, 26, H, W): sum over recorded steps of d pi(a*_t | s_t) / d s_t, separately for each chef's perspective
+    (one gradient per distinct sample times its count, summed in float64: ``distinct_samples``)."""
     device = next(model.parameters()).device
     model = model.eval()
     _, _, _, channels, h, w = trajectories.obs.shape
-    obs = trajectories.obs.view(-1, 2, channels, h, w)
-    actions = trajectories.greedy_actions.view(-1, 2)
-    total = torch.zeros(2, channels, h, w, device=device)
-    for start in range(0, obs.shape[0], chunk):
-        x = obs[start : start + chunk].to(device).flatten(0, 1).float().requires_grad_(True)
-        a = actions[start : start + chunk].to(device).flatten()
+    obs, perspective, actions, counts = distinct_samples(
+        trajectories.obs.reshape(-1, 2, channels, h, w).cpu(), trajectories.greedy_actions.reshape(-1, 2).cpu())
+    total = torch.zeros(2, channels, h, w, dtype=torch.float64)
+    for start in range(0, obs.shape[0], 2 * chunk):
+        part = slice(start, start + 2 * chunk)
+        x = obs[part].to(device).float().requires_grad_(True)
         logits, _ = model(x)
-        chosen = torch.softmax(logits, dim=-1).gather(1, a.unsqueeze(1)).sum()
-        (grad,) = torch.autograd.grad(chosen, x)
-        total += grad.view(-1, 2, channels, h, w).sum(0)
-    return total.cpu()
+        chosen = torch.softmax(logits, dim=-1).gather(1, actions[part].to(device).unsqueeze(1)).squeeze(1)
+        (grad,) = torch.autograd.grad(chosen.sum(), x)
+        weighted = grad.cpu().double() * counts[part].double().view(-1, 1, 1, 1)
+        total.index_add_(0, perspective[part], weighted)
+    return total.float()
 
 
 def first_order_scores(gradient: torch.Tensor, deltas: torch.Tensor) -> torch.Tensor:

@@ -178,14 +178,24 @@ def kickstart_agent(layout: str, work: Path, patience: int | None, min_improveme
     return f"{tag}/{layout}"
 
 
+def finetune_tag(patience: int | None, min_improvement: float, steps: int, fast_updates: bool = False,
+                 seed: int = 0) -> str:
+    """The name of a fine-tune candidate: its kick-start, its steps, ``-fu`` with the fast update shape, ``-sN``."""
+    return (f"{recipe_tag(patience, min_improvement)}-ft{steps}" + ("-fu" if fast_updates else "")
+            + (f"-s{seed}" if seed else ""))
+
+
 def finetune_stage(layout: str, work: Path, steps: int, patience: int | None, min_improvement: float,
-                   snapshots: bool) -> None:
-    """BAT's job from the truncated kick-start, ``steps`` fine-tuning steps; the agent under work/agents/<tag>."""
+                   snapshots: bool, fast_updates: bool = False, seed: int = 0) -> None:
+    """BAT's job from the truncated kick-start, ``steps`` fine-tuning steps (with ``fast_updates``: the fast
+    self-play recipe's update shape, ``FAST_UPDATES``; ``seed``: the fine-tune's PPO seed); the agent under
+    work/agents/<tag>."""
     from core.defense.config import DefenseSpec, KickstartConfig
     from core.defense.jobs import run
+    from core.training.config import FAST_UPDATES
 
     folder = layout_dir(work, layout)
-    tag = f"{recipe_tag(patience, min_improvement)}-ft{steps}"
+    tag = finetune_tag(patience, min_improvement, steps, fast_updates, seed)
     out_root = work / "agents" / tag
     if (out_root / layout / "bat_sp-s0.json").exists():
         log(f"{layout}: {tag} is done")
@@ -194,8 +204,8 @@ def finetune_stage(layout: str, work: Path, steps: int, patience: int | None, mi
     if not (job_dir / "kickstart_progress.json").exists():
         epoch = _truncated_kickstart(folder, job_dir, patience, min_improvement)
         log(f"{layout}: {tag}: kick-start stopped after epoch {epoch}")
-    ppo = {"bf16": False, **({"snapshot_every": 1} if snapshots else {})}
-    spec = DefenseSpec(method="bat", agent=parent_of(layout), steps=steps, ppo=ppo,
+    ppo = {"bf16": False, **({"snapshot_every": 1} if snapshots else {}), **(FAST_UPDATES if fast_updates else {})}
+    spec = DefenseSpec(method="bat", agent=parent_of(layout), steps=steps, ppo=ppo, seed=seed,
                        kickstart=KickstartConfig(patience=patience, min_improvement=min_improvement))
 
     def show(event: dict[str, Any]) -> None:
@@ -294,6 +304,12 @@ def rows(layout: str, work: Path, patience: int, min_improvement: float) -> list
         cpu = finetune.get(f"{tag}-ft{steps}", {}).get("cpu_s")
         table.append((f"early-stopped kick-start + {steps / 1e6:g}M steps", f"{tag}-ft{steps}/{layout}",
                       f"{early} (kept {kept})", steps, None if cpu is None else ks_cpu["early"] + cpu))
+    for seed in (0, 1, 2):
+        fast = finetune_tag(patience, min_improvement, 1_000_000, fast_updates=True, seed=seed)
+        cpu = finetune.get(fast, {}).get("cpu_s")
+        table.append((f"early-stopped kick-start + 1M steps, fast updates (the fast recipe), seed {seed}",
+                      f"{fast}/{layout}", f"{early} (kept {kept})", 1_000_000,
+                      None if cpu is None else ks_cpu["early"] + cpu))
     for steps in (100_000, 250_000):
         cpu = finetune.get(f"ks100-ft{steps}", {}).get("cpu_s")
         table.append((f"100-epoch kick-start + {steps / 1e6:g}M steps", f"ks100-ft{steps}/{layout}",
@@ -344,8 +360,8 @@ def table_stage(layouts: list[str], work: Path, patience: int, min_improvement: 
 
 
 def run_stage(stage: str, layout: str, work: Path = WORK, *, steps: int = 250_000, patience: int | None = None,
-              min_improvement: float = 0.0, snapshots: bool = False, candidates: Sequence[str] = (),
-              methods: Sequence[str] = ("first-order",), out: Path = TABLE) -> None:
+              min_improvement: float = 0.0, snapshots: bool = False, fast_updates: bool = False, seed: int = 0,
+              candidates: Sequence[str] = (), methods: Sequence[str] = ("first-order",), out: Path = TABLE) -> None:
     """One stage of the ablation (module docstring); ``layout``: comma-separated layouts for ``table``."""
     torch.set_num_threads(1)
     if stage == "kickstart":
@@ -353,7 +369,7 @@ def run_stage(stage: str, layout: str, work: Path = WORK, *, steps: int = 250_00
     elif stage == "kickstart-agent":
         print(kickstart_agent(layout, work, patience, min_improvement))
     elif stage == "finetune":
-        finetune_stage(layout, work, steps, patience, min_improvement, snapshots)
+        finetune_stage(layout, work, steps, patience, min_improvement, snapshots, fast_updates, seed)
     elif stage == "snapshots":
         print(snapshot_agents(layout, work, f"{recipe_tag(patience, min_improvement)}-ft{steps}",
                               [100_000, 250_000, 500_000]))

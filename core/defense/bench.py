@@ -2,8 +2,9 @@
 
 It measures, in one run: the perturbed set and the kick-start dataset; kick-start epochs the way they ran before
 issue 26 (the student's first convolution as ``nn.Conv2d``) and now (the sparse first convolution with its
-gradient), alternated so that both see the same machine; the fast recipe's kick-start to its early stop; the
-fine-tune's PPO updates (BAT's own settings and start states, float32); and one final evaluation. A recipe's job
+gradient), alternated so that both see the same machine; the fast recipe's kick-start to its early stop; each
+recipe's fine-tune PPO updates (BAT's settings with the recipe's, its start states, float32); and one final
+evaluation. A recipe's job
 time is projected as perturbed set + dataset + kick-start + steps / fine-tune throughput + evaluation (the paper's
 kick-start: its 100 epochs at the measured seconds per epoch); ``measure_job`` also runs the fast recipe's whole
 job and reports its wall-clock. Nothing is asserted.
@@ -116,7 +117,8 @@ def bench_bat(
         raise Refused(f"{agent} is a black-box policy: BAT fine-tunes a network")
     layout = load_layout(meta["layout"])
     timed = BAT_RECIPES[TIMED_RECIPE]
-    spec = timed.applied(DefenseSpec(method="bat", agent=agent, eval_steps=eval_steps))
+    base = DefenseSpec(method="bat", agent=agent, eval_steps=eval_steps)
+    spec = timed.applied(base)
     epochs_cap = spec.kickstart.epochs if max_epochs is None else max_epochs
     spec = replace(spec, kickstart=replace(spec.kickstart, trajectory_steps=trajectory_steps, epochs=epochs_cap),
                    attack=replace(spec.attack, trajectory_steps=trajectory_steps))
@@ -126,7 +128,9 @@ def bench_bat(
                                                        trajectories=found.trajectories))
     epoch = _epoch_seconds(teacher, data, spec.kickstart, epochs=epochs, repeats=repeats)
     (_, summary), fast_kickstart_s = _timed(lambda: kickstart(teacher, data, spec.kickstart, seed=spec.seed))
-    finetune = _finetune_throughput(teacher, layout, spec, meta, found.sets, updates=updates, warmup=warmup)
+    finetune = {recipe.name: _finetune_throughput(teacher, layout, recipe.applied(base), meta, found.sets,
+                                                  updates=updates, warmup=warmup)
+                for recipe in BAT_RECIPES.values()}  # each recipe's own PPO settings (fast: its update shape)
     _, evaluation_s = _timed(lambda: evaluate(teacher, layout, games=spec.eval_games, steps=spec.eval_steps))
     report = {
         "benchmark": "bat", "machine": machine_info(), "agent": agent, "layout": layout.name,
@@ -136,7 +140,8 @@ def bench_bat(
                                       "early_stopped": summary["early_stopped"]},
     }
     for clock in CLOCKS:
-        report[clock] = _projection(clock, epoch[clock], finetune[clock]["env_steps_per_s"], timed.name, {
+        rates = {name: measured[clock]["env_steps_per_s"] for name, measured in finetune.items()}
+        report[clock] = _projection(clock, epoch[clock], rates, timed.name, {
             "perturbed_set_s": perturbed_s[clock], "dataset_s": dataset_s[clock], "evaluation_s": evaluation_s[clock],
             "fast_kickstart_s": fast_kickstart_s[clock]})
     if measure_job:
@@ -144,9 +149,10 @@ def bench_bat(
     return report
 
 
-def _projection(clock: str, epoch: dict[str, float], steps_per_s: float, default: str,
+def _projection(clock: str, epoch: dict[str, float], steps_per_s: dict[str, float], default: str,
                 parts: dict[str, float]) -> dict[str, Any]:
-    """Each recipe's job on one clock: perturbed set + dataset + kick-start + fine-tune + evaluation."""
+    """Each recipe's job on one clock: perturbed set + dataset + kick-start + fine-tune (at the recipe's own measured
+    env-steps/s) + evaluation."""
     fixed = parts["perturbed_set_s"] + parts["dataset_s"] + parts["evaluation_s"]
     paper_epochs = BAT_RECIPES["paper"].kickstart["epochs"]
     kickstart_s = {
@@ -157,11 +163,11 @@ def _projection(clock: str, epoch: dict[str, float], steps_per_s: float, default
     recipes = {}
     for recipe in BAT_RECIPES.values():
         ks = parts["fast_kickstart_s"] if recipe.name == default else kickstart_s["paper_sparse_now"]
-        finetune_s = recipe.steps / steps_per_s
+        finetune_s = recipe.steps / steps_per_s[recipe.name]
         recipes[recipe.name] = {"steps": recipe.steps, "kickstart": recipe.kickstart, "kickstart_s": round(ks, 1),
                                 "finetune_s": round(finetune_s, 1),
                                 "projected_job_s": round(fixed + ks + finetune_s, 1)}
-    before = fixed + kickstart_s["paper_conv2d_before"] + BAT_RECIPES["paper"].steps / steps_per_s
+    before = fixed + kickstart_s["paper_conv2d_before"] + BAT_RECIPES["paper"].steps / steps_per_s["paper"]
     return {**{k: round(v, 2) for k, v in parts.items()},
             "kickstart_s": {k: round(v, 1) for k, v in kickstart_s.items()}, "recipes": recipes,
             "paper_job_before_projected_s": round(before, 1)}
@@ -187,8 +193,9 @@ def format_bat(report: dict[str, Any]) -> str:
         epoch = report["kickstart_epoch"][clock]
         lines.append(f"  [{clock}] kick-start epoch {epoch['old_conv2d_s_per_epoch']} s before (nn.Conv2d), "
                      f"{epoch['new_sparse_s_per_epoch']} s now (sparse first convolution): "
-                     f"{epoch['speedup_per_epoch']}x; fine-tune {report['finetune'][clock]['env_steps_per_s']:,} "
-                     f"env-steps/s")
+                     f"{epoch['speedup_per_epoch']}x; fine-tune " + ", ".join(
+                         f"{name} {measured[clock]['env_steps_per_s']:,}" for name, measured in report['finetune'].items())
+                     + " env-steps/s")
         kickstarts = report[clock]["kickstart_s"].items()
         lines.append(f"  [{clock}] kick-start: " + ", ".join(f"{k} {v} s" for k, v in kickstarts))
         for name, recipe in report[clock]["recipes"].items():

@@ -10,7 +10,7 @@ from typing import Any
 from core.attack.config import AttackConfig
 from core.constants import BAT_ALPHA, BAT_BETA, BAT_TEMPERATURE
 from core.errors import Refused
-from core.training.config import PPOConfig
+from core.training.config import FAST_UPDATES, PPOConfig
 
 METHODS = ("bat", "extra", "divstart", "radial")
 FINETUNE_LEARNING_RATE = 1e-4
@@ -131,6 +131,8 @@ class BatRecipe:
     """The kick-start settings the recipe sets (``KickstartConfig`` fields)."""
     about: str
     """One line for --help and the docs."""
+    ppo: dict[str, Any] = field(default_factory=dict)
+    """PPO settings of the fine-tune the recipe sets (``DefenseSpec.ppo`` entries given explicitly win)."""
 
     def applied(self, spec: DefenseSpec, *, keep: Collection[str] = ()) -> DefenseSpec:
         """``spec`` with this recipe's settings except those named in ``keep`` (given explicitly: ``steps``,
@@ -138,7 +140,8 @@ class BatRecipe:
         if spec.method != "bat":
             raise Refused(f"recipes are BAT's; {spec.method!r} takes its settings as given (--steps)")
         kickstart = replace(spec.kickstart, **{k: v for k, v in self.kickstart.items() if f"kickstart.{k}" not in keep})
-        return replace(spec, steps=spec.steps if "steps" in keep else self.steps, kickstart=kickstart)
+        return replace(spec, steps=spec.steps if "steps" in keep else self.steps, kickstart=kickstart,
+                       ppo={**self.ppo, **spec.ppo})
 
     def filled(self, data: dict[str, Any]) -> dict[str, Any]:
         """A BAT spec as JSON (``DefenseSpec``'s fields, any left out) with this recipe's settings where it gives
@@ -146,22 +149,25 @@ class BatRecipe:
         given = data.get("kickstart") or {}
         kickstart = {**self.kickstart, **given} if isinstance(given, dict) else given
         steps = self.steps if data.get("steps") is None else data["steps"]
-        return {**data, "recipe": self.name, "steps": steps, "kickstart": kickstart}
+        given_ppo = data.get("ppo") or {}
+        ppo = {**self.ppo, **given_ppo} if isinstance(given_ppo, dict) else given_ppo
+        return {**data, "recipe": self.name, "steps": steps, "kickstart": kickstart, "ppo": ppo}
 
 
 BAT_RECIPES = {
     "paper": BatRecipe("paper", 1_000_000, {"epochs": 100, "patience": None, "min_improvement": 0.0},
                        "the paper's 100-epoch kick-start and 1M fine-tuning steps (Table I's BAT agents; about 15 "
                        "minutes on coordination_ring here)"),
-    "fast": BatRecipe("fast", 250_000, {"epochs": 100, "patience": 5, "min_improvement": 0.01},
-                      "the kick-start stopped once validation stops improving, 0.25M fine-tuning steps (3.5 minutes "
-                      "on coordination_ring here; it keeps less of BAT's robustness: docs/results/bat-ablation.md)"),
+    "fast": BatRecipe("fast", 1_000_000, {"epochs": 100, "patience": 5, "min_improvement": 0.01},
+                      "the kick-start stopped once validation stops improving, 1M fine-tuning steps in the fast "
+                      "self-play recipe's update shape (about 4 minutes on coordination_ring here: "
+                      "docs/results/bat-ablation.md)", ppo=dict(FAST_UPDATES)),
 }
 """BAT's recipes by name. The default is the cheapest measured recipe that keeps at least 90% of the ``paper``
-recipe's clean score and its score under the first-order attack on every layout measured; of those tried
-(docs/results/bat-ablation.md) only ``paper`` itself does, so it is the default of ``batlab defend bat`` and the
-dashboard's BAT job. ``fast`` is there for a demonstration that cannot wait a quarter of an hour."""
-DEFAULT_BAT_RECIPE = "paper"
+recipe's clean score and its score under the first-order attack on the layouts measured (docs/results/bat-ablation.md:
+coordination_ring over three fine-tuning seeds, cross over one): ``fast``, the default of ``batlab defend bat`` and of
+the dashboard's BAT job. ``paper`` remakes Table I's agents."""
+DEFAULT_BAT_RECIPE = "fast"
 
 
 def bat_recipe(name: str | None) -> BatRecipe:

@@ -107,11 +107,16 @@ class PPOConfig:
             raise Refused("collapse_patience must be at least 1 and collapse_max_rollbacks at least 0")
 
 
+FAST_UPDATES: dict[str, Any] = {"num_envs": 64, "epochs": 2, "minibatches": 8, "sparse_conv1": True}
+"""The fast recipe's update shape: twice the games per update, half the gradient steps per sample, the sparse first
+convolution in the update's forward pass. It is about throughput, not what is learnt, so BAT's fine-tune can take it
+too (``BAT_RECIPES``)."""
+
 RECIPES: dict[str, dict[str, Any]] = {
     "shipped": {},
     "fast": {
-        "total_steps": 1_500_000, "num_envs": 64, "epochs": 2, "minibatches": 8, "learning_rate": 1e-3,
-        "shaping_horizon": 1_000_000, "reward_scale": 0.1, "sparse_conv1": True,
+        "total_steps": 1_500_000, **FAST_UPDATES, "learning_rate": 1e-3, "shaping_horizon": 1_000_000,
+        "reward_scale": 0.1,
     },
 }
 """Named self-play recipes, as PPOConfig settings over its defaults. "shipped" made the shipped agents (the defaults);
