@@ -6,7 +6,7 @@ agent scores (a sidecar's ``evaluation``: 100 games x 800 steps, with the seed i
 evaluation of each listed method, every unit's J) and Table I cells (``docs/results/defense-measurements.json``: No
 attack, Random, Our attack). A structural change must leave all of them the same; the report says which differ.
 
-Usage: python scripts/check_unchanged.py [--out docs/results/unchanged.md]   (about 5 minutes on 2 cores)
+Usage: python scripts/check_unchanged.py [--out docs/results/unchanged.md]   (about 9 minutes on 2 cores, 2026-12-18)
 """
 
 from __future__ import annotations
