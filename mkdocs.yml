@@ -59,6 +59,7 @@ nav:
           - Defense results: results/laptop/defense.md
       - Shipped agents and their runs: checkpoints.md
   - Performance: performance.md
+  - Reliability and security: reliability.md
   - Development: development.md
 
 markdown_extensions:

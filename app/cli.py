@@ -921,6 +921,10 @@ def bat_ablation_command(
         min=1, help="The kick-start stopped by this patience (default: all 100 epochs).")] = None,
     min_improvement: Annotated[float, typer.Option(help="The patience's relative improvement.")] = 0.0,
     snapshots: Annotated[bool, typer.Option(help="finetune: also keep the policy after every update.")] = False,
+    fast_updates: Annotated[bool, typer.Option(
+        help="finetune: the fast self-play recipe's update shape (64 games, 2 epochs, 8 minibatches, sparse conv).")]
+        = False,
+    seed: Annotated[int, typer.Option(min=0, help="finetune: the fine-tune's PPO seed.")] = 0,
     candidates: Annotated[list[str] | None, typer.Option(
         "--candidate", help="evaluate: <tag>/<layout> under the work folder, or shipped/<agent id> (repeatable).")]
         = None,
@@ -934,7 +938,7 @@ def bat_ablation_command(
 
     try:
         run_stage(stage, layout_name, work, steps=steps, patience=patience, min_improvement=min_improvement,
-                  snapshots=snapshots, candidates=candidates or (), methods=methods.split(","), out=out or TABLE)
+                  snapshots=snapshots, fast_updates=fast_updates, seed=seed, candidates=candidates or (), methods=methods.split(","), out=out or TABLE)
     except ValueError as error:
         _fail(str(error))
 
@@ -1223,15 +1227,19 @@ def serve(
     viser_port: Annotated[int | None, typer.Option(help="viser port (default 8080, or BATLAB_VISER_PORT).")] = None,
     data_dir: Annotated[Path | None, typer.Option(help="Database, job folders and job-made agents (default var/).")]
     = None,
+    read_only: Annotated[bool | None, typer.Option(
+        "--read-only", help="Read-only demo mode: without the token, viewers may read and explore but not start "
+        "jobs, upload, save or delete (or BATLAB_READ_ONLY).")] = None,
 ):
-    """Start the dashboard: the REST API and landing page, and the viser kitchen scene beside it."""
+    """Start the dashboard: the REST API and landing page, and the viser kitchen scene beside it. Off loopback it
+    requires a token (BATLAB_TOKEN, or one generated and printed as 'token: ...') unless --read-only."""
     from pydantic import ValidationError
 
     from app.serve import serve as run_server
     from app.settings import Settings
 
     overrides = {k: v for k, v in {"host": host, "api_port": port, "viser_port": viser_port,
-                                   "data_dir": data_dir}.items() if v is not None}
+                                   "data_dir": data_dir, "read_only": read_only}.items() if v is not None}
     try:
         settings = Settings(**overrides)
     except ValidationError as error:

@@ -9,11 +9,13 @@ from pathlib import Path
 
 import plotly
 from fastapi import FastAPI, Request
+from fastapi.middleware.cors import CORSMiddleware
 from fastapi.responses import FileResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
 from fastapi_offline import FastAPIOffline
 from pydantic import BaseModel
 
+from app.access import AccessMiddleware, decide_access
 from app.api import api_router
 from app.service import AppService, NotFound
 from app.settings import Settings
@@ -29,6 +31,7 @@ PLOTLY_JS = Path(plotly.__file__).parent / "package_data" / "plotly.min.js"
 
 class ConfigPublic(BaseModel):
     viser_url: str | None
+    read_only: bool
     budget: int
     max_games: int
     max_steps: int
@@ -58,6 +61,12 @@ def create_app(settings: Settings | None = None, *, service: AppService | None =
     app = FastAPIOffline(title="batlab", version="0.1.0", lifespan=lifespan, static_url="/static-docs",
                          description="Environmental-state attacks and the BAT defense for Overcooked agents.")
     app.add_middleware(StrictJSONMiddleware)  # NaN/Infinity in a JSON body: 400 naming where, before any route
+    access = decide_access(settings.host, token=settings.token, read_only=settings.read_only)
+    app.add_middleware(AccessMiddleware, access=access, max_request_bytes=settings.max_request_bytes)
+    if settings.cors_origins:  # closed unless origins are named; outermost, so a preflight needs no token
+        app.add_middleware(CORSMiddleware, allow_origins=settings.cors_origins, allow_methods=["*"],
+                           allow_headers=["Authorization", "Content-Type", "X-Workspace-Key"])
+    app.state.access = service.access = access
     app.state.service = service
     app.state.viser_url = None
 
@@ -83,7 +92,7 @@ def create_app(settings: Settings | None = None, *, service: AppService | None =
 
     @app.get("/api/config", response_model=ConfigPublic, tags=["config"])
     def config():
-        return ConfigPublic(viser_url=app.state.viser_url, budget=settings.budget, max_games=settings.max_games,
+        return ConfigPublic(viser_url=app.state.viser_url, read_only=access.read_only, budget=settings.budget, max_games=settings.max_games,
                             max_steps=settings.max_steps, max_upload_bytes=settings.max_upload_bytes,
                             max_train_steps=settings.max_train_steps)
 

@@ -24,8 +24,12 @@ def serve(settings: Settings) -> None:
         scene_server, _scene = start_scene(service, host=settings.host, port=settings.viser_port,
                                            share_url=f"http://{settings.host}:{settings.api_port}")
         app.state.viser_url = f"http://{settings.host}:{scene_server.get_port()}"
+    access = app.state.access
     print(f"batlab dashboard: http://{settings.host}:{settings.api_port}  (viser scene: {app.state.viser_url}, "
-          f"API docs: http://{settings.host}:{settings.api_port}/docs)\n{path.describe()}", flush=True)
+          f"API docs: http://{settings.host}:{settings.api_port}/docs)\n{path.describe()}\n{access.describe()}",
+          flush=True)
+    if access.generated:  # printed once: the presenter's page is http://HOST:PORT/?token=<value>
+        print(f"token: {access.token}", flush=True)
     try:
         uvicorn.run(app, host=settings.host, port=settings.api_port, log_level="warning")
     finally:

@@ -163,6 +163,7 @@ class AppService(AttackVariants):
         self._catalogue_listeners: list[Callable[[], None]] = []
         self.jobs = None  # set by app.jobs.JobManager when the service runs jobs
         self.workspaces = None  # set by app.workspaces.Workspaces: every viewer's kitchen
+        self.access = None  # set by app.main.create_app: the token and the read-only mode (app.access)
         self._init_variants()
 
     # ------------------------------------------------------------------ layouts

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from pydantic import Field
+from pydantic import Field, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from core.agents.checkpoint import CHECKPOINT_ROOT
@@ -59,6 +59,28 @@ class Settings(BaseSettings):
     """A workspace no browser has shown or changed for this long expires (its saved scenarios stay)."""
     start_viser: bool = True
     """Start the viser scene beside the API (tests of the API alone turn it off)."""
+    token: str | None = Field(None, min_length=16)
+    """The bearer token every API call and the scene must carry (app.access). Unset: none on loopback; off loopback
+    one is generated at start and printed once, unless ``read_only``."""
+    read_only: bool = False
+    """Read-only demo mode: callers without the token may read, explore their own kitchen and run small evaluations,
+    but not start jobs, upload, save or delete (app.access.READ_ONLY_ALLOWED); their evaluations are capped at
+    ``read_only_max_games`` x ``read_only_max_steps``."""
+    read_only_max_games: int = Field(32, ge=1)
+    read_only_max_steps: int = Field(400, ge=1)
+    cors_origins: list[str] = Field(default_factory=list)
+    """Origins other pages may call the API from (CORS); none by default: the dashboard's own page needs none."""
+    max_request_bytes: int = Field(20 * 2**20, ge=1024)
+    """Largest request body accepted (an upload's multipart envelope included); larger ones are refused 413."""
+
+    @model_validator(mode="after")
+    def _read_only_bounds(self) -> Settings:
+        """In read-only mode every evaluation (and a play session) is small: the read-only bounds cap the limits."""
+        if self.read_only:
+            self.max_games = min(self.max_games, self.read_only_max_games)
+            self.max_steps = min(self.max_steps, self.read_only_max_steps)
+            self.max_job_games = min(self.max_job_games, self.read_only_max_games)
+        return self
 
     @property
     def resolved_database_url(self) -> str:

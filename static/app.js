@@ -3,8 +3,17 @@
 // the REST API; bring.js adds the uploads, the grid editor and the train button.
 "use strict";
 const $ = (id) => document.getElementById(id);
+// The server's token (off loopback): given once as ?token=... in the page's address, kept for this tab, sent on
+// every API call and in the scene's WebSocket address (app/access.py).
+const token = (() => {
+  const given = new URLSearchParams(location.search).get("token");
+  if (given) sessionStorage.setItem("batlab-token", given);
+  return given || sessionStorage.getItem("batlab-token");
+})();
+window.batlabFetch = (url, options = {}) => fetch(url, token
+  ? { ...options, headers: { ...(options.headers || {}), Authorization: `Bearer ${token}` } } : options);
 const api = async (path, options) => {
-  const response = await fetch("/api" + path, options);
+  const response = await window.batlabFetch("/api" + path, options);
   if (!response.ok) throw new Error((await response.json()).detail || response.statusText);
   return response.status === 204 ? null : response.json();
 };
@@ -40,7 +49,8 @@ function notice(text) { $("notice").textContent = text; $("notice").hidden = !te
 // The scene connects its WebSocket to /w/<id>/<key> (this tab's kitchen) or /f/<id> (following), via viser's
 // ?websocket= parameter, so the server gives it this tab's workspace.
 function sceneUrl(viserUrl) {
-  const path = following ? `/f/${following}` : `/w/${workspace.id}/${workspace.key}`;
+  const path = (following ? `/f/${following}` : `/w/${workspace.id}/${workspace.key}`)
+    + (token ? `?token=${encodeURIComponent(token)}` : "");
   return `${viserUrl}/?websocket=${encodeURIComponent(viserUrl.replace(/^http/, "ws") + path)}`;
 }
 
@@ -114,7 +124,7 @@ function showTakeaway(current) {
     $("card-download").disabled = true;
     $("takeaway-message").textContent = `making the card (${compared.games} × ${compared.steps} games per state)...`;
     try {
-      const response = await fetch(`/api/workspaces/${workspace.id}/card`, json("POST",
+      const response = await window.batlabFetch(`/api/workspaces/${workspace.id}/card`, json("POST",
         { games: compared.games, steps: compared.steps }, { "X-Workspace-Key": workspace.key }));
       if (!response.ok) throw new Error((await response.json()).detail);
       const link = Object.assign(document.createElement("a"), { href: URL.createObjectURL(await response.blob()),

@@ -42,7 +42,7 @@ async function uploadAgent() {
   if (!form.get("flatten")) form.set("flatten", "false");
   say("agent-message", "checking the agent on its kitchen…");
   try {
-    const response = await fetch("/api/agents/import", { method: "POST", body: form });
+    const response = await window.batlabFetch("/api/agents/import", { method: "POST", body: form });
     const agent = await response.json();
     if (!response.ok) throw new Error(agent.detail || response.statusText);
     await showKitchen(agent.layout, agent.id);

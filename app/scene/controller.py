@@ -14,6 +14,7 @@ import time
 
 import viser
 
+from app.access import scene_token
 from app.placement import SPEEDS
 from app.scene.view import ClientView
 from app.service import AppService, NotFound
@@ -58,8 +59,16 @@ class KitchenScene:
         service.on_catalogue_change(self._catalogue_changed)
 
     def connect(self, client: viser.ClientHandle) -> None:
+        path = connection_path(self.server, client)
+        access = self.service.access
+        presenter = access is None or access.token is None or access.allows_token(scene_token(path))
+        if not presenter and not access.read_only:
+            client.gui.add_markdown("**batlab**: this server requires its token. Open the dashboard's page with "
+                                    "`?token=<token>` (printed when the server started).")
+            return
         try:
-            workspace, read_only = self.workspace_for(connection_path(self.server, client))
+            workspace, read_only = self.workspace_for(path)
+            read_only = read_only or not presenter  # read-only demo mode: viewers without the token follow
         except (NotFound, Refused, NotOwner) as error:
             client.gui.add_markdown(f"**batlab**: {error}. Open the dashboard's page again for a new kitchen.")
             return
