@@ -53,3 +53,9 @@ DEFAULT_HORIZON = 400  # training horizon (human_aware_rl); evaluation games use
 
 OBJECT_NAMES = {Obj.ONION: "onion", Obj.DISH: "dish", Obj.SOUP: "soup"}
 OBJECT_BY_NAME = {name: code for code, name in OBJECT_NAMES.items()}
+
+# The observation's channel layout (core.sim.encoding names every channel; these are what the encoders index).
+NUM_CHANNELS = 26
+OWN_LOC, OTHER_LOC, OWN_ORIENTATION, OTHER_ORIENTATION = 0, 1, 2, 6  # orientations: four channels each
+FIRST_SHARED_CHANNEL = 10  # pot_loc: the terrain channels, the same in both perspectives
+FIRST_DYNAMIC_CHANNEL = 16  # onions_in_pot: the channels a cell's contents set

@@ -38,11 +38,19 @@ import torch
 
 from core.errors import Refused
 from core.sim.cells import NUM_CELL_CODES, cell_codes, rule_tables
-from core.sim.constants import URGENCY_STEPS
+from core.sim.constants import (
+    FIRST_DYNAMIC_CHANNEL,
+    FIRST_SHARED_CHANNEL,
+    NUM_CHANNELS,
+    OTHER_LOC,
+    OTHER_ORIENTATION,
+    OWN_LOC,
+    OWN_ORIENTATION,
+    URGENCY_STEPS,
+)
 from core.sim.layout import Layout, Terrain
 from core.sim.state import State, layout_tensors
 
-NUM_CHANNELS = 26
 CHANNEL_NAMES: tuple[str, ...] = (
     "own_loc",
     "other_loc",
@@ -72,9 +80,9 @@ CHANNEL_NAMES: tuple[str, ...] = (
     "urgency",
 )
 CHANNEL = {name: index for index, name in enumerate(CHANNEL_NAMES)}
-OWN_LOC, OTHER_LOC, OWN_ORIENTATION, OTHER_ORIENTATION = 0, 1, 2, 6
-FIRST_SHARED_CHANNEL = CHANNEL["pot_loc"]
-FIRST_DYNAMIC_CHANNEL = CHANNEL["onions_in_pot"]
+assert (CHANNEL["own_loc"], CHANNEL["other_loc"], CHANNEL["own_orientation_north"],
+        CHANNEL["other_orientation_north"]) == (OWN_LOC, OTHER_LOC, OWN_ORIENTATION, OTHER_ORIENTATION)
+assert (CHANNEL["pot_loc"], CHANNEL["onions_in_pot"]) == (FIRST_SHARED_CHANNEL, FIRST_DYNAMIC_CHANNEL)
 # Terrain drawn in channels 10-15 (None: tomato dispensers, which batlab layouts never have).
 STATIC_TERRAIN_CHANNELS: tuple[Terrain | None, ...] = (
     Terrain.POT,

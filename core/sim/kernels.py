@@ -23,20 +23,18 @@ from core.sim.cells import NUM_CELL_CODES, ONION_COUNTS, TICKS, Outcome, rule_ta
 from core.sim.constants import (
     COOK_TIME,
     DISH_PICKUP_REWARD,
+    FIRST_DYNAMIC_CHANNEL,
     IDLE_TICK,
     NUM_ACTIONS,
-    ONIONS_PER_SOUP,
-    URGENCY_STEPS,
-    Action,
-    Obj,
-)
-from core.sim.encoding import (
-    FIRST_DYNAMIC_CHANNEL,
     NUM_CHANNELS,
+    ONIONS_PER_SOUP,
     OTHER_LOC,
     OTHER_ORIENTATION,
     OWN_LOC,
     OWN_ORIENTATION,
+    URGENCY_STEPS,
+    Action,
+    Obj,
 )
 from core.sim.layout import Layout
 from core.sim.state import OBJ_DTYPE, State, layout_tensors
