@@ -23,6 +23,8 @@ from dataclasses import dataclass
 
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
+from app.queue import VIEWER
+
 MUTATING = frozenset({"POST", "PUT", "PATCH", "DELETE"})
 READ_ONLY_ALLOWED: tuple[tuple[str, str], ...] = (
     ("POST", r"/api/layouts/validate"),
@@ -111,6 +113,8 @@ class AccessMiddleware:
         if scope["type"] != "http":
             await self.app(scope, receive, send)
             return
+        client = scope.get("client")
+        VIEWER.set(client[0] if client else "unknown")  # who queues (app.queue); copied into the route's thread
         path, method = scope["path"], scope["method"]
         if path.startswith("/api"):
             presenter = self.access.allows_token(bearer(scope["headers"]))

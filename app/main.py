@@ -15,8 +15,9 @@ from fastapi.staticfiles import StaticFiles
 from fastapi_offline import FastAPIOffline
 from pydantic import BaseModel
 
-from app.access import AccessMiddleware, decide_access
+from app.access import AccessMiddleware, BodyTooLarge, decide_access
 from app.api import api_router
+from app.queue import Busy
 from app.service import AppService, NotFound
 from app.settings import Settings
 from app.strict_json import StrictJSONMiddleware
@@ -77,6 +78,15 @@ def create_app(settings: Settings | None = None, *, service: AppService | None =
     @app.exception_handler(Refused)
     async def refused(_request: Request, error: Refused):
         return JSONResponse({"detail": str(error)}, status_code=400)
+
+    @app.exception_handler(Busy)
+    async def busy(_request: Request, error: Busy):
+        return JSONResponse({"detail": str(error), "position": error.position}, status_code=503,
+                            headers={"Retry-After": str(error.retry_after_s)})
+
+    @app.exception_handler(BodyTooLarge)
+    async def too_large(_request: Request, error: BodyTooLarge):
+        return JSONResponse({"detail": str(error)}, status_code=413)
 
     @app.exception_handler(NotOwner)
     async def not_owner(_request: Request, error: NotOwner):

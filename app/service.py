@@ -33,6 +33,7 @@ from app.db import (
     make_engine,
     make_sessionmaker,
 )
+from app.queue import ComputeQueue
 from app.service_attacks import AttackVariants
 from app.settings import Settings
 from core.agents.checkpoint import AGENT_ID
@@ -154,7 +155,7 @@ class AppService(AttackVariants):
         set_user_root(settings.data_dir)  # imported agents and kitchens live in the dashboard's folder, as for the CLI
         self.engine = make_engine(settings.resolved_database_url)
         self.sessions = make_sessionmaker(self.engine)
-        self.lock = threading.RLock()
+        self.lock = ComputeQueue(max_waiting=settings.max_queued, per_viewer=settings.max_queued_per_viewer)
         self._models: dict[str, tuple[ActorCritic, dict[str, Any], float]] = {}
         self._agents_cache: tuple[tuple, list[dict[str, Any]]] | None = None
         self._agents_checked = 0.0
