@@ -362,6 +362,27 @@ def bench_serve_command(
     _emit(report, format_serve(report), as_json, output)
 
 
+@bench_app.command("load")
+def bench_load_command(
+    viewers: Annotated[int, typer.Option(min=1, max=200, help="Simulated viewers, each from its own address.")] = 20,
+    seconds: Annotated[float, typer.Option(min=1, max=3600, help="How long the room stays.")] = 120.0,
+    agent: Annotated[str, typer.Option(help="The shipped agent the viewers evaluate.")] = "coordination_ring/sp-s0",
+    games: Annotated[int, typer.Option(min=1, help="Games per evaluation.")] = 32,
+    steps: Annotated[int, typer.Option(min=1, help="Steps per game.")] = 400,
+    eval_every: Annotated[float, typer.Option(min=0.5, help="Seconds between one viewer's evaluations.")] = 10.0,
+    scene: Annotated[bool, typer.Option(help="Also hold a viser scene connection per viewer.")] = True,
+    as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
+    output: Annotated[Path | None, typer.Option(help="Also write the JSON report here.")] = None,
+):
+    """A room of viewers against batlab serve on loopback: GET and evaluation latencies, queue wait, busy answers,
+    5xx and lost requests (docs/reliability.md)."""
+    from app.bench_load import bench_load, format_load
+
+    report = bench_load(viewers=viewers, seconds=seconds, agent=agent, games=games, steps=steps,
+                        eval_every_s=eval_every, scene=scene)
+    _emit(report, format_load(report), as_json, output)
+
+
 @bench_app.command("heatmap")
 def bench_heatmap_command(
     agent: Annotated[str, typer.Option(help="A shipped agent.")] = "coordination_ring/sp-s0",

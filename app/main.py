@@ -81,7 +81,7 @@ def create_app(settings: Settings | None = None, *, service: AppService | None =
 
     @app.exception_handler(Busy)
     async def busy(_request: Request, error: Busy):
-        return JSONResponse({"detail": str(error), "position": error.position}, status_code=503,
+        return JSONResponse({"detail": str(error), "position": error.position}, status_code=429,
                             headers={"Retry-After": str(error.retry_after_s)})
 
     @app.exception_handler(BodyTooLarge)

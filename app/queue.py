@@ -21,7 +21,7 @@ VIEWER: ContextVar[str | None] = ContextVar("batlab_viewer", default=None)
 
 
 class Busy(Exception):
-    """The queue is full for this viewer or for everyone: answered 503 with the position it would have had."""
+    """The queue is full for this viewer or for everyone: answered 429 with the position it would have had."""
 
     def __init__(self, message: str, *, position: int, retry_after_s: int = 2):
         super().__init__(message)

@@ -72,7 +72,7 @@ class Settings(BaseSettings):
     """Origins other pages may call the API from (CORS); none by default: the dashboard's own page needs none."""
     max_queued: int = Field(8, ge=1)
     """Evaluations, attacks and heatmaps queued or running at once behind the torch lock; a viewer's request beyond
-    it is answered 503 "busy" with its position (app.queue)."""
+    it is answered 429 "busy" with its position (app.queue)."""
     max_queued_per_viewer: int = Field(2, ge=1)
     """Of those, at most this many from one viewer (one client address)."""
     max_request_bytes: int = Field(20 * 2**20, ge=1024)

@@ -64,7 +64,7 @@ def test_reentering_from_the_holding_thread_does_not_queue_again() -> None:
     assert queue.snapshot()["queued"] == 0
 
 
-def test_a_busy_server_answers_503_with_the_position_at_once_and_keeps_serving_reads(tmp_path) -> None:
+def test_a_busy_server_answers_429_with_the_position_at_once_and_keeps_serving_reads(tmp_path) -> None:
     app = create_app(Settings(data_dir=tmp_path, start_viser=False, max_queued=2, max_queued_per_viewer=1),
                      jobs=False)
     client = TestClient(app)
@@ -80,7 +80,7 @@ def test_a_busy_server_answers_503_with_the_position_at_once_and_keeps_serving_r
     time.sleep(0.5)
     started = time.perf_counter()
     second = client.post("/api/evaluations", json=body)  # the same viewer: its first is still queued
-    assert second.status_code == 503 and time.perf_counter() - started < 2.0
+    assert second.status_code == 429 and time.perf_counter() - started < 2.0
     assert "busy" in second.json()["detail"] and second.json()["position"] == 3
     assert second.headers["retry-after"] == "2"
     reads = []
@@ -94,3 +94,17 @@ def test_a_busy_server_answers_503_with_the_position_at_once_and_keeps_serving_r
     first.join(30)
     assert answers and answers[0].status_code == 201  # the queued one ran once the lock was free
     assert service.lock.snapshot()["queued"] == 0
+
+
+@pytest.mark.slow
+def test_a_small_room_against_a_real_server_gets_every_answer() -> None:
+    """``batlab bench load`` at small scale: a real ``batlab serve`` subprocess with its scene, 4 viewers from 4
+    addresses for 8 s; every request answered, none 5xx, every scene connection held."""
+    from app.bench_load import bench_load, format_load
+
+    report = bench_load(viewers=4, seconds=8, games=8, steps=100, eval_every_s=2)
+    text = format_load(report)
+    assert report["lost"] == [] and report["server_errors"] == [], text
+    assert report["gets"]["count"] >= 4 * 3 * 4 and report["evaluations"]["count"] >= 4, text
+    assert report["scenes_opened"] == 4 and report["scene_drops"] == [], text
+    assert report["gets"]["p95_s"] < 2.0, text
