@@ -20,6 +20,7 @@ import json
 import re
 import secrets
 from dataclasses import dataclass
+from urllib.parse import parse_qs
 
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
@@ -116,12 +117,13 @@ class AccessMiddleware:
         client = scope.get("client")
         VIEWER.set(client[0] if client else "unknown")  # who queues (app.queue); copied into the route's thread
         path, method = scope["path"], scope["method"]
-        if path.startswith("/api"):
-            presenter = self.access.allows_token(bearer(scope["headers"]))
+        if path.startswith("/api"):  # the token in the header, or (a download link) in the query
+            query = scope.get("query_string", b"").decode("latin-1")
+            presenter = self.access.allows_token(bearer(scope["headers"]) or scene_token("?" + query))
             if self.access.token is not None and not presenter and not self.access.read_only:
-                await _answer(send, 401, "this server requires its token: send 'Authorization: Bearer <token>' "
-                                         "(printed as 'token: ...' when the server started)",
-                              {"www-authenticate": "Bearer"})
+                await _answer(send, 401, "this server requires its token: open the page as /?token=TOKEN, or send "
+                                         "the header 'Authorization: Bearer TOKEN' (the server printed it as "
+                                         "'token: ...' when it started)", {"www-authenticate": "Bearer"})
                 return
             if self.access.read_only and not presenter and not read_only_allows(method, path):
                 await _answer(send, 403, f"read-only demo mode: {method} {path} would start work or change what is "
@@ -175,10 +177,6 @@ async def _answer(send: Send, status: int, detail: str, headers: dict[str, str] 
 
 
 def scene_token(path: str) -> str | None:
-    """The ``token`` query parameter of a viser WebSocket path."""
-    query = path.partition("?")[2]
-    for part in query.split("&"):
-        name, _, value = part.partition("=")
-        if name == "token":
-            return value
-    return None
+    """The ``token`` query parameter of a path (a viser WebSocket's, or a download link's), decoded."""
+    values = parse_qs(path.partition("?")[2], keep_blank_values=True).get("token")
+    return values[0] if values else None

@@ -10,6 +10,11 @@ const token = (() => {
   if (given) sessionStorage.setItem("batlab-token", given);
   return given || sessionStorage.getItem("batlab-token");
 })();
+// A link to a GET route (a download): the token goes in its query, since a link cannot send a header.
+const linked = (url) => token ? `${url}${url.includes("?") ? "&" : "?"}token=${encodeURIComponent(token)}` : url;
+// Text from the server (names people typed, error messages) set into HTML: escaped, so it is text, never markup.
+const esc = (text) => String(text).replace(/[&<>"']/g, (c) => ({ "&": "&amp;", "<": "&lt;", ">": "&gt;", '"': "&quot;", "'": "&#39;" })[c]);
+window.batlabEscape = esc;
 window.batlabFetch = (url, options = {}) => fetch(url, token
   ? { ...options, headers: { ...(options.headers || {}), Authorization: `Bearer ${token}` } } : options);
 const api = async (path, options) => {
@@ -49,6 +54,9 @@ function notice(text) { $("notice").textContent = text; $("notice").hidden = !te
 // The scene connects its WebSocket to /w/<id>/<key> (this tab's kitchen) or /f/<id> (following), via viser's
 // ?websocket= parameter, so the server gives it this tab's workspace.
 function sceneUrl(viserUrl) {
+  const scene = new URL(viserUrl);
+  scene.hostname = location.hostname;  // the scene is on the machine that served this page (0.0.0.0 is no address)
+  viserUrl = scene.origin;
   const path = (following ? `/f/${following}` : `/w/${workspace.id}/${workspace.key}`)
     + (token ? `?token=${encodeURIComponent(token)}` : "");
   return `${viserUrl}/?websocket=${encodeURIComponent(viserUrl.replace(/^http/, "ws") + path)}`;
@@ -116,8 +124,8 @@ async function syncWorkspace(known) {
 // comparison shown when there is one, else compared first: the scene's progress line says how far).
 function showTakeaway(current) {
   const games = Object.entries(current.comparison || {});
-  if (games.length) $("takeaway-games").innerHTML = games.map(([name, e]) => `${name} (${fmt(e)}): ` +
-    ["mp4", "gif"].map((f) => `<a href="/api/trajectories/${e.trajectory_id}/video?format=${f}" download>${f.toUpperCase()}</a>`).join(" ")).join(" · ");
+  if (games.length) $("takeaway-games").innerHTML = games.map(([name, e]) => `${esc(name)} (${fmt(e)}): ` +
+    ["mp4", "gif"].map((f) => `<a href="${linked(`/api/trajectories/${e.trajectory_id}/video?format=${f}`)}" download>${f.toUpperCase()}</a>`).join(" ")).join(" · ");
   $("card-download").hidden = !!following;
   $("card-download").onclick = async () => {
     const compared = games.length ? games[0][1] : { games: 32, steps: 400 };
@@ -154,7 +162,7 @@ function initPresenter() {
 async function refreshLayout() {
   const layout = $("layout").value;
   agents = (await api(`/agents?layout=${layout}`)).filter((a) => !a.partner_checkpoint);
-  $("agent").innerHTML = agents.map((a) => `<option value="${a.id}">${a.id} (${fmt(a.evaluation)})</option>`).join("");
+  $("agent").innerHTML = agents.map((a) => `<option value="${esc(a.id)}">${esc(a.id)} (${fmt(a.evaluation)})</option>`).join("");
   if (shown.layout === layout && shown.agent) $("agent").value = shown.agent;
   showAgent();
   $("agent-layout").value = layout;
@@ -213,7 +221,7 @@ const unitText = (u) => `${u.kind}${u.kind === "pot_onions" ? "×" + u.count : "
 async function refreshJobs() {
   const jobs = await api("/jobs").catch(() => []);
   $("jobs").querySelector("tbody").innerHTML = jobs.slice(-8).reverse().map((j) => `<tr>
-    <td>${j.id}</td><td>${j.kind}</td><td>${j.spec.agent ? pairing(j.spec) : j.spec.layout ? `sp on ${j.spec.layout}` : `spec ${j.spec.spec}`}</td><td>${j.status}</td><td>${(100 * j.progress).toFixed(0)}%</td>
+    <td>${j.id}</td><td>${j.kind}</td><td>${esc(j.spec.agent ? pairing(j.spec) : j.spec.layout ? `sp on ${j.spec.layout}` : `spec ${j.spec.spec}`)}</td><td>${esc(j.status)}</td><td>${(100 * j.progress).toFixed(0)}%</td>
     <td>${["queued", "running"].includes(j.status) ? `<button data-cancel="${j.id}">cancel</button>` : ""}
         ${["cancelled", "interrupted", "failed"].includes(j.status) ? `<button data-resume="${j.id}">resume</button>` : ""}</td></tr>`).join("");
   document.querySelectorAll("[data-cancel]").forEach((b) => b.onclick = () => api(`/jobs/${b.dataset.cancel}/cancel`, { method: "POST" }).then(refreshJobs));
@@ -231,7 +239,7 @@ async function refreshJobs() {
 async function refreshGallery() {
   const scenarios = (await api(`/scenarios?layout=${$("layout").value}`)).filter((s) => s.name !== "workspace");
   if (!scenarios.length) return;
-  $("gallery").innerHTML = scenarios.map((s) => `<div class="scenario"><a href="#scenario=${s.id}">#${s.id} ${s.name || "untitled"}</a>
+  $("gallery").innerHTML = scenarios.map((s) => `<div class="scenario"><a href="#scenario=${s.id}">#${s.id} ${esc(s.name || "untitled")}</a>
     <span class="muted">${s.units.map(unitText).join(", ") || "clean"}</span></div>`).join("");
 }
 
@@ -252,10 +260,10 @@ async function showScenario(id) {
   const evaluations = [...saved, ...others];
   const row = (e) => `<div>${e.name}: ${pairing(e)} ${fmt(e)} (${e.games}×${e.steps})
       <a href="#trajectory=${e.trajectory_id}">replay</a>
-      <a href="/api/trajectories/${e.trajectory_id}/overcooked" download="game-${e.trajectory_id}.json">overcooked_ai JSON</a>
-      <a href="/api/trajectories/${e.trajectory_id}/video?format=mp4" download>MP4</a>
-      <a href="/api/trajectories/${e.trajectory_id}/video?format=gif" download>GIF</a></div>`;
-  $("scenario-detail").innerHTML = `<b>#${id} ${scenario.name}</b> on ${scenario.layout}: ${scenario.units.map(unitText).join(", ") || "clean"}` +
+      <a href="${linked(`/api/trajectories/${e.trajectory_id}/overcooked`)}" download="game-${e.trajectory_id}.json">overcooked_ai JSON</a>
+      <a href="${linked(`/api/trajectories/${e.trajectory_id}/video?format=mp4`)}" download>MP4</a>
+      <a href="${linked(`/api/trajectories/${e.trajectory_id}/video?format=gif`)}" download>GIF</a></div>`;
+  $("scenario-detail").innerHTML = `<b>#${id} ${esc(scenario.name)}</b> on ${esc(scenario.layout)}: ${scenario.units.map(unitText).join(", ") || "clean"}` +
     (evaluations.length ? evaluations.map(row).join("") : "<div class='muted'>not evaluated yet</div>") +
     `<div class="row">${following ? "" : `<button id="scenario-open">Open in my scene</button>`}
       <button id="scenario-evaluate">Evaluate with ${$("agent").value || "the agent"} (32 × 400)</button></div>`;
@@ -320,4 +328,4 @@ function drawKitchen(canvas, frame, { you = null } = {}) {
 
 // After every script (bring.js too) has run.
 document.addEventListener("DOMContentLoaded", () => init().catch((error) => {
-  document.body.insertAdjacentHTML("afterbegin", `<p style="color:#c00">${error.message}</p>`); }));
+  document.body.insertAdjacentHTML("afterbegin", `<p style="color:#c00">${esc(error.message)}</p>`); }));

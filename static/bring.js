@@ -145,7 +145,7 @@ async function validateGrid() {
     $("editor-problems").innerHTML = result.ok ? `<li class="ok">a playable kitchen: every station reachable, soups deliverable</li>`
       : result.problems.map((p) => `<li>${p.replace(/&/g, "&amp;").replace(/</g, "&lt;")}</li>`).join("");
     $("editor-save").disabled = !result.ok;
-  } catch (error) { $("editor-problems").innerHTML = `<li>${error.message}</li>`; }
+  } catch (error) { $("editor-problems").innerHTML = `<li>${window.batlabEscape(error.message)}</li>`; }
 }
 
 async function saveKitchen() {

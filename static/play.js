@@ -126,4 +126,4 @@ function showPlayResult(done) {
 }
 
 document.addEventListener("DOMContentLoaded", () => api("/config").then(initPlay).catch((error) => {
-  $("play").innerHTML = `<h2>Play it yourself</h2><div class="warn">${error.message}</div>`; }));
+  $("play").innerHTML = `<h2>Play it yourself</h2><div class="warn">${window.batlabEscape(error.message)}</div>`; }));

@@ -53,6 +53,7 @@ def test_off_loopback_every_api_call_needs_the_token_and_a_refusal_changes_nothi
         assert response.headers["www-authenticate"] == "Bearer"
     good = {"Authorization": f"Bearer {TOKEN}"}
     assert client.get("/api/agents", headers=good).status_code == 200
+    assert client.get(f"/api/agents?token={TOKEN}").status_code == 200  # a download link carries it so
     body = {"name": "mine", "layout": "coordination_ring", "units": []}
     assert client.post("/api/scenarios", json=body).status_code == 401
     assert client.get("/api/scenarios", headers=good).json() == []
@@ -128,3 +129,4 @@ def test_names_that_look_like_paths_are_refused_not_opened(tmp_path, name: str) 
 def test_scene_token_is_read_from_the_websocket_path() -> None:
     assert scene_token(f"/w/abc/key?token={TOKEN}") == TOKEN
     assert scene_token("/w/abc/key") is None and scene_token("/f/x?other=1&token=") == ""
+    assert scene_token("/w/a/b?token=a%2Bb%3D") == "a+b="  # as the page's encodeURIComponent sends it
