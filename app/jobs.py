@@ -8,11 +8,19 @@ inline backend) and writing its progress, metrics and log into the job row. Canc
 worker polls its row and stops at the next update, leaving a resumable folder (``cancelled``). A service restart marks the jobs that were running as
 ``interrupted``; ``resume`` queues them again and ``run`` continues from their last checkpoint. A finished job's agent
 is ``job-<id>:<layout>/<name>`` everywhere agents are listed.
+
+Faults: a worker never outlives its server (``_watch_parent``), one job has one writer at most (``take_job_lock``:
+an exclusive lock on ``<job folder>/.lock`` for the worker's life), a restarted server ends a worker still holding
+a lock before it marks the job interrupted (``JobManager.mark_interrupted``), and a worker killed under a live
+server leaves its job ``failed`` with the signal named. One database and data folder serve one server at a time.
 """
 
 from __future__ import annotations
 
+import fcntl
 import multiprocessing
+import os
+import signal
 import threading
 import time
 import traceback
@@ -20,7 +28,7 @@ from dataclasses import asdict, fields
 from pathlib import Path
 from typing import Any
 
-from sqlalchemy import select
+from sqlalchemy import select, update
 
 from app.db import JobRow, make_engine, make_sessionmaker, utcnow
 from app.service import AppService, get_row, job_dir
@@ -35,6 +43,72 @@ EVALUATE = "evaluate"  # the job kind of long evaluations
 GRID = "grid"  # an experiment grid (core.experiments); every other kind is a defense method
 TRAIN = "train"  # a self-play agent trained for a kitchen with the shipped recipe
 RECIPE_SPEC = "queue"  # the spec whose [train] recipe made the shipped agents
+LOCK_FILE = ".lock"  # in the job's folder: its one writer holds an exclusive flock on it
+PARENT_POLL_S = 0.5  # how often a worker looks whether its server still lives
+ORPHAN_EXIT_S = 5.0  # a worker whose server died stops at its job's next update, or exits after this long
+ORPHAN_EXIT_CODE = 75  # the exit status of a worker that left by os._exit once its server was gone
+
+
+class JobLocked(Exception):
+    """Another process holds a job folder's lock: it is writing that job."""
+
+    def __init__(self, folder: Path, holder: int):
+        self.folder, self.holder = folder, holder
+        who = f"worker process {holder}" if holder else "another process"
+        super().__init__(f"the job folder {folder} is locked by {who}, which is writing this job")
+
+
+def _lock_pid(fd: int) -> int:
+    try:
+        return int(os.pread(fd, 32, 0).decode().strip() or 0)
+    except ValueError:
+        return 0
+
+
+def take_job_lock(folder: Path) -> int:
+    """Lock ``<folder>/.lock`` exclusively (``flock``) for this process's life and write its pid there; returns the
+    descriptor (keep it open). The OS drops the lock when the process dies, by ``kill -9`` too, so a stale lock
+    never blocks a resume. ``JobLocked`` naming the holder when another process has it."""
+    folder.mkdir(parents=True, exist_ok=True)
+    fd = os.open(folder / LOCK_FILE, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        holder = _lock_pid(fd)
+        os.close(fd)
+        raise JobLocked(folder, holder) from None
+    os.ftruncate(fd, 0)
+    os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+    return fd
+
+
+def job_lock_holder(folder: Path) -> int | None:
+    """The pid holding ``folder``'s job lock (0 when it has not written it yet), None when nobody holds it. Probed
+    with a shared lock taken and dropped at once: call it only for jobs this server runs no worker of."""
+    try:
+        fd = os.open(folder / LOCK_FILE, os.O_RDONLY)
+    except FileNotFoundError:
+        return None
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+        except BlockingIOError:
+            return _lock_pid(fd)
+        fcntl.flock(fd, fcntl.LOCK_UN)
+        return None
+    finally:
+        os.close(fd)
+
+
+def exit_reason(pid: int | None, exitcode: int | None) -> str:
+    """Why a worker ended before finishing its job, as the job row states it."""
+    if exitcode is not None and exitcode < 0:
+        try:
+            name = f": {signal.Signals(-exitcode).name}"
+        except ValueError:
+            name = ""
+        return f"worker process {pid} died (signal {-exitcode}{name})"
+    return f"worker process {pid} exited with code {exitcode} before finishing the job"
 
 
 def with_recipe(data: dict[str, Any]) -> dict[str, Any]:
@@ -239,19 +313,66 @@ class _Progress:
         self.flush(force=event.get("stage") in ("done", "evaluate", "grid"))
 
 
-def worker_main(job_id: int, settings_json: str) -> None:
-    """Entry point of a worker process: run job ``job_id`` to its end, cancellation or failure."""
+def _watch_parent(parent_pid: int, cancel, finished: threading.Event, orphaned: threading.Event, sessions,
+                  job_id: int) -> None:
+    """A daemon thread of the worker: once its server is gone (``os.getppid()`` no longer ``parent_pid``: an orphan
+    is re-parented), cancel the job, which stops at its next update as a cancel does, leaving a resumable folder;
+    a job that has not stopped ``ORPHAN_EXIT_S`` later is left by ``os._exit``. Polling the parent pid was chosen
+    over ``PR_SET_PDEATHSIG`` (Linux only, and it fires when the spawning *thread*, the dispatcher, ends) and over
+    multiprocessing's private parent sentinel."""
+    while os.getppid() == parent_pid:
+        if finished.wait(PARENT_POLL_S):
+            return
+    orphaned.set()
+    cancel.cancel()
+    if finished.wait(ORPHAN_EXIT_S):
+        return
+    try:
+        _finish(sessions, job_id, "interrupted", log=f"interrupted: the server stopped (process {parent_pid} died) "
+                f"and the job did not stop within {ORPHAN_EXIT_S:g} s; its worker {os.getpid()} exited")
+    finally:
+        os._exit(ORPHAN_EXIT_CODE)
+
+
+def worker_main(job_id: int, settings_json: str, parent_pid: int | None = None) -> None:
+    """Entry point of a worker process: run job ``job_id`` to its end, cancellation or failure, holding the job
+    folder's lock (a second worker of the job refuses, saying so in the row) and stopping when its server
+    ``parent_pid`` dies (the job is then ``interrupted``)."""
+    settings = Settings.model_validate_json(settings_json)
+    sessions = make_sessionmaker(make_engine(settings.resolved_database_url))
+    try:
+        # Held until this process ends (never closed: released earlier, a resume could start while this one exits).
+        take_job_lock(job_dir(settings.data_dir, job_id))
+    except JobLocked as locked:
+        with sessions() as session:
+            row = get_row(session, JobRow, job_id, "job")
+            reason = f"refused: {locked}; worker process {os.getpid()} did not run (one writer per job)"
+            row.log = (row.log + "\n" + reason).strip()
+            # A row dispatched to this worker fails, saying why; a row that names its writer, or that its writer
+            # has finished, keeps its status: it is the writer's.
+            if row.status in ("running", "cancelling") and row.pid in (None, os.getpid()):
+                row.status, row.finished, row.pid, row.error = "failed", utcnow(), None, reason
+            session.commit()
+        return
+    _run_job(job_id, settings, sessions, parent_pid)
+
+
+def _run_job(job_id: int, settings: Settings, sessions, parent_pid: int | None) -> None:
     import torch
 
     from core.defense.jobs import CancelToken, JobCancelled
 
     torch.set_num_threads(1)
-    settings = Settings.model_validate_json(settings_json)
-    sessions = make_sessionmaker(make_engine(settings.resolved_database_url))
     with sessions() as session:
         row = get_row(session, JobRow, job_id, "job")
         kind, spec_data, metrics = row.kind, row.spec, row.metrics or []
+        row.pid = os.getpid()  # also when the server died before it recorded the pid
+        session.commit()
     cancel = CancelToken()
+    finished, orphaned = threading.Event(), threading.Event()
+    if parent_pid is not None:
+        threading.Thread(target=_watch_parent, args=(parent_pid, cancel, finished, orphaned, sessions, job_id),
+                         name="batlab-parent-watch", daemon=True).start()
     progress = _Progress(sessions, job_id, cancel)
     try:
         if kind == GRID:
@@ -265,13 +386,19 @@ def worker_main(job_id: int, settings_json: str) -> None:
             result = _run_defense(job_id, spec_data, settings, progress, cancel)
     except JobCancelled as stopped:
         progress.flush(force=True)
-        _finish(sessions, job_id, "cancelled", log=str(stopped))
+        if orphaned.is_set():
+            _finish(sessions, job_id, "interrupted", log=f"interrupted: the server stopped (process {parent_pid} "
+                    f"died) while the job ran; its worker stopped ({stopped})")
+        else:
+            _finish(sessions, job_id, "cancelled", log=str(stopped))
     except Exception as error:  # noqa: BLE001 - a failed job records why, whatever it was
         progress.flush(force=True)
         _finish(sessions, job_id, "failed", error=f"{type(error).__name__}: {error}", log=traceback.format_exc())
     else:
         progress.flush(force=True)
         _finish(sessions, job_id, "done", agent=result.get("agent"), result=result)
+    finally:
+        finished.set()
 
 
 def _finish(sessions, job_id: int, status: str, *, log: str = "", error: str | None = None,
@@ -280,7 +407,7 @@ def _finish(sessions, job_id: int, status: str, *, log: str = "", error: str | N
         row = session.get(JobRow, job_id)
         row.status, row.finished, row.pid = status, utcnow(), None
         row.log = (row.log + "\n" + log).strip()
-        if error is not None:
+        if error is not None or status == "done":
             row.error = error
         if result is not None:
             row.result_agent, row.result, row.progress = agent, result, 1.0
@@ -317,12 +444,56 @@ class JobManager:
             self._thread.start()
 
     def mark_interrupted(self) -> None:
-        """Jobs left running by a previous server process cannot still be running: mark them interrupted."""
+        """Jobs left running by a previous server process: end the worker that still holds a job's lock, then mark
+        the job interrupted (the worker may have recorded its own end meanwhile; that record stands)."""
         with self.sessions() as session:
-            for row in session.scalars(select(JobRow).where(JobRow.status.in_(("running", "cancelling")))).all():
-                row.status, row.pid = "interrupted", None
-                row.log = (row.log + "\ninterrupted: the server stopped while the job ran").strip()
-            session.commit()
+            running = [(r.id, r.pid) for r in session.scalars(
+                select(JobRow).where(JobRow.status.in_(("running", "cancelling")))).all()]
+        for job_id, pid in running:
+            note = self._end_writer(job_id, pid)
+            with self.sessions() as session:
+                row = session.get(JobRow, job_id)
+                if row.status in ("running", "cancelling"):
+                    row.status, row.pid = "interrupted", None
+                    row.log = (row.log + "\ninterrupted: the server stopped while the job ran" + note).strip()
+                session.commit()
+
+    orphan_wait_s = ORPHAN_EXIT_S + 2 * PARENT_POLL_S + 1.0
+    """How long ``mark_interrupted`` waits for a worker whose server died to stop by itself (it does within
+    ``ORPHAN_EXIT_S`` and a poll) before it ends it."""
+    term_wait_s = 5.0
+    """How long it then waits after SIGTERM, and after SIGKILL."""
+
+    def _end_writer(self, job_id: int, recorded_pid: int | None) -> str:
+        """Wait for, and failing that end, the process holding job ``job_id``'s lock: waiting first, as an orphaned
+        worker stops itself within seconds at a clean point; then SIGTERM, then SIGKILL (a worker of an older
+        batlab, or of a second server on this database, would otherwise write the job on). Returns a note for
+        the log."""
+        folder = job_dir(self.settings.data_dir, job_id)
+
+        def released(wait_s: float) -> bool:
+            deadline = time.monotonic() + wait_s
+            while job_lock_holder(folder) is not None:
+                if time.monotonic() >= deadline:
+                    return False
+                time.sleep(0.05)
+            return True
+
+        holder = job_lock_holder(folder)
+        if holder is None:
+            return ""
+        if released(self.orphan_wait_s):
+            return f"; its worker {holder or recorded_pid} stopped"
+        pid = job_lock_holder(folder) or recorded_pid
+        for sig in (signal.SIGTERM, signal.SIGKILL):
+            if pid:
+                try:
+                    os.kill(pid, sig)
+                except ProcessLookupError:
+                    pass
+            if released(self.term_wait_s):
+                return f"; its worker {pid} still ran and was ended ({sig.name})"
+        return f"; its folder is still locked by process {pid or 'unknown'}, so resume refuses until it is free"
 
     # ------------------------------------------------------------------ API
 
@@ -402,10 +573,19 @@ class JobManager:
         return self.get(job_id)
 
     def resume(self, job_id: int) -> dict[str, Any]:
+        """Queue a cancelled, interrupted or failed job again; refused while a process still holds its folder."""
+        with self._lock:  # a worker of ours that recorded its end may still be exiting, its lock held
+            own = self._processes.get(job_id)
+            if own is not None and self.get(job_id)["status"] in RESUMABLE:
+                own.join(timeout=self.term_wait_s)
         with self.sessions() as session:
             row = get_row(session, JobRow, job_id, "job")
             if row.status not in RESUMABLE:
                 raise Refused(f"job {job_id} is {row.status}; only {list(RESUMABLE)} jobs can be resumed")
+            holder = job_lock_holder(job_dir(self.settings.data_dir, job_id))
+            if holder is not None:
+                raise Refused(f"job {job_id} is still being written by {f'process {holder}' if holder else 'a process'}"
+                              "; resume it once that process has ended")
             row.status, row.error, row.finished = "queued", None, None
             session.commit()
         self._wake.set()
@@ -443,8 +623,9 @@ class JobManager:
                     with self.sessions() as session:
                         row = session.get(JobRow, job_id)
                         if row is not None and row.status in ("running", "cancelling"):
-                            row.status, row.finished = "failed", utcnow()
-                            row.error = f"the worker process exited with code {process.exitcode}"
+                            reason = exit_reason(process.pid, process.exitcode)
+                            row.status, row.finished, row.pid, row.error = "failed", utcnow(), None, reason
+                            row.log = (row.log + f"\nfailed: {reason}; resume continues the job").strip()
                             session.commit()
             free = self.settings.max_concurrent_jobs - len(self._processes)
             if free <= 0:
@@ -455,11 +636,13 @@ class JobManager:
                 for row in queued:
                     process = self._context.Process(
                         target=worker_main, name=f"batlab-job-{row.id}", daemon=True,
-                        args=(row.id, self._worker_settings))
+                        args=(row.id, self._worker_settings, os.getpid()))
                     row.status, row.started = "running", utcnow()
                     session.commit()
                     process.start()
-                    row.pid = process.pid
+                    # Only while it runs: a worker that ended already (a refusal) cleared its pid.
+                    session.execute(update(JobRow).where(JobRow.id == row.id, JobRow.status.in_(
+                        ("running", "cancelling"))).values(pid=process.pid))
                     session.commit()
                     self._processes[row.id] = process
 

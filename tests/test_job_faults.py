@@ -1,0 +1,225 @@
+"""Faults of the job system with real processes and a real SQLite file: a server killed with ``kill -9`` mid-job
+(its worker stops, the restarted server marks the job interrupted, resume finishes it as if nothing happened), a
+worker killed alone (failed, with the signal, and resumable), two workers on one job (the second refuses), and a
+restart that finds a live worker still holding a job's lock (ended before the job is marked)."""
+
+from __future__ import annotations
+
+import hashlib
+import multiprocessing
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from app.db import JobRow
+from app.jobs import JobManager, job_lock_holder, worker_main
+from app.service import AppService, job_dir
+from app.settings import Settings
+from core.errors import Refused
+from tests.test_dashboard_imports import TINY_TRAIN, trained
+
+ROOT = Path(__file__).resolve().parents[1]
+UPDATES = 24
+JOB = {**TINY_TRAIN, "layout": "cramped_room", "seed": 0, "steps": UPDATES * 2 * 20}
+SERVER = """
+import sys, time
+from pathlib import Path
+from app.jobs import JobManager
+from app.service import AppService
+from app.settings import Settings
+if __name__ == "__main__":
+    JobManager(AppService(Settings(data_dir=Path(sys.argv[1]), job_poll_s=0.1, start_viser=False)))
+    time.sleep(600)
+"""
+
+
+def _settings(data_dir: Path) -> Settings:
+    return Settings(data_dir=data_dir, job_poll_s=0.1, start_viser=False)
+
+
+def _wait(manager: JobManager, job_id: int, until, *, timeout_s: float = 60.0) -> dict:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        job = manager.get(job_id)
+        if until(job):
+            return job
+        time.sleep(0.05)
+    raise AssertionError(f"job {job_id} never reached the awaited state; last seen {job['status']}: {job['log']}")
+
+
+def _pid(manager: JobManager, job_id: int) -> int | None:
+    with manager.sessions() as session:
+        return session.get(JobRow, job_id).pid
+
+
+def _alive(pid: int) -> bool:
+    """Running, not a zombie (an orphan's zombie waits for whoever adopted it)."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+def _outcome(settings: Settings, job: dict) -> dict:
+    """What an uninterrupted run and a resumed one must share: the result (less the timing) and the agent's files."""
+    result = {**job["result"], "evaluation": {k: v for k, v in job["result"]["evaluation"].items() if k != "seconds"}}
+    agents = job_dir(settings.data_dir, job["id"]) / "agents"
+    files = {str(p.relative_to(agents)): hashlib.sha256(p.read_bytes()).hexdigest()
+             for p in sorted(agents.rglob("*.safetensors"))}
+    return {"status": job["status"], "error": job["error"], "result": result, "files": files}
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory) -> dict:
+    """The tiny training job run once without a fault."""
+    settings = _settings(tmp_path_factory.mktemp("reference"))
+    manager = JobManager(AppService(settings))
+    try:
+        job_id = manager.create_train(JOB)["id"]
+        done = _wait(manager, job_id, lambda j: j["status"] in ("done", "failed"))
+        assert done["status"] == "done" and trained(done) == list(range(1, UPDATES + 1)), done["log"]
+        return _outcome(settings, done)
+    finally:
+        manager.shutdown()
+
+
+@pytest.mark.slow
+def test_server_killed_mid_job_leaves_no_writer_and_resume_finishes_it(tmp_path, reference) -> None:
+    settings = _settings(tmp_path)
+    job_id = JobManager(AppService(settings), start=False).create_train(JOB)["id"]
+    server = subprocess.Popen([sys.executable, "-c", SERVER, str(tmp_path)], cwd=ROOT,
+                              env={**os.environ, "PYTHONPATH": str(ROOT)})
+    try:
+        sessions = AppService(settings).sessions
+
+        def row() -> JobRow:
+            with sessions() as session:
+                return session.get(JobRow, job_id)
+
+        deadline = time.monotonic() + 60
+        while not (row().pid and len([m for m in row().metrics if m["stage"] == "train"]) >= 3):
+            assert time.monotonic() < deadline and server.poll() is None, row().log
+            time.sleep(0.05)
+        worker = row().pid
+        assert job_lock_holder(job_dir(tmp_path, job_id)) == worker
+        os.kill(server.pid, signal.SIGKILL)
+        server.wait()
+        killed = time.monotonic()
+        restarted = JobManager(AppService(settings), start=False)  # the database opens; no writer is left
+        waited = time.monotonic() - killed
+        assert not _alive(worker) and job_lock_holder(job_dir(tmp_path, job_id)) is None
+        assert waited < restarted.orphan_wait_s  # the orphan stopped itself within seconds, it was not ended
+        interrupted = restarted.get(job_id)
+        assert interrupted["status"] == "interrupted" and "server stopped" in interrupted["log"], interrupted
+        assert f"(process {server.pid} died) while the job ran; its worker stopped" in interrupted["log"]
+        assert trained(interrupted)[-1] < UPDATES
+        restarted.resume(job_id)
+        restarted.start()
+        try:
+            done = _wait(restarted, job_id, lambda j: j["status"] in ("done", "failed"))
+        finally:
+            restarted.shutdown()
+        assert _outcome(settings, done) == reference
+        assert trained(done)[-1] == UPDATES
+    finally:
+        if server.poll() is None:
+            server.kill()
+            server.wait()
+
+
+@pytest.mark.slow
+def test_worker_killed_alone_fails_with_the_signal_and_resumes(tmp_path, reference) -> None:
+    settings = _settings(tmp_path)
+    manager = JobManager(AppService(settings))
+    try:
+        job_id = manager.create_train(JOB)["id"]
+        _wait(manager, job_id, lambda j: len(trained(j)) >= 3 and _pid(manager, job_id))
+        worker = _pid(manager, job_id)
+        os.kill(worker, signal.SIGKILL)
+        failed = _wait(manager, job_id, lambda j: j["status"] != "running")
+        assert failed["status"] == "failed" and failed["error"] == f"worker process {worker} died (signal 9: SIGKILL)"
+        assert _pid(manager, job_id) is None and job_lock_holder(job_dir(tmp_path, job_id)) is None
+        assert manager.resume(job_id)["status"] == "queued"
+        done = _wait(manager, job_id, lambda j: j["status"] in ("done", "failed"))
+    finally:
+        manager.shutdown()
+    assert _outcome(settings, done) == reference
+
+
+def test_a_second_worker_on_a_job_folder_refuses(tmp_path) -> None:
+    """A second worker started on a running job's folder refuses, says so in the log, and leaves the row and the
+    folder to the first (a longer job, so that the first still runs; cancelled once the point is made)."""
+    settings = _settings(tmp_path)
+    manager = JobManager(AppService(settings))
+    try:
+        job_id = manager.create_train({**JOB, "steps": 10 * UPDATES * 2 * 20})["id"]
+        _wait(manager, job_id, lambda j: len(trained(j)) >= 1 and _pid(manager, job_id))
+        first = _pid(manager, job_id)
+        second = multiprocessing.get_context("spawn").Process(
+            target=worker_main, args=(job_id, manager._worker_settings, os.getpid()))
+        second.start()
+        second.join(timeout=60)
+        assert second.exitcode == 0
+        refused = manager.get(job_id)
+        assert f"refused: the job folder {job_dir(settings.data_dir.resolve(), job_id)} is locked by worker process " \
+               f"{first}, which is writing this job; worker process {second.pid} did not run" in refused["log"]
+        assert refused["status"] == "running" and refused["error"] is None and _pid(manager, job_id) == first
+        assert job_lock_holder(job_dir(tmp_path, job_id)) == first
+        _wait(manager, job_id, lambda j: len(trained(j)) > len(trained(refused)))  # the first writes on
+        manager.cancel(job_id)
+        cancelled = _wait(manager, job_id, lambda j: j["status"] not in ("running", "cancelling"))
+    finally:
+        manager.shutdown()
+    assert cancelled["status"] == "cancelled" and "cancelled during training" in cancelled["log"]
+    assert trained(cancelled) == list(range(1, len(trained(cancelled)) + 1))  # one writer's updates, in order
+
+
+HOLDER = """
+import fcntl, os, signal, sys, time
+signal.signal(signal.SIGTERM, signal.SIG_IGN)
+fd = os.open(sys.argv[1], os.O_RDWR | os.O_CREAT)
+fcntl.flock(fd, fcntl.LOCK_EX)
+os.write(fd, str(os.getpid()).encode())
+print("locked", flush=True)
+time.sleep(600)
+"""
+
+
+def test_restart_ends_a_live_lock_holder_before_marking_its_job(tmp_path, monkeypatch) -> None:
+    """A worker that holds its job's lock and will not stop (one of an older batlab, say): resume refuses while it
+    runs, and a restart waits, sends SIGTERM (ignored here), then SIGKILL, and only then marks the job."""
+    settings = _settings(tmp_path)
+    manager = JobManager(AppService(settings), start=False)
+    job_id = manager.create_train(JOB)["id"]
+    folder = job_dir(tmp_path, job_id)
+    folder.mkdir(parents=True)
+    holder = subprocess.Popen([sys.executable, "-c", HOLDER, str(folder / ".lock")], stdout=subprocess.PIPE,
+                              text=True)
+    try:
+        assert holder.stdout.readline() == "locked\n"
+        with manager.sessions() as session:
+            row = session.get(JobRow, job_id)
+            row.status, row.pid = "failed", holder.pid
+            session.commit()
+        with pytest.raises(Refused, match=f"still being written by process {holder.pid}"):
+            manager.resume(job_id)
+        with manager.sessions() as session:
+            session.get(JobRow, job_id).status = "running"
+            session.commit()
+        monkeypatch.setattr(JobManager, "orphan_wait_s", 0.3)
+        monkeypatch.setattr(JobManager, "term_wait_s", 0.5)
+        restarted = JobManager(AppService(settings), start=False)
+        assert holder.wait(timeout=5) == -signal.SIGKILL
+        job = restarted.get(job_id)
+        assert job["status"] == "interrupted" and job_lock_holder(folder) is None
+        assert f"its worker {holder.pid} still ran and was ended (SIGKILL)" in job["log"]
+        assert restarted.resume(job_id)["status"] == "queued"
+    finally:
+        if holder.poll() is None:
+            holder.kill()
+            holder.wait()
