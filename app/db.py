@@ -18,6 +18,7 @@ from sqlalchemy import (
     LargeBinary,
     String,
     Text,
+    TypeDecorator,
     create_engine,
     event,
     inspect,
@@ -31,6 +32,32 @@ def utcnow() -> dt.datetime:
     return dt.datetime.now(dt.UTC).replace(tzinfo=None)
 
 
+class CorruptRow(Exception):
+    """A stored row that cannot be read (its JSON does not parse): answered 409 naming it, never a crash."""
+
+
+class StoredJSON(TypeDecorator):
+    """SQLAlchemy's JSON column (the same storage), whose unreadable values raise ``CorruptRow`` with the reason
+    instead of a bare decoding error deep inside a query."""
+
+    impl = JSON
+    cache_ok = True
+
+    def result_processor(self, dialect, coltype):
+        inner = super().result_processor(dialect, coltype)
+        if inner is None:
+            return None
+
+        def process(value):
+            try:
+                return inner(value)
+            except ValueError as error:  # json.JSONDecodeError, and bad UTF-8
+                raise CorruptRow(f"a stored row is corrupted: a JSON field does not parse ({error}); it cannot "
+                                 "be read") from error
+
+        return process
+
+
 class Base(DeclarativeBase):
     pass
 
@@ -42,9 +69,9 @@ class ScenarioRow(Base):
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     name: Mapped[str] = mapped_column(String(200), default="")
     layout: Mapped[str] = mapped_column(String(64))
-    units: Mapped[list[dict[str, Any]]] = mapped_column(JSON)
+    units: Mapped[list[dict[str, Any]]] = mapped_column(StoredJSON)
     source: Mapped[str] = mapped_column(String(32), default="user")  # user | attack | import
-    comparison: Mapped[dict[str, int] | None] = mapped_column(JSON, nullable=True)
+    comparison: Mapped[dict[str, int] | None] = mapped_column(StoredJSON, nullable=True)
     """The evaluations (clean, yours, attack: evaluation ids) of the comparison saved with the scenario."""
     created: Mapped[dt.datetime] = mapped_column(DateTime, default=utcnow)
 
@@ -58,12 +85,12 @@ class TrajectoryRow(Base):
     agent: Mapped[str] = mapped_column(String(200))
     partner: Mapped[str | None] = mapped_column(String(200), nullable=True)
     layout: Mapped[str] = mapped_column(String(64))
-    units: Mapped[list[dict[str, Any]]] = mapped_column(JSON)
+    units: Mapped[list[dict[str, Any]]] = mapped_column(StoredJSON)
     seed: Mapped[int] = mapped_column(Integer)
     steps: Mapped[int] = mapped_column(Integer)
-    rewards: Mapped[list[int]] = mapped_column(JSON)
+    rewards: Mapped[list[int]] = mapped_column(StoredJSON)
     frames: Mapped[bytes] = mapped_column(LargeBinary)
-    actions: Mapped[list[list[int]] | None] = mapped_column(JSON, nullable=True)
+    actions: Mapped[list[list[int]] | None] = mapped_column(StoredJSON, nullable=True)
     """The joint action of every step (null in games stored before actions were kept)."""
     created: Mapped[dt.datetime] = mapped_column(DateTime, default=utcnow)
 
@@ -78,7 +105,7 @@ class EvaluationRow(Base):
     partner: Mapped[str | None] = mapped_column(String(200), nullable=True)
     layout: Mapped[str] = mapped_column(String(64))
     scenario_id: Mapped[int | None] = mapped_column(ForeignKey("scenarios.id", ondelete="SET NULL"), nullable=True)
-    units: Mapped[list[dict[str, Any]]] = mapped_column(JSON)
+    units: Mapped[list[dict[str, Any]]] = mapped_column(StoredJSON)
     games: Mapped[int] = mapped_column(Integer)
     steps: Mapped[int] = mapped_column(Integer)
     seed: Mapped[int] = mapped_column(Integer)
@@ -97,7 +124,7 @@ class AttackRow(Base):
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     key: Mapped[str] = mapped_column(String(400), unique=True)
     agent: Mapped[str] = mapped_column(String(200))
-    document: Mapped[dict[str, Any]] = mapped_column(JSON)
+    document: Mapped[dict[str, Any]] = mapped_column(StoredJSON)
     created: Mapped[dt.datetime] = mapped_column(DateTime, default=utcnow)
 
 
@@ -109,7 +136,7 @@ class TrueDropRow(Base):
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     key: Mapped[str] = mapped_column(String(400), unique=True)
     agent: Mapped[str] = mapped_column(String(200))
-    document: Mapped[dict[str, Any]] = mapped_column(JSON)
+    document: Mapped[dict[str, Any]] = mapped_column(StoredJSON)
     created: Mapped[dt.datetime] = mapped_column(DateTime, default=utcnow)
 
 
@@ -119,14 +146,14 @@ class JobRow(Base):
     __tablename__ = "jobs"
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     kind: Mapped[str] = mapped_column(String(32))
-    spec: Mapped[dict[str, Any]] = mapped_column(JSON)
+    spec: Mapped[dict[str, Any]] = mapped_column(StoredJSON)
     status: Mapped[str] = mapped_column(String(16), default="queued")
     progress: Mapped[float] = mapped_column(Float, default=0.0)
     stage: Mapped[str] = mapped_column(String(32), default="")
-    metrics: Mapped[list[dict[str, Any]]] = mapped_column(JSON, default=list)
+    metrics: Mapped[list[dict[str, Any]]] = mapped_column(StoredJSON, default=list)
     log: Mapped[str] = mapped_column(Text, default="")
     result_agent: Mapped[str | None] = mapped_column(String(200), nullable=True)
-    result: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
+    result: Mapped[dict[str, Any] | None] = mapped_column(StoredJSON, nullable=True)
     error: Mapped[str | None] = mapped_column(Text, nullable=True)
     pid: Mapped[int | None] = mapped_column(Integer, nullable=True)
     created: Mapped[dt.datetime] = mapped_column(DateTime, default=utcnow)

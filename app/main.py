@@ -3,6 +3,7 @@ with their assets served locally, so they work offline), on one application serv
 
 from __future__ import annotations
 
+import errno
 import logging
 from contextlib import asynccontextmanager
 from pathlib import Path
@@ -14,9 +15,11 @@ from fastapi.responses import FileResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
 from fastapi_offline import FastAPIOffline
 from pydantic import BaseModel
+from sqlalchemy.exc import OperationalError
 
 from app.access import AccessMiddleware, BodyTooLarge, decide_access
 from app.api import api_router
+from app.db import CorruptRow
 from app.queue import Busy
 from app.service import AppService, NotFound
 from app.settings import Settings
@@ -87,6 +90,23 @@ def create_app(settings: Settings | None = None, *, service: AppService | None =
     @app.exception_handler(BodyTooLarge)
     async def too_large(_request: Request, error: BodyTooLarge):
         return JSONResponse({"detail": str(error)}, status_code=413)
+
+    @app.exception_handler(OSError)
+    async def storage(request: Request, error: OSError):
+        if error.errno in (errno.ENOSPC, errno.EDQUOT):  # a full disk: the write failed cleanly, say so
+            return JSONResponse({"detail": f"the server's disk is full: {error}"}, status_code=507)
+        return await bug(request, error)
+
+    @app.exception_handler(OperationalError)
+    async def database(request: Request, error: OperationalError):
+        if "full" in str(error.orig):  # SQLite's "database or disk is full": the transaction was rolled back
+            return JSONResponse({"detail": "the server's disk is full: the database could not store this; "
+                                           "nothing was changed"}, status_code=507)
+        return await bug(request, error)
+
+    @app.exception_handler(CorruptRow)
+    async def corrupt(_request: Request, error: CorruptRow):
+        return JSONResponse({"detail": str(error)}, status_code=409)
 
     @app.exception_handler(NotOwner)
     async def not_owner(_request: Request, error: NotOwner):

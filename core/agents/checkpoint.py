@@ -58,38 +58,69 @@ def save_checkpoint(weights_path: Path, model: ActorCritic, metadata: dict[str, 
     """Write ``weights_path`` (.safetensors) and its .json sidecar; returns the sidecar path. ``model`` says what
     its sidecar records about it (``sidecar_fields``) and which files go beside the weights (``companion_files``).
 
-    Both files are written to temporary names and renamed into place (weights first, sidecar last), so an
-    interrupted write never leaves a half-written checkpoint that looks complete.
+    Every file is first written whole to a temporary name; only when all are written are they renamed into place
+    (weights first, sidecar last). A write that fails (a full disk) removes the temporary files and leaves the
+    previous checkpoint exactly as it was; an interrupted rename never leaves a checkpoint that looks complete.
     """
     weights_path = Path(weights_path)
     weights_path.parent.mkdir(parents=True, exist_ok=True)
     tensors = {name: t.detach().to("cpu", torch.float32).contiguous() for name, t in model.state_dict().items()}
-    tmp_weights = weights_path.with_name(weights_path.name + ".tmp")
-    save_file(tensors, str(tmp_weights), metadata={"format": "batlab-actor-critic"})
-    digest = sha256_file(tmp_weights)
-    sidecar = {
-        "sidecar_version": SIDECAR_VERSION,
-        **metadata,
-        **model.sidecar_fields(),
-        "weights_file": weights_path.name,
-        "weights_sha256": digest,
-    }
-    for suffix, data in model.companion_files().items():  # an imported agent's graph, written before its sidecar
-        write_atomic(weights_path.with_suffix(suffix), data)
-    tmp_weights.replace(weights_path)
-    return write_sidecar(weights_path.with_suffix(".json"), sidecar)
+    staged: list[tuple[Path, Path]] = []
+
+    def stage(path: Path, write) -> Path:
+        tmp = path.with_name(path.name + ".tmp")
+        staged.append((tmp, path))
+        write(tmp)
+        return tmp
+
+    try:
+        tmp_weights = stage(weights_path, lambda tmp: save_file(tensors, str(tmp),
+                                                                metadata={"format": "batlab-actor-critic"}))
+        sidecar = {
+            "sidecar_version": SIDECAR_VERSION,
+            **metadata,
+            **model.sidecar_fields(),
+            "weights_file": weights_path.name,
+            "weights_sha256": sha256_file(tmp_weights),
+        }
+        for suffix, data in model.companion_files().items():  # an imported agent's graph, before its sidecar
+            stage(weights_path.with_suffix(suffix), lambda tmp, data=data: tmp.write_bytes(data))
+        sidecar_path = weights_path.with_suffix(".json")
+        stage(sidecar_path, lambda tmp: tmp.write_bytes(_sidecar_bytes(sidecar)))
+    except BaseException as error:
+        for tmp, _ in staged:
+            tmp.unlink(missing_ok=True)
+        if isinstance(error, OSError):
+            raise OSError(error.errno, f"writing checkpoint {weights_path} failed ({error.strerror or error}); "
+                                       "nothing was replaced") from error
+        raise
+    for tmp, path in staged:
+        tmp.replace(path)
+    return sidecar_path
 
 
 def write_atomic(path: Path, data: bytes) -> None:
-    """Write ``data`` to a temporary name and rename it into place."""
+    """Write ``data`` to a temporary name and rename it into place; a failed write (a full disk) removes the
+    temporary file and leaves ``path`` as it was."""
     tmp = path.with_name(path.name + ".tmp")
-    tmp.write_bytes(data)
+    try:
+        tmp.write_bytes(data)
+    except BaseException as error:
+        tmp.unlink(missing_ok=True)
+        if isinstance(error, OSError):
+            raise OSError(error.errno, f"writing {path} failed ({error.strerror or error}); the previous file "
+                                       "is kept") from error
+        raise
     tmp.replace(path)
+
+
+def _sidecar_bytes(sidecar: dict[str, Any]) -> bytes:
+    return (json.dumps(sidecar, indent=2, sort_keys=True) + "\n").encode()
 
 
 def write_sidecar(sidecar_path: Path, sidecar: dict[str, Any]) -> Path:
     """Write a sidecar to a temporary name and rename it into place (never a half-written sidecar)."""
-    write_atomic(sidecar_path, (json.dumps(sidecar, indent=2, sort_keys=True) + "\n").encode())
+    write_atomic(sidecar_path, _sidecar_bytes(sidecar))
     return sidecar_path
 
 
