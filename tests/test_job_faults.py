@@ -74,24 +74,34 @@ def _outcome(settings: Settings, job: dict) -> dict:
     return {"status": job["status"], "error": job["error"], "result": result, "files": files}
 
 
-@pytest.fixture(scope="module")
-def reference(tmp_path_factory) -> dict:
-    """The tiny training job run once without a fault."""
-    settings = _settings(tmp_path_factory.mktemp("reference"))
+def _reference(settings: Settings, create, updates, total: int) -> dict:
+    """A job run once without a fault: what a killed and resumed one must equal."""
     manager = JobManager(AppService(settings))
     try:
-        job_id = manager.create_train(JOB)["id"]
-        done = _wait(manager, job_id, lambda j: j["status"] in ("done", "failed"))
-        assert done["status"] == "done" and trained(done) == list(range(1, UPDATES + 1)), done["log"]
+        job_id = create(manager)
+        done = _wait(manager, job_id, lambda j: j["status"] in ("done", "failed"), timeout_s=180)
+        assert done["status"] == "done" and updates(done) == list(range(1, total + 1)), done["log"]
         return _outcome(settings, done)
     finally:
         manager.shutdown()
 
 
-@pytest.mark.slow
-def test_server_killed_mid_job_leaves_no_writer_and_resume_finishes_it(tmp_path, reference) -> None:
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory) -> dict:
+    """The tiny training job run once without a fault."""
+    return _reference(_settings(tmp_path_factory.mktemp("reference")), lambda m: m.create_train(JOB)["id"], trained,
+                      UPDATES)
+
+
+def _finetuned(job: dict) -> list[int]:
+    return [m["update"] for m in job["metrics"] if m["stage"] == "finetune"]
+
+
+def _kill_server_mid_job(tmp_path: Path, create, updates, total: int, reference: dict) -> None:
+    """Start a server process that runs the job ``create`` makes, ``kill -9`` it after 3 updates, restart on the
+    same database: no writer is left, the job is interrupted, and resume finishes it equal to ``reference``."""
     settings = _settings(tmp_path)
-    job_id = JobManager(AppService(settings), start=False).create_train(JOB)["id"]
+    job_id = create(JobManager(AppService(settings), start=False))
     server = subprocess.Popen([sys.executable, "-c", SERVER, str(tmp_path)], cwd=ROOT,
                               env={**os.environ, "PYTHONPATH": str(ROOT)})
     try:
@@ -101,8 +111,8 @@ def test_server_killed_mid_job_leaves_no_writer_and_resume_finishes_it(tmp_path,
             with sessions() as session:
                 return session.get(JobRow, job_id)
 
-        deadline = time.monotonic() + 60
-        while not (row().pid and len([m for m in row().metrics if m["stage"] == "train"]) >= 3):
+        deadline = time.monotonic() + 120
+        while not (row().pid and len(updates({"metrics": row().metrics or []})) >= 3):
             assert time.monotonic() < deadline and server.poll() is None, row().log
             time.sleep(0.05)
         worker = row().pid
@@ -117,19 +127,35 @@ def test_server_killed_mid_job_leaves_no_writer_and_resume_finishes_it(tmp_path,
         interrupted = restarted.get(job_id)
         assert interrupted["status"] == "interrupted" and "server stopped" in interrupted["log"], interrupted
         assert f"(process {server.pid} died) while the job ran; its worker stopped" in interrupted["log"]
-        assert trained(interrupted)[-1] < UPDATES
+        assert updates(interrupted)[-1] < total
         restarted.resume(job_id)
         restarted.start()
         try:
-            done = _wait(restarted, job_id, lambda j: j["status"] in ("done", "failed"))
+            done = _wait(restarted, job_id, lambda j: j["status"] in ("done", "failed"), timeout_s=180)
         finally:
             restarted.shutdown()
         assert _outcome(settings, done) == reference
-        assert trained(done)[-1] == UPDATES
+        assert updates(done)[-1] == total
     finally:
         if server.poll() is None:
             server.kill()
             server.wait()
+
+
+@pytest.mark.slow
+def test_server_killed_mid_job_leaves_no_writer_and_resume_finishes_it(tmp_path, reference) -> None:
+    _kill_server_mid_job(tmp_path, lambda m: m.create_train(JOB)["id"], trained, UPDATES, reference)
+
+
+@pytest.mark.slow
+def test_server_killed_mid_bat_job_leaves_no_writer_and_resume_finishes_it(tmp_path) -> None:
+    """The same for a BAT job (kick-start, then the fine-tune killed after 3 updates)."""
+    from tests.test_dashboard_jobs import TINY_BAT
+    from tests.test_dashboard_jobs import UPDATES as BAT_UPDATES
+
+    create = lambda manager: manager.create(TINY_BAT)["id"]
+    reference = _reference(_settings(tmp_path / "reference"), create, _finetuned, BAT_UPDATES)
+    _kill_server_mid_job(tmp_path / "killed", create, _finetuned, BAT_UPDATES, reference)
 
 
 @pytest.mark.slow
