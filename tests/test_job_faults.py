@@ -67,7 +67,9 @@ def _alive(pid: int) -> bool:
 
 def _outcome(settings: Settings, job: dict) -> dict:
     """What an uninterrupted run and a resumed one must share: the result (less the timing) and the agent's files."""
-    result = {**job["result"], "evaluation": {k: v for k, v in job["result"]["evaluation"].items() if k != "seconds"}}
+    result = dict(job["result"])
+    if "evaluation" in result:
+        result["evaluation"] = {k: v for k, v in result["evaluation"].items() if k != "seconds"}
     agents = job_dir(settings.data_dir, job["id"]) / "agents"
     files = {str(p.relative_to(agents)): hashlib.sha256(p.read_bytes()).hexdigest()
              for p in sorted(agents.rglob("*.safetensors"))}
@@ -156,6 +158,30 @@ def test_server_killed_mid_bat_job_leaves_no_writer_and_resume_finishes_it(tmp_p
     create = lambda manager: manager.create(TINY_BAT)["id"]
     reference = _reference(_settings(tmp_path / "reference"), create, _finetuned, BAT_UPDATES)
     _kill_server_mid_job(tmp_path / "killed", create, _finetuned, BAT_UPDATES, reference)
+
+
+def _evaluated(job: dict) -> list[int]:
+    return list(range(1, 1 + sum(1 for m in job["metrics"] if m.get("stage") == "evaluate")))
+
+
+def _evaluation_job(manager: JobManager) -> int:
+    """Ten scenarios (an onion, then a dish, on each reachable counter), each played 48 x 400 by the agent."""
+    from core.sim.layouts import load_layout
+
+    counters = load_layout("coordination_ring").reachable_counters
+    units = [{"kind": kind, "x": x, "y": y} for kind in ("onion", "dish") for x, y in counters][:10]
+    assert len(units) == 10
+    ids = [manager.service.create_scenario("coordination_ring", [unit], name=f"{unit}")["id"] for unit in units]
+    return manager.create_evaluation({"agent": "coordination_ring/sp-s0", "scenario_ids": ids, "games": 48,
+                                      "steps": 400, "seed": 0})["id"]
+
+
+@pytest.mark.slow
+def test_server_killed_mid_evaluation_job_loses_nothing_and_resume_finishes_it(tmp_path) -> None:
+    """The same for an evaluation job killed after 3 of its 10 scenarios: the stored evaluations and the result
+    (ids included: nothing lost, nothing stored twice) equal an uninterrupted run's."""
+    reference = _reference(_settings(tmp_path / "reference"), _evaluation_job, _evaluated, 10)
+    _kill_server_mid_job(tmp_path / "killed", _evaluation_job, _evaluated, 10, reference)
 
 
 @pytest.mark.slow
