@@ -32,3 +32,25 @@ def test_no_server_errors_and_responses_match_the_schema(case) -> None:
     from schemathesis.specs.openapi.checks import response_schema_conformance
 
     case.call_and_validate(checks=[not_a_server_error, response_schema_conformance])
+
+
+TOKEN = "schema-token-of-24-chars"
+_token_settings = Settings(data_dir=Path(tempfile.mkdtemp(prefix="batlab-schema-token-")), max_games=2, max_steps=10,
+                           start_viser=False, host="0.0.0.0", token=TOKEN)
+_token_service = AppService(_token_settings)
+JobManager(_token_service, start=False)
+token_schema = schemathesis.openapi.from_asgi("/openapi.json", create_app(_token_settings, service=_token_service))
+
+
+@token_schema.parametrize()
+@settings(max_examples=3, deadline=None, suppress_health_check=list(HealthCheck))
+@pytest.mark.slow
+def test_with_the_token_off_loopback_no_server_errors_and_no_refusal_of_the_token(case) -> None:
+    """The same run against a server bound off loopback, every request carrying its token: none is refused 401,
+    none is a server error."""
+    from schemathesis.checks import not_a_server_error
+    from schemathesis.specs.openapi.checks import response_schema_conformance
+
+    response = case.call_and_validate(headers={"Authorization": f"Bearer {TOKEN}"},
+                                      checks=[not_a_server_error, response_schema_conformance])
+    assert response.status_code != 401, response.text
