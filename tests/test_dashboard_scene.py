@@ -409,3 +409,20 @@ def test_the_bat_panel_offers_the_recipes_and_a_recipe_sets_its_steps(view, monk
     for callback in panel.start._impl.update_cb:
         callback(type("Event", (), {"client": None})())
     assert started == [{"steps": BAT_RECIPES[other].steps, "recipe": other}]
+
+
+def test_in_read_only_demo_mode_a_viewer_explores_but_starts_no_job_and_saves_nothing(kitchen_scene, other_server,
+                                                                                        monkeypatch) -> None:
+    view = kitchen_scene.view(other_server, demo=True)
+    gui = view.gui
+    assert gui.bat.start.disabled and gui.gallery.save.disabled and gui.bat.recipe.disabled
+    assert not gui.attack.compute.disabled  # exploring: the heatmap, the comparison, the replay stay
+    started = []
+    monkeypatch.setattr(view.workspace, "start_bat_job", lambda **given: started.append(given))
+    monkeypatch.setattr(view.workspace, "save_scenario", lambda name: started.append(name))
+    event = type("Event", (), {"client": None})()
+    for callback in [*gui.bat.start._impl.update_cb, *gui.gallery.save._impl.update_cb]:  # a crafted click
+        callback(event)
+    assert started == []
+    assert "read-only demo mode" in view.workspace.public()["message"]
+

@@ -68,11 +68,11 @@ class KitchenScene:
             return
         try:
             workspace, read_only = self.workspace_for(path)
-            read_only = read_only or not presenter  # read-only demo mode: viewers without the token follow
         except (NotFound, Refused, NotOwner) as error:
             client.gui.add_markdown(f"**batlab**: {error}. Open the dashboard's page again for a new kitchen.")
             return
-        view = ClientView(client, workspace, layouts=layout_choices(), read_only=read_only, share_url=self.share_url)
+        view = ClientView(client, workspace, layouts=layout_choices(), read_only=read_only, share_url=self.share_url,
+                          demo=not presenter)  # read-only demo mode: a viewer without the token explores only
         with self._lock:
             self.views[client.client_id] = view
 
@@ -92,10 +92,10 @@ class KitchenScene:
         return self.workspaces.create(), False
 
     def view(self, target: viser.ClientHandle | viser.ViserServer, workspace: Workspace | None = None, *,
-             read_only: bool = False) -> ClientView:
+             read_only: bool = False, demo: bool = False) -> ClientView:
         """A view of ``workspace`` (default: a new one) drawn on ``target``: what a connection gets, for tests."""
         return ClientView(target, workspace or self.workspaces.create(), layouts=layout_choices(),
-                          read_only=read_only, share_url=self.share_url)
+                          read_only=read_only, share_url=self.share_url, demo=demo)
 
     # ------------------------------------------------------------------ background work
 

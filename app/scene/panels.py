@@ -217,6 +217,13 @@ def disable_all(panels: Panels) -> None:
                 handle.disabled = True
 
 
+def disable_storing(panels: Panels) -> None:
+    """The controls that start a job or store something, disabled (read-only demo mode: a viewer explores their
+    own kitchen, the presenter keeps the rest)."""
+    for handle in (panels.bat.recipe, panels.bat.steps, panels.bat.start, panels.gallery.name, panels.gallery.save):
+        handle.disabled = True
+
+
 # ---------------------------------------------------------------------- views
 
 

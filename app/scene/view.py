@@ -34,8 +34,9 @@ class ClientView:
     """The GUI and the kitchen of one client, kept equal to ``workspace``; ``close`` stops following it."""
 
     def __init__(self, target: Target, workspace: Workspace, *, layouts: list[str], read_only: bool = False,
-                 share_url: str | None = None):
+                 share_url: str | None = None, demo: bool = False):
         self.target, self.workspace, self.read_only, self.share_url = target, workspace, read_only, share_url
+        self.demo = demo  # read-only demo mode, a viewer without the token: explore, but start no job, save nothing
         self.lock = threading.RLock()
         title = (f"**batlab**, following workspace `{workspace.id}` (read-only: the presenter drives)" if read_only
                  else "**batlab**: place onions and dishes, see the attack, compare, replay, defend.")
@@ -49,6 +50,8 @@ class ClientView:
             panels.disable_all(self.gui)
         else:
             wire_panels(self)
+            if demo:
+                panels.disable_storing(self.gui)
         self.render()
         self._unsubscribe = workspace.subscribe(self.on_change)
 

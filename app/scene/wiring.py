@@ -21,6 +21,7 @@ from app.scene.panels import (
 from app.scene.style import NO_CHOICE, SELF_PLAY
 from app.service import NotFound
 from core.defense.config import BAT_RECIPES
+from core.errors import Refused
 
 if TYPE_CHECKING:
     from app.scene.view import ClientView
@@ -42,6 +43,10 @@ def guard(view: ClientView, client: Any, title: str, action: Callable[[], object
     finally:
         if note is not None:
             note.remove()
+
+
+def refuse_in_demo(what: str) -> None:
+    raise Refused(f"read-only demo mode: only the presenter may {what}")
 
 
 def wire_kitchen(view: ClientView, panel: KitchenPanel) -> None:
@@ -155,7 +160,8 @@ def wire_bat(view: ClientView, panel: BatPanel, compare: ComparePanel) -> None:
     @panel.start.on_click
     def _(event) -> None:
         guard(view, event.client, "BAT",
-              lambda: ws.start_bat_job(steps=int(panel.steps.value), recipe=panel.recipe.value))
+              lambda: ws.start_bat_job(steps=int(panel.steps.value), recipe=panel.recipe.value) if not view.demo
+              else refuse_in_demo("start a BAT job"))
 
     @panel.before_after.on_click
     def _(event) -> None:
@@ -170,7 +176,8 @@ def wire_gallery(view: ClientView, panel: GalleryPanel) -> None:
 
     @panel.save.on_click
     def _(event) -> None:
-        saved = guard(view, event.client, "Save", lambda: ws.save_scenario(panel.name.value))
+        saved = guard(view, event.client, "Save", lambda: ws.save_scenario(panel.name.value) if not view.demo
+                      else refuse_in_demo("save a scenario"))
         if isinstance(saved, dict):
             view.saved(saved)
 
