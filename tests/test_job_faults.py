@@ -38,8 +38,8 @@ if __name__ == "__main__":
 """
 
 
-def _settings(data_dir: Path) -> Settings:
-    return Settings(data_dir=data_dir, job_poll_s=0.1, start_viser=False)
+def _settings(data_dir: Path, **extra) -> Settings:
+    return Settings(data_dir=data_dir, job_poll_s=0.1, start_viser=False, **extra)
 
 
 def _wait(manager: JobManager, job_id: int, until, *, timeout_s: float = 60.0) -> dict:
@@ -76,14 +76,14 @@ def _outcome(settings: Settings, job: dict) -> dict:
     return {"status": job["status"], "error": job["error"], "result": result, "files": files}
 
 
-def _reference(settings: Settings, create, updates, total: int) -> dict:
+def _reference(settings: Settings, create, updates, total: int, outcome=_outcome) -> dict:
     """A job run once without a fault: what a killed and resumed one must equal."""
     manager = JobManager(AppService(settings))
     try:
         job_id = create(manager)
         done = _wait(manager, job_id, lambda j: j["status"] in ("done", "failed"), timeout_s=180)
         assert done["status"] == "done" and updates(done) == list(range(1, total + 1)), done["log"]
-        return _outcome(settings, done)
+        return outcome(settings, done)
     finally:
         manager.shutdown()
 
@@ -99,13 +99,16 @@ def _finetuned(job: dict) -> list[int]:
     return [m["update"] for m in job["metrics"] if m["stage"] == "finetune"]
 
 
-def _kill_server_mid_job(tmp_path: Path, create, updates, total: int, reference: dict) -> None:
-    """Start a server process that runs the job ``create`` makes, ``kill -9`` it after 3 updates, restart on the
-    same database: no writer is left, the job is interrupted, and resume finishes it equal to ``reference``."""
-    settings = _settings(tmp_path)
+def _kill_server_mid_job(tmp_path: Path, create, updates, total: int, reference: dict, *, outcome=_outcome,
+                         after: int = 3, **extra) -> None:
+    """Start a server process that runs the job ``create`` makes, ``kill -9`` it after ``after`` updates, restart on
+    the same database: no writer is left, the job is interrupted, and resume finishes it equal to ``reference``.
+    ``extra``: settings of both servers (the subprocess reads them as BATLAB_* variables)."""
+    settings = _settings(tmp_path, **extra)
     job_id = create(JobManager(AppService(settings), start=False))
+    variables = {f"BATLAB_{k.upper()}": str(v) for k, v in extra.items()}
     server = subprocess.Popen([sys.executable, "-c", SERVER, str(tmp_path)], cwd=ROOT,
-                              env={**os.environ, "PYTHONPATH": str(ROOT)})
+                              env={**os.environ, "PYTHONPATH": str(ROOT), **variables})
     try:
         sessions = AppService(settings).sessions
 
@@ -114,7 +117,7 @@ def _kill_server_mid_job(tmp_path: Path, create, updates, total: int, reference:
                 return session.get(JobRow, job_id)
 
         deadline = time.monotonic() + 120
-        while not (row().pid and len(updates({"metrics": row().metrics or []})) >= 3):
+        while not (row().pid and len(updates({"metrics": row().metrics or []})) >= after):
             assert time.monotonic() < deadline and server.poll() is None, row().log
             time.sleep(0.05)
         worker = row().pid
@@ -136,7 +139,7 @@ def _kill_server_mid_job(tmp_path: Path, create, updates, total: int, reference:
             done = _wait(restarted, job_id, lambda j: j["status"] in ("done", "failed"), timeout_s=180)
         finally:
             restarted.shutdown()
-        assert _outcome(settings, done) == reference
+        assert outcome(settings, done) == reference
         assert updates(done)[-1] == total
     finally:
         if server.poll() is None:
@@ -182,6 +185,54 @@ def test_server_killed_mid_evaluation_job_loses_nothing_and_resume_finishes_it(t
     (ids included: nothing lost, nothing stored twice) equal an uninterrupted run's."""
     reference = _reference(_settings(tmp_path / "reference"), _evaluation_job, _evaluated, 10)
     _kill_server_mid_job(tmp_path / "killed", _evaluation_job, _evaluated, 10, reference)
+
+
+GRID_SPEC = """
+layouts = ["cramped_room"]
+algorithms = ["sp"]
+seeds = [0, 1, 2]
+eval_games = 2
+eval_steps = 20
+[train]
+sp_steps = 640
+ppo = { num_envs = 4, rollout_steps = 20, horizon = 40, checkpoint_every = 1 }
+[attack]
+methods = []
+ground_truth = false
+[defense]
+methods = []
+"""
+
+
+def _grid_tasks(job: dict) -> list[int]:
+    grid = [m for m in job["metrics"] if m.get("stage") == "grid"]
+    return list(range(1, 1 + (grid[-1]["done"] if grid else 0)))
+
+
+def _grid_outcome(settings: Settings, job: dict) -> dict:
+    """A grid's tasks and the agents it trained, weight file for weight file (its report's paths differ)."""
+    files = {str(p.relative_to(settings.checkpoint_root)): hashlib.sha256(p.read_bytes()).hexdigest()
+             for p in sorted(settings.checkpoint_root.rglob("*.safetensors"))}
+    return {"status": job["status"], "tasks": job["result"]["tasks"], "files": files}
+
+
+@pytest.mark.slow
+def test_server_killed_mid_grid_job_resumes_to_the_same_agents(tmp_path) -> None:
+    """The same for an experiment grid of three training tasks, killed after its first: resume trains the rest (the
+    task layer reads the finished one back) and the agents equal an uninterrupted grid's."""
+    specs = tmp_path / "specs"
+    specs.mkdir()
+    (specs / "toy.toml").write_text(GRID_SPEC)
+
+    def settings_of(name: str) -> dict:
+        return {"spec_dir": specs, "checkpoint_root": tmp_path / name / "agents"}
+
+    create = lambda manager: manager.create_grid({"spec": "toy"})["id"]
+    reference = _reference(_settings(tmp_path / "reference", **settings_of("reference")), create, _grid_tasks, 3,
+                           outcome=_grid_outcome)
+    assert len(reference["files"]) == 9  # three agents, each with its -init and -mid snapshots
+    _kill_server_mid_job(tmp_path / "killed", create, _grid_tasks, 3, reference, outcome=_grid_outcome, after=1,
+                         **settings_of("killed"))
 
 
 @pytest.mark.slow
