@@ -7,7 +7,8 @@ the scene's messages) and asks for an evaluation (32 games x 400 steps by defaul
 loop is bounded in count and in time and stops by itself. The report: GET and evaluation latencies (median, p95),
 the evaluations' queue wait (latency less the seconds the server says the games took), the "busy" answers (429,
 with their positions), 5xx answers and lost requests (no answer: a timeout or a dropped connection), and the scene
-connections that dropped. A benchmark measures and prints; nothing is asserted here.
+connections that dropped; then hostile uploads to the same server, counted as refused, accepted, 5xx or lost. A
+benchmark measures and prints; nothing is asserted here.
 """
 
 from __future__ import annotations
@@ -107,8 +108,10 @@ async def _viewer(index: int, base: str, viser_port: int | None, agent: str, bod
 
 
 def bench_load(*, viewers: int = 20, seconds: float = 120.0, agent: str = "coordination_ring/sp-s0",
-               games: int = 32, steps: int = 400, eval_every_s: float = 10.0, scene: bool = True) -> dict[str, Any]:
-    """Start ``batlab serve`` on a fresh data folder and run ``viewers`` simulated viewers for ``seconds``."""
+               games: int = 32, steps: int = 400, eval_every_s: float = 10.0, scene: bool = True,
+               fuzz: int = 200) -> dict[str, Any]:
+    """Start ``batlab serve`` on a fresh data folder, run ``viewers`` simulated viewers for ``seconds``, then send
+    it ``fuzz`` hostile uploads (``hostile_inputs``)."""
     data_dir = Path(tempfile.mkdtemp(prefix="batlab-bench-load-"))
     port, viser_port = _free_port(), _free_port()
     environment = {**os.environ, "BATLAB_START_VISER": "true" if scene else "false", "BATLAB_DATA_DIR": str(data_dir),
@@ -133,6 +136,9 @@ def bench_load(*, viewers: int = 20, seconds: float = 120.0, agent: str = "coord
 
         asyncio.run(room())
         wall = time.monotonic() - started
+        memory = {"after_room_mib": _peak_mib(process.pid)}
+        hostile = asyncio.run(_fuzz(base, fuzz)) if fuzz else None
+        memory["after_hostile_uploads_mib"] = _peak_mib(process.pid)
     finally:
         process.terminate()
         try:
@@ -147,8 +153,77 @@ def bench_load(*, viewers: int = 20, seconds: float = 120.0, agent: str = "coord
         "busy": {"count": len(tally["busy_positions"]), "positions": sorted(set(tally["busy_positions"]))},
         "answers": tally["answers"], "server_errors": tally["server_errors"], "client_errors": tally["client_errors"],
         "lost": tally["lost"], "scenes_opened": tally["scenes_opened"], "scene_messages": tally["scene_messages"],
-        "scene_drops": tally["scene_drops"],
+        "scene_drops": tally["scene_drops"], "hostile_uploads": hostile, "server_peak_memory": memory,
     }
+
+
+def _peak_mib(pid: int) -> float | None:
+    """The server process's peak resident memory so far (VmHWM), MiB; None where /proc has no such file."""
+    try:
+        line = next(x for x in Path(f"/proc/{pid}/status").read_text().splitlines() if x.startswith("VmHWM:"))
+    except (OSError, StopIteration):
+        return None
+    return round(int(line.split()[1]) / 1024, 1)
+
+
+def hostile_inputs(count: int, *, seed: int = 0) -> list[tuple[str, str, dict[str, Any]]]:
+    """``count`` hostile uploads for the five upload routes, (kind, route, httpx request arguments): random and
+    truncated agent files, a safetensors header claiming more than the file, ``.layout`` texts nested deep or of
+    random characters, scenario and trajectory imports of random or deeply nested JSON. Seeded: every run sends the
+    same ones. (The CI fuzz, tests/test_upload_fuzz.py, draws its own with hypothesis.)"""
+    import random
+    import struct
+
+    rng = random.Random(seed)
+
+    def noise(size: int) -> bytes:
+        return bytes(rng.randrange(256) for _ in range(size))
+
+    def agent(name: str, data: bytes) -> dict[str, Any]:
+        return {"data": {"layout": "cramped_room", "name": "hostile"}, "files": {"file": (name, data)}}
+
+    makers = [
+        ("onnx", "/agents/import", lambda: agent("x.onnx", noise(rng.randrange(0, 4096)))),
+        ("safetensors", "/agents/import", lambda: agent("x.safetensors", struct.pack("<Q", rng.randrange(2**40))
+                                                        + noise(rng.randrange(0, 256)))),
+        ("layout", "/layouts/import", lambda: {"json": {"name": "hostile", "text": rng.choice(
+            ["{" * rng.randrange(1, 20_000), "[" * 5000 + "]" * 5000, noise(200).decode("latin-1"),
+             "__import__('os').system('true')"])}}),
+        ("scenario", "/scenarios/import", lambda: {"json": rng.choice(
+            [{"layout": "../etc", "units": []}, {"layout": "cramped_room", "units": [{"kind": "onion"}] * 50},
+             [[[[[]]]]], {"units": "x" * 1000}, None])}),
+        ("trajectory", "/trajectories/import", lambda: {"content": rng.choice(
+            [b"[" * 100_000 + b"]" * 100_000, noise(rng.randrange(1, 2000)), b'{"ep_states": [[{}]]}']),
+            "headers": {"Content-Type": "application/json"}}),
+    ]
+    return [(kind, route, make()) for kind, route, make in (makers[i % len(makers)] for i in range(count))]
+
+
+async def _fuzz(base: str, count: int) -> dict[str, Any]:
+    """Send ``hostile_inputs(count)`` one after another; count how each was answered and the slowest answer."""
+    import httpx
+
+    tally: dict[str, dict[str, int]] = {}
+    slowest = 0.0
+    async with httpx.AsyncClient(timeout=60) as client:
+        for kind, route, request in hostile_inputs(count):
+            counts = tally.setdefault(kind, {"tried": 0, "refused": 0, "accepted": 0, "server_errors": 0,
+                                             "lost": 0})
+            counts["tried"] += 1
+            started = time.perf_counter()
+            try:
+                response = await client.post(base + route, **request)
+            except Exception:  # noqa: BLE001 (counted, not raised: a benchmark)
+                counts["lost"] += 1
+                continue
+            slowest = max(slowest, time.perf_counter() - started)
+            if response.status_code >= 500:
+                counts["server_errors"] += 1
+            elif 400 <= response.status_code < 500 and response.json().get("detail"):
+                counts["refused"] += 1
+            else:
+                counts["accepted"] += 1
+    return {"by_kind": tally, "slowest_s": round(slowest, 3)}
 
 
 def _wait_until_up(base: str, process: subprocess.Popen) -> None:
@@ -182,6 +257,17 @@ def format_load(report: dict[str, Any]) -> str:
     if report["scene"]:
         lines.append(f"  scene: {report['scenes_opened']} of {report['viewers']} connections opened, "
                      f"{report['scene_messages']} messages received, {len(report['scene_drops'])} dropped")
+    if report.get("hostile_uploads"):
+        hostile = report["hostile_uploads"]
+        kinds = hostile["by_kind"].items()
+        lines.append("  hostile uploads afterwards: " + ", ".join(
+            f"{kind} {c['refused']}/{c['tried']} refused" for kind, c in kinds)
+            + f"; accepted {sum(c['accepted'] for _, c in kinds)}, 5xx {sum(c['server_errors'] for _, c in kinds)}, "
+            f"lost {sum(c['lost'] for _, c in kinds)}; slowest answer {hostile['slowest_s']} s")
+    memory = report.get("server_peak_memory") or {}
+    if memory.get("after_room_mib") is not None:
+        lines.append(f"  server peak memory: {memory['after_room_mib']} MiB after the room, "
+                     f"{memory['after_hostile_uploads_mib']} MiB after the hostile uploads")
     for key in ("server_errors", "lost", "client_errors", "scene_drops"):
         for entry in report[key][:5]:
             lines.append(f"    {key}: {entry}")

@@ -371,15 +371,16 @@ def bench_load_command(
     steps: Annotated[int, typer.Option(min=1, help="Steps per game.")] = 400,
     eval_every: Annotated[float, typer.Option(min=0.5, help="Seconds between one viewer's evaluations.")] = 10.0,
     scene: Annotated[bool, typer.Option(help="Also hold a viser scene connection per viewer.")] = True,
+    fuzz: Annotated[int, typer.Option(min=0, help="Hostile uploads sent afterwards (0: none).")] = 200,
     as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
     output: Annotated[Path | None, typer.Option(help="Also write the JSON report here.")] = None,
 ):
     """A room of viewers against batlab serve on loopback: GET and evaluation latencies, queue wait, busy answers,
-    5xx and lost requests (docs/reliability.md)."""
+    5xx and lost requests; then hostile uploads, counted (docs/reliability.md)."""
     from app.bench_load import bench_load, format_load
 
     report = bench_load(viewers=viewers, seconds=seconds, agent=agent, games=games, steps=steps,
-                        eval_every_s=eval_every, scene=scene)
+                        eval_every_s=eval_every, scene=scene, fuzz=fuzz)
     _emit(report, format_load(report), as_json, output)
 
 

@@ -99,11 +99,14 @@ def test_a_busy_server_answers_429_with_the_position_at_once_and_keeps_serving_r
 @pytest.mark.slow
 def test_a_small_room_against_a_real_server_gets_every_answer() -> None:
     """``batlab bench load`` at small scale: a real ``batlab serve`` subprocess with its scene, 4 viewers from 4
-    addresses for 8 s; every request answered, none 5xx, every scene connection held."""
+    addresses for 8 s; every request answered, none 5xx, every scene connection held; then 15 hostile uploads, each
+    refused."""
     from app.bench_load import bench_load, format_load
 
-    report = bench_load(viewers=4, seconds=8, games=8, steps=100, eval_every_s=2)
+    report = bench_load(viewers=4, seconds=8, games=8, steps=100, eval_every_s=2, fuzz=15)
     text = format_load(report)
+    hostile = report["hostile_uploads"]["by_kind"]
+    assert all(c["refused"] == c["tried"] == 3 for c in hostile.values()) and len(hostile) == 5, text
     assert report["lost"] == [] and report["server_errors"] == [], text
     assert report["gets"]["count"] >= 4 * 3 * 4 and report["evaluations"]["count"] >= 4, text
     assert report["scenes_opened"] == 4 and report["scene_drops"] == [], text

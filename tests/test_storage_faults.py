@@ -122,3 +122,28 @@ def test_a_corrupted_database_row_is_refused_with_the_reason(client, tmp_path) -
     response = client.get(f"/api/scenarios/{scenario}")
     assert response.status_code == 409 and "corrupted" in response.json()["detail"], response.text
     assert client.get("/api/agents").status_code == 200  # the server goes on
+
+
+def test_a_full_database_refuses_a_game_with_the_reason_and_stores_none_of_it(client) -> None:
+    """SQLite's own "database or disk is full" (its page limit set to the pages it has): storing an evaluation and
+    its trajectory is answered 507 and leaves neither behind; with room again the same request is stored."""
+    from sqlalchemy import event
+
+    engine = client.app.state.service.engine
+
+    def no_room(connection, _record) -> None:
+        pages = connection.execute("PRAGMA page_count").fetchone()[0]
+        connection.execute(f"PRAGMA max_page_count = {pages}")
+
+    body = {"agent": "coordination_ring/sp-s0", "games": 2, "steps": 400}
+    engine.dispose()
+    event.listen(engine, "connect", no_room)
+    try:
+        response = client.post("/api/evaluations", json=body)
+    finally:
+        event.remove(engine, "connect", no_room)
+        engine.dispose()
+    assert response.status_code == 507 and "disk is full" in response.json()["detail"], response.text
+    assert client.get("/api/evaluations").json() == []
+    assert client.get("/api/trajectories/1").status_code == 404
+    assert client.post("/api/evaluations", json=body).status_code == 201
