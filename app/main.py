@@ -43,6 +43,50 @@ class ConfigPublic(BaseModel):
     max_train_steps: int
 
 
+def _bug(request: Request, error: Exception) -> JSONResponse:
+    """Anything else is a bug, not the client's doing: logged with its traceback, answered 500 without details."""
+    LOG.error("%s %s failed", request.method, request.url.path, exc_info=error)
+    return JSONResponse({"detail": f"internal error ({type(error).__name__}); it is logged"}, status_code=500)
+
+
+def _storage(request: Request, error: OSError) -> JSONResponse:
+    if error.errno in (errno.ENOSPC, errno.EDQUOT):  # a full disk: the write failed cleanly, say so
+        return JSONResponse({"detail": f"the server's disk is full: {error}"}, status_code=507)
+    return _bug(request, error)
+
+
+def _database(request: Request, error: OperationalError) -> JSONResponse:
+    if "full" in str(error.orig):  # SQLite's "database or disk is full": the transaction was rolled back
+        return JSONResponse({"detail": "the server's disk is full: the database could not store this; nothing was "
+                                       "changed"}, status_code=507)
+    return _bug(request, error)
+
+
+def _busy(_request: Request, error: Busy) -> JSONResponse:
+    return JSONResponse({"detail": str(error), "position": error.position}, status_code=429,
+                        headers={"Retry-After": str(error.retry_after_s)})
+
+
+ERROR_STATUS = {NotFound: 404, Refused: 400, BodyTooLarge: 413, CorruptRow: 409, NotOwner: 403}
+"""The errors answered with their message and a status; ``add_error_answers`` adds the ones with more to say."""
+
+
+def add_error_answers(app: FastAPI) -> None:
+    """Every error a route can raise, answered: the user's (4xx, with the reason), a full disk (507), a busy queue
+    (429 with the position) and, for anything else, a logged 500."""
+    def answer(status: int):
+        async def handler(_request: Request, error: Exception) -> JSONResponse:
+            return JSONResponse({"detail": str(error)}, status_code=status)
+        return handler
+
+    for error_type, status in ERROR_STATUS.items():
+        app.add_exception_handler(error_type, answer(status))
+    for error_type, handler in ((Busy, _busy), (OSError, _storage), (OperationalError, _database), (Exception, _bug)):
+        async def wrapped(request: Request, error: Exception, handler=handler) -> JSONResponse:
+            return handler(request, error)
+        app.add_exception_handler(error_type, wrapped)
+
+
 def create_app(settings: Settings | None = None, *, service: AppService | None = None, jobs: bool = True) -> FastAPI:
     """The FastAPI app. ``service`` is shared with the viser scene when ``batlab serve`` runs both; ``jobs=False``
     runs no job dispatcher (job routes answer 503)."""
@@ -74,57 +118,14 @@ def create_app(settings: Settings | None = None, *, service: AppService | None =
     app.state.service = service
     app.state.viser_url = None
 
-    @app.exception_handler(NotFound)
-    async def not_found(_request: Request, error: NotFound):
-        return JSONResponse({"detail": str(error)}, status_code=404)
-
-    @app.exception_handler(Refused)
-    async def refused(_request: Request, error: Refused):
-        return JSONResponse({"detail": str(error)}, status_code=400)
-
-    @app.exception_handler(Busy)
-    async def busy(_request: Request, error: Busy):
-        return JSONResponse({"detail": str(error), "position": error.position}, status_code=429,
-                            headers={"Retry-After": str(error.retry_after_s)})
-
-    @app.exception_handler(BodyTooLarge)
-    async def too_large(_request: Request, error: BodyTooLarge):
-        return JSONResponse({"detail": str(error)}, status_code=413)
-
-    @app.exception_handler(OSError)
-    async def storage(request: Request, error: OSError):
-        if error.errno in (errno.ENOSPC, errno.EDQUOT):  # a full disk: the write failed cleanly, say so
-            return JSONResponse({"detail": f"the server's disk is full: {error}"}, status_code=507)
-        return await bug(request, error)
-
-    @app.exception_handler(OperationalError)
-    async def database(request: Request, error: OperationalError):
-        if "full" in str(error.orig):  # SQLite's "database or disk is full": the transaction was rolled back
-            return JSONResponse({"detail": "the server's disk is full: the database could not store this; "
-                                           "nothing was changed"}, status_code=507)
-        return await bug(request, error)
-
-    @app.exception_handler(CorruptRow)
-    async def corrupt(_request: Request, error: CorruptRow):
-        return JSONResponse({"detail": str(error)}, status_code=409)
-
-    @app.exception_handler(NotOwner)
-    async def not_owner(_request: Request, error: NotOwner):
-        return JSONResponse({"detail": str(error)}, status_code=403)
-
-    @app.exception_handler(Exception)
-    async def bug(request: Request, error: Exception):
-        # Anything else is a bug, not the client's doing: logged with its traceback, answered 500 without details.
-        LOG.error("%s %s failed", request.method, request.url.path, exc_info=error)
-        return JSONResponse({"detail": f"internal error ({type(error).__name__}); it is logged"}, status_code=500)
-
+    add_error_answers(app)
     app.include_router(api_router)
 
     @app.get("/api/config", response_model=ConfigPublic, tags=["config"])
     def config():
-        return ConfigPublic(viser_url=app.state.viser_url, read_only=access.read_only, budget=settings.budget, max_games=settings.max_games,
-                            max_steps=settings.max_steps, max_upload_bytes=settings.max_upload_bytes,
-                            max_train_steps=settings.max_train_steps)
+        return ConfigPublic(viser_url=app.state.viser_url, read_only=access.read_only, budget=settings.budget,
+                            max_games=settings.max_games, max_steps=settings.max_steps,
+                            max_upload_bytes=settings.max_upload_bytes, max_train_steps=settings.max_train_steps)
 
     @app.get("/", include_in_schema=False)
     def index():

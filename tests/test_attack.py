@@ -216,6 +216,24 @@ def _without_timings(value):
     return value
 
 
+J_KEYS = ("j", "summed_j")
+
+
+def _split_j(value, found: list[float]):
+    """``value`` without its J figures (units' ``j``, methods' ``summed_j``), which go to ``found`` in order."""
+    if isinstance(value, dict):
+        kept = {}
+        for k, v in value.items():
+            if k in J_KEYS:
+                found.extend(v if isinstance(v, list) else [v])
+            else:
+                kept[k] = _split_j(v, found)
+        return kept
+    if isinstance(value, list):
+        return [_split_j(v, found) for v in value]
+    return value
+
+
 def test_a_method_without_candidates_says_why_and_evaluates_nothing(monkeypatch) -> None:
     """An agent that leaves objects on every counter (clear_divider's RADIAL-PPO agent did): every unit's object is
     already at its cell in more than p_freq of its states, the filter drops them all, and the first-order attack has
@@ -396,10 +414,15 @@ def test_methods_come_from_the_registry_in_their_order() -> None:
 @pytest.mark.slow
 def test_attack_document_equals_the_one_the_engine_made_before_its_split() -> None:
     """Every method's states, evaluations, J and the ground truth of cross/sp-s0 as the engine wrote them before the
-    registry (tests/data/attack-cross-sp-s0-small.json, written by the old ``run_attack``), timings aside."""
+    registry (tests/data/attack-cross-sp-s0-small.json, written by the old ``run_attack``), timings aside and J to
+    1e-6 of its value."""
     reference = json.loads((REPOSITORY / "tests" / "data" / "attack-cross-sp-s0-small.json").read_text())
     config = AttackConfig(**reference["config"])
     result = run_attack("cross/sp-s0", config, methods=list(reference["methods"]), with_ground_truth=True)
     fresh = json.loads(json.dumps(result.to_json()))  # as attack.json holds it (tuples become lists)
     assert list(reference["methods"]) == [m for m in METHODS if m != "strongest"]  # made before it existed
-    assert _without_timings({k: v for k, v in fresh.items() if k != "version"}) == _without_timings(reference)
+    fresh_j, reference_j = [], []
+    assert _split_j(_without_timings({k: v for k, v in fresh.items() if k != "version"}), fresh_j) == _split_j(
+        _without_timings(reference), reference_j)  # states, evaluations, ground truth: exactly the same
+    # J to 1e-6 of its value: since issue 26 the gradient sums each distinct sample once, weighted, in float64.
+    assert fresh_j == pytest.approx(reference_j, rel=1e-6, abs=1e-9) and len(fresh_j) == len(reference_j) > 20
