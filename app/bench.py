@@ -70,6 +70,33 @@ async def _load(port: int, path: str, clients: int, per_client: int) -> tuple[li
     return [t for batch in results for t in batch], time.perf_counter() - started
 
 
+def start_server(settings: dict[str, str]) -> subprocess.Popen:
+    """``batlab serve`` in a subprocess, its settings given as ``BATLAB_*`` variables."""
+    return subprocess.Popen([sys.executable, "-c", "from app.cli import app; app()", "serve"],
+                            env={**os.environ, **settings}, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+
+
+def wait_until_up(base: str, process: subprocess.Popen, *, timeout_s: float = 90.0) -> None:
+    """Until ``base``/config answers; ``RuntimeError`` with the server's last words if it exits or never does."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            _request(f"{base}/config")
+            return
+        except OSError:
+            if process.poll() is not None or time.monotonic() > deadline:
+                raise RuntimeError(f"the server did not start: {process.stderr.read().decode()[-2000:]}") from None
+            time.sleep(0.2)
+
+
+def stop_server(process: subprocess.Popen) -> None:
+    process.terminate()
+    try:
+        process.wait(timeout=20)
+    except subprocess.TimeoutExpired:
+        process.kill()
+
+
 def bench_video_export(base: str, agent: str, *, steps: int = 400, runs: int = 5) -> dict[str, Any]:
     """Play one ``steps``-step game over the API, then time downloading it as an MP4 and as a GIF ``runs`` times
     each (every request draws every frame and encodes it; nothing is cached): game steps written per second."""
@@ -94,21 +121,11 @@ def bench_serve(*, agent: str = "coordination_ring/sp-s0", games: int = 32, step
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    environment = {**os.environ, "BATLAB_START_VISER": "false", "BATLAB_DATA_DIR": str(data_dir),
-                   "BATLAB_API_PORT": str(port)}
-    process = subprocess.Popen([sys.executable, "-c", "from app.cli import app; app()", "serve"], env=environment,
-                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    process = start_server({"BATLAB_START_VISER": "false", "BATLAB_DATA_DIR": str(data_dir),
+                            "BATLAB_API_PORT": str(port)})
     base = f"http://127.0.0.1:{port}/api"
     try:
-        deadline = time.monotonic() + 60
-        while True:
-            try:
-                _request(f"{base}/config")
-                break
-            except OSError:
-                if process.poll() is not None or time.monotonic() > deadline:
-                    raise RuntimeError(f"the server did not start: {process.stderr.read().decode()[-2000:]}")
-                time.sleep(0.2)
+        wait_until_up(base, process)
         _, meta = _request(f"{base}/agents/{agent}")
         layout = meta["layout"]
         _, layout_info = _request(f"{base}/layouts/{layout}")
@@ -126,8 +143,7 @@ def bench_serve(*, agent: str = "coordination_ring/sp-s0", games: int = 32, step
         play = bench_play(port, agent=agent)
         video = bench_video_export(base, agent, steps=steps)
     finally:
-        process.terminate()
-        process.wait(timeout=20)
+        stop_server(process)
     return {
         "benchmark": "serve", "machine": machine_info(), "agent": agent,
         "evaluation": {"games": games, "steps": steps, **_summary(evaluation), "goal_s": 1.0},

@@ -14,17 +14,14 @@ benchmark measures and prints; nothing is asserted here.
 from __future__ import annotations
 
 import asyncio
-import os
 import socket
 import statistics
-import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
 from typing import Any
 
-from app.bench import _percentile
+from app.bench import _percentile, start_server, stop_server, wait_until_up
 from core.sim.bench import machine_info
 
 
@@ -114,17 +111,15 @@ def bench_load(*, viewers: int = 20, seconds: float = 120.0, agent: str = "coord
     it ``fuzz`` hostile uploads (``hostile_inputs``)."""
     data_dir = Path(tempfile.mkdtemp(prefix="batlab-bench-load-"))
     port, viser_port = _free_port(), _free_port()
-    environment = {**os.environ, "BATLAB_START_VISER": "true" if scene else "false", "BATLAB_DATA_DIR": str(data_dir),
-                   "BATLAB_API_PORT": str(port), "BATLAB_VISER_PORT": str(viser_port),
-                   "BATLAB_MAX_WORKSPACES": str(max(32, viewers + 4))}
-    process = subprocess.Popen([sys.executable, "-c", "from app.cli import app; app()", "serve"], env=environment,
-                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    process = start_server({"BATLAB_START_VISER": "true" if scene else "false", "BATLAB_DATA_DIR": str(data_dir),
+                            "BATLAB_API_PORT": str(port), "BATLAB_VISER_PORT": str(viser_port),
+                            "BATLAB_MAX_WORKSPACES": str(max(32, viewers + 4))})
     base = f"http://127.0.0.1:{port}/api"
     tally: dict[str, Any] = {"gets": [], "evaluations": [], "queue_waits": [], "busy_positions": [], "lost": [],
                              "server_errors": [], "client_errors": [], "answers": 0, "scenes_opened": 0,
                              "scene_messages": 0, "scene_drops": []}
     try:
-        _wait_until_up(base, process)
+        wait_until_up(base, process)
         layout = agent.split("/")[0]
         started = time.monotonic()
 
@@ -140,11 +135,7 @@ def bench_load(*, viewers: int = 20, seconds: float = 120.0, agent: str = "coord
         hostile = asyncio.run(_fuzz(base, fuzz)) if fuzz else None
         memory["after_hostile_uploads_mib"] = _peak_mib(process.pid)
     finally:
-        process.terminate()
-        try:
-            process.wait(timeout=20)
-        except subprocess.TimeoutExpired:
-            process.kill()
+        stop_server(process)
     return {
         "benchmark": "load", "machine": machine_info(), "agent": agent, "viewers": viewers, "seconds": round(wall, 1),
         "evaluation_size": f"{games} x {steps}", "eval_every_s": eval_every_s, "scene": scene,
@@ -224,20 +215,6 @@ async def _fuzz(base: str, count: int) -> dict[str, Any]:
             else:
                 counts["accepted"] += 1
     return {"by_kind": tally, "slowest_s": round(slowest, 3)}
-
-
-def _wait_until_up(base: str, process: subprocess.Popen) -> None:
-    import urllib.request
-
-    deadline = time.monotonic() + 90
-    while True:
-        try:
-            urllib.request.urlopen(f"{base}/config", timeout=5).read()
-            return
-        except OSError:
-            if process.poll() is not None or time.monotonic() > deadline:
-                raise RuntimeError(f"the server did not start: {process.stderr.read().decode()[-2000:]}") from None
-            time.sleep(0.3)
 
 
 def format_load(report: dict[str, Any]) -> str:
