@@ -122,7 +122,8 @@ class _EncoderTables(NamedTuple):
     channels: torch.Tensor
     """(1, 10, 2 * cell codes): ``RuleTables.channels`` transposed, to be gathered along its last axis."""
     arrays: tuple[np.ndarray, np.ndarray] | None
-    """On CPU, the compiled encoder's views of ``static`` (16 * cells) and ``channels`` (10, 2 * cell codes)."""
+    """On CPU, the compiled encoder's tables: ``blank`` (2, 2 * 26 * cells), both perspectives of a game with no chef
+    drawn and nothing on any cell, without and with the urgency; and ``channels`` (10, 2 * cell codes)."""
 
 
 _ENCODER_TABLES: dict[tuple[Layout, torch.device, torch.dtype], _EncoderTables] = {}
@@ -144,7 +145,9 @@ def _encoder_tables(layout: Layout, device: torch.device, dtype: torch.dtype) ->
         channels = rule_tables(device).channels.to(dtype).t().unsqueeze(0).contiguous()
         arrays = None
         if device.type == "cpu" and dtype in COMPILED_DTYPES:
-            arrays = (static.contiguous().view(-1).numpy(), channels[0].numpy())
+            empty = channels[0, :, [0, NUM_CELL_CODES]].t().repeat_interleave(cells, dim=1)  # (2, 10 * cells)
+            game = torch.cat((static.reshape(1, -1).expand(2, -1), empty), dim=1)  # (2, 26 * cells): one perspective
+            arrays = (game.repeat(1, 2).contiguous().numpy(), channels[0].numpy())
         tables = _EncoderTables(static, offsets.to(device), torch.tensor([[0, cells * 4]], device=device), channels,
                                 arrays)
         _ENCODER_TABLES[key] = tables

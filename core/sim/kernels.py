@@ -1,7 +1,7 @@
 """The CPU step and encoder as compiled loops (numba) over the same rule tables as the torch ones.
 
-At the batch sizes rollouts use (32-64 games), a torch step costs its ~80 operator dispatches, not their arithmetic;
-one compiled loop over the games does the whole step in one call (docs/performance.md). The rules are not written
+At the batch sizes rollouts use (32-64 games), a torch step and encode cost their ~80 operator dispatches, not their
+arithmetic; one compiled loop over the games does each in one call (docs/performance.md). The rules are not written
 again here: every outcome comes from ``core.sim.cells``' tables, and the loops only repeat the order of resolution
 of ``core.sim.dynamics`` (interactions chef 0 then chef 1, movement, cooking) and the layout of
 ``core.sim.encoding``. ``tests/test_sim_kernels.py`` checks both against the torch path on random games.
@@ -149,21 +149,12 @@ def step_kernel(facing, terrain, move, pot_cells, outcome, contents, pot_tick_ta
 
 
 @numba.njit(cache=True, nogil=True)
-def encode_kernel(static, channels, pos, ori, held, objects, pot_onions, pot_tick, timestep, horizon, out):
+def encode_kernel(blank, channels, pos, ori, held, objects, pot_onions, pot_tick, timestep, horizon, out):
     """``core.sim.encoding.encode`` into ``out`` (B, 2 * 26 * cells), each game's two perspectives one after the
-    other; ``static`` (16 * cells) holds channels 0-15 before the chefs are drawn and ``channels``
-    (10, 2 * cell codes) the dynamic channels of every code. Returns 0 or an error code."""
+    other; ``blank`` (2, 2 * 26 * cells) is a game with no chef drawn and nothing on any cell, without and with the
+    urgency, and ``channels`` (10, 2 * cell codes) the dynamic channels of every code. Returns 0 or an error code."""
     batch, cells = objects.shape
     first, block = FIRST_DYNAMIC_CHANNEL * cells, NUM_CHANNELS * cells
-    # A game with no chef drawn and nothing on any cell, without and with the urgency: both perspectives.
-    blank = np.empty((2, 2 * block), out.dtype)
-    for u in range(2):
-        for k in range(2):
-            for i in range(first):
-                blank[u, k * block + i] = static[i]
-            for j in range(NUM_CHANNELS - FIRST_DYNAMIC_CHANNEL):
-                for c in range(cells):
-                    blank[u, k * block + first + j * cells + c] = channels[j, u * NUM_CELL_CODES]
     for b in range(batch):
         p0, p1, h0, h1, d0, d1 = pos[b, 0], pos[b, 1], held[b, 0], held[b, 1], ori[b, 0], ori[b, 1]
         if p0 < 0 or p0 >= cells or p1 < 0 or p1 >= cells:
@@ -254,7 +245,7 @@ def step(layout: Layout, state: State, actions: torch.Tensor) -> tuple[State, to
     return new, tensor(sparse), tensor(shaped)
 
 
-def encode(state: State, horizon: int, static: np.ndarray, channels: np.ndarray, out: torch.Tensor) -> None:
+def encode(state: State, horizon: int, blank: np.ndarray, channels: np.ndarray, out: torch.Tensor) -> None:
     """``core.sim.encoding.encode`` of a CPU batch into ``out`` in one compiled call (same values, bit for bit), from
-    the encoder's own tables as numpy arrays: ``static`` (16 * cells) and ``channels`` (10, 2 * cell codes)."""
-    _check(encode_kernel(static, channels, *_arrays(state), int(horizon), out.view(state.batch_size, -1).numpy()))
+    the encoder's own tables as numpy arrays (``encode_kernel``)."""
+    _check(encode_kernel(blank, channels, *_arrays(state), int(horizon), out.view(state.batch_size, -1).numpy()))
