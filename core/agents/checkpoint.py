@@ -12,6 +12,7 @@ import hashlib
 import json
 import re
 import subprocess
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -58,60 +59,59 @@ def save_checkpoint(weights_path: Path, model: ActorCritic, metadata: dict[str, 
     """Write ``weights_path`` (.safetensors) and its .json sidecar; returns the sidecar path. ``model`` says what
     its sidecar records about it (``sidecar_fields``) and which files go beside the weights (``companion_files``).
 
-    Every file is first written whole to a temporary name; only when all are written are they renamed into place
-    (weights first, sidecar last). A write that fails (a full disk) removes the temporary files and leaves the
-    previous checkpoint exactly as it was; an interrupted rename never leaves a checkpoint that looks complete.
+    Written with ``write_staged``: every file whole under a temporary name, then all renamed into place (weights
+    first, sidecar last), so a full disk leaves the previous checkpoint exactly as it was and an interrupted rename
+    never leaves a checkpoint that looks complete.
     """
     weights_path = Path(weights_path)
     weights_path.parent.mkdir(parents=True, exist_ok=True)
     tensors = {name: t.detach().to("cpu", torch.float32).contiguous() for name, t in model.state_dict().items()}
-    staged: list[tuple[Path, Path]] = []
+    sidecar_path = weights_path.with_suffix(".json")
 
-    def stage(path: Path, write) -> Path:
-        tmp = path.with_name(path.name + ".tmp")
-        staged.append((tmp, path))
-        write(tmp)
-        return tmp
-
-    try:
-        tmp_weights = stage(weights_path, lambda tmp: save_file(tensors, str(tmp),
-                                                                metadata={"format": "batlab-actor-critic"}))
-        sidecar = {
+    def sidecar(tmp: Path) -> None:  # the weights' temporary file is written by now: its digest is the final one
+        tmp.write_bytes(_sidecar_bytes({
             "sidecar_version": SIDECAR_VERSION,
             **metadata,
             **model.sidecar_fields(),
             "weights_file": weights_path.name,
-            "weights_sha256": sha256_file(tmp_weights),
-        }
-        for suffix, data in model.companion_files().items():  # an imported agent's graph, before its sidecar
-            stage(weights_path.with_suffix(suffix), lambda tmp, data=data: tmp.write_bytes(data))
-        sidecar_path = weights_path.with_suffix(".json")
-        stage(sidecar_path, lambda tmp: tmp.write_bytes(_sidecar_bytes(sidecar)))
-    except BaseException as error:
-        for tmp, _ in staged:
-            tmp.unlink(missing_ok=True)
-        if isinstance(error, OSError):
-            raise OSError(error.errno, f"writing checkpoint {weights_path} failed ({error.strerror or error}); "
-                                       "nothing was replaced") from error
-        raise
-    for tmp, path in staged:
-        tmp.replace(path)
+            "weights_sha256": sha256_file(_temporary(weights_path)),
+        }))
+
+    write_staged([
+        (weights_path, lambda tmp: save_file(tensors, str(tmp), metadata={"format": "batlab-actor-critic"})),
+        *((weights_path.with_suffix(suffix), lambda tmp, data=data: tmp.write_bytes(data))
+          for suffix, data in model.companion_files().items()),  # an imported agent's graph, before its sidecar
+        (sidecar_path, sidecar),
+    ], what=f"checkpoint {weights_path}")
     return sidecar_path
 
 
-def write_atomic(path: Path, data: bytes) -> None:
-    """Write ``data`` to a temporary name and rename it into place; a failed write (a full disk) removes the
-    temporary file and leaves ``path`` as it was."""
-    tmp = path.with_name(path.name + ".tmp")
+def _temporary(path: Path) -> Path:
+    return path.with_name(path.name + ".tmp")
+
+
+def write_staged(files: list[tuple[Path, Callable[[Path], object]]], *, what: str) -> None:
+    """Write each ``(path, write)`` by ``write(<path>.tmp)``, in order, then rename them all into place. A write that
+    fails (a full disk) removes the temporary files and leaves every previous file as it was."""
+    written: list[Path] = []
     try:
-        tmp.write_bytes(data)
+        for path, write in files:
+            written.append(_temporary(path))
+            write(written[-1])
     except BaseException as error:
-        tmp.unlink(missing_ok=True)
+        for tmp in written:
+            tmp.unlink(missing_ok=True)
         if isinstance(error, OSError):
-            raise OSError(error.errno, f"writing {path} failed ({error.strerror or error}); the previous file "
-                                       "is kept") from error
+            raise OSError(error.errno, f"writing {what} failed ({error.strerror or error}); nothing was replaced: "
+                                       "the previous file is kept") from error
         raise
-    tmp.replace(path)
+    for (path, _), tmp in zip(files, written, strict=True):
+        tmp.replace(path)
+
+
+def write_atomic(path: Path, data: bytes) -> None:
+    """Write ``data`` to a temporary name and rename it into place (``write_staged`` of one file)."""
+    write_staged([(path, lambda tmp: tmp.write_bytes(data))], what=str(path))
 
 
 def _sidecar_bytes(sidecar: dict[str, Any]) -> bytes:
