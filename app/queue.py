@@ -5,14 +5,12 @@ of waiting into a timeout.
 A web request is a viewer's (``VIEWER``, set by ``app.access.AccessMiddleware`` to the client's address); the scene's
 and the job dispatcher's work has no viewer: it waits in the same queue but is never refused (each workspace runs
 one task at a time, and ``max_workspaces`` bounds them). Re-entering from the thread that holds the queue (a
-service call inside another) does not queue again. ``snapshot()`` says who waits, for the landing page and
-``batlab bench load``.
+service call inside another) does not queue again. ``snapshot()`` says how many wait or run now.
 """
 
 from __future__ import annotations
 
 import threading
-import time
 from contextvars import ContextVar
 from typing import Self
 
@@ -37,7 +35,6 @@ class ComputeQueue:
         self._state = threading.Lock()
         self._queued: list[tuple[str | None, object]] = []  # waiting and running, in arrival order
         self._held = threading.local()
-        self.waits: list[float] = []  # seconds each admitted request waited (the last 1,000)
 
     def __enter__(self) -> Self:
         depth = getattr(self._held, "depth", 0)
@@ -58,15 +55,12 @@ class ComputeQueue:
                     raise Busy(f"busy: {ahead} requests are queued or running (at most {self.max_waiting}); "
                                f"you would be number {ahead + 1}: try again in a few seconds", position=ahead + 1)
             self._queued.append((viewer, ticket))
-        started = time.perf_counter()
         try:
             self._lock.acquire()
         except BaseException:
             self._leave(ticket)
             raise
         self._held.depth, self._held.ticket = 1, ticket
-        with self._state:
-            self.waits = [*self.waits[-999:], time.perf_counter() - started]
         return self
 
     def __exit__(self, *_exc) -> None:

@@ -53,7 +53,7 @@ def test_the_queue_is_bounded_per_viewer_and_overall_and_says_the_position() -> 
     waiter.join(5)
     scene_thread.join(5)
     assert scene_done.is_set() and waiting_entered.is_set()
-    assert queue.snapshot()["queued"] == 0 and len(queue.waits) == 3
+    assert queue.snapshot()["queued"] == 0
 
 
 def test_reentering_from_the_holding_thread_does_not_queue_again() -> None:
