@@ -116,9 +116,7 @@ def test_a_corrupted_database_row_is_refused_with_the_reason(client, tmp_path) -
     assert created.status_code == 201
     scenario = created.json()["id"]
     with sqlite3.connect(tmp_path / "batlab.db") as connection:
-        columns = [row[1] for row in connection.execute("PRAGMA table_info(scenarios)")]
-        column = "units" if "units" in columns else next(c for c in columns if c not in ("id", "name", "layout"))
-        connection.execute(f"UPDATE scenarios SET {column} = ? WHERE id = ?", ("{ not json", scenario))
+        connection.execute("UPDATE scenarios SET units = ? WHERE id = ?", ("{ not json", scenario))
     response = client.get(f"/api/scenarios/{scenario}")
     assert response.status_code == 409 and "corrupted" in response.json()["detail"], response.text
     assert client.get("/api/agents").status_code == 200  # the server goes on
